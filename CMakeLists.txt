@@ -1,0 +1,75 @@
+cmake_minimum_required(VERSION 3.16)
+project(ground_node_localization)
+
+set(CMAKE_CXX_STANDARD 17)
+set(CMAKE_CXX_STANDARD_REQUIRED ON)
+if(NOT CMAKE_BUILD_TYPE)
+  set(CMAKE_BUILD_TYPE Release)
+endif()
+add_compile_options(-Wall -Wextra -Wno-unused-parameter)
+
+find_package(catkin REQUIRED COMPONENTS
+  roscpp nodelet pluginlib message_generation std_msgs sensor_msgs geometry_msgs nav_msgs
+  visualization_msgs diagnostic_msgs diagnostic_updater tf2 tf2_ros tf2_msgs tf2_geometry_msgs
+  cv_bridge image_transport image_geometry dynamic_reconfigure rosbag)
+find_package(OpenCV 4 REQUIRED COMPONENTS core imgproc imgcodecs features2d calib3d flann)
+find_package(yaml-cpp REQUIRED)
+find_package(PkgConfig REQUIRED)
+pkg_check_modules(DMTX REQUIRED IMPORTED_TARGET libdmtx)
+
+add_message_files(FILES NodeDetection.msg)
+generate_messages(DEPENDENCIES std_msgs geometry_msgs)
+
+catkin_package(
+  INCLUDE_DIRS include
+  LIBRARIES ${PROJECT_NAME}_core
+  CATKIN_DEPENDS roscpp nodelet message_runtime std_msgs sensor_msgs geometry_msgs nav_msgs
+                 visualization_msgs diagnostic_msgs tf2_ros cv_bridge image_transport dynamic_reconfigure)
+
+# --- Core: every algorithm, ROS-free (std, OpenCV, libdmtx, yaml-cpp) ---------------------------
+add_library(${PROJECT_NAME}_core
+  src/core/node_model.cpp
+  src/core/spatial_index.cpp
+  src/core/node_map.cpp
+)
+target_include_directories(${PROJECT_NAME}_core PUBLIC include ${OpenCV_INCLUDE_DIRS})
+target_link_libraries(${PROJECT_NAME}_core PUBLIC ${OpenCV_LIBS} yaml-cpp PkgConfig::DMTX)
+
+# --- Simulator: ROS-free renderer of warehouse walks (src/core/sim/) ------------------------------
+# (filled in by the simulator work)
+
+# --- Nodelets: thin ROS layers over the core ----------------------------------------------------
+include_directories(include ${catkin_INCLUDE_DIRS})
+add_library(${PROJECT_NAME}_nodelets
+  src/nodelets/node_map_publisher.cpp
+)
+add_dependencies(${PROJECT_NAME}_nodelets ${PROJECT_NAME}_generate_messages_cpp ${catkin_EXPORTED_TARGETS})
+target_link_libraries(${PROJECT_NAME}_nodelets ${PROJECT_NAME}_core ${catkin_LIBRARIES})
+
+# --- Tools (rosrun ground_node_localization TOOL) ------------------------------------------------
+add_executable(benchmark_node_map src/tools/benchmark_node_map.cpp)
+target_link_libraries(benchmark_node_map ${PROJECT_NAME}_core)
+
+install(TARGETS ${PROJECT_NAME}_core ${PROJECT_NAME}_nodelets
+  ARCHIVE DESTINATION ${CATKIN_PACKAGE_LIB_DESTINATION}
+  LIBRARY DESTINATION ${CATKIN_PACKAGE_LIB_DESTINATION}
+  RUNTIME DESTINATION ${CATKIN_GLOBAL_BIN_DESTINATION})
+install(TARGETS benchmark_node_map RUNTIME DESTINATION ${CATKIN_PACKAGE_BIN_DESTINATION})
+install(DIRECTORY include/${PROJECT_NAME}/ DESTINATION ${CATKIN_PACKAGE_INCLUDE_DESTINATION})
+install(FILES nodelet_plugins.xml DESTINATION ${CATKIN_PACKAGE_SHARE_DESTINATION})
+install(DIRECTORY launch cfg DESTINATION ${CATKIN_PACKAGE_SHARE_DESTINATION})
+
+# --- Tests ---------------------------------------------------------------------------------------
+if(CATKIN_ENABLE_TESTING)
+  find_package(rostest REQUIRED)
+  find_package(roslaunch REQUIRED)
+  # Every launch file parses with its arguments unset; the user-facing ones also with real values.
+  roslaunch_add_file_check(launch/include IGNORE_UNSET_ARGS)
+  roslaunch_add_file_check(launch/manager.launch)
+  roslaunch_add_file_check(launch/node_map.launch node_map:=${CMAKE_CURRENT_SOURCE_DIR}/test/data/small_nodes.yaml)
+
+  catkin_add_gtest(test_node_map test/core/test_node_map.cpp)
+  target_link_libraries(test_node_map ${PROJECT_NAME}_core gtest_main)
+
+  add_rostest(test/node_map.test)
+endif()

@@ -1,0 +1,230 @@
+#include "ground_node_localization/node_map.h"
+
+#include <yaml-cpp/yaml.h>
+
+#include <cmath>
+#include <cstdio>
+#include <fstream>
+#include <set>
+#include <sstream>
+
+namespace ground_node_localization {
+
+namespace {
+
+std::string formatError(const std::string& file, int line, const std::string& reason) {
+  std::ostringstream out;
+  out << file << ":" << line << ": " << reason;
+  return out.str();
+}
+
+int lineOf(const YAML::Node& node) { return node.Mark().line + 1; }
+
+// Reads the scalar `node` (named `what` in messages) as a finite double.
+double finiteNumber(const YAML::Node& node, const std::string& what, const std::string& file) {
+  if (!node.IsScalar())
+    throw NodeMapError(file, lineOf(node), what + " must be a number");
+  double value = 0.0;
+  try {
+    value = node.as<double>();
+  } catch (const YAML::Exception&) {
+    throw NodeMapError(file, lineOf(node), what + " must be a number, not '" + node.Scalar() + "'");
+  }
+  if (!std::isfinite(value))
+    throw NodeMapError(file, lineOf(node), what + " must be finite, not '" + node.Scalar() + "'");
+  return value;
+}
+
+long long integerNumber(const YAML::Node& node, const std::string& what, const std::string& file) {
+  if (!node.IsScalar()) throw NodeMapError(file, lineOf(node), what + " must be an integer");
+  const std::string& text = node.Scalar();
+  std::size_t used = 0;
+  long long value = 0;
+  try {
+    value = std::stoll(text, &used, 10);
+  } catch (const std::exception&) {
+    used = 0;
+  }
+  if (used == 0 || used != text.size())
+    throw NodeMapError(file, lineOf(node), what + " must be an integer, not '" + text + "'");
+  return value;
+}
+
+// Checks that every key of the map `node` is in `allowed` and none repeats.
+void checkKeys(const YAML::Node& node, const std::set<std::string>& allowed, const std::string& where,
+               const std::string& file) {
+  std::set<std::string> seen;
+  for (const auto& item : node) {
+    if (!item.first.IsScalar()) throw NodeMapError(file, lineOf(item.first), "a key in " + where + " is not a string");
+    const std::string key = item.first.Scalar();
+    if (!allowed.count(key)) {
+      std::string list;
+      for (const auto& a : allowed) list += (list.empty() ? "" : ", ") + a;
+      throw NodeMapError(file, lineOf(item.first), "unknown key '" + key + "' in " + where + " (allowed: " + list + ")");
+    }
+    if (!seen.insert(key).second)
+      throw NodeMapError(file, lineOf(item.first), "key '" + key + "' given twice in " + where);
+  }
+}
+
+NodeModel parseModel(const YAML::Node& node, const std::string& file) {
+  if (!node.IsMap()) throw NodeMapError(file, lineOf(node), "node_model must be a mapping");
+  checkKeys(node, {"sticker_size", "cell_pitch", "cell_size", "code_modules", "id_digits"}, "node_model", file);
+  NodeModel model;
+  if (node["sticker_size"]) model.sticker_size = finiteNumber(node["sticker_size"], "node_model.sticker_size", file);
+  if (node["cell_pitch"]) model.cell_pitch = finiteNumber(node["cell_pitch"], "node_model.cell_pitch", file);
+  if (node["cell_size"]) model.cell_size = finiteNumber(node["cell_size"], "node_model.cell_size", file);
+  if (node["code_modules"])
+    model.code_modules = static_cast<int>(integerNumber(node["code_modules"], "node_model.code_modules", file));
+  if (node["id_digits"]) model.id_digits = static_cast<int>(integerNumber(node["id_digits"], "node_model.id_digits", file));
+  const std::string why = model.validationError();
+  if (!why.empty()) throw NodeMapError(file, lineOf(node), "node_model: " + why);
+  return model;
+}
+
+}  // namespace
+
+NodeMapError::NodeMapError(const std::string& file, int line, const std::string& reason)
+    : std::runtime_error(formatError(file, line, reason)), file_(file), line_(line), reason_(reason) {}
+
+NodeMap::NodeMap(std::string frame_id, double floor_height, NodeModel model, std::vector<GroundNode> nodes,
+                 const std::string& source)
+    : frame_id_(std::move(frame_id)), floor_height_(floor_height), model_(model), nodes_(std::move(nodes)) {
+  if (frame_id_.empty()) throw NodeMapError(source, 0, "frame_id must not be empty");
+  if (!std::isfinite(floor_height_)) throw NodeMapError(source, 0, "floor_height must be finite");
+  const std::string why = model_.validationError();
+  if (!why.empty()) throw NodeMapError(source, 0, "node_model: " + why);
+  for (std::size_t i = 0; i < nodes_.size(); ++i) {
+    const GroundNode& n = nodes_[i];
+    if (n.id < 0 || n.id > model_.maxId())
+      throw NodeMapError(source, 0, "node " + std::to_string(i) + ": id " + std::to_string(n.id) + " out of range 0.." +
+                                        std::to_string(model_.maxId()));
+    if (!std::isfinite(n.x) || !std::isfinite(n.y) || !std::isfinite(n.yaw))
+      throw NodeMapError(source, 0, "node " + std::to_string(n.id) + ": non-finite position or yaw");
+  }
+  index(source);
+}
+
+void NodeMap::index(const std::string& source) {
+  by_id_.clear();
+  by_id_.reserve(nodes_.size());
+  std::vector<SpatialIndex::Point> points;
+  points.reserve(nodes_.size());
+  for (std::size_t i = 0; i < nodes_.size(); ++i) {
+    if (!by_id_.emplace(nodes_[i].id, i).second)
+      throw NodeMapError(source, 0, "duplicate node id " + std::to_string(nodes_[i].id));
+    points.push_back({nodes_[i].x, nodes_[i].y});
+  }
+  spatial_ = SpatialIndex(points);
+}
+
+NodeMap NodeMap::loadFile(const std::string& path) {
+  std::ifstream in(path, std::ios::binary);
+  if (!in) throw NodeMapError(path, 0, "cannot open the node map file");
+  std::stringstream text;
+  text << in.rdbuf();
+  return loadString(text.str(), path);
+}
+
+NodeMap NodeMap::loadString(const std::string& yaml_text, const std::string& file) {
+  YAML::Node root;
+  try {
+    root = YAML::Load(yaml_text);
+  } catch (const YAML::ParserException& e) {
+    throw NodeMapError(file, e.mark.line + 1, "malformed YAML: " + e.msg);
+  }
+  if (!root.IsMap()) throw NodeMapError(file, root.IsNull() ? 1 : lineOf(root), "the node map must be a YAML mapping with frame_id and nodes");
+  checkKeys(root, {"frame_id", "floor_height", "node_model", "nodes"}, "the node map", file);
+
+  NodeMap map;
+  const YAML::Node frame = root["frame_id"];
+  if (!frame) throw NodeMapError(file, 1, "missing key 'frame_id' (the warehouse frame, e.g. 'map')");
+  if (!frame.IsScalar() || frame.Scalar().empty())
+    throw NodeMapError(file, lineOf(frame), "frame_id must be a non-empty string");
+  map.frame_id_ = frame.Scalar();
+  if (root["floor_height"]) map.floor_height_ = finiteNumber(root["floor_height"], "floor_height", file);
+  if (root["node_model"]) map.model_ = parseModel(root["node_model"], file);
+
+  const YAML::Node nodes = root["nodes"];
+  if (!nodes) throw NodeMapError(file, 1, "missing key 'nodes' (the list of ground nodes)");
+  if (!nodes.IsSequence()) throw NodeMapError(file, lineOf(nodes), "nodes must be a list of {id, x, y, yaw}");
+  if (nodes.size() == 0) throw NodeMapError(file, lineOf(nodes), "nodes is empty: a node map needs at least one node");
+
+  const std::set<std::string> node_keys = {"id", "x", "y", "yaw"};
+  std::unordered_map<long long, int> line_of_id;
+  line_of_id.reserve(nodes.size());
+  map.nodes_.reserve(nodes.size());
+  for (const auto& item : nodes) {
+    const int line = lineOf(item);
+    if (!item.IsMap()) throw NodeMapError(file, line, "a node must be a mapping {id, x, y, yaw}");
+    checkKeys(item, node_keys, "a node", file);
+    for (const char* key : {"id", "x", "y", "yaw"})
+      if (!item[key]) throw NodeMapError(file, line, std::string("node is missing '") + key + "'");
+    GroundNode n;
+    n.id = integerNumber(item["id"], "id", file);
+    if (n.id < 0 || n.id > map.model_.maxId())
+      throw NodeMapError(file, lineOf(item["id"]), "id " + std::to_string(n.id) + " out of range 0.." +
+                                                        std::to_string(map.model_.maxId()) + " (id_digits = " +
+                                                        std::to_string(map.model_.id_digits) + ")");
+    n.x = finiteNumber(item["x"], "x", file);
+    n.y = finiteNumber(item["y"], "y", file);
+    n.yaw = finiteNumber(item["yaw"], "yaw", file);
+    const auto inserted = line_of_id.emplace(n.id, line);
+    if (!inserted.second)
+      throw NodeMapError(file, line, "duplicate node id " + std::to_string(n.id) + " (first at line " +
+                                         std::to_string(inserted.first->second) + ")");
+    map.nodes_.push_back(n);
+  }
+  map.index(file);
+  return map;
+}
+
+std::string NodeMap::toYaml() const {
+  std::ostringstream out;
+  char line[160];
+  out << "frame_id: " << frame_id_ << "\n";
+  std::snprintf(line, sizeof(line), "floor_height: %.4f\n", floor_height_);
+  out << line;
+  std::snprintf(line, sizeof(line),
+                "node_model:\n  sticker_size: %.6g\n  cell_pitch: %.6g\n  cell_size: %.6g\n  code_modules: %d\n"
+                "  id_digits: %d\n",
+                model_.sticker_size, model_.cell_pitch, model_.cell_size, model_.code_modules, model_.id_digits);
+  out << line << "nodes:\n";
+  for (const GroundNode& n : nodes_) {
+    std::snprintf(line, sizeof(line), "  - {id: %lld, x: %.4f, y: %.4f, yaw: %.6f}\n", n.id, n.x, n.y, n.yaw);
+    out << line;
+  }
+  return out.str();
+}
+
+void NodeMap::saveFile(const std::string& path) const {
+  std::ofstream out(path);
+  out << toYaml();
+  if (!out) throw std::runtime_error("cannot write node map " + path);
+}
+
+const GroundNode* NodeMap::find(long long id) const {
+  const auto it = by_id_.find(id);
+  return it == by_id_.end() ? nullptr : &nodes_[it->second];
+}
+
+const GroundNode* NodeMap::nearest(double x, double y, double* distance) const {
+  SpatialIndex::Neighbour n;
+  if (!spatial_.nearest(x, y, &n)) return nullptr;
+  if (distance) *distance = n.distance;
+  return &nodes_[n.index];
+}
+
+std::vector<std::pair<const GroundNode*, double>> NodeMap::kNearest(double x, double y, std::size_t k) const {
+  std::vector<std::pair<const GroundNode*, double>> result;
+  for (const auto& n : spatial_.kNearest(x, y, k)) result.emplace_back(&nodes_[n.index], n.distance);
+  return result;
+}
+
+std::vector<const GroundNode*> NodeMap::withinRadius(double x, double y, double radius) const {
+  std::vector<const GroundNode*> result;
+  for (const auto& n : spatial_.withinRadius(x, y, radius)) result.push_back(&nodes_[n.index]);
+  return result;
+}
+
+}  // namespace ground_node_localization

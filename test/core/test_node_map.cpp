@@ -1,0 +1,238 @@
+// Node map loader, validation and spatial queries (ROS-free, plain gtest).
+#include <gtest/gtest.h>
+
+#include <algorithm>
+#include <cmath>
+#include <fstream>
+#include <random>
+
+#include "ground_node_localization/node_map.h"
+
+using ground_node_localization::GroundNode;
+using ground_node_localization::NodeMap;
+using ground_node_localization::NodeMapError;
+using ground_node_localization::NodeModel;
+using ground_node_localization::SpatialIndex;
+
+namespace {
+
+const char* kValid =
+    "frame_id: map\n"
+    "floor_height: 0.25\n"
+    "node_model:\n"
+    "  sticker_size: 0.12\n"
+    "  id_digits: 5\n"
+    "nodes:\n"
+    "  - {id: 101, x: 1.500, y: 3.000, yaw: 0.0}\n"
+    "  - {id: 102, x: 3.000, y: 3.000, yaw: 1.5708}\n"
+    "  - id: 7\n"
+    "    x: -2\n"
+    "    y: 0.5\n"
+    "    yaw: -3.1\n";
+
+// Expects loadString to throw with this line and a reason containing `reason_part`.
+void expectRejected(const std::string& text, int line, const std::string& reason_part) {
+  try {
+    NodeMap::loadString(text, "test.yaml");
+    FAIL() << "accepted:\n" << text;
+  } catch (const NodeMapError& e) {
+    EXPECT_EQ(e.file(), "test.yaml");
+    EXPECT_EQ(e.line(), line) << e.what();
+    EXPECT_NE(e.reason().find(reason_part), std::string::npos) << e.what();
+    EXPECT_EQ(std::string(e.what()).rfind("test.yaml:" + std::to_string(line) + ": ", 0), 0u) << e.what();
+  }
+}
+
+std::string withNodes(const std::string& node_lines) { return "frame_id: map\nnodes:\n" + node_lines; }
+
+}  // namespace
+
+TEST(NodeMapLoad, ValidFileGivesEveryField) {
+  const NodeMap map = NodeMap::loadString(kValid, "test.yaml");
+  EXPECT_EQ(map.frameId(), "map");
+  EXPECT_DOUBLE_EQ(map.floorHeight(), 0.25);
+  EXPECT_DOUBLE_EQ(map.model().sticker_size, 0.12);
+  EXPECT_DOUBLE_EQ(map.model().cell_pitch, 0.030);  // default kept
+  ASSERT_EQ(map.size(), 3u);
+  const GroundNode* n = map.find(102);
+  ASSERT_NE(n, nullptr);
+  EXPECT_DOUBLE_EQ(n->x, 3.0);
+  EXPECT_DOUBLE_EQ(n->yaw, 1.5708);
+  EXPECT_EQ(map.find(7)->y, 0.5);
+  EXPECT_EQ(map.find(103), nullptr);
+}
+
+TEST(NodeMapLoad, RoundTripThroughYaml) {
+  const NodeMap map = NodeMap::loadString(kValid, "test.yaml");
+  const NodeMap again = NodeMap::loadString(map.toYaml(), "again.yaml");
+  ASSERT_EQ(again.size(), map.size());
+  for (const GroundNode& n : map.nodes()) {
+    const GroundNode* m = again.find(n.id);
+    ASSERT_NE(m, nullptr);
+    EXPECT_NEAR(m->x, n.x, 1e-4);
+    EXPECT_NEAR(m->y, n.y, 1e-4);
+    EXPECT_NEAR(m->yaw, n.yaw, 1e-6);
+  }
+  EXPECT_DOUBLE_EQ(again.model().sticker_size, 0.12);
+  EXPECT_DOUBLE_EQ(again.floorHeight(), 0.25);
+}
+
+TEST(NodeMapReject, DuplicateIdNamesBothLines) {
+  expectRejected(withNodes("  - {id: 5, x: 0, y: 0, yaw: 0}\n  - {id: 6, x: 1, y: 0, yaw: 0}\n"
+                           "  - {id: 5, x: 2, y: 0, yaw: 0}\n"),
+                 5, "duplicate node id 5 (first at line 3)");
+}
+
+TEST(NodeMapReject, IdOutOfRange) {
+  expectRejected(withNodes("  - {id: 100000, x: 0, y: 0, yaw: 0}\n"), 3, "out of range 0..99999");
+  expectRejected(withNodes("  - {id: -1, x: 0, y: 0, yaw: 0}\n"), 3, "out of range");
+  // A smaller id_digits narrows the range.
+  expectRejected("frame_id: map\nnode_model: {id_digits: 2}\nnodes:\n  - {id: 100, x: 0, y: 0, yaw: 0}\n", 4,
+                 "out of range 0..99");
+  expectRejected(withNodes("  - {id: 1.5, x: 0, y: 0, yaw: 0}\n"), 3, "id must be an integer");
+}
+
+TEST(NodeMapReject, MissingNumber) {
+  expectRejected(withNodes("  - {id: 1, x: 0, y: 0, yaw: 0}\n  - {id: 2, x: 0, yaw: 0}\n"), 4, "missing 'y'");
+  expectRejected(withNodes("  - {id: 1, x: , y: 0, yaw: 0}\n"), 3, "x must be a number");
+  expectRejected(withNodes("  - {x: 1, y: 0, yaw: 0}\n"), 3, "missing 'id'");
+}
+
+TEST(NodeMapReject, NonFiniteNumber) {
+  expectRejected(withNodes("  - {id: 1, x: .nan, y: 0, yaw: 0}\n"), 3, "x must be finite");
+  expectRejected(withNodes("  - {id: 1, x: 0, y: -.inf, yaw: 0}\n"), 3, "y must be finite");
+  expectRejected(withNodes("  - {id: 1, x: 0, y: 0, yaw: 1e999}\n"), 3, "yaw must be");
+  expectRejected("frame_id: map\nfloor_height: .inf\nnodes:\n  - {id: 1, x: 0, y: 0, yaw: 0}\n", 2,
+                 "floor_height must be finite");
+  expectRejected(withNodes("  - {id: 1, x: abc, y: 0, yaw: 0}\n"), 3, "x must be a number, not 'abc'");
+}
+
+TEST(NodeMapReject, UnknownKey) {
+  expectRejected(withNodes("  - {id: 1, x: 0, y: 0, yaw: 0, z: 0}\n"), 3, "unknown key 'z' in a node");
+  expectRejected("frame_id: map\nfloorheight: 0\nnodes:\n  - {id: 1, x: 0, y: 0, yaw: 0}\n", 2,
+                 "unknown key 'floorheight'");
+  expectRejected("frame_id: map\nnode_model:\n  cell_pitch: 0.03\n  sticker: 0.1\nnodes: []\n", 4,
+                 "unknown key 'sticker' in node_model");
+  expectRejected(withNodes("  - {id: 1, x: 0, x: 1, y: 0, yaw: 0}\n"), 3, "key 'x' given twice");
+}
+
+TEST(NodeMapReject, MalformedFile) {
+  expectRejected("frame_id: map\nnodes:\n  - {id: 1, x: 0, y: 0, yaw: 0\n  - {id: 2}\n", 4, "malformed YAML");
+  expectRejected("frame_id: map\nnodes:\n  - [1, 2, 3]\n", 3, "a node must be a mapping");
+  expectRejected("frame_id: map\nnodes: 5\n", 2, "nodes must be a list");
+  expectRejected("- 1\n- 2\n", 1, "must be a YAML mapping");
+  expectRejected("", 1, "must be a YAML mapping");
+  expectRejected("nodes:\n  - {id: 1, x: 0, y: 0, yaw: 0}\n", 1, "missing key 'frame_id'");
+  expectRejected("frame_id: map\n", 1, "missing key 'nodes'");
+  expectRejected("frame_id: map\nnodes: []\n", 2, "nodes is empty");
+  expectRejected("frame_id: map\nnode_model: {cell_size: 0.04}\nnodes:\n  - {id: 1, x: 0, y: 0, yaw: 0}\n", 2,
+                 "cell_size must be smaller than cell_pitch");
+}
+
+TEST(NodeMapReject, UnreadableFile) {
+  try {
+    NodeMap::loadFile("/nonexistent/nodes.yaml");
+    FAIL();
+  } catch (const NodeMapError& e) {
+    EXPECT_EQ(e.file(), "/nonexistent/nodes.yaml");
+    EXPECT_NE(e.reason().find("cannot open"), std::string::npos);
+  }
+}
+
+TEST(NodeMapReject, FileLoaderNamesThePath) {
+  const std::string path = testing::TempDir() + "bad_nodes.yaml";
+  {
+    std::ofstream out(path);
+    out << withNodes("  - {id: 1, x: 0, y: 0, yaw: 0}\n  - {id: 1, x: 0, y: 0, yaw: 0}\n");
+  }
+  try {
+    NodeMap::loadFile(path);
+    FAIL();
+  } catch (const NodeMapError& e) {
+    EXPECT_EQ(std::string(e.what()).rfind(path + ":4: duplicate node id 1", 0), 0u) << e.what();
+  }
+}
+
+TEST(NodeMapReject, ConstructorValidatesLikeTheLoader) {
+  EXPECT_THROW(NodeMap("map", 0, NodeModel(), {{1, 0, 0, 0}, {1, 1, 1, 0}}), NodeMapError);
+  EXPECT_THROW(NodeMap("map", 0, NodeModel(), {{100000, 0, 0, 0}}), NodeMapError);
+  EXPECT_THROW(NodeMap("map", 0, NodeModel(), {{1, NAN, 0, 0}}), NodeMapError);
+  EXPECT_NO_THROW(NodeMap("map", 0, NodeModel(), {{1, 0, 0, 0}, {2, 1, 1, 0}}));
+}
+
+TEST(NodeModelTest, CellCentresAndPayloadFollowTheSpec) {
+  const NodeModel model;
+  EXPECT_DOUBLE_EQ(model.cellCentre(0)[0], -0.030);
+  EXPECT_DOUBLE_EQ(model.cellCentre(0)[1], 0.030);
+  EXPECT_DOUBLE_EQ(model.cellCentre(4)[0], 0.0);
+  EXPECT_DOUBLE_EQ(model.cellCentre(8)[0], 0.030);
+  EXPECT_DOUBLE_EQ(model.cellCentre(8)[1], -0.030);
+  EXPECT_DOUBLE_EQ(model.cellCentre(5)[0], 0.030);
+  EXPECT_DOUBLE_EQ(model.cellCentre(5)[1], 0.0);
+  EXPECT_EQ(model.payload(42, 3), "000423");
+  EXPECT_EQ(model.maxId(), 99999);
+}
+
+// --- Spatial queries against brute force on random maps ------------------------------------------
+
+class SpatialQueries : public testing::TestWithParam<int> {};
+
+TEST_P(SpatialQueries, MatchBruteForce) {
+  std::mt19937 rng(GetParam());
+  std::uniform_real_distribution<double> coord(-50.0, 150.0);
+  const int n = 200 + GetParam() * 700;
+  std::vector<GroundNode> nodes;
+  for (int i = 0; i < n; ++i) nodes.push_back({i * 3 + 11, coord(rng), coord(rng) * 0.3, 0.0});
+  // Some exact duplicates of position: the index must still return one of them.
+  nodes[5].x = nodes[4].x, nodes[5].y = nodes[4].y;
+  const NodeMap map("map", 0.0, NodeModel(), nodes);
+
+  std::uniform_real_distribution<double> query(-70.0, 170.0);
+  for (int q = 0; q < 500; ++q) {
+    const double x = query(rng), y = query(rng) * 0.3;
+    double best = 1e300;
+    for (const GroundNode& g : nodes) best = std::min(best, std::hypot(g.x - x, g.y - y));
+    double d = -1;
+    const GroundNode* found = map.nearest(x, y, &d);
+    ASSERT_NE(found, nullptr);
+    EXPECT_DOUBLE_EQ(d, best);
+    EXPECT_DOUBLE_EQ(std::hypot(found->x - x, found->y - y), best);
+
+    const double radius = std::uniform_real_distribution<double>(0.0, 12.0)(rng);
+    std::vector<long long> expected;
+    for (const GroundNode& g : nodes)
+      if (std::hypot(g.x - x, g.y - y) <= radius) expected.push_back(g.id);
+    std::vector<long long> got;
+    double last = -1;
+    for (const GroundNode* g : map.withinRadius(x, y, radius)) {
+      const double dist = std::hypot(g->x - x, g->y - y);
+      EXPECT_GE(dist, last);  // closest first
+      last = dist;
+      got.push_back(g->id);
+    }
+    std::sort(expected.begin(), expected.end());
+    std::sort(got.begin(), got.end());
+    EXPECT_EQ(got, expected);
+
+    const auto k3 = map.kNearest(x, y, 3);
+    std::vector<double> all;
+    for (const GroundNode& g : nodes) all.push_back(std::hypot(g.x - x, g.y - y));
+    std::sort(all.begin(), all.end());
+    ASSERT_EQ(k3.size(), 3u);
+    for (int i = 0; i < 3; ++i) EXPECT_DOUBLE_EQ(k3[i].second, all[i]);
+  }
+}
+
+INSTANTIATE_TEST_SUITE_P(RandomMaps, SpatialQueries, testing::Values(1, 2, 3, 4));
+
+TEST(SpatialIndexTest, EmptyAndSingle) {
+  SpatialIndex empty;
+  SpatialIndex::Neighbour n;
+  EXPECT_FALSE(empty.nearest(0, 0, &n));
+  EXPECT_TRUE(empty.withinRadius(0, 0, 10).empty());
+  SpatialIndex one({{2.0, 3.0}});
+  ASSERT_TRUE(one.nearest(0, 0, &n));
+  EXPECT_EQ(n.index, 0u);
+  EXPECT_DOUBLE_EQ(n.distance, std::hypot(2.0, 3.0));
+  EXPECT_EQ(one.kNearest(0, 0, 5).size(), 1u);
+}

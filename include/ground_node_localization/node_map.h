@@ -71,7 +71,9 @@ class NodeMap {
   std::vector<const GroundNode*> withinRadius(double x, double y, double radius) const;
 
  private:
-  void index(const std::string& source);
+  void index(const std::string& source);  // id table (rejects duplicates) and spatial index
+  void indexPositions();
+  static std::optional<NodeMap> tryFastLoad(const std::string& text, const std::string& file);
 
   std::string frame_id_ = "map";
   double floor_height_ = 0.0;

@@ -2,7 +2,10 @@
 
 #include <yaml-cpp/yaml.h>
 
+#include <algorithm>
+#include <charconv>
 #include <cmath>
+#include <cstring>
 #include <cstdio>
 #include <fstream>
 #include <set>
@@ -108,13 +111,16 @@ NodeMap::NodeMap(std::string frame_id, double floor_height, NodeModel model, std
 void NodeMap::index(const std::string& source) {
   by_id_.clear();
   by_id_.reserve(nodes_.size());
-  std::vector<SpatialIndex::Point> points;
-  points.reserve(nodes_.size());
-  for (std::size_t i = 0; i < nodes_.size(); ++i) {
+  for (std::size_t i = 0; i < nodes_.size(); ++i)
     if (!by_id_.emplace(nodes_[i].id, i).second)
       throw NodeMapError(source, 0, "duplicate node id " + std::to_string(nodes_[i].id));
-    points.push_back({nodes_[i].x, nodes_[i].y});
-  }
+  indexPositions();
+}
+
+void NodeMap::indexPositions() {
+  std::vector<SpatialIndex::Point> points;
+  points.reserve(nodes_.size());
+  for (const GroundNode& n : nodes_) points.push_back({n.x, n.y});
   spatial_ = SpatialIndex(points);
 }
 
@@ -126,24 +132,144 @@ NodeMap NodeMap::loadFile(const std::string& path) {
   return loadString(text.str(), path);
 }
 
+namespace {
+
+// Reads frame_id, floor_height and node_model of the top-level mapping `root` into `map`;
+// "nodes" is checked by the caller.
+void parseHeader(const YAML::Node& root, const std::string& file, std::string* frame_id, double* floor_height,
+                 NodeModel* model) {
+  checkKeys(root, {"frame_id", "floor_height", "node_model", "nodes"}, "the node map", file);
+  const YAML::Node frame = root["frame_id"];
+  if (!frame) throw NodeMapError(file, 1, "missing key 'frame_id' (the warehouse frame, e.g. 'map')");
+  if (!frame.IsScalar() || frame.Scalar().empty())
+    throw NodeMapError(file, lineOf(frame), "frame_id must be a non-empty string");
+  *frame_id = frame.Scalar();
+  if (root["floor_height"]) *floor_height = finiteNumber(root["floor_height"], "floor_height", file);
+  if (root["node_model"]) *model = parseModel(root["node_model"], file);
+}
+
+bool isBlankOrComment(const char* begin, const char* end) {
+  while (begin < end && (*begin == ' ' || *begin == '\t' || *begin == '\r')) ++begin;
+  return begin == end || *begin == '#';
+}
+
+// Parses one flow-style node line "  - {id: 1, x: 0.5, y: 2, yaw: 0}  # comment" strictly.
+// False on anything else; the caller then falls back to the full YAML parser, whose messages
+// name the problem.
+bool parseFlowNodeLine(const char* p, const char* end, GroundNode* node) {
+  auto skipSpace = [&] {
+    while (p < end && (*p == ' ' || *p == '\t')) ++p;
+  };
+  skipSpace();
+  if (p >= end || *p++ != '-') return false;
+  skipSpace();
+  if (p >= end || *p++ != '{') return false;
+  unsigned seen = 0;
+  for (int field = 0; field < 4; ++field) {
+    skipSpace();
+    const char* key = p;
+    while (p < end && *p >= 'a' && *p <= 'z') ++p;
+    const std::size_t key_len = static_cast<std::size_t>(p - key);
+    if (p >= end || *p++ != ':') return false;
+    skipSpace();
+    const char* value = p;
+    while (p < end && *p != ',' && *p != '}' && *p != ' ' && *p != '\t') ++p;
+    const char* value_end = p;
+    if (value == value_end) return false;
+    unsigned bit = 0;
+    if (key_len == 2 && !std::strncmp(key, "id", 2)) {
+      long long id = 0;
+      const auto r = std::from_chars(value, value_end, id);
+      if (r.ec != std::errc() || r.ptr != value_end) return false;
+      node->id = id;
+      bit = 1;
+    } else {
+      double number = 0.0;
+      const auto r = std::from_chars(value, value_end, number);
+      if (r.ec != std::errc() || r.ptr != value_end || !std::isfinite(number)) return false;
+      if (key_len == 1 && key[0] == 'x') node->x = number, bit = 2;
+      else if (key_len == 1 && key[0] == 'y') node->y = number, bit = 4;
+      else if (key_len == 3 && !std::strncmp(key, "yaw", 3)) node->yaw = number, bit = 8;
+      else return false;
+    }
+    if (seen & bit) return false;
+    seen |= bit;
+    skipSpace();
+    if (p < end && *p == ',') ++p;
+  }
+  skipSpace();
+  if (p >= end || *p++ != '}' || seen != 15) return false;
+  return isBlankOrComment(p, end);
+}
+
+}  // namespace
+
+// Large maps are written one flow mapping per line (as toYaml does). yaml-cpp needs about 20 us
+// per such node, too slow for 100,000 nodes, so that shape is read by a strict line scanner; the
+// header still goes through yaml-cpp. Anything the scanner does not recognise, and every error,
+// goes through the full YAML path so that messages stay exact.
+std::optional<NodeMap> NodeMap::tryFastLoad(const std::string& text, const std::string& file) {
+  const char* const begin = text.data();
+  const char* const end = begin + text.size();
+  const char* nodes_line = nullptr;
+  for (const char* line = begin; line < end;) {
+    const char* eol = static_cast<const char*>(std::memchr(line, '\n', static_cast<std::size_t>(end - line)));
+    if (!eol) eol = end;
+    if (eol - line >= 6 && !std::strncmp(line, "nodes:", 6) && isBlankOrComment(line + 6, eol)) {
+      nodes_line = line;
+      break;
+    }
+    line = eol + 1;
+  }
+  if (!nodes_line) return std::nullopt;
+
+  NodeMap map;
+  YAML::Node header;
+  try {
+    header = YAML::Load(std::string(begin, nodes_line));
+  } catch (const YAML::Exception&) {
+    return std::nullopt;
+  }
+  if (!header.IsMap()) return std::nullopt;
+  parseHeader(header, file, &map.frame_id_, &map.floor_height_, &map.model_);
+
+  const char* line = static_cast<const char*>(std::memchr(nodes_line, '\n', static_cast<std::size_t>(end - nodes_line)));
+  if (!line) return std::nullopt;
+  ++line;
+  map.nodes_.reserve(static_cast<std::size_t>(std::count(line, end, '\n')) + 1);
+  while (line < end) {
+    const char* eol = static_cast<const char*>(std::memchr(line, '\n', static_cast<std::size_t>(end - line)));
+    if (!eol) eol = end;
+    if (!isBlankOrComment(line, eol)) {
+      if (*line != ' ' && *line != '\t') return std::nullopt;  // another top-level key follows
+      GroundNode node;
+      if (!parseFlowNodeLine(line, eol, &node)) return std::nullopt;
+      if (node.id < 0 || node.id > map.model_.maxId()) return std::nullopt;
+      map.nodes_.push_back(node);
+    }
+    line = eol + 1;
+  }
+  if (map.nodes_.empty()) return std::nullopt;
+  map.by_id_.reserve(map.nodes_.size());
+  for (std::size_t i = 0; i < map.nodes_.size(); ++i)
+    if (!map.by_id_.emplace(map.nodes_[i].id, i).second) return std::nullopt;  // duplicate: exact message below
+  map.indexPositions();
+  return map;
+}
+
 NodeMap NodeMap::loadString(const std::string& yaml_text, const std::string& file) {
+  if (std::optional<NodeMap> fast = tryFastLoad(yaml_text, file)) return std::move(*fast);
+
   YAML::Node root;
   try {
     root = YAML::Load(yaml_text);
   } catch (const YAML::ParserException& e) {
     throw NodeMapError(file, e.mark.line + 1, "malformed YAML: " + e.msg);
   }
-  if (!root.IsMap()) throw NodeMapError(file, root.IsNull() ? 1 : lineOf(root), "the node map must be a YAML mapping with frame_id and nodes");
-  checkKeys(root, {"frame_id", "floor_height", "node_model", "nodes"}, "the node map", file);
-
+  if (!root.IsMap())
+    throw NodeMapError(file, root.IsNull() ? 1 : lineOf(root), "the node map must be a YAML mapping with frame_id and nodes");
   NodeMap map;
-  const YAML::Node frame = root["frame_id"];
-  if (!frame) throw NodeMapError(file, 1, "missing key 'frame_id' (the warehouse frame, e.g. 'map')");
-  if (!frame.IsScalar() || frame.Scalar().empty())
-    throw NodeMapError(file, lineOf(frame), "frame_id must be a non-empty string");
-  map.frame_id_ = frame.Scalar();
-  if (root["floor_height"]) map.floor_height_ = finiteNumber(root["floor_height"], "floor_height", file);
-  if (root["node_model"]) map.model_ = parseModel(root["node_model"], file);
+  parseHeader(root, file, &map.frame_id_, &map.floor_height_, &map.model_);
 
   const YAML::Node nodes = root["nodes"];
   if (!nodes) throw NodeMapError(file, 1, "missing key 'nodes' (the list of ground nodes)");

@@ -59,11 +59,25 @@ int main(int argc, char** argv) {
   generated.saveFile(path);
 
   std::vector<double> load_ms;
+  double block_ms = 0.0;
   NodeMap map;
   for (int r = 0; r < repeat; ++r) {
     const auto t0 = Clock::now();
     map = NodeMap::loadFile(path);
     load_ms.push_back(std::chrono::duration<double, std::milli>(Clock::now() - t0).count());
+  }
+  // The same map in block style goes through yaml-cpp: the general path, for comparison.
+  {
+    std::string block = "frame_id: map\nnodes:\n";
+    char line[160];
+    for (const GroundNode& n : nodes) {
+      std::snprintf(line, sizeof(line), "  - id: %lld\n    x: %.4f\n    y: %.4f\n    yaw: %.6f\n", n.id, n.x, n.y, n.yaw);
+      block += line;
+    }
+    const auto t0 = Clock::now();
+    const NodeMap slow = NodeMap::loadString(block, "block-style");
+    block_ms = std::chrono::duration<double, std::milli>(Clock::now() - t0).count();
+    if (slow.size() != map.size()) return 1;
   }
   std::remove(path);
 
@@ -91,6 +105,7 @@ int main(int argc, char** argv) {
   std::printf("node map benchmark: %d nodes, %d loads, %d x %d nearest queries\n", node_count, repeat, batches, batch);
   std::printf("  load (parse, validate, index): median %.0f ms, min %.0f ms   (goal < 1000 ms)\n", median(load_ms),
               *std::min_element(load_ms.begin(), load_ms.end()));
+  std::printf("  load of the same map in block style (general YAML path): %.0f ms\n", block_ms);
   std::printf("  nearest-node query: median %.3f us                  (goal < 5 us)\n", median(query_us));
   std::printf("  nodes within 5 m: median %.3f us\n", median(radius_us));
   return 0;

@@ -236,3 +236,46 @@ TEST(SpatialIndexTest, EmptyAndSingle) {
   EXPECT_DOUBLE_EQ(n.distance, std::hypot(2.0, 3.0));
   EXPECT_EQ(one.kNearest(0, 0, 5).size(), 1u);
 }
+
+// The line scanner for flow-style node lists and the full YAML parser must agree exactly.
+TEST(NodeMapLoad, FlowLinesAndBlockStyleGiveTheSameMap) {
+  std::mt19937 rng(7);
+  std::uniform_real_distribution<double> coord(-100.0, 100.0);
+  std::string flow = "frame_id: warehouse\nfloor_height: -0.5\nnodes:\n";
+  std::string block = "frame_id: warehouse\nfloor_height: -0.5\nnodes:\n";
+  for (int i = 0; i < 300; ++i) {
+    char line[200];
+    const double x = coord(rng), y = coord(rng), yaw = coord(rng) / 30;
+    std::snprintf(line, sizeof(line), "  - {yaw: %.9g,x: %.9g , id: %d, y: %.9g}   # node %d\n", yaw, x, i * 7 + 3, y, i);
+    flow += line;
+    std::snprintf(line, sizeof(line), "  - id: %d\n    x: %.9g\n    y: %.9g\n    yaw: %.9g\n", i * 7 + 3, x, y, yaw);
+    block += line;
+  }
+  const NodeMap a = NodeMap::loadString(flow, "flow.yaml");
+  const NodeMap b = NodeMap::loadString(block, "block.yaml");
+  ASSERT_EQ(a.size(), 300u);
+  ASSERT_EQ(b.size(), 300u);
+  EXPECT_EQ(a.frameId(), "warehouse");
+  EXPECT_DOUBLE_EQ(a.floorHeight(), -0.5);
+  for (std::size_t i = 0; i < a.size(); ++i) {
+    EXPECT_EQ(a.nodes()[i].id, b.nodes()[i].id);
+    EXPECT_DOUBLE_EQ(a.nodes()[i].x, b.nodes()[i].x);
+    EXPECT_DOUBLE_EQ(a.nodes()[i].y, b.nodes()[i].y);
+    EXPECT_DOUBLE_EQ(a.nodes()[i].yaw, b.nodes()[i].yaw);
+  }
+}
+
+// Lines the scanner does not take (quoted numbers, a later top-level key) still load through YAML,
+// and errors on flow lines keep exact lines.
+TEST(NodeMapLoad, UnusualFlowLinesFallBackToFullYaml) {
+  const NodeMap quoted = NodeMap::loadString(withNodes("  - {id: 1, x: \"2.5\", y: 0, yaw: 0}\n"), "q.yaml");
+  EXPECT_DOUBLE_EQ(quoted.find(1)->x, 2.5);
+  const NodeMap later_key =
+      NodeMap::loadString("nodes:\n  - {id: 1, x: 0, y: 0, yaw: 0}\nframe_id: odd_order\n", "later.yaml");
+  EXPECT_EQ(later_key.frameId(), "odd_order");
+  expectRejected(withNodes("  - {id: 1, x: 0, y: 0, yaw: 0}\n  - {id: 2, x: 0, y: 0, yaw: 0, extra: 1}\n"), 4,
+                 "unknown key 'extra'");
+  expectRejected(withNodes("  - {id: 1, x: 0, y: 0, yaw: 0}\n  - {id: 2, x: 0, y: 0}\n"), 4, "missing 'yaw'");
+  expectRejected("frame_id: map\nnode_model: {sticker_size: -1}\nnodes:\n  - {id: 1, x: 0, y: 0, yaw: 0}\n", 2,
+                 "sticker_size must be > 0");
+}

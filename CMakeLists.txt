@@ -72,4 +72,5 @@ if(CATKIN_ENABLE_TESTING)
   target_link_libraries(test_node_map ${PROJECT_NAME}_core gtest_main)
 
   add_rostest(test/node_map.test)
+  add_rostest(test/bad_node_map.test)
 endif()

@@ -1,0 +1,72 @@
+// The core pipeline chained: NodeDetector -> CodeReader -> PoseEstimator, for the tools, the
+// benchmark and the tests (the nodelets run the stages separately). Also the detect_image JSON
+// (shared/spec/interface.md) and the annotated view.
+#pragma once
+
+#include <memory>
+#include <string>
+
+#include <opencv2/core.hpp>
+
+#include "ground_node_localization/camera_model.h"
+#include "ground_node_localization/code_reader.h"
+#include "ground_node_localization/node_detector.h"
+#include "ground_node_localization/node_map.h"
+#include "ground_node_localization/pose_estimator.h"
+
+namespace ground_node_localization {
+
+struct PipelineParams {
+  NodeDetectorParams detector;
+  CodeReaderParams reader;
+  PoseEstimatorParams estimator;
+  bool undistort_full_frame = false;  ///< [bool] the paper's literal variant: remap the whole frame first
+
+  /// The paper's literal variant: whole-frame undistortion, ORB on the full frame.
+  static PipelineParams paperLiteral();
+  /// Empty when valid, else "detector.NAME = VALUE: ..." for the first bad field.
+  std::string validate() const;
+};
+
+struct PipelineResult {
+  bool fix = false;                    ///< pose.fix
+  FailureReason reason = FailureReason::kNone;
+  std::string detail;
+  NodeDetectorResult detection;
+  CodeReadResult codes;
+  PoseResult pose;                     ///< image_points always in raw pixels, also in the literal variant
+  StageTimes times;                    ///< "undistort" (literal only), "detect", "decode", "grid", "orientation",
+                                       ///< "pnp", then "total"
+  double total_ms = 0.0;
+};
+
+class Pipeline {
+ public:
+  /// Throws std::invalid_argument on bad params or camera. `reference_mono8` as for NodeDetector.
+  Pipeline(const NodeMap& node_map, const CameraModel& camera, const PipelineParams& params,
+           const cv::Mat& reference_mono8 = cv::Mat());
+
+  /// `image`: mono8 (bgr8 is converted); the camera's size.
+  PipelineResult process(const cv::Mat& image);
+
+  const NodeMap& nodeMap() const { return node_map_; }
+  const CameraModel& camera() const { return camera_; }
+  const PipelineParams& params() const { return params_; }
+
+ private:
+  NodeMap node_map_;
+  CameraModel camera_;
+  CameraModel working_camera_;  // camera_ or its undistorted model (literal variant)
+  PipelineParams params_;
+  NodeDetector detector_;
+  CodeReader reader_;
+  PoseEstimator estimator_;
+  cv::Mat undistorted_;  // reused buffer (literal variant)
+};
+
+/// One line of detect_image output (interface.md), no trailing newline.
+std::string detectionJson(const std::string& image_name, const PipelineResult& result);
+/// Draws ROI, clusters, keypoints, grid, orientation and id onto a BGR copy of `image`.
+cv::Mat annotate(const cv::Mat& image, const PipelineResult& result);
+
+}  // namespace ground_node_localization

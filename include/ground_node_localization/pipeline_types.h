@@ -1,0 +1,73 @@
+// Types shared by the three stages of the core pipeline (NodeDetector -> CodeReader -> PoseEstimator)
+// and by the Pipeline that chains them: rigid poses, stage timings, machine-readable failure reasons.
+#pragma once
+
+#include <chrono>
+#include <string>
+#include <vector>
+
+#include <opencv2/core.hpp>
+
+namespace ground_node_localization {
+
+/// Why a stage, or the whole pipeline, gave no fix. reasonName() gives the stable snake_case
+/// names that the JSON output and NodeDetection.reason carry.
+enum class FailureReason {
+  kNone = 0,         ///< "" : there is a fix
+  kBadImage,         ///< "bad_image": empty image, unsupported type, size not the calibration's
+  kBadCalibration,   ///< "bad_calibration": no usable camera model
+  kNoFeatures,       ///< "no_features": no frame keypoint matched the reference node
+  kTooFewFeatures,   ///< "too_few_features": the biggest cluster holds fewer than min_cluster_features
+  kNodeAtBorder,     ///< "node_at_border": the region of interest is cut by the image border
+  kNoGrid,           ///< "no_grid": no 3 x 3 pattern of cells in the region of interest
+  kBadGeometry,      ///< "bad_geometry": a grid, but PnP failed or its pose is implausible (RMS, depth, tilt)
+};
+
+/// Stable snake_case name of a reason ("" for kNone).
+const char* reasonName(FailureReason reason);
+
+/// Wall-clock time of one step, milliseconds.
+struct StageTime {
+  std::string name;
+  double ms = 0.0;
+};
+using StageTimes = std::vector<StageTime>;
+
+/// Monotonic stopwatch for StageTimes.
+class Stopwatch {
+ public:
+  Stopwatch() : start_(std::chrono::steady_clock::now()) {}
+  double elapsedMs() const {
+    return std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - start_).count();
+  }
+  /// Elapsed ms since construction or the last lap, then restarts.
+  double lapMs() {
+    const auto now = std::chrono::steady_clock::now();
+    const double ms = std::chrono::duration<double, std::milli>(now - start_).count();
+    start_ = now;
+    return ms;
+  }
+
+ private:
+  std::chrono::steady_clock::time_point start_;
+};
+
+/// Rigid transform of a child frame in a parent frame: p_parent = rotation * p_child + translation
+/// (translation in metres).
+struct Pose {
+  cv::Matx33d rotation = cv::Matx33d::eye();
+  cv::Vec3d translation{0.0, 0.0, 0.0};
+
+  static Pose fromRvecTvec(const cv::Vec3d& rvec, const cv::Vec3d& tvec);
+  /// Rotation of `angle_rad` about +z (a node turned on the floor).
+  static Pose rotationZ(double angle_rad);
+  Pose inverse() const;
+  Pose operator*(const Pose& child) const;
+  cv::Vec3d apply(const cv::Vec3d& p) const { return rotation * p + translation; }
+  /// Unit quaternion (x, y, z, w) with w >= 0.
+  cv::Vec4d quaternionXyzw() const;
+  /// Angle of the rotation between this and other, radians.
+  double angleTo(const Pose& other) const;
+};
+
+}  // namespace ground_node_localization

@@ -1,0 +1,132 @@
+// Stage 3 of the core pipeline: the 3 x 3 grid, the orientation, PnP and the four candidates.
+//
+// Grid (the paper's way): the ROI is resized so that a code spans `work_code_px`, opened
+// (morphologyEx, 3 iterations: the codes' light modules vanish, each cell becomes a dark blob),
+// rescaled to -0.5 (white) .. +0.5 (black), correlated with an elliptic "double kernel" (dark
+// ellipse in a white ring) sized from the expected code size, thresholded relative to the maximum;
+// the peak centroids feed cv::findCirclesGrid (3 x 3 symmetric). When it fails (it does on grids
+// turned near 45 degrees) a lattice search over the strongest peaks takes over. The nine centres
+// are then refined to sub-pixel in the raw image and ordered with the handedness a camera above
+// the floor sees (node +x to +y turns counter-clockwise on the floor, clockwise in the y-down image).
+//
+// Orientation: a decoded code fixes it (its cell index and its finder L); else the corner cell
+// with the lowest intensity standard deviation (the solid cell 0), when clearly below the other
+// corners; else ambiguous.
+//
+// Pose: IPPE on the 9 points gives two solutions (the planar flip); the flip is resolved by their
+// reprojection error ratio, else by the mount's prior on the floor normal; the chosen one is
+// refined (Levenberg-Marquardt in raw pixels, through the distortion model). The four candidates
+// are that pose turned by k * 90 degrees about the node's z axis, the most likely first. The
+// covariance comes from the PnP Jacobian and the residuals, plus the stated calibration
+// uncertainty (a few tenths of a percent of focal length, a pixel or two of principal point), so
+// that it stays honest when the calibration is slightly off.
+#pragma once
+
+#include <array>
+#include <string>
+#include <vector>
+
+#include <opencv2/core.hpp>
+
+#include "ground_node_localization/camera_model.h"
+#include "ground_node_localization/code_reader.h"
+#include "ground_node_localization/node_detector.h"
+#include "ground_node_localization/node_map.h"
+#include "ground_node_localization/node_model.h"
+#include "ground_node_localization/pipeline_types.h"
+
+namespace ground_node_localization {
+
+struct PoseEstimatorParams {
+  // --- grid
+  double work_code_px = 10.0;        ///< [5, 40] the ROI is resized so that a code spans this many pixels
+  int opening_iterations = 3;        ///< [0, 10] morphological opening iterations (3x3 kernel)
+  double kernel_aspect = 0.8;        ///< [0.2, 1] minor/major axis ratio of the kernel's ellipse (foreshortening)
+  double kernel_ring_ratio = 1.6;    ///< [1.1, 3] outer ring diameter / inner ellipse diameter
+  double peak_threshold = 0.45;      ///< [0.05, 0.95] correlation kept above this fraction of its maximum
+  int max_peaks = 24;                ///< [9, 100] strongest peaks considered
+  bool use_find_circles_grid = true; ///< [bool] try cv::findCirclesGrid first (the paper)
+  bool lattice_fallback = true;      ///< [bool] lattice search when findCirclesGrid fails
+  double lattice_tolerance = 0.25;   ///< [0.05, 0.5] a peak matches a lattice node within this fraction of the pitch
+  int code_size_hypotheses = 3;      ///< [1, 7] code sizes tried between the ROI's estimate bounds
+  double refine_window = 0.8;        ///< [0.3, 1.0] sub-pixel refinement window, fraction of the cell pitch
+  // --- orientation
+  double corner_std_ratio = 0.6;     ///< [0, 1] corner orientation when the lowest corner std-dev is below
+                                     ///< this fraction of the second lowest
+  double corner_window = 0.6;        ///< [0.2, 1] side of the sampled corner window, fraction of the cell size
+  // --- pose
+  double flip_error_ratio = 1.5;     ///< [1, 100] the IPPE solution with the lower RMS wins outright when the
+                                     ///< other's RMS is this many times larger; else the normal prior decides
+  bool use_normal_prior = true;      ///< [bool] use floor_normal_in_camera to resolve the flip
+  cv::Vec3d floor_normal_in_camera{0.0, -0.64, -0.77};  ///< expected floor normal (node +z) in the optical frame;
+                                     ///< default: the reference mount, 50 degrees below horizontal
+  double max_rms_px = 2.5;           ///< [0.1, 20] above: bad_geometry
+  double min_depth_m = 0.1;          ///< [0, 10] a node nearer than this (or behind the camera): bad_geometry
+  double max_depth_m = 6.0;          ///< [min, 100] a node farther than this: bad_geometry
+  double min_pixel_sigma_px = 0.08;  ///< [0, 5] floor of the image noise the covariance assumes
+  double focal_length_sigma = 0.003; ///< [0, 0.1] relative calibration uncertainty of fx, fy in the covariance
+  double principal_point_sigma_px = 1.5;  ///< [0, 20] calibration uncertainty of cx, cy in the covariance
+
+  std::string validate() const;
+};
+
+enum class OrientationSource { kAmbiguous = 0, kCode = 1, kCorner = 2 };
+enum class IdentificationSource { kNone = 0, kDecoded = 1 };
+const char* orientationName(OrientationSource source);      ///< "ambiguous", "code", "corner"
+const char* identificationName(IdentificationSource source);  ///< "none", "decoded"
+
+/// What the grid search saw (annotation, debugging).
+struct GridDebug {
+  std::vector<cv::Point2f> peaks_px;  ///< correlation peak centroids, raw pixels
+  bool by_find_circles_grid = false;  ///< false: the lattice fallback found it
+  double code_px = 0.0;               ///< code side hypothesis that found the grid, raw pixels
+  std::array<float, 4> corner_std{};  ///< intensity std-dev of corner cells 0, 2, 6, 8 (in the chosen order)
+};
+
+struct PoseResult {
+  bool fix = false;                        ///< grid found and camera pose against the node computed
+  FailureReason reason = FailureReason::kNone;
+  std::string detail;
+  std::array<cv::Point2f, 9> image_points{};  ///< the 9 cell centres, raw pixels, cell order 0..8 of the
+                                              ///< chosen candidate
+  OrientationSource oriented_by = OrientationSource::kAmbiguous;
+  float candidate_margin = 0.0f;           ///< how clearly the chosen candidate beat the next: corner: second
+                                           ///< lowest / lowest std-dev; code: number of agreeing codes + 1; else 1
+  long long node_id = -1;                  ///< -1 when unknown
+  IdentificationSource identified_by = IdentificationSource::kNone;
+  /// Pose of the camera's optical frame in the node frame, the four 90 degree candidates, chosen first
+  /// (candidate k = chosen turned by k * 90 degrees about node +z).
+  std::vector<Pose> camera_in_node;
+  /// The same in the node map's frame; empty when the node is unknown.
+  std::vector<Pose> camera_in_map;
+  /// Covariance of camera_in_node[0]: position (m) then rotation (rad, small angles about the node
+  /// frame's x, y, z), 6 x 6, the ROS PoseWithCovariance order.
+  cv::Matx66d covariance = cv::Matx66d::zeros();
+  float reprojection_error_px = 0.0f;      ///< RMS over the 9 points
+  float flip_error_ratio = 0.0f;           ///< RMS of the rejected IPPE solution / RMS of the chosen one
+  std::vector<DecodedCode> accepted_codes;
+  std::vector<DecodedCode> refused_codes;  ///< including those refused here for their grid position
+  GridDebug grid;
+  StageTimes times;                        ///< "grid", "orientation", "pnp"
+};
+
+class PoseEstimator {
+ public:
+  /// `node_map` may be null (no warehouse poses); it must outlive the estimator. Throws
+  /// std::invalid_argument on bad params.
+  PoseEstimator(const NodeModel& model, const NodeMap* node_map, const PoseEstimatorParams& params);
+
+  /// `image`: mono8 raw frame (any step, not copied); `roi` from NodeDetector; `codes` from CodeReader
+  /// (may be null). Not thread-safe (one per thread).
+  PoseResult estimate(const cv::Mat& image, const NodeRoi& roi, const CameraModel& camera,
+                      const CodeReadResult* codes = nullptr);
+
+  const PoseEstimatorParams& params() const { return params_; }
+
+ private:
+  NodeModel model_;
+  const NodeMap* node_map_;
+  PoseEstimatorParams params_;
+};
+
+}  // namespace ground_node_localization

@@ -17,8 +17,9 @@ find_package(yaml-cpp REQUIRED)
 find_package(PkgConfig REQUIRED)
 pkg_check_modules(DMTX REQUIRED IMPORTED_TARGET libdmtx)
 
-add_message_files(FILES NodeDetection.msg)
-generate_messages(DEPENDENCIES std_msgs geometry_msgs)
+add_message_files(FILES NodeDetection.msg NodeRegion.msg Code.msg CodeReading.msg)
+generate_messages(DEPENDENCIES std_msgs geometry_msgs sensor_msgs)
+generate_dynamic_reconfigure_options(cfg/NodeDetector.cfg cfg/CodeReader.cfg cfg/PoseEstimator.cfg)
 
 catkin_package(
   INCLUDE_DIRS include

@@ -32,6 +32,7 @@ add_library(${PROJECT_NAME}_core
   src/core/node_model.cpp
   src/core/spatial_index.cpp
   src/core/node_map.cpp
+  src/core/pose_covariance.cpp
 )
 target_include_directories(${PROJECT_NAME}_core PUBLIC include ${OpenCV_INCLUDE_DIRS})
 target_link_libraries(${PROJECT_NAME}_core PUBLIC ${OpenCV_LIBS} yaml-cpp PkgConfig::DMTX)
@@ -71,6 +72,9 @@ if(CATKIN_ENABLE_TESTING)
 
   catkin_add_gtest(test_node_map test/core/test_node_map.cpp)
   target_link_libraries(test_node_map ${PROJECT_NAME}_core gtest_main)
+
+  catkin_add_gtest(test_pose_covariance test/core/test_pose_covariance.cpp)
+  target_link_libraries(test_pose_covariance ${PROJECT_NAME}_core gtest_main)
 
   add_rostest(test/node_map.test)
   add_rostest(test/bad_node_map.test)

@@ -33,6 +33,12 @@ add_library(${PROJECT_NAME}_core
   src/core/spatial_index.cpp
   src/core/node_map.cpp
   src/core/pose_covariance.cpp
+  src/core/pipeline_types.cpp
+  src/core/camera_model.cpp
+  src/core/node_detector.cpp
+  src/core/code_reader.cpp
+  src/core/pose_estimator.cpp
+  src/core/pipeline.cpp
 )
 target_include_directories(${PROJECT_NAME}_core PUBLIC include ${OpenCV_INCLUDE_DIRS})
 target_link_libraries(${PROJECT_NAME}_core PUBLIC ${OpenCV_LIBS} yaml-cpp PkgConfig::DMTX)

@@ -77,6 +77,7 @@ struct CodeReaderParams {
   int scan_gap_px = 2;              ///< [1, 32] libdmtx scan gap, pixels of the searched image
   int square_deviation_deg = 40;    ///< [0, 89] libdmtx square deviation
   int edge_threshold = 10;          ///< [1, 100] libdmtx edge threshold
+  double grid_module_px = 4.0;      ///< [2, 12] pixels per module of the cell patches decoded with a grid
 
   std::string validate() const;
 };
@@ -111,8 +112,11 @@ class CodeReader {
   CodeReader(const NodeModel& model, const NodeMap* node_map, const CodeReaderParams& params,
              std::unique_ptr<CodeDecoder> decoder = nullptr);
 
-  /// Reads the codes in roi.rect of `image` (mono8, any step; not copied).
-  CodeReadResult read(const cv::Mat& image, const NodeRoi& roi);
+  /// Reads the codes in roi.rect of `image` (mono8, any step; not copied). With a `grid` (from
+  /// PoseEstimator::findGrid) each cell is resampled upright at `grid_module_px` per module and
+  /// decoded on its own (faster and far more reliable on small codes); without, libdmtx searches
+  /// the whole ROI.
+  CodeReadResult read(const cv::Mat& image, const NodeRoi& roi, const NodeGrid* grid = nullptr);
 
   /// Refusal reason of one payload on its own ("" = well-formed, in range and in the map); fills id and cell.
   static std::string checkPayload(const std::string& payload, const NodeModel& model, const NodeMap* node_map,
@@ -128,7 +132,10 @@ class CodeReader {
   const NodeMap* node_map_;
   CodeReaderParams params_;
   std::unique_ptr<CodeDecoder> decoder_;
+  CodeReadResult readWithGrid(const cv::Mat& image, const NodeGrid& grid, CodeReadResult result, Stopwatch stopwatch);
+
   cv::Mat upscaled_;  // reused buffer
+  cv::Mat patch_;     // reused buffer
 };
 
 }  // namespace ground_node_localization

@@ -31,19 +31,19 @@ struct NodeDetectorParams {
   int orb_levels = 2;                ///< [1, 8] pyramid levels
   double orb_scale_factor = 1.4;     ///< [1.05, 2.0] pyramid scale step
   // --- matching against the reference node
-  int max_match_distance = 70;       ///< [1, 256] Hamming distance under which a frame keypoint is a node feature
+  int max_match_distance = 56;       ///< [1, 256] Hamming distance under which a frame keypoint is a node feature
   double match_ratio = 0.0;          ///< [0, 1] Lowe ratio on the two best reference matches; 0 = off (the
                                      ///< reference is self-similar, codes differ between nodes)
   // --- clustering
   int max_clusters = 3;              ///< [1, 3] K-means clusters
   int kmeans_attempts = 3;           ///< [1, 10] K-means restarts (RNG seeded per frame: deterministic)
-  double cluster_merge_distance = 1.0;  ///< [0, 10] clusters whose centres are closer than this many times the
+  double cluster_merge_distance = 2.0;  ///< [0, 10] clusters whose centres are closer than this many times the
                                         ///< larger cluster's RMS radius merge
   int min_cluster_features = 12;     ///< [1, 1000] features the biggest cluster needs to go on
   // --- region of interest
   double min_node_distance_m = 0.5;  ///< [0.1, 10] nearest camera-to-node distance searched
   double max_node_distance_m = 2.5;  ///< [min, 20] farthest camera-to-node distance searched
-  double roi_margin = 1.6;           ///< [1, 4] ROI side = this times the sticker side estimated from the cluster
+  double roi_margin = 1.8;           ///< [1, 4] ROI side = this times the sticker side estimated from the cluster
   // --- blur gate
   double blur_alpha = 0.35;          ///< [0, 100] sharp when var(Laplacian) > alpha * mean intensity (calibrated on
                                      ///< the simulator, see README "Blur gate")
@@ -100,7 +100,7 @@ class NodeDetector {
   NodeDetectorResult detect(const cv::Mat& image, const CameraModel& camera);
 
   const NodeDetectorParams& params() const { return params_; }
-  /// Reference keypoints (for inspection and tests).
+  /// Reference keypoints (for inspection and tests; built on the first detect()).
   int referenceFeatureCount() const { return static_cast<int>(reference_keypoints_.size()); }
 
   /// Synthetic top view of node `node_id` with codes from libdmtx's encoder: white sticker on a mid-grey
@@ -111,9 +111,14 @@ class NodeDetector {
   static double focusMeasure(const cv::Mat& region_mono8, double gaussian_sigma_px, double* mean_intensity);
 
  private:
+  void buildReference(const CameraModel& camera);
+
   NodeModel model_;
   NodeDetectorParams params_;
   cv::Ptr<cv::ORB> orb_;
+  cv::BFMatcher matcher_{cv::NORM_HAMMING};
+  cv::Mat user_reference_;
+  double reference_fx_ = 0.0;  // focal length the reference features were built for
   std::vector<cv::KeyPoint> reference_keypoints_;
   cv::Mat reference_descriptors_;
   cv::Mat decimated_;  // reused buffer

@@ -2,6 +2,7 @@
 // and by the Pipeline that chains them: rigid poses, stage timings, machine-readable failure reasons.
 #pragma once
 
+#include <array>
 #include <chrono>
 #include <string>
 #include <vector>
@@ -50,6 +51,20 @@ class Stopwatch {
 
  private:
   std::chrono::steady_clock::time_point start_;
+};
+
+/// The 3 x 3 cell centres found by PoseEstimator::findGrid, before the orientation is known. In
+/// "lattice order" 3 * r + c (row r along the node's -y, column c along +x) with the handedness a
+/// camera above the floor sees, so the order is the cell order of one of the node's four turns.
+struct NodeGrid {
+  bool found = false;
+  FailureReason reason = FailureReason::kNone;  ///< kNoGrid, kNodeAtBorder, ... when not found
+  std::string detail;
+  std::array<cv::Point2f, 9> lattice_px{};      ///< raw pixels, sub-pixel refined
+  double code_px = 0.0;                         ///< code side hypothesis that found it, raw pixels
+  bool by_find_circles_grid = false;            ///< false: the lattice fallback found it
+  std::vector<cv::Point2f> peaks_px;            ///< correlation peak centroids, raw pixels (annotation)
+  StageTimes times;                             ///< "grid"
 };
 
 /// Rigid transform of a child frame in a parent frame: p_parent = rotation * p_child + translation

@@ -39,7 +39,7 @@ namespace ground_node_localization {
 
 struct PoseEstimatorParams {
   // --- grid
-  double work_code_px = 10.0;        ///< [5, 40] the ROI is resized so that a code spans this many pixels
+  double work_code_px = 12.0;        ///< [5, 40] the ROI is resized so that a code spans this many pixels
   int opening_iterations = 3;        ///< [0, 10] morphological opening iterations (3x3 kernel)
   double kernel_aspect = 0.8;        ///< [0.2, 1] minor/major axis ratio of the kernel's ellipse (foreshortening)
   double kernel_ring_ratio = 1.6;    ///< [1.1, 3] outer ring diameter / inner ellipse diameter
@@ -48,7 +48,7 @@ struct PoseEstimatorParams {
   bool use_find_circles_grid = true; ///< [bool] try cv::findCirclesGrid first (the paper)
   bool lattice_fallback = true;      ///< [bool] lattice search when findCirclesGrid fails
   double lattice_tolerance = 0.25;   ///< [0.05, 0.5] a peak matches a lattice node within this fraction of the pitch
-  int code_size_hypotheses = 3;      ///< [1, 7] code sizes tried between the ROI's estimate bounds
+  int code_size_hypotheses = 5;      ///< [1, 7] code sizes tried between the ROI's estimate bounds
   double refine_window = 0.8;        ///< [0.3, 1.0] sub-pixel refinement window, fraction of the cell pitch
   // --- orientation
   double corner_std_ratio = 0.6;     ///< [0, 1] corner orientation when the lowest corner std-dev is below
@@ -116,14 +116,20 @@ class PoseEstimator {
   /// std::invalid_argument on bad params.
   PoseEstimator(const NodeModel& model, const NodeMap* node_map, const PoseEstimatorParams& params);
 
+  /// The 3 x 3 grid in the ROI (the first step of estimate(), exposed so that CodeReader can decode
+  /// cell by cell). `image`: mono8 raw frame (any step, not copied).
+  NodeGrid findGrid(const cv::Mat& image, const NodeRoi& roi, const CameraModel& camera);
+
   /// `image`: mono8 raw frame (any step, not copied); `roi` from NodeDetector; `codes` from CodeReader
-  /// (may be null). Not thread-safe (one per thread).
+  /// (may be null); `grid` from findGrid (null: found here). Not thread-safe (one per thread).
   PoseResult estimate(const cv::Mat& image, const NodeRoi& roi, const CameraModel& camera,
-                      const CodeReadResult* codes = nullptr);
+                      const CodeReadResult* codes = nullptr, const NodeGrid* grid = nullptr);
 
   const PoseEstimatorParams& params() const { return params_; }
 
  private:
+  void refineCentres(const cv::Mat& image, std::array<cv::Point2d, 9>* lattice) const;
+
   NodeModel model_;
   const NodeMap* node_map_;
   PoseEstimatorParams params_;

@@ -44,7 +44,18 @@ target_include_directories(${PROJECT_NAME}_core PUBLIC include ${OpenCV_INCLUDE_
 target_link_libraries(${PROJECT_NAME}_core PUBLIC ${OpenCV_LIBS} yaml-cpp PkgConfig::DMTX)
 
 # --- Simulator: ROS-free renderer of warehouse walks (src/core/sim/) ------------------------------
-# (filled in by the simulator work)
+add_library(${PROJECT_NAME}_sim
+  src/core/sim/geometry.cpp
+  src/core/sim/datamatrix.cpp
+  src/core/sim/warehouse.cpp
+  src/core/sim/renderer.cpp
+  src/core/sim/still.cpp
+)
+target_link_libraries(${PROJECT_NAME}_sim PUBLIC ${PROJECT_NAME}_core)
+if(CATKIN_ENABLE_TESTING)
+  catkin_add_gtest(test_sim_still test/core/test_sim_still.cpp)
+  target_link_libraries(test_sim_still ${PROJECT_NAME}_sim gtest_main)
+endif()
 
 # --- Nodelets: thin ROS layers over the core ----------------------------------------------------
 include_directories(include ${catkin_INCLUDE_DIRS})

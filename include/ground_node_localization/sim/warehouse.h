@@ -1,0 +1,82 @@
+// The simulated warehouse: true ground nodes on a grid, racks, aisles, painted lines, lighting,
+// and the surveyed node map that the package is given instead of the truth (ROS-free).
+#pragma once
+
+#include <cmath>
+#include <cstdint>
+#include <vector>
+
+#include "ground_node_localization/node_map.h"
+#include "ground_node_localization/node_model.h"
+
+namespace ground_node_localization {
+namespace sim {
+
+struct WarehouseOptions {
+  double length_m = 24.0;                 ///< extent along map x
+  double width_m = 18.0;                  ///< extent along map y
+  double node_spacing_m = 1.2;            ///< grid pitch (the spec: at most about 1.5 m)
+  double placement_error_m = 0.015;       ///< per-axis std of a true node from its grid point
+  double off_axis_fraction = 0.12;        ///< share of nodes whose heading is not k * 90 deg
+  double off_axis_max_rad = 0.35;         ///< largest deviation of those headings
+  double heading_jitter_rad = 0.01;       ///< std of every heading around its nominal value
+  int aisle_every_columns = 4;            ///< every n-th grid column is an aisle along y
+  int aisle_every_rows = 5;               ///< every n-th grid row is a cross aisle along x
+  double aisle_half_width_m = 0.8;        ///< free floor either side of an aisle's centre line
+  bool racks = true;                      ///< rack blocks between aisles (dark floor, shadows)
+  double survey_position_sigma_m = 0.002; ///< per-axis std of surveyed minus true position
+  double survey_yaw_sigma_rad = 0.2 * M_PI / 180.0;  ///< std of surveyed minus true heading
+};
+
+/// Axis-aligned rectangle on the floor, metres in the map frame.
+struct FloorRect {
+  double x0 = 0, y0 = 0, x1 = 0, y1 = 0;
+  bool contains(double x, double y) const { return x >= x0 && x <= x1 && y >= y0 && y <= y1; }
+};
+
+/// A painted floor line (lane marking), a straight segment of given width.
+struct PaintedLine {
+  double x0 = 0, y0 = 0, x1 = 0, y1 = 0;
+  double width_m = 0.06;
+  double albedo = 0.75;  ///< worn yellow paint, in the mono camera's band
+};
+
+class Warehouse {
+ public:
+  /// A grid warehouse (nodes, racks, aisles, lines) generated from `seed`.
+  Warehouse(const WarehouseOptions& options, const NodeModel& model, std::uint64_t seed);
+  /// Explicit nodes on a plain floor without racks (stills and unit tests).
+  Warehouse(std::vector<GroundNode> true_nodes, const NodeModel& model, std::uint64_t seed,
+            const WarehouseOptions& options = WarehouseOptions());
+
+  const NodeModel& model() const { return model_; }
+  std::uint64_t seed() const { return seed_; }
+  const WarehouseOptions& options() const { return options_; }
+  /// The rendered truth.
+  const NodeMap& trueMap() const { return true_map_; }
+  /// The node map as surveyed: the truth plus survey error (options' sigmas, drawn from the seed).
+  NodeMap surveyedMap() const;
+
+  const std::vector<FloorRect>& racks() const { return racks_; }
+  const std::vector<PaintedLine>& lines() const { return lines_; }
+  /// x of the aisles that run along y, and y of the cross aisles that run along x (centre lines).
+  const std::vector<double>& aisleXs() const { return aisle_xs_; }
+  const std::vector<double>& aisleYs() const { return aisle_ys_; }
+  /// Relative floor illumination at (x, y): ceiling lights, rack shadows (1 = nominal).
+  double illumination(double x, double y) const;
+  /// Nodes whose grid point lies on an aisle centre line (where a walk can start).
+  std::vector<GroundNode> aisleNodes() const;
+
+ private:
+  WarehouseOptions options_;
+  NodeModel model_;
+  std::uint64_t seed_;
+  NodeMap true_map_;
+  std::vector<FloorRect> racks_;
+  std::vector<PaintedLine> lines_;
+  std::vector<double> aisle_xs_, aisle_ys_;
+  std::vector<long long> aisle_node_ids_;
+};
+
+}  // namespace sim
+}  // namespace ground_node_localization

@@ -1,0 +1,121 @@
+#include "ground_node_localization/sim/warehouse.h"
+
+#include <algorithm>
+#include <cmath>
+#include <random>
+#include <stdexcept>
+#include <unordered_set>
+
+#include "ground_node_localization/sim/geometry.h"
+
+namespace ground_node_localization {
+namespace sim {
+
+namespace {
+constexpr double kMargin = 1.0;  // metres between the outer nodes and the walls
+}
+
+Warehouse::Warehouse(const WarehouseOptions& options, const NodeModel& model, std::uint64_t seed)
+    : options_(options), model_(model), seed_(seed) {
+  if (!(options.node_spacing_m > 0.2) || !(options.length_m > 2 * kMargin) || !(options.width_m > 2 * kMargin))
+    throw std::invalid_argument("warehouse: spacing must be > 0.2 m and the size larger than 2 m each way");
+  const int columns = 1 + static_cast<int>(std::floor((options.length_m - 2 * kMargin) / options.node_spacing_m));
+  const int rows = 1 + static_cast<int>(std::floor((options.width_m - 2 * kMargin) / options.node_spacing_m));
+  const long long count = static_cast<long long>(columns) * rows;
+  if (count > (model.maxId() + 1) / 2)
+    throw std::invalid_argument("warehouse: " + std::to_string(count) + " nodes do not fit the id range of " +
+                                std::to_string(model.id_digits) + " digits");
+
+  std::mt19937_64 rng(mixSeed(seed, 0x3a7e));
+  std::normal_distribution<double> normal(0.0, 1.0);
+  std::uniform_real_distribution<double> uniform(0.0, 1.0);
+  // Ids as AGV installations number them: unique, scattered, never 0..n-1 in grid order.
+  std::unordered_set<long long> used;
+  std::uniform_int_distribution<long long> id_draw(1, model.maxId());
+  std::vector<GroundNode> nodes;
+  nodes.reserve(count);
+  for (int r = 0; r < rows; ++r) {
+    for (int c = 0; c < columns; ++c) {
+      GroundNode n;
+      do n.id = id_draw(rng);
+      while (!used.insert(n.id).second);
+      n.x = kMargin + c * options.node_spacing_m + options.placement_error_m * normal(rng);
+      n.y = kMargin + r * options.node_spacing_m + options.placement_error_m * normal(rng);
+      double yaw = (static_cast<int>(rng() % 4) - 1) * M_PI / 2;  // -90, 0, 90, 180 deg
+      if (uniform(rng) < options.off_axis_fraction) yaw += (2 * uniform(rng) - 1) * options.off_axis_max_rad;
+      n.yaw = std::remainder(yaw + options.heading_jitter_rad * normal(rng), 2 * M_PI);
+      nodes.push_back(n);
+      const bool aisle_column = options.aisle_every_columns > 0 && c % options.aisle_every_columns == 0;
+      const bool aisle_row = options.aisle_every_rows > 0 && r % options.aisle_every_rows == 0;
+      if (aisle_column || aisle_row) aisle_node_ids_.push_back(n.id);
+    }
+  }
+  true_map_ = NodeMap("map", 0.0, model, nodes, "<simulated warehouse>");
+
+  for (int c = 0; c < columns; c += std::max(1, options.aisle_every_columns))
+    aisle_xs_.push_back(kMargin + c * options.node_spacing_m);
+  for (int r = 0; r < rows; r += std::max(1, options.aisle_every_rows))
+    aisle_ys_.push_back(kMargin + r * options.node_spacing_m);
+
+  // Rack blocks fill the space between neighbouring aisles; lane lines run along their edges.
+  if (options.racks) {
+    const double hw = options.aisle_half_width_m;
+    for (std::size_t i = 0; i + 1 < aisle_xs_.size(); ++i) {
+      for (std::size_t j = 0; j + 1 < aisle_ys_.size(); ++j) {
+        FloorRect rack{aisle_xs_[i] + hw, aisle_ys_[j] + hw, aisle_xs_[i + 1] - hw, aisle_ys_[j + 1] - hw};
+        if (rack.x1 - rack.x0 < 0.5 || rack.y1 - rack.y0 < 0.5) continue;
+        racks_.push_back(rack);
+        const double off = 0.08;  // the line is painted just outside the rack footprint
+        const double albedo = 0.62 + 0.15 * uniform(rng);
+        lines_.push_back({rack.x0 - off, rack.y0 - off, rack.x1 + off, rack.y0 - off, 0.06, albedo});
+        lines_.push_back({rack.x0 - off, rack.y1 + off, rack.x1 + off, rack.y1 + off, 0.06, albedo});
+        lines_.push_back({rack.x0 - off, rack.y0 - off, rack.x0 - off, rack.y1 + off, 0.06, albedo});
+        lines_.push_back({rack.x1 + off, rack.y0 - off, rack.x1 + off, rack.y1 + off, 0.06, albedo});
+      }
+    }
+  }
+}
+
+Warehouse::Warehouse(std::vector<GroundNode> true_nodes, const NodeModel& model, std::uint64_t seed,
+                     const WarehouseOptions& options)
+    : options_(options), model_(model), seed_(seed) {
+  options_.racks = false;
+  for (const GroundNode& n : true_nodes) aisle_node_ids_.push_back(n.id);
+  true_map_ = NodeMap("map", 0.0, model, std::move(true_nodes), "<explicit nodes>");
+}
+
+NodeMap Warehouse::surveyedMap() const {
+  std::mt19937_64 rng(mixSeed(seed_, 0x50e7));
+  std::normal_distribution<double> normal(0.0, 1.0);
+  std::vector<GroundNode> surveyed = true_map_.nodes();
+  for (GroundNode& n : surveyed) {
+    n.x += options_.survey_position_sigma_m * normal(rng);
+    n.y += options_.survey_position_sigma_m * normal(rng);
+    n.yaw = std::remainder(n.yaw + options_.survey_yaw_sigma_rad * normal(rng), 2 * M_PI);
+  }
+  return NodeMap("map", 0.0, model_, surveyed, "<surveyed map>");
+}
+
+double Warehouse::illumination(double x, double y) const {
+  // Ceiling lights every 4 m along both axes: a soft +-12 % modulation.
+  double light = 1.0 + 0.12 * std::cos(2 * M_PI * x / 4.0) * std::cos(2 * M_PI * y / 4.0 + 0.7);
+  if (!options_.racks) return light;
+  double shade = 1.0;
+  for (const FloorRect& r : racks_) {
+    const double dx = std::max({r.x0 - x, 0.0, x - r.x1});
+    const double dy = std::max({r.y0 - y, 0.0, y - r.y1});
+    const double distance = std::hypot(dx, dy);
+    if (distance == 0.0) return light * 0.3;  // under a rack
+    if (distance < 1.2) shade = std::min(shade, 1.0 - 0.5 * std::exp(-distance / 0.3));
+  }
+  return light * shade;
+}
+
+std::vector<GroundNode> Warehouse::aisleNodes() const {
+  std::vector<GroundNode> out;
+  for (long long id : aisle_node_ids_) out.push_back(*true_map_.find(id));
+  return out;
+}
+
+}  // namespace sim
+}  // namespace ground_node_localization

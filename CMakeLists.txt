@@ -33,6 +33,7 @@ add_library(${PROJECT_NAME}_core
   src/core/spatial_index.cpp
   src/core/node_map.cpp
   src/core/pose_covariance.cpp
+  src/core/wearer_pose.cpp
   src/core/pipeline_types.cpp
   src/core/camera_model.cpp
   src/core/node_detector.cpp
@@ -60,9 +61,15 @@ endif()
 # --- Nodelets: thin ROS layers over the core ----------------------------------------------------
 include_directories(include ${catkin_INCLUDE_DIRS})
 add_library(${PROJECT_NAME}_nodelets
+  src/nodelets/ros_conversions.cpp
+  src/nodelets/stage_diagnostics.cpp
   src/nodelets/node_map_publisher.cpp
+  src/nodelets/node_detector_nodelet.cpp
+  src/nodelets/code_reader_nodelet.cpp
+  src/nodelets/pose_estimator_nodelet.cpp
 )
-add_dependencies(${PROJECT_NAME}_nodelets ${PROJECT_NAME}_generate_messages_cpp ${catkin_EXPORTED_TARGETS})
+add_dependencies(${PROJECT_NAME}_nodelets ${PROJECT_NAME}_generate_messages_cpp ${PROJECT_NAME}_gencfg
+                 ${catkin_EXPORTED_TARGETS})
 target_link_libraries(${PROJECT_NAME}_nodelets ${PROJECT_NAME}_core ${catkin_LIBRARIES})
 
 # --- Tools (rosrun ground_node_localization TOOL) ------------------------------------------------
@@ -76,7 +83,7 @@ install(TARGETS ${PROJECT_NAME}_core ${PROJECT_NAME}_nodelets
 install(TARGETS benchmark_node_map RUNTIME DESTINATION ${CATKIN_PACKAGE_BIN_DESTINATION})
 install(DIRECTORY include/${PROJECT_NAME}/ DESTINATION ${CATKIN_PACKAGE_INCLUDE_DESTINATION})
 install(FILES nodelet_plugins.xml DESTINATION ${CATKIN_PACKAGE_SHARE_DESTINATION})
-install(DIRECTORY launch cfg DESTINATION ${CATKIN_PACKAGE_SHARE_DESTINATION})
+install(DIRECTORY launch cfg config DESTINATION ${CATKIN_PACKAGE_SHARE_DESTINATION})
 
 # --- Tests ---------------------------------------------------------------------------------------
 if(CATKIN_ENABLE_TESTING)

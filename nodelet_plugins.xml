@@ -4,4 +4,19 @@
          base_class_type="nodelet::Nodelet">
     <description>Publishes the node map as latched rviz markers (one SPHERE_LIST, a LINE_LIST of headings, id labels near the wearer).</description>
   </class>
+  <class name="ground_node_localization/NodeDetector"
+         type="ground_node_localization::NodeDetectorNodelet"
+         base_class_type="nodelet::Nodelet">
+    <description>Camera image + camera_info to the region of interest around a node and its focus measure (ORB matching, K-means, blur gate).</description>
+  </class>
+  <class name="ground_node_localization/CodeReader"
+         type="ground_node_localization::CodeReaderNodelet"
+         base_class_type="nodelet::Nodelet">
+    <description>Reads and validates the DataMatrix payloads in the region of interest (libdmtx under a time budget).</description>
+  </class>
+  <class name="ground_node_localization/PoseEstimator"
+         type="ground_node_localization::PoseEstimatorNodelet"
+         base_class_type="nodelet::Nodelet">
+    <description>3 x 3 grid, orientation, PnP, the four candidates and the wearer's pose in the map; tf.</description>
+  </class>
 </library>

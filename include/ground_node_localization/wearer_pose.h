@@ -1,0 +1,35 @@
+// From the camera's pose against a node to the wearer's (base frame's) pose in the warehouse.
+#pragma once
+
+#include <vector>
+
+#include <opencv2/core.hpp>
+
+#include "ground_node_localization/node_map.h"
+#include "ground_node_localization/pipeline_types.h"
+
+namespace ground_node_localization {
+
+/// How well the node map's positions are known (ground-node.md: about 2 mm and 0.2 degrees).
+struct SurveyUncertainty {
+  double position_sigma_m = 0.002;
+  double yaw_sigma_rad = 0.2 * M_PI / 180.0;
+};
+
+/// Pose of a node's frame in the map: origin on the floor (z = floor_height), +x along yaw.
+Pose nodeInMap(const GroundNode& node, double floor_height);
+
+struct WearerPose {
+  std::vector<Pose> base_in_map;  ///< one per camera candidate, same order
+  cv::Matx66d covariance;         ///< of base_in_map[0]; ROS order (x y z, then rotation about map x y z)
+};
+
+/// base_in_map[k] = node_in_map * camera_in_node[k] * camera_in_base^-1. The covariance combines
+/// the PnP covariance of camera_in_node[0] (node-frame convention of PoseResult::covariance) with
+/// the survey uncertainty of the node (position in x, y and yaw about the node origin, whose lever
+/// arm moves the wearer).
+WearerPose wearerPoseInMap(const std::vector<Pose>& camera_in_node, const cv::Matx66d& camera_in_node_covariance,
+                           const GroundNode& node, double floor_height, const Pose& camera_in_base,
+                           const SurveyUncertainty& survey);
+
+}  // namespace ground_node_localization

@@ -1,0 +1,185 @@
+// CodeReader: region of interest -> DataMatrix payloads, validated against the node map.
+//
+// Thin over the core's CodeReader. Pairs ground_node/image with ground_node/region by exact stamp
+// (both come from NodeDetector in the same manager: the image is the same pointer) and publishes
+// one CodeReading per frame on ground_node/codes, also when it skipped decoding (no region,
+// blurred frame, disabled), so that PoseEstimator never waits.
+#include <dynamic_reconfigure/server.h>
+#include <message_filters/subscriber.h>
+#include <message_filters/time_synchronizer.h>
+#include <nodelet/nodelet.h>
+#include <pluginlib/class_list_macros.hpp>
+#include <ros/ros.h>
+
+#include <boost/thread/recursive_mutex.hpp>
+#include <memory>
+#include <mutex>
+
+#include "ground_node_localization/CodeReaderConfig.h"
+#include "ground_node_localization/CodeReading.h"
+#include "ground_node_localization/code_reader.h"
+#include "ground_node_localization/node_map.h"
+#include "ros_conversions.h"
+#include "stage_diagnostics.h"
+
+namespace ground_node_localization {
+
+class CodeReaderNodelet : public nodelet::Nodelet {
+ private:
+  using Config = CodeReaderConfig;
+
+  void onInit() override;
+  void connectCb();
+  void onFrame(const sensor_msgs::ImageConstPtr& image, const NodeRegionConstPtr& region);
+  void onReconfigure(Config& config, uint32_t level);
+  static CodeReaderParams toParams(const Config& config);
+
+  std::unique_ptr<NodeMap> node_map_;
+  std::unique_ptr<CodeReader> reader_;  // frame path only
+
+  std::mutex params_mutex_;  // guards the pending values below
+  CodeReaderParams pending_params_;
+  bool pending_enabled_ = true;
+  bool params_changed_ = true;
+  bool enabled_ = true;  // frame path only
+  boost::recursive_mutex config_mutex_;
+  std::unique_ptr<dynamic_reconfigure::Server<Config>> reconfigure_server_;
+
+  std::mutex connect_mutex_;
+  message_filters::Subscriber<sensor_msgs::Image> image_sub_;
+  message_filters::Subscriber<NodeRegion> region_sub_;
+  std::unique_ptr<message_filters::TimeSynchronizer<sensor_msgs::Image, NodeRegion>> sync_;
+  bool subscribed_ = false;
+  ros::Publisher codes_pub_;
+
+  long attempts_ = 0, successes_ = 0;  // frame path only
+  diagnostic_updater::Updater updater_;
+  StageDiagnostics diagnostics_;
+  ros::WallTimer diagnostics_timer_;
+};
+
+CodeReaderParams CodeReaderNodelet::toParams(const Config& c) {
+  CodeReaderParams p;
+  p.time_budget_ms = c.time_budget_ms;
+  p.max_codes = c.max_codes;
+  p.decode_blurred = c.decode_blurred;
+  p.upscale_below_module_px = c.upscale_below_module_px;
+  p.edge_tolerance = c.edge_tolerance;
+  p.scan_gap_px = c.scan_gap_px;
+  p.square_deviation_deg = c.square_deviation_deg;
+  p.edge_threshold = c.edge_threshold;
+  return p;
+}
+
+void CodeReaderNodelet::onInit() {
+  ros::NodeHandle& nh = getNodeHandle();
+  ros::NodeHandle& pnh = getPrivateNodeHandle();
+  std::string map_path;
+  if (!pnh.getParam("node_map", map_path) || map_path.empty()) {
+    NODELET_FATAL("Parameter ~node_map is not set: give the node map YAML (node_map:=FILE)");
+    throw std::runtime_error("~node_map is not set");
+  }
+  try {
+    node_map_.reset(new NodeMap(NodeMap::loadFile(map_path)));
+  } catch (const NodeMapError& e) {
+    NODELET_FATAL("Node map does not validate: %s", e.what());
+    throw;
+  }
+  Config config = Config::__getDefault__();
+  config.__fromServer__(pnh);
+  pending_params_ = toParams(config);
+  pending_enabled_ = config.enabled;
+  const std::string invalid = pending_params_.validate();
+  if (!invalid.empty()) {
+    NODELET_FATAL("Parameter of %s out of range: %s (see cfg/CodeReader.cfg)", getName().c_str(), invalid.c_str());
+    throw std::runtime_error("invalid parameter: " + invalid);
+  }
+  reconfigure_server_.reset(new dynamic_reconfigure::Server<Config>(config_mutex_, pnh));
+  reconfigure_server_->setCallback(
+      boost::bind(&CodeReaderNodelet::onReconfigure, this, boost::placeholders::_1, boost::placeholders::_2));
+
+  updater_.setHardwareID("ground_node_localization");
+  diagnostics_.attach(&updater_, getName() + ": code reading");
+  diagnostics_timer_ = nh.createWallTimer(ros::WallDuration(1.0), [this](const ros::WallTimerEvent&) { updater_.update(); });
+
+  sync_.reset(new message_filters::TimeSynchronizer<sensor_msgs::Image, NodeRegion>(10));
+  sync_->connectInput(image_sub_, region_sub_);
+  sync_->registerCallback(boost::bind(&CodeReaderNodelet::onFrame, this, boost::placeholders::_1, boost::placeholders::_2));
+  std::lock_guard<std::mutex> lock(connect_mutex_);
+  const ros::SubscriberStatusCallback connect = boost::bind(&CodeReaderNodelet::connectCb, this);
+  codes_pub_ = nh.advertise<CodeReading>("ground_node/codes", 5, connect, connect);
+}
+
+void CodeReaderNodelet::connectCb() {
+  std::lock_guard<std::mutex> lock(connect_mutex_);
+  ros::NodeHandle& nh = getNodeHandle();
+  if (codes_pub_.getNumSubscribers() == 0) {
+    image_sub_.unsubscribe();
+    region_sub_.unsubscribe();
+    subscribed_ = false;
+  } else if (!subscribed_) {
+    image_sub_.subscribe(nh, "ground_node/image", 5);
+    region_sub_.subscribe(nh, "ground_node/region", 5);
+    subscribed_ = true;
+  }
+}
+
+void CodeReaderNodelet::onReconfigure(Config& config, uint32_t) {
+  const CodeReaderParams params = toParams(config);
+  const std::string invalid = params.validate();
+  if (!invalid.empty()) {
+    NODELET_ERROR("Reconfigure refused: %s; keeping the previous parameters", invalid.c_str());
+    return;
+  }
+  std::lock_guard<std::mutex> lock(params_mutex_);
+  pending_params_ = params;
+  pending_enabled_ = config.enabled;
+  params_changed_ = true;
+}
+
+void CodeReaderNodelet::onFrame(const sensor_msgs::ImageConstPtr& image, const NodeRegionConstPtr& region) {
+  Stopwatch total;
+  {
+    std::lock_guard<std::mutex> lock(params_mutex_);
+    if (params_changed_ || !reader_) {
+      reader_.reset(new CodeReader(node_map_->model(), node_map_.get(), pending_params_));
+      enabled_ = pending_enabled_;
+      params_changed_ = false;
+    }
+  }
+  CodeReadingPtr out(new CodeReading);
+  out->header = region->header;
+  out->region = *region;
+  if (!region->found) {
+    out->attempted = false;
+    out->skipped_because = "no_roi";
+  } else if (!enabled_) {
+    out->attempted = false;
+    out->skipped_because = "disabled";
+  } else if (image->encoding != sensor_msgs::image_encodings::MONO8) {
+    // NodeDetector only passes on mono8 for frames it found a region in: anything else is a bug.
+    const std::string message = "ground_node/image is " + image->encoding + ", expected mono8 from NodeDetector";
+    NODELET_ERROR_THROTTLE(5.0, "%s", message.c_str());
+    diagnostics_.refuse("unexpected_encoding", message);
+    out->attempted = false;
+    out->skipped_because = "bad_image";
+  } else {
+    cv_bridge::CvImageConstPtr holder = cv_bridge::toCvShare(image);  // no copy
+    const CodeReadResult result = reader_->read(holder->image, roiFromMsg(*region));
+    fillCodeReadingMsg(result, out.get());
+    out->image_address = reinterpret_cast<uint64_t>(holder->image.data);
+    if (result.attempted) {
+      ++attempts_;
+      if (result.node_id >= 0) ++successes_;
+      diagnostics_.set("decode success ratio",
+                       std::to_string(attempts_ ? static_cast<double>(successes_) / attempts_ : 0.0));
+    }
+    diagnostics_.ok();
+  }
+  codes_pub_.publish(out);
+  diagnostics_.frame(total.elapsedMs());
+}
+
+}  // namespace ground_node_localization
+
+PLUGINLIB_EXPORT_CLASS(ground_node_localization::CodeReaderNodelet, nodelet::Nodelet)

@@ -1,0 +1,260 @@
+// NodeDetector: camera image + camera_info -> region of interest around a node and focus measure.
+//
+// Thin over the core's NodeDetector. Publishes, for every frame it receives, the mono8 image the
+// later stages work on (ground_node/image: the camera's own message, same pointer, when it is
+// mono8: nothing is copied or serialized inside the manager) and a NodeRegion (ground_node/region),
+// also when the frame is refused or holds no node, so that the next stage never waits.
+// The image is published for every frame, before its region, so that the later stages can pair the
+// two by exact stamp (for a refused frame it is the input as received; they do not look at it).
+// Subscribes to the camera only while someone listens (the rectify nodelet's lazy pattern).
+#include <dynamic_reconfigure/server.h>
+#include <image_transport/camera_common.h>
+#include <image_transport/image_transport.h>
+#include <nodelet/nodelet.h>
+#include <pluginlib/class_list_macros.hpp>
+#include <ros/ros.h>
+#include <opencv2/imgcodecs.hpp>
+
+#include <boost/thread/recursive_mutex.hpp>
+#include <memory>
+#include <mutex>
+
+#include "ground_node_localization/NodeDetectorConfig.h"
+#include "ground_node_localization/NodeRegion.h"
+#include "ground_node_localization/node_detector.h"
+#include "ground_node_localization/node_map.h"
+#include "ros_conversions.h"
+#include "stage_diagnostics.h"
+
+namespace ground_node_localization {
+
+class NodeDetectorNodelet : public nodelet::Nodelet {
+ private:
+  using Config = NodeDetectorConfig;
+
+  void onInit() override;
+  void connectCb();
+  void onCameraInfo(const sensor_msgs::CameraInfoConstPtr& info);
+  void onImage(const sensor_msgs::ImageConstPtr& image);
+  void onReconfigure(Config& config, uint32_t level);
+  static NodeDetectorParams toParams(const Config& config);
+  void publishRefused(const sensor_msgs::ImageConstPtr& image, const std::string& reason, const std::string& kind,
+                      const std::string& message, double ms);
+
+  NodeModel model_;
+  cv::Mat reference_image_;
+  std::unique_ptr<NodeDetector> detector_;  // frame path only
+
+  std::mutex params_mutex_;  // guards pending_params_ and params_changed_
+  NodeDetectorParams pending_params_;
+  bool params_changed_ = true;
+  boost::recursive_mutex config_mutex_;
+  std::unique_ptr<dynamic_reconfigure::Server<Config>> reconfigure_server_;
+
+  std::mutex info_mutex_;
+  sensor_msgs::CameraInfoConstPtr latest_info_;
+  CameraModelCache camera_cache_;  // frame path only
+  TimeJumpDetector time_jump_;
+
+  std::mutex connect_mutex_;
+  std::shared_ptr<image_transport::ImageTransport> it_;
+  image_transport::Subscriber image_sub_;
+  ros::Subscriber info_sub_;
+  std::string image_topic_;
+  ros::Publisher region_pub_;
+  ros::Publisher image_pub_;
+
+  diagnostic_updater::Updater updater_;
+  StageDiagnostics diagnostics_;
+  ros::WallTimer diagnostics_timer_;
+};
+
+NodeDetectorParams NodeDetectorNodelet::toParams(const Config& c) {
+  NodeDetectorParams p;
+  p.decimation = c.decimation;
+  p.orb_max_features = c.orb_max_features;
+  p.orb_fast_threshold = c.orb_fast_threshold;
+  p.orb_levels = c.orb_levels;
+  p.orb_scale_factor = c.orb_scale_factor;
+  p.max_match_distance = c.max_match_distance;
+  p.match_ratio = c.match_ratio;
+  p.max_clusters = c.max_clusters;
+  p.kmeans_attempts = c.kmeans_attempts;
+  p.cluster_merge_distance = c.cluster_merge_distance;
+  p.min_cluster_features = c.min_cluster_features;
+  p.min_node_distance_m = c.min_node_distance_m;
+  p.max_node_distance_m = c.max_node_distance_m;
+  p.roi_margin = c.roi_margin;
+  p.blur_alpha = c.blur_alpha;
+  p.blur_gaussian_sigma_px = c.blur_gaussian_sigma_px;
+  return p;
+}
+
+void NodeDetectorNodelet::onInit() {
+  ros::NodeHandle& nh = getNodeHandle();
+  ros::NodeHandle& pnh = getPrivateNodeHandle();
+
+  std::string map_path;
+  if (!pnh.getParam("node_map", map_path) || map_path.empty()) {
+    NODELET_FATAL("Parameter ~node_map is not set: give the node map YAML (node_map:=FILE)");
+    throw std::runtime_error("~node_map is not set");
+  }
+  try {
+    model_ = NodeMap::loadFile(map_path).model();
+  } catch (const NodeMapError& e) {
+    NODELET_FATAL("Node map does not validate: %s", e.what());
+    throw;
+  }
+  std::string reference_path;
+  pnh.param("reference_image", reference_path, std::string());
+  if (!reference_path.empty()) {
+    reference_image_ = cv::imread(reference_path, cv::IMREAD_GRAYSCALE);
+    if (reference_image_.empty()) {
+      NODELET_FATAL("~reference_image '%s' cannot be read as an image: give a PNG/JPEG of one node, or leave it "
+                    "empty to render the reference from the node model", reference_path.c_str());
+      throw std::runtime_error("unreadable ~reference_image");
+    }
+  }
+
+  // Validate the start-up values before the reconfigure server clamps them silently.
+  Config config = Config::__getDefault__();
+  config.__fromServer__(pnh);
+  pending_params_ = toParams(config);
+  const std::string invalid = pending_params_.validate();
+  if (!invalid.empty()) {
+    NODELET_FATAL("Parameter of %s out of range: %s (see cfg/NodeDetector.cfg)", getName().c_str(), invalid.c_str());
+    throw std::runtime_error("invalid parameter: " + invalid);
+  }
+  reconfigure_server_.reset(new dynamic_reconfigure::Server<Config>(config_mutex_, pnh));
+  reconfigure_server_->setCallback(
+      boost::bind(&NodeDetectorNodelet::onReconfigure, this, boost::placeholders::_1, boost::placeholders::_2));
+
+  updater_.setHardwareID("ground_node_localization");
+  diagnostics_.attach(&updater_, getName() + ": node detection");
+  diagnostics_timer_ = nh.createWallTimer(ros::WallDuration(1.0), [this](const ros::WallTimerEvent&) { updater_.update(); });
+
+  it_.reset(new image_transport::ImageTransport(nh));
+  image_topic_ = nh.resolveName("camera/image_raw");
+  std::lock_guard<std::mutex> lock(connect_mutex_);
+  const ros::SubscriberStatusCallback connect = boost::bind(&NodeDetectorNodelet::connectCb, this);
+  region_pub_ = nh.advertise<NodeRegion>("ground_node/region", 5, connect, connect);
+  image_pub_ = nh.advertise<sensor_msgs::Image>("ground_node/image", 5, connect, connect);
+}
+
+// Subscribes to the camera only while the region or the image is listened to.
+void NodeDetectorNodelet::connectCb() {
+  std::lock_guard<std::mutex> lock(connect_mutex_);
+  const bool wanted = region_pub_.getNumSubscribers() > 0 || image_pub_.getNumSubscribers() > 0;
+  if (!wanted) {
+    image_sub_.shutdown();
+    info_sub_.shutdown();
+  } else if (!image_sub_) {
+    ros::NodeHandle& nh = getNodeHandle();
+    const image_transport::TransportHints hints("raw", ros::TransportHints(), getPrivateNodeHandle());
+    image_sub_ = it_->subscribe("camera/image_raw", 2, &NodeDetectorNodelet::onImage, this, hints);
+    const std::string info_topic = image_transport::getCameraInfoTopic(image_topic_);
+    info_sub_ = nh.subscribe(info_topic, 2, &NodeDetectorNodelet::onCameraInfo, this);
+    NODELET_INFO("Subscribed to %s (transport %s) and %s", image_topic_.c_str(), hints.getTransport().c_str(),
+                 info_topic.c_str());
+  }
+}
+
+void NodeDetectorNodelet::onReconfigure(Config& config, uint32_t) {
+  const NodeDetectorParams params = toParams(config);
+  const std::string invalid = params.validate();
+  if (!invalid.empty()) {
+    NODELET_ERROR("Reconfigure refused: %s; keeping the previous parameters", invalid.c_str());
+    return;
+  }
+  std::lock_guard<std::mutex> lock(params_mutex_);
+  pending_params_ = params;
+  params_changed_ = true;
+}
+
+void NodeDetectorNodelet::onCameraInfo(const sensor_msgs::CameraInfoConstPtr& info) {
+  std::lock_guard<std::mutex> lock(info_mutex_);
+  latest_info_ = info;
+}
+
+void NodeDetectorNodelet::publishRefused(const sensor_msgs::ImageConstPtr& image, const std::string& reason,
+                                         const std::string& kind, const std::string& message, double ms) {
+  NODELET_ERROR_THROTTLE(5.0, "%s", message.c_str());
+  diagnostics_.refuse(kind, message);
+  diagnostics_.frame(ms);
+  NodeRegionPtr region(new NodeRegion);
+  region->header = image->header;
+  region->found = false;
+  region->reason = reason;
+  region->detail = message;
+  image_pub_.publish(image);
+  region_pub_.publish(region);
+}
+
+void NodeDetectorNodelet::onImage(const sensor_msgs::ImageConstPtr& image) {
+  Stopwatch total;
+  if (time_jump_.jumpedBack(image->header.stamp.toSec())) {
+    NODELET_WARN("Image time jumped backwards (bag loop or restarted clock): state reset");
+    std::lock_guard<std::mutex> lock(info_mutex_);
+    if (latest_info_ && latest_info_->header.stamp > image->header.stamp) latest_info_.reset();
+  }
+  sensor_msgs::CameraInfoConstPtr info;
+  {
+    std::lock_guard<std::mutex> lock(info_mutex_);
+    info = latest_info_;
+  }
+  if (!info) {
+    publishRefused(image, "bad_calibration", "no_camera_info",
+                   "No camera_info received on " + image_transport::getCameraInfoTopic(image_topic_) +
+                       ": start the camera driver with its calibration (camera_info_url)",
+                   total.elapsedMs());
+    return;
+  }
+  std::string error;
+  const CameraModel* camera = camera_cache_.update(*info, &error);
+  if (!camera) {
+    publishRefused(image, "bad_calibration", "bad_camera_info", error, total.elapsedMs());
+    return;
+  }
+  cv_bridge::CvImageConstPtr holder;
+  cv::Mat mono8;
+  error = toMono8(image, &holder, &mono8);
+  if (!error.empty()) {
+    publishRefused(image, "bad_image", "unsupported_encoding", error + " (topic " + image_topic_ + ")",
+                   total.elapsedMs());
+    return;
+  }
+  if (mono8.cols != camera->imageSize().width || mono8.rows != camera->imageSize().height) {
+    publishRefused(image, "bad_image", "size_mismatch",
+                   "Image is " + std::to_string(mono8.cols) + " x " + std::to_string(mono8.rows) +
+                       " px but camera_info says " + std::to_string(camera->imageSize().width) + " x " +
+                       std::to_string(camera->imageSize().height) +
+                       ": the calibration belongs to another resolution (binning, ROI); recalibrate or fix the driver",
+                   total.elapsedMs());
+    return;
+  }
+  {
+    std::lock_guard<std::mutex> lock(params_mutex_);
+    if (params_changed_ || !detector_) {
+      detector_.reset(new NodeDetector(model_, pending_params_, reference_image_));
+      params_changed_ = false;
+    }
+  }
+  const NodeDetectorResult result = detector_->detect(mono8, *camera);
+
+  NodeRegionPtr region(new NodeRegion);
+  region->header = image->header;
+  region->camera_info = *info;
+  fillRegionMsg(result, region.get());
+  region->image_address = reinterpret_cast<uint64_t>(mono8.data);
+  // The later stages pair this image with the region by stamp; for mono8 it is the camera's
+  // own message (the same pointer, no copy).
+  if (image->encoding == sensor_msgs::image_encodings::MONO8) image_pub_.publish(image);
+  else image_pub_.publish(cv_bridge::CvImage(image->header, sensor_msgs::image_encodings::MONO8, mono8).toImageMsg());
+  region_pub_.publish(region);
+  diagnostics_.ok();
+  diagnostics_.frame(total.elapsedMs());
+}
+
+}  // namespace ground_node_localization
+
+PLUGINLIB_EXPORT_CLASS(ground_node_localization::NodeDetectorNodelet, nodelet::Nodelet)

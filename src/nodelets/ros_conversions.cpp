@@ -1,0 +1,231 @@
+#include "ros_conversions.h"
+
+#include <sensor_msgs/image_encodings.h>
+
+#include <cmath>
+#include <opencv2/imgproc.hpp>
+
+namespace ground_node_localization {
+
+namespace enc = sensor_msgs::image_encodings;
+
+bool isSupportedEncoding(const std::string& encoding) {
+  return encoding == enc::MONO8 || encoding == enc::BGR8 || encoding == enc::RGB8 || encoding == enc::BGRA8 ||
+         encoding == enc::RGBA8 || encoding == enc::MONO16;
+}
+
+std::string toMono8(const sensor_msgs::ImageConstPtr& image, cv_bridge::CvImageConstPtr* holder, cv::Mat* mono8) {
+  if (!isSupportedEncoding(image->encoding))
+    return "unsupported image encoding '" + image->encoding +
+           "': publish mono8 (preferred), bgr8, rgb8, bgra8, rgba8 or mono16";
+  if (image->width == 0 || image->height == 0) return "empty image (0 x 0)";
+  const std::size_t min_step = image->width * static_cast<std::size_t>(enc::numChannels(image->encoding)) *
+                               static_cast<std::size_t>(enc::bitDepth(image->encoding) / 8);
+  if (image->step < min_step || image->data.size() < static_cast<std::size_t>(image->step) * image->height)
+    return "image buffer smaller than width x height x bytes per pixel: the driver's message is malformed";
+  try {
+    *holder = cv_bridge::toCvShare(image);  // wraps the message's buffer, no copy
+  } catch (const cv_bridge::Exception& e) {
+    return std::string("cv_bridge: ") + e.what();
+  }
+  const cv::Mat& view = (*holder)->image;
+  if (image->encoding == enc::MONO8) {
+    *mono8 = view;
+  } else if (image->encoding == enc::MONO16) {
+    view.convertTo(*mono8, CV_8U, 1.0 / 256.0);
+  } else if (image->encoding == enc::BGR8) {
+    cv::cvtColor(view, *mono8, cv::COLOR_BGR2GRAY);
+  } else if (image->encoding == enc::RGB8) {
+    cv::cvtColor(view, *mono8, cv::COLOR_RGB2GRAY);
+  } else if (image->encoding == enc::BGRA8) {
+    cv::cvtColor(view, *mono8, cv::COLOR_BGRA2GRAY);
+  } else {
+    cv::cvtColor(view, *mono8, cv::COLOR_RGBA2GRAY);
+  }
+  return "";
+}
+
+CameraCalibration calibrationFromCameraInfo(const sensor_msgs::CameraInfo& info) {
+  CameraCalibration c;
+  c.width = static_cast<int>(info.width);
+  c.height = static_cast<int>(info.height);
+  c.distortion_model = info.distortion_model;
+  c.D.assign(info.D.begin(), info.D.end());
+  for (int i = 0; i < 9; ++i) c.K[i] = info.K[i], c.R[i] = info.R[i];
+  for (int i = 0; i < 12; ++i) c.P[i] = info.P[i];
+  // A driver that leaves R all zero means "no rectification" (monocular): identity.
+  bool r_zero = true;
+  for (double v : c.R) r_zero = r_zero && v == 0.0;
+  if (r_zero) c.R = {1, 0, 0, 0, 1, 0, 0, 0, 1};
+  return c;
+}
+
+const CameraModel* CameraModelCache::update(const sensor_msgs::CameraInfo& info, std::string* error) {
+  const bool same = have_last_ && info.width == last_.width && info.height == last_.height &&
+                    info.distortion_model == last_.distortion_model && info.D == last_.D && info.K == last_.K &&
+                    info.R == last_.R && info.P == last_.P;
+  if (!same) {
+    last_ = info;
+    have_last_ = true;
+    last_error_.clear();
+    last_valid_ = CameraModel::create(calibrationFromCameraInfo(info), &model_, &last_error_);
+  }
+  if (!last_valid_) {
+    *error = "camera_info is not a usable calibration (" + last_error_ +
+             "): calibrate the camera and publish its camera_info (plumb_bob or rational_polynomial)";
+    return nullptr;
+  }
+  return &model_;
+}
+
+bool TimeJumpDetector::jumpedBack(double stamp_sec, double tolerance_sec) {
+  const bool jumped = have_last_ && stamp_sec < last_ - tolerance_sec;
+  last_ = stamp_sec;
+  have_last_ = true;
+  return jumped;
+}
+
+void appendTimes(const StageTimes& times, std::vector<std::string>* names, std::vector<float>* ms) {
+  for (const StageTime& t : times) {
+    names->push_back(t.name);
+    ms->push_back(static_cast<float>(t.ms));
+  }
+}
+
+void fillRegionMsg(const NodeDetectorResult& result, NodeRegion* msg) {
+  msg->found = result.found;
+  msg->reason = reasonName(result.reason);
+  msg->detail = result.detail;
+  const NodeRoi& roi = result.roi;
+  msg->roi.x_offset = static_cast<uint32_t>(std::max(0, roi.rect.x));
+  msg->roi.y_offset = static_cast<uint32_t>(std::max(0, roi.rect.y));
+  msg->roi.width = static_cast<uint32_t>(std::max(0, roi.rect.width));
+  msg->roi.height = static_cast<uint32_t>(std::max(0, roi.rect.height));
+  msg->centre_x = roi.centre.x;
+  msg->centre_y = roi.centre.y;
+  for (const FeatureCluster& c : roi.clusters) {
+    msg->cluster_x.push_back(c.centre.x);
+    msg->cluster_y.push_back(c.centre.y);
+    msg->cluster_rms_px.push_back(c.rms_radius_px);
+    msg->cluster_features.push_back(c.feature_count);
+  }
+  msg->feature_count = roi.feature_count;
+  msg->frame_keypoints = result.frame_keypoints;
+  msg->matched_keypoints = result.matched_keypoints;
+  msg->sticker_px = roi.sticker_px;
+  msg->min_code_px = roi.min_code_px;
+  msg->max_code_px = roi.max_code_px;
+  msg->focus_measure = roi.focus_measure;
+  msg->mean_intensity = roi.mean_intensity;
+  msg->sharp = roi.sharp;
+  msg->at_border = roi.at_border;
+  appendTimes(result.times, &msg->stage_names, &msg->stage_ms);
+}
+
+NodeRoi roiFromMsg(const NodeRegion& msg) {
+  NodeRoi roi;
+  roi.rect = cv::Rect(static_cast<int>(msg.roi.x_offset), static_cast<int>(msg.roi.y_offset),
+                      static_cast<int>(msg.roi.width), static_cast<int>(msg.roi.height));
+  roi.centre = {msg.centre_x, msg.centre_y};
+  const std::size_t n = std::min({msg.cluster_x.size(), msg.cluster_y.size(), msg.cluster_rms_px.size(),
+                                  msg.cluster_features.size()});
+  for (std::size_t i = 0; i < n; ++i) {
+    FeatureCluster c;
+    c.centre = {msg.cluster_x[i], msg.cluster_y[i]};
+    c.rms_radius_px = msg.cluster_rms_px[i];
+    c.feature_count = msg.cluster_features[i];
+    roi.clusters.push_back(c);
+  }
+  roi.feature_count = msg.feature_count;
+  roi.sticker_px = msg.sticker_px;
+  roi.min_code_px = msg.min_code_px;
+  roi.max_code_px = msg.max_code_px;
+  roi.focus_measure = msg.focus_measure;
+  roi.mean_intensity = msg.mean_intensity;
+  roi.sharp = msg.sharp;
+  roi.at_border = msg.at_border;
+  return roi;
+}
+
+void fillCodeReadingMsg(const CodeReadResult& result, CodeReading* msg) {
+  msg->attempted = result.attempted;
+  msg->skipped_because = result.skipped_because;
+  msg->timed_out = result.timed_out;
+  msg->node_id = result.node_id;
+  for (const DecodedCode& code : result.codes) {
+    Code c;
+    c.payload = code.payload;
+    c.accepted = code.accepted;
+    c.refusal = code.refusal;
+    c.node_id = code.node_id;
+    c.cell = code.cell;
+    for (int k = 0; k < 4; ++k) {
+      c.corners[2 * k] = code.corners[k].x;
+      c.corners[2 * k + 1] = code.corners[k].y;
+    }
+    msg->codes.push_back(c);
+  }
+  appendTimes(result.times, &msg->stage_names, &msg->stage_ms);
+}
+
+CodeReadResult codesFromMsg(const CodeReading& msg) {
+  CodeReadResult result;
+  result.attempted = msg.attempted;
+  result.skipped_because = msg.skipped_because;
+  result.timed_out = msg.timed_out;
+  result.node_id = msg.node_id;
+  for (const Code& c : msg.codes) {
+    DecodedCode code;
+    code.payload = c.payload;
+    code.accepted = c.accepted;
+    code.refusal = c.refusal;
+    code.node_id = c.node_id;
+    code.cell = c.cell;
+    cv::Point2f sum(0, 0);
+    for (int k = 0; k < 4; ++k) {
+      code.corners[k] = {c.corners[2 * k], c.corners[2 * k + 1]};
+      sum += code.corners[k];
+    }
+    code.centre = sum * 0.25f;
+    result.codes.push_back(code);
+  }
+  return result;
+}
+
+geometry_msgs::Pose toPoseMsg(const Pose& pose) {
+  geometry_msgs::Pose msg;
+  msg.position.x = pose.translation[0];
+  msg.position.y = pose.translation[1];
+  msg.position.z = pose.translation[2];
+  const cv::Vec4d q = pose.quaternionXyzw();
+  msg.orientation.x = q[0];
+  msg.orientation.y = q[1];
+  msg.orientation.z = q[2];
+  msg.orientation.w = q[3];
+  return msg;
+}
+
+namespace {
+Pose fromParts(double x, double y, double z, double qx, double qy, double qz, double qw) {
+  const double n = std::sqrt(qx * qx + qy * qy + qz * qz + qw * qw);
+  if (n > 0) qx /= n, qy /= n, qz /= n, qw /= n;
+  Pose p;
+  p.translation = {x, y, z};
+  p.rotation = cv::Matx33d(1 - 2 * (qy * qy + qz * qz), 2 * (qx * qy - qz * qw), 2 * (qx * qz + qy * qw),
+                           2 * (qx * qy + qz * qw), 1 - 2 * (qx * qx + qz * qz), 2 * (qy * qz - qx * qw),
+                           2 * (qx * qz - qy * qw), 2 * (qy * qz + qx * qw), 1 - 2 * (qx * qx + qy * qy));
+  return p;
+}
+}  // namespace
+
+Pose fromTransformMsg(const geometry_msgs::Transform& t) {
+  return fromParts(t.translation.x, t.translation.y, t.translation.z, t.rotation.x, t.rotation.y, t.rotation.z,
+                   t.rotation.w);
+}
+
+Pose fromPoseMsg(const geometry_msgs::Pose& p) {
+  return fromParts(p.position.x, p.position.y, p.position.z, p.orientation.x, p.orientation.y, p.orientation.z,
+                   p.orientation.w);
+}
+
+}  // namespace ground_node_localization

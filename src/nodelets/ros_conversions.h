@@ -1,0 +1,69 @@
+// Conversions between ROS messages and the core's types, shared by the nodelets. No algorithm
+// here: copying fields, wrapping buffers, checking encodings.
+#pragma once
+
+#include <cv_bridge/cv_bridge.h>
+#include <geometry_msgs/Pose.h>
+#include <geometry_msgs/Transform.h>
+#include <sensor_msgs/CameraInfo.h>
+#include <sensor_msgs/Image.h>
+#include <sensor_msgs/image_encodings.h>
+
+#include <mutex>
+#include <string>
+
+#include "ground_node_localization/CodeReading.h"
+#include "ground_node_localization/NodeRegion.h"
+#include "ground_node_localization/camera_model.h"
+#include "ground_node_localization/code_reader.h"
+#include "ground_node_localization/node_detector.h"
+
+namespace ground_node_localization {
+
+/// The encodings the pipeline takes (interface.md, "Inputs").
+bool isSupportedEncoding(const std::string& encoding);
+
+/// An 8-bit grey view of `image`: the message's own buffer for mono8 (no copy, `holder` keeps it
+/// alive), a converted copy for bgr8, rgb8, bgra8, rgba8 and mono16 (scaled by 1/256). Empty
+/// string on success, else what is wrong and what to do about it.
+std::string toMono8(const sensor_msgs::ImageConstPtr& image, cv_bridge::CvImageConstPtr* holder, cv::Mat* mono8);
+
+CameraCalibration calibrationFromCameraInfo(const sensor_msgs::CameraInfo& info);
+
+/// Rebuilds the camera model only when camera_info changes (the usual case: it never does).
+class CameraModelCache {
+ public:
+  /// The model for `info`, or nullptr with the reason in *error (zero or inconsistent calibration).
+  const CameraModel* update(const sensor_msgs::CameraInfo& info, std::string* error);
+
+ private:
+  sensor_msgs::CameraInfo last_;
+  bool have_last_ = false;
+  bool last_valid_ = false;
+  std::string last_error_;
+  CameraModel model_;
+};
+
+/// Detects time running backwards (a bag loop, a restarted simulation): the caller resets its state.
+class TimeJumpDetector {
+ public:
+  /// True when `stamp_sec` is earlier than the previous stamp by more than `tolerance_sec`.
+  bool jumpedBack(double stamp_sec, double tolerance_sec = 1e-3);
+  void reset() { have_last_ = false; }
+
+ private:
+  double last_ = 0.0;
+  bool have_last_ = false;
+};
+
+void fillRegionMsg(const NodeDetectorResult& result, NodeRegion* msg);
+NodeRoi roiFromMsg(const NodeRegion& msg);
+void fillCodeReadingMsg(const CodeReadResult& result, CodeReading* msg);
+CodeReadResult codesFromMsg(const CodeReading& msg);
+void appendTimes(const StageTimes& times, std::vector<std::string>* names, std::vector<float>* ms);
+
+geometry_msgs::Pose toPoseMsg(const Pose& pose);
+Pose fromTransformMsg(const geometry_msgs::Transform& transform);
+Pose fromPoseMsg(const geometry_msgs::Pose& pose);
+
+}  // namespace ground_node_localization

@@ -1,0 +1,67 @@
+#include "stage_diagnostics.h"
+
+#include <diagnostic_msgs/DiagnosticStatus.h>
+
+#include <algorithm>
+
+namespace ground_node_localization {
+
+void StageDiagnostics::attach(diagnostic_updater::Updater* updater, const std::string& task_name) {
+  updater->add(task_name, this, &StageDiagnostics::produce);
+}
+
+void StageDiagnostics::frame(double ms) {
+  std::lock_guard<std::mutex> lock(mutex_);
+  ++frames_;
+  total_ms_ += ms;
+  max_ms_ = std::max(max_ms_, ms);
+}
+
+void StageDiagnostics::refuse(const std::string& kind, const std::string& message) {
+  std::lock_guard<std::mutex> lock(mutex_);
+  ++refused_[kind];
+  error_ = message;
+}
+
+void StageDiagnostics::ok() {
+  std::lock_guard<std::mutex> lock(mutex_);
+  error_.clear();
+}
+
+void StageDiagnostics::set(const std::string& key, const std::string& value) {
+  std::lock_guard<std::mutex> lock(mutex_);
+  values_[key] = value;
+}
+
+void StageDiagnostics::setWarning(const std::string& message) {
+  std::lock_guard<std::mutex> lock(mutex_);
+  warning_ = message;
+}
+
+void StageDiagnostics::produce(diagnostic_updater::DiagnosticStatusWrapper& status) {
+  std::lock_guard<std::mutex> lock(mutex_);
+  const ros::WallTime now = ros::WallTime::now();
+  const double window_s = std::max(1e-3, (now - last_report_).toSec());
+  const double rate_hz = (frames_ - frames_at_last_report_) / window_s;
+  const long window_frames = frames_ - frames_at_last_report_;
+  if (!error_.empty()) status.summary(diagnostic_msgs::DiagnosticStatus::ERROR, error_);
+  else if (frames_ == 0) status.summary(diagnostic_msgs::DiagnosticStatus::WARN, "no input yet");
+  else if (window_frames == 0) status.summary(diagnostic_msgs::DiagnosticStatus::WARN, "no input since the last report");
+  else if (!warning_.empty()) status.summary(diagnostic_msgs::DiagnosticStatus::WARN, warning_);
+  else status.summary(diagnostic_msgs::DiagnosticStatus::OK, "running");
+  status.add("input rate (Hz)", rate_hz);
+  status.add("frames", frames_);
+  status.add("time per frame, mean (ms)", frames_ ? total_ms_ / frames_ : 0.0);
+  status.add("time per frame, max (ms)", max_ms_);
+  long refused_total = 0;
+  for (const auto& r : refused_) {
+    status.add("refused: " + r.first, r.second);
+    refused_total += r.second;
+  }
+  status.add("refused inputs", refused_total);
+  for (const auto& v : values_) status.add(v.first, v.second);
+  frames_at_last_report_ = frames_;
+  last_report_ = now;
+}
+
+}  // namespace ground_node_localization

@@ -1,0 +1,44 @@
+// Diagnostics shared by the pipeline's stage nodelets: input rate, time per frame, refused
+// inputs by kind, the last problem and what to do about it. Thread-safe; the updater publishes
+// on /diagnostics at its own rate.
+#pragma once
+
+#include <diagnostic_updater/diagnostic_updater.h>
+#include <ros/ros.h>
+
+#include <map>
+#include <mutex>
+#include <string>
+
+namespace ground_node_localization {
+
+class StageDiagnostics {
+ public:
+  /// Registers one status named `task_name` in `updater`.
+  void attach(diagnostic_updater::Updater* updater, const std::string& task_name);
+
+  /// A frame was processed (or refused) in `ms` milliseconds.
+  void frame(double ms);
+  /// An input was refused: `kind` is a short key (e.g. "unsupported_encoding"), `message` the
+  /// full text shown as the latest problem. ERROR level until a good frame arrives.
+  void refuse(const std::string& kind, const std::string& message);
+  /// A good frame after refusals clears the error level (the counts stay).
+  void ok();
+  /// Adds a value shown with the status (e.g. "decode success ratio").
+  void set(const std::string& key, const std::string& value);
+  void setWarning(const std::string& message);
+
+ private:
+  void produce(diagnostic_updater::DiagnosticStatusWrapper& status);
+
+  std::mutex mutex_;
+  long frames_ = 0;
+  long frames_at_last_report_ = 0;
+  ros::WallTime last_report_ = ros::WallTime::now();
+  double total_ms_ = 0.0, max_ms_ = 0.0;
+  std::map<std::string, long> refused_;
+  std::map<std::string, std::string> values_;
+  std::string error_, warning_;
+};
+
+}  // namespace ground_node_localization

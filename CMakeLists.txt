@@ -75,6 +75,10 @@ target_link_libraries(${PROJECT_NAME}_nodelets ${PROJECT_NAME}_core ${catkin_LIB
 # --- Tools (rosrun ground_node_localization TOOL) ------------------------------------------------
 add_executable(benchmark_node_map src/tools/benchmark_node_map.cpp)
 target_link_libraries(benchmark_node_map ${PROJECT_NAME}_core)
+add_executable(detect_image src/tools/detect_image.cpp)
+target_link_libraries(detect_image ${PROJECT_NAME}_core)
+add_executable(benchmark_pipeline src/tools/benchmark_pipeline.cpp)
+target_link_libraries(benchmark_pipeline ${PROJECT_NAME}_sim ${PROJECT_NAME}_core)
 
 install(TARGETS ${PROJECT_NAME}_core ${PROJECT_NAME}_nodelets
   ARCHIVE DESTINATION ${CATKIN_PACKAGE_LIB_DESTINATION}

@@ -68,7 +68,7 @@ class DmtxCodeDecoder : public CodeDecoder {
 };
 
 struct CodeReaderParams {
-  double time_budget_ms = 25.0;     ///< [1, 1000] hard limit of the symbol search per frame
+  double time_budget_ms = 10.0;     ///< [1, 1000] hard limit of the symbol search per frame
   int max_codes = 2;                ///< [1, 8] stop after this many symbols
   bool decode_blurred = false;      ///< [bool] decode even when the blur gate says not sharp (paper: no)
   double upscale_below_module_px = 3.0;  ///< [0, 20] the ROI is enlarged (x2, bilinear) when a module is
@@ -95,7 +95,7 @@ struct DecodedCode {
 
 struct CodeReadResult {
   bool attempted = false;          ///< false: skipped (blurred frame, or no ROI)
-  std::string skipped_because;     ///< "blurred", "no_roi"
+  std::string skipped_because;     ///< "blurred", "no_roi", "no_grid" (Pipeline)
   bool timed_out = false;          ///< the budget ended the search
   std::vector<DecodedCode> codes;  ///< every payload read, accepted or refused
   long long node_id = -1;          ///< the id the accepted codes agree on, -1 when none

@@ -45,8 +45,11 @@ struct NodeDetectorParams {
   double max_node_distance_m = 2.5;  ///< [min, 20] farthest camera-to-node distance searched
   double roi_margin = 1.8;           ///< [1, 4] ROI side = this times the sticker side estimated from the cluster
   // --- blur gate
-  double blur_alpha = 0.35;          ///< [0, 100] sharp when var(Laplacian) > alpha * mean intensity (calibrated on
-                                     ///< the simulator, see README "Blur gate")
+  double blur_alpha = 0.63;          ///< [0, 100] sharp when var(Laplacian) > alpha * mean intensity, both on the
+                                     ///< sticker-sized centre of the ROI. Calibrated on the simulator with
+                                     ///< `benchmark_pipeline --calibrate-blur`: stills at 1.0-1.5 m with 0-2
+                                     ///< modules of motion blur, "sharp" = at most half a module; 0.63 gave the
+                                     ///< best balanced accuracy (85 %). The paper's 0.2 belonged to its camera.
   double blur_gaussian_sigma_px = 0.8;  ///< [0, 5] the light Gaussian before the Laplacian (0 = none)
   // --- output
   bool keep_keypoints = false;       ///< keep the matched keypoints in the result (annotation)

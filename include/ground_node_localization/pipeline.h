@@ -21,6 +21,8 @@ struct PipelineParams {
   CodeReaderParams reader;
   PoseEstimatorParams estimator;
   bool undistort_full_frame = false;  ///< [bool] the paper's literal variant: remap the whole frame first
+  bool decode_without_grid = false;   ///< [bool] search the whole ROI for codes when no grid was found (costs up
+                                      ///< to reader.time_budget_ms on frames that cannot give a fix)
 
   /// The paper's literal variant: whole-frame undistortion, ORB on the full frame.
   static PipelineParams paperLiteral();

@@ -373,7 +373,15 @@ NodeDetectorResult NodeDetector::detect(const cv::Mat& image, const CameraModel&
   }
   // --- blur gate
   double mean_intensity = 0;
-  const double focus = focusMeasure(image(result.roi.rect), params_.blur_gaussian_sigma_px, &mean_intensity);
+  // On the sticker-sized centre of the ROI: the floor around it carries texture and noise, not
+  // the codes' module edges that blur destroys.
+  const int focus_side = static_cast<int>(std::lround(sticker_estimate));
+  const cv::Rect focus_rect = cv::Rect(static_cast<int>(std::lround(best.centre.x - focus_side / 2.0)),
+                                       static_cast<int>(std::lround(best.centre.y - focus_side / 2.0)), focus_side,
+                                       focus_side) &
+                              result.roi.rect;
+  const double focus = focusMeasure(image(focus_rect.area() > 0 ? focus_rect : result.roi.rect),
+                                    params_.blur_gaussian_sigma_px, &mean_intensity);
   result.roi.focus_measure = static_cast<float>(focus);
   result.roi.mean_intensity = static_cast<float>(mean_intensity);
   result.roi.sharp = focus > params_.blur_alpha * mean_intensity;

@@ -119,11 +119,16 @@ PipelineResult Pipeline::process(const cv::Mat& input) {
   result.detection = detector_.detect(*frame, working_camera_);
   result.times.push_back({"detect", lap.lapMs()});
   if (result.detection.found) {
-    // Grid first, so that the codes are decoded cell by cell; without a grid the reader still
-    // searches the ROI (a decoded payload is reported even when there is no fix).
+    // Grid first, so that the codes are decoded cell by cell. Without a grid there is no fix and
+    // a payload could not be checked against its position, so the ROI-wide search (the nodelets'
+    // CodeReader without a grid) is skipped unless decode_without_grid asks for it.
     const NodeGrid grid = estimator_.findGrid(*frame, result.detection.roi, working_camera_);
     result.times.push_back({"grid", lap.lapMs()});
-    result.codes = reader_.read(*frame, result.detection.roi, grid.found ? &grid : nullptr);
+    if (grid.found || params_.decode_without_grid) {
+      result.codes = reader_.read(*frame, result.detection.roi, grid.found ? &grid : nullptr);
+    } else {
+      result.codes.skipped_because = "no_grid";
+    }
     result.times.push_back({"decode", lap.lapMs()});
     result.pose = estimator_.estimate(*frame, result.detection.roi, working_camera_, &result.codes, &grid);
     for (const auto& t : result.pose.times) result.times.push_back(t);

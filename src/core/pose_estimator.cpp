@@ -760,8 +760,9 @@ PoseResult PoseEstimator::estimate(const cv::Mat& image, const NodeRoi& roi, con
     else tv[p - 3] += eps;
     const Pose perturbed = Pose::fromRvecTvec(rv, tv).inverse();
     const cv::Vec3d dp = (perturbed.translation - camera_in_lattice.translation) / eps;
-    cv::Vec3d dr;
-    cv::Rodrigues(perturbed.rotation * camera_in_lattice.rotation.t(), dr);
+    // Small rotation from the skew-symmetric part (cv::Rodrigues returns 0 below 1e-5 rad).
+    const cv::Matx33d delta = perturbed.rotation * camera_in_lattice.rotation.t();
+    cv::Vec3d dr(0.5 * (delta(2, 1) - delta(1, 2)), 0.5 * (delta(0, 2) - delta(2, 0)), 0.5 * (delta(1, 0) - delta(0, 1)));
     dr /= eps;
     for (int q = 0; q < 3; ++q) {
       j_out.at<double>(q, p) = dp[q];

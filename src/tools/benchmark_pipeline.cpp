@@ -1,0 +1,264 @@
+// benchmark_pipeline: times the core pipeline on one core over a simulated 1280 x 1024 walk,
+// frames with and without a node, our variant and the paper's literal variant (whole-frame
+// undistortion, ORB on the full frame) on the same frames in the same run, and scores accuracy
+// on sharp frames with a whole node in view (sharp by the simulator's truth: the node centre
+// travels less than half a module during the exposure).
+//
+//   benchmark_pipeline [--frames N] [--seed S] [--no-literal]
+#include <algorithm>
+#include <cmath>
+#include <cstdio>
+#include <cstdlib>
+#include <map>
+#include <memory>
+#include <string>
+#include <random>
+#include <vector>
+
+#include <opencv2/calib3d.hpp>
+#include <opencv2/core.hpp>
+
+#include "ground_node_localization/pipeline.h"
+#include "ground_node_localization/sim/still.h"
+#include "ground_node_localization/sim/renderer.h"
+#include "ground_node_localization/sim/warehouse.h"
+
+using namespace ground_node_localization;
+namespace sim = ground_node_localization::sim;
+
+namespace {
+
+CameraCalibration calibrationOf(const sim::CameraIntrinsics& c) {
+  CameraCalibration k;
+  k.width = c.width;
+  k.height = c.height;
+  k.distortion_model = "plumb_bob";
+  k.D.assign(c.distortion.begin(), c.distortion.end());
+  k.K = {c.fx, 0, c.cx, 0, c.fy, c.cy, 0, 0, 1};
+  k.P = {c.fx, 0, c.cx, 0, 0, c.fy, c.cy, 0, 0, 0, 1, 0};
+  return k;
+}
+
+double percentile(std::vector<double> v, double q) {
+  if (v.empty()) return NAN;
+  std::sort(v.begin(), v.end());
+  const std::size_t i = std::min(v.size() - 1, static_cast<std::size_t>(std::ceil(q * v.size())) - (q > 0 ? 1 : 0));
+  return v[i];
+}
+
+struct Timing {
+  std::map<std::string, std::vector<double>> per_stage;
+  std::vector<double> total;
+  void add(const PipelineResult& r) {
+    for (const auto& t : r.times)
+      if (t.name != "total") per_stage[t.name].push_back(t.ms);
+    for (const auto& t : r.detection.times) per_stage["detect." + t.name].push_back(t.ms);
+    total.push_back(r.total_ms);
+  }
+  void print(const char* label) const {
+    std::printf("  %-30s frames %4zu  total median %6.2f ms  p99 %6.2f ms\n", label, total.size(),
+                percentile(total, 0.5), percentile(total, 0.99));
+    for (const auto& [name, v] : per_stage)
+      std::printf("      %-24s median %6.2f ms  p99 %6.2f ms  (%zu)\n", name.c_str(), percentile(v, 0.5),
+                  percentile(v, 0.99), v.size());
+  }
+};
+
+// The blur gate's alpha: stills at 1.0 - 1.5 m, random azimuth, motion blur from 0 to 2 modules;
+// "sharp" by truth = the node centre travels at most half a module. Prints the focus ratio
+// (focus measure / mean intensity) per blur bin and the alpha with the best balanced accuracy.
+int calibrateBlur(const NodeModel& model, int count, std::uint64_t seed) {
+  std::mt19937_64 rng(seed);
+  std::uniform_real_distribution<double> uniform(0.0, 1.0);
+  NodeDetectorParams params;
+  std::vector<std::pair<double, double>> samples;  // (blur in modules, focus ratio)
+  for (int i = 0; i < count; ++i) {
+    sim::StillRequest request;
+    request.model = model;
+    const double distance = 1.0 + 0.5 * uniform(rng);
+    request.camera_in_node = sim::cameraViewingNode(distance, (45 + 10 * uniform(rng)) * M_PI / 180,
+                                                    2 * M_PI * uniform(rng), 0.1 * (uniform(rng) - 0.5));
+    const double module_px = 2400.0 * model.moduleSize() / distance;
+    const double blur_modules = 2.0 * uniform(rng);
+    const double exposure_s = request.conditions.exposure_ms / 1000.0;
+    const double speed = blur_modules * module_px / 2400.0 * distance / exposure_s;  // m/s across the view
+    const double direction = 2 * M_PI * uniform(rng);
+    request.linear_velocity = {speed * std::cos(direction), speed * std::sin(direction), 0};
+    request.seed = seed * 7919 + i;
+    const sim::Still still = sim::renderStill(request);
+    const NodeMap map("map", 0.0, model, {request.node_in_map});
+    NodeDetector detector(model, params);
+    const NodeDetectorResult r = detector.detect(still.image, CameraModel(calibrationOf(still.calibrated)));
+    if (!r.found || !still.truth.whole) continue;
+    const double truth_modules = still.truth.blur_px / (still.truth.code_px / model.code_modules);
+    samples.push_back({truth_modules, r.roi.focus_measure / std::max(1.0f, r.roi.mean_intensity)});
+  }
+  std::printf("blur calibration: %zu stills with a detected, whole node\n", samples.size());
+  for (double lo = 0; lo < 2.0; lo += 0.25) {
+    std::vector<double> ratios;
+    for (const auto& [b, q] : samples)
+      if (b >= lo && b < lo + 0.25) ratios.push_back(q);
+    std::printf("  blur %.2f-%.2f modules: %3zu stills, focus ratio p10 %.3f median %.3f p90 %.3f\n", lo, lo + 0.25,
+                ratios.size(), percentile(ratios, 0.1), percentile(ratios, 0.5), percentile(ratios, 0.9));
+  }
+  double best_alpha = 0, best_score = 0;
+  for (double alpha = 0.05; alpha < 1.5; alpha += 0.01) {
+    int tp = 0, p = 0, tn = 0, n = 0;
+    for (const auto& [b, q] : samples) {
+      if (b <= 0.5) {
+        ++p;
+        tp += q > alpha;
+      } else {
+        ++n;
+        tn += q <= alpha;
+      }
+    }
+    const double score = 0.5 * (p ? double(tp) / p : 0) + 0.5 * (n ? double(tn) / n : 0);
+    if (score > best_score) best_score = score, best_alpha = alpha;
+  }
+  std::printf("  best alpha %.2f (balanced accuracy %.1f %%); default blur_alpha %.2f\n", best_alpha,
+              100 * best_score, NodeDetectorParams().blur_alpha);
+  return 0;
+}
+
+sim::Pose rotationZ(double a) { return sim::Pose::fromXyzRpy(0, 0, 0, 0, 0, a); }
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  int frames = 400;
+  std::uint64_t seed = 7;
+  bool literal = true;
+  bool calibrate_blur = false;
+  for (int i = 1; i < argc; ++i) {
+    const std::string arg = argv[i];
+    if (arg == "--frames" && i + 1 < argc) frames = std::atoi(argv[++i]);
+    else if (arg == "--seed" && i + 1 < argc) seed = std::strtoull(argv[++i], nullptr, 10);
+    else if (arg == "--no-literal") literal = false;
+    else if (arg == "--calibrate-blur") calibrate_blur = true;
+    else {
+      std::fprintf(stderr, "usage: benchmark_pipeline [--frames N] [--seed S] [--no-literal] [--calibrate-blur]\n");
+      return arg == "--help" ? 0 : 2;
+    }
+  }
+  cv::setNumThreads(1);
+  const NodeModel model;
+  if (calibrate_blur) return calibrateBlur(model, frames, seed);
+  sim::WarehouseOptions options;
+  auto warehouse = std::make_shared<sim::Warehouse>(options, model, seed);
+  const NodeMap surveyed = warehouse->surveyedMap();
+  const sim::CameraIntrinsics optics = sim::CameraIntrinsics::referenceDevice();
+  const sim::CameraIntrinsics calibrated = sim::perturbCalibration(optics, sim::CalibrationError(), seed);
+  const CameraModel camera(calibrationOf(calibrated));
+  sim::Renderer renderer(warehouse, optics);
+  Pipeline ours(surveyed, camera, PipelineParams());
+  std::unique_ptr<Pipeline> paper;
+  if (literal) paper = std::make_unique<Pipeline>(surveyed, camera, PipelineParams::paperLiteral());
+
+  // A walk along the aisles: the camera 1.0 m (+/- bob) above the floor, looking backwards 50
+  // degrees below horizontal, speed varying between standing and fast walking, body sway.
+  const auto aisle_nodes = warehouse->aisleNodes();
+  const double rate_hz = 15.0, exposure_s = 0.003;
+  Timing with_node, without_node, paper_with, paper_without;
+  int sharp_whole = 0, fixes_on_sharp = 0, corner_oriented = 0, corner_right = 0, code_oriented = 0, code_right = 0;
+  int misidentified = 0;
+  std::vector<double> position_errors, nees;
+  double s = 0;  // arc length along the walk
+  const GroundNode start = aisle_nodes.empty() ? warehouse->trueMap().nodes().front() : aisle_nodes[aisle_nodes.size() / 2];
+  double heading = 0.0;  // walking along +x of the map
+  cv::Vec3d position(start.x - 3.0, start.y, 0.0);
+  for (int f = 0; f < frames; ++f) {
+    const double t = f / rate_hz;
+    // Speed cycles between ~0 (standing) and 1.6 m/s; the lateral offset wanders within the aisle.
+    const double speed = 0.8 * (1.0 - std::cos(2 * M_PI * t / 9.0));
+    position += cv::Vec3d(std::cos(heading), std::sin(heading), 0) * (speed / rate_hz);
+    const double lateral = 0.25 * std::sin(2 * M_PI * t / 7.3);
+    const double height = 1.0 + 0.02 * std::sin(2 * M_PI * t * 1.8);
+    const double sway = 0.04 * std::sin(2 * M_PI * t * 0.9);
+    // Looking backwards: the camera's optical axis points against the walking direction.
+    const cv::Vec3d eye(position[0], start.y + lateral, height);
+    const double back = heading + M_PI + sway;
+    const cv::Vec3d target = eye + cv::Vec3d(std::cos(back), std::sin(back), 0) * (1.0 / std::tan(50 * M_PI / 180)) +
+                             cv::Vec3d(0, 0, -1.0);
+    const sim::Pose mid = sim::cameraLookingAt(eye, target, 0.03 * std::sin(2 * M_PI * t * 0.7));
+    const cv::Vec3d velocity = cv::Vec3d(std::cos(heading), std::sin(heading), 0) * speed;
+    const cv::Vec3d angular(0.05 * std::cos(2 * M_PI * t * 0.9), 0.1 * std::sin(2 * M_PI * t * 1.8), 0);
+    const sim::ExposurePath path = sim::constantVelocityPath(mid, velocity, angular, exposure_s);
+    sim::ImagingConditions conditions;
+    conditions.exposure_ms = exposure_s * 1000;
+    const sim::RenderedFrame frame = renderer.render(path, conditions, seed * 1000 + f);
+    s += speed / rate_hz;
+    // Wrap at the warehouse end.
+    if (position[0] > warehouse->options().length_m - 2) position[0] = 2;
+
+    const PipelineResult r = ours.process(frame.image);
+    const bool node_visible = !frame.nodes.empty();
+    (node_visible ? with_node : without_node).add(r);
+    if (paper) {
+      const PipelineResult rp = paper->process(frame.image);
+      (node_visible ? paper_with : paper_without).add(rp);
+    }
+    if (!node_visible || !frame.nodes.front().whole) continue;
+    const sim::NodeInView& truth = frame.nodes.front();
+    const double module_px = truth.code_px / model.code_modules;
+    if (truth.blur_px > 0.5 * module_px) continue;
+    ++sharp_whole;
+    if (!r.fix) continue;
+    ++fixes_on_sharp;
+    if (r.pose.node_id >= 0 && r.pose.node_id != truth.id) ++misidentified;
+    // Nearest candidate for the position (the rotation is scored separately).
+    const Pose& chosen = r.pose.camera_in_node[0];
+    const cv::Vec3d true_position = truth.camera_in_node.t;
+    double best = 1e9;
+    int best_k = 0;
+    for (int k = 0; k < 4; ++k) {
+      const double e = cv::norm(r.pose.camera_in_node[k].translation - true_position);
+      if (e < best) best = e, best_k = k;
+    }
+    position_errors.push_back(best);
+    if (r.pose.oriented_by == OrientationSource::kCorner) {
+      ++corner_oriented;
+      corner_right += best_k == 0;
+    } else if (r.pose.oriented_by == OrientationSource::kCode) {
+      ++code_oriented;
+      code_right += best_k == 0;
+    }
+    if (best_k == 0) {
+      // NEES of the 6-dof pose: position, and the rotation error as a small angle in the node frame.
+      cv::Matx33d true_r = truth.camera_in_node.R;
+      cv::Vec3d dr;
+      cv::Rodrigues(chosen.rotation * true_r.t(), dr);
+      cv::Vec6d e(chosen.translation[0] - true_position[0], chosen.translation[1] - true_position[1],
+                  chosen.translation[2] - true_position[2], dr[0], dr[1], dr[2]);
+      const cv::Matx66d inv = r.pose.covariance.inv(cv::DECOMP_SVD);
+      nees.push_back((e.t() * inv * e)(0));
+    }
+    (void)rotationZ;
+    (void)chosen;
+  }
+  std::printf("benchmark_pipeline: %d frames of 1280 x 1024, one core (cv::setNumThreads(1)), seed %llu\n", frames,
+              static_cast<unsigned long long>(seed));
+  std::printf("timing (ours):\n");
+  with_node.print("with a node in view");
+  without_node.print("without a node");
+  if (paper) {
+    std::printf("timing (paper's literal variant: undistort whole frame, ORB on the full frame):\n");
+    paper_with.print("with a node in view");
+    paper_without.print("without a node");
+  }
+  std::printf("accuracy on sharp frames with a whole node in view (%d frames):\n", sharp_whole);
+  std::printf("  fix rate %.1f %% (%d / %d)\n", sharp_whole ? 100.0 * fixes_on_sharp / sharp_whole : 0.0,
+              fixes_on_sharp, sharp_whole);
+  std::printf("  position error (camera in node, best candidate) median %.2f cm, p95 %.2f cm, max %.2f cm\n",
+              100 * percentile(position_errors, 0.5), 100 * percentile(position_errors, 0.95),
+              position_errors.empty() ? NAN : 100 * *std::max_element(position_errors.begin(), position_errors.end()));
+  std::printf("  orientation from the corner mark: right %d / %d (%.1f %%); from codes: right %d / %d\n", corner_right,
+              corner_oriented, corner_oriented ? 100.0 * corner_right / corner_oriented : 0.0, code_right, code_oriented);
+  std::printf("  wrong node ids reported: %d\n", misidentified);
+  double mean_nees = 0;
+  for (double v : nees) mean_nees += v;
+  if (!nees.empty()) mean_nees /= nees.size();
+  std::printf("  NEES (6-dof) mean %.2f, median %.2f over %zu fixes (dimension 6)\n", mean_nees, percentile(nees, 0.5),
+              nees.size());
+  return 0;
+}

@@ -104,6 +104,11 @@ if(CATKIN_ENABLE_TESTING)
   catkin_add_gtest(test_pose_covariance test/core/test_pose_covariance.cpp)
   target_link_libraries(test_pose_covariance ${PROJECT_NAME}_core gtest_main)
 
+  catkin_add_gtest(test_camera_model test/core/test_camera_model.cpp)
+  target_link_libraries(test_camera_model ${PROJECT_NAME}_core gtest_main)
+  catkin_add_gtest(test_pipeline test/core/test_pipeline.cpp TIMEOUT 240)
+  target_link_libraries(test_pipeline ${PROJECT_NAME}_sim ${PROJECT_NAME}_core gtest_main)
+
   add_rostest(test/node_map.test)
   add_rostest(test/bad_node_map.test)
 endif()

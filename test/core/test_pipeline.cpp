@@ -1,0 +1,340 @@
+// The core pipeline on the simulator's stills (rendered at test time): pose accuracy, grid and
+// orientation through a full turn, the four candidates, orientation from code and corner,
+// misread payloads refused, the decode budget, frames without a node.
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <vector>
+
+#include <gtest/gtest.h>
+
+#include "ground_node_localization/pipeline.h"
+#include "ground_node_localization/sim/still.h"
+
+using namespace ground_node_localization;
+namespace sim = ground_node_localization::sim;
+
+namespace {
+
+constexpr double kDeg = M_PI / 180.0;
+constexpr long long kNodeId = 12345;
+
+CameraModel cameraOf(const sim::CameraIntrinsics& c) {
+  CameraCalibration k;
+  k.width = c.width;
+  k.height = c.height;
+  k.distortion_model = "plumb_bob";
+  k.D.assign(c.distortion.begin(), c.distortion.end());
+  k.K = {c.fx, 0, c.cx, 0, c.fy, c.cy, 0, 0, 1};
+  return CameraModel(k);
+}
+
+NodeMap mapWith(const sim::StillRequest& request) {
+  // The rendered node plus two others, so that ids of other nodes are "in the map".
+  return NodeMap("map", 0.0, request.model,
+                 {request.node_in_map, GroundNode{777, 5.0, 0.0, 0.0}, GroundNode{4242, 0.0, 5.0, 1.0}});
+}
+
+sim::StillRequest viewRequest(double distance_m, double azimuth_rad, std::uint64_t seed, double tilt_deg = 50.0) {
+  sim::StillRequest request;
+  request.node_in_map = GroundNode{kNodeId, 0.0, 0.0, 0.0};
+  request.camera_in_node = sim::cameraViewingNode(distance_m, tilt_deg * kDeg, azimuth_rad, 0.02);
+  request.seed = seed;
+  return request;
+}
+
+// Index of the candidate nearest the truth (position).
+int nearestCandidate(const PoseResult& pose, const sim::Pose& truth, double* error_m) {
+  int best = -1;
+  double best_error = 1e9;
+  for (int k = 0; k < static_cast<int>(pose.camera_in_node.size()); ++k) {
+    const double e = cv::norm(pose.camera_in_node[k].translation - truth.t);
+    if (e < best_error) best_error = e, best = k;
+  }
+  if (error_m) *error_m = best_error;
+  return best;
+}
+
+double maxPointError(const PoseResult& pose, const sim::StillTruth& truth) {
+  double worst = 0;
+  for (int c = 0; c < 9; ++c)
+    worst = std::max(worst, cv::norm(cv::Vec2d(pose.image_points[c].x, pose.image_points[c].y) - truth.cell_centres[c]));
+  return worst;
+}
+
+}  // namespace
+
+TEST(Pipeline, PoseErrorOnSharpViewsAt1To1_5m) {
+  std::vector<double> errors;
+  int views = 0, fixes = 0;
+  for (double distance : {1.0, 1.25, 1.5}) {
+    for (int i = 0; i < 6; ++i) {
+      const sim::StillRequest request = viewRequest(distance, (i * 60 + 17) * kDeg, 100 + views);
+      const sim::Still still = sim::renderStill(request);
+      ASSERT_TRUE(still.truth.whole);
+      ++views;
+      Pipeline pipeline(mapWith(request), cameraOf(still.calibrated), PipelineParams());
+      const PipelineResult r = pipeline.process(still.image);
+      if (!r.fix) {
+        ADD_FAILURE() << "no fix at " << distance << " m, view " << i << ": " << reasonName(r.reason) << " " << r.detail;
+        continue;
+      }
+      ++fixes;
+      double error = 0;
+      nearestCandidate(r.pose, still.truth.camera_in_node, &error);
+      errors.push_back(error);
+      // Calibration off by 0.3 % focal and 1.5 px principal point: a few mm at 1.5 m, plus noise.
+      EXPECT_LT(error, 0.03) << "at " << distance << " m, view " << i;
+      EXPECT_LT(r.pose.reprojection_error_px, 1.0);
+    }
+  }
+  EXPECT_EQ(fixes, views);
+  std::sort(errors.begin(), errors.end());
+  ASSERT_FALSE(errors.empty());
+  EXPECT_LT(errors[errors.size() / 2], 0.012) << "median position error";
+}
+
+TEST(Pipeline, GridAndOrientationThroughAFullTurnIn5DegreeSteps) {
+  int found = 0, oriented = 0, oriented_right = 0, steps = 0;
+  for (int deg = 0; deg < 360; deg += 5, ++steps) {
+    const sim::StillRequest request = viewRequest(1.25, deg * kDeg, 1000 + deg);
+    const sim::Still still = sim::renderStill(request);
+    Pipeline pipeline(mapWith(request), cameraOf(still.calibrated), PipelineParams());
+    const PipelineResult r = pipeline.process(still.image);
+    if (!r.fix) continue;
+    ++found;
+    if (r.pose.oriented_by == OrientationSource::kAmbiguous) continue;
+    ++oriented;
+    // Oriented: the points come in the true cell order, each within 1.5 px of the truth.
+    const double worst = maxPointError(r.pose, still.truth);
+    EXPECT_LT(worst, 1.5) << "turned " << deg << " deg, oriented by " << orientationName(r.pose.oriented_by);
+    if (worst < 1.5) ++oriented_right;
+  }
+  EXPECT_GE(found, steps - 2) << "grid found in " << found << " of " << steps << " turns";
+  EXPECT_GE(oriented, steps * 9 / 10) << "oriented in " << oriented << " of " << steps;
+  EXPECT_EQ(oriented_right, oriented);
+}
+
+TEST(Pipeline, FourCandidatesAreNinetyDegreeTurnsOfOneAnother) {
+  const sim::StillRequest request = viewRequest(1.2, 33 * kDeg, 7);
+  const sim::Still still = sim::renderStill(request);
+  Pipeline pipeline(mapWith(request), cameraOf(still.calibrated), PipelineParams());
+  const PipelineResult r = pipeline.process(still.image);
+  ASSERT_TRUE(r.fix) << reasonName(r.reason);
+  ASSERT_EQ(r.pose.camera_in_node.size(), 4u);
+  const Pose turn = Pose::rotationZ(-M_PI / 2);
+  for (int k = 0; k < 4; ++k) {
+    const Pose& a = r.pose.camera_in_node[k];
+    const Pose& b = r.pose.camera_in_node[(k + 1) % 4];
+    const Pose expected = turn * a;
+    EXPECT_LT(cv::norm(expected.translation - b.translation), 1e-9);
+    EXPECT_LT(expected.angleTo(b), 1e-9);
+    EXPECT_NEAR(a.translation[2], b.translation[2], 1e-12);  // the same height above the node
+    EXPECT_NEAR(std::hypot(a.translation[0], a.translation[1]), std::hypot(b.translation[0], b.translation[1]), 1e-9);
+  }
+  // In the map: node at the origin with yaw 0, so the map candidates equal the node ones.
+  ASSERT_EQ(r.pose.camera_in_map.size(), r.pose.node_id >= 0 ? 4u : 0u);
+  // The covariance is a real one: positive definite, millimetres to centimetres.
+  const cv::Matx66d& cov = r.pose.covariance;
+  cv::Mat eigen;
+  cv::eigen(cv::Mat(cov), eigen);
+  EXPECT_GT(eigen.at<double>(5), 0.0);
+  EXPECT_GT(std::sqrt(cov(0, 0)), 1e-4);
+  EXPECT_LT(std::sqrt(cov(0, 0)), 0.05);
+}
+
+TEST(Pipeline, OrientationFromCodeAndFromCornerMark) {
+  int by_code = 0, by_corner = 0;
+  for (int i = 0; i < 4; ++i) {
+    // Close and sharp: codes decode.
+    const sim::StillRequest request = viewRequest(1.0, (i * 90 + 20) * kDeg, 300 + i, 55);
+    const sim::Still still = sim::renderStill(request);
+    const NodeMap map = mapWith(request);
+    const CameraModel camera = cameraOf(still.calibrated);
+    NodeDetector detector(map.model(), NodeDetectorParams());
+    CodeReader reader(map.model(), &map, CodeReaderParams());
+    PoseEstimator estimator(map.model(), &map, PoseEstimatorParams());
+    const NodeDetectorResult detection = detector.detect(still.image, camera);
+    ASSERT_TRUE(detection.found) << reasonName(detection.reason);
+    const NodeGrid grid = estimator.findGrid(still.image, detection.roi, camera);
+    ASSERT_TRUE(grid.found) << grid.detail;
+    NodeRoi roi = detection.roi;
+    roi.sharp = true;  // decode regardless of the gate: this test is about the orientation
+    const CodeReadResult codes = reader.read(still.image, roi, &grid);
+    const PoseResult with_codes = estimator.estimate(still.image, roi, camera, &codes, &grid);
+    ASSERT_TRUE(with_codes.fix);
+    if (!codes.acceptedPayloads().empty()) {
+      ++by_code;
+      EXPECT_EQ(with_codes.oriented_by, OrientationSource::kCode);
+      EXPECT_EQ(with_codes.node_id, kNodeId);
+      EXPECT_EQ(with_codes.identified_by, IdentificationSource::kDecoded);
+      EXPECT_LT(maxPointError(with_codes, still.truth), 1.5);
+      EXPECT_EQ(with_codes.camera_in_map.size(), 4u);
+    }
+    // Without codes: the corner mark.
+    const PoseResult without = estimator.estimate(still.image, roi, camera, nullptr, &grid);
+    ASSERT_TRUE(without.fix);
+    EXPECT_EQ(without.node_id, -1);
+    EXPECT_TRUE(without.camera_in_map.empty());
+    if (without.oriented_by == OrientationSource::kCorner) {
+      ++by_corner;
+      EXPECT_LT(maxPointError(without, still.truth), 1.5);
+      EXPECT_EQ(nearestCandidate(without, still.truth.camera_in_node, nullptr), 0);
+    }
+  }
+  EXPECT_GE(by_code, 3) << "codes decoded in " << by_code << " of 4 close sharp views";
+  EXPECT_EQ(by_corner, 4);
+}
+
+TEST(Pipeline, CraftedMisreadsAreRefused) {
+  const sim::StillRequest request = viewRequest(1.0, 200 * kDeg, 55, 55);
+  const sim::Still still = sim::renderStill(request);
+  const NodeMap map = mapWith(request);
+  const CameraModel camera = cameraOf(still.calibrated);
+  NodeDetector detector(map.model(), NodeDetectorParams());
+  CodeReader reader(map.model(), &map, CodeReaderParams());
+  PoseEstimator estimator(map.model(), &map, PoseEstimatorParams());
+  const NodeDetectorResult detection = detector.detect(still.image, camera);
+  ASSERT_TRUE(detection.found);
+  const NodeGrid grid = estimator.findGrid(still.image, detection.roi, camera);
+  ASSERT_TRUE(grid.found);
+  NodeRoi roi = detection.roi;
+  roi.sharp = true;
+  const CodeReadResult real = reader.read(still.image, roi, &grid);
+  ASSERT_FALSE(real.acceptedPayloads().empty()) << "no code decoded at 1.0 m";
+  const DecodedCode genuine = real.codes.front();
+
+  // Payload checks on their own.
+  long long id;
+  int cell;
+  EXPECT_EQ(CodeReader::checkPayload("12345", map.model(), &map, &id, &cell), "format");
+  EXPECT_EQ(CodeReader::checkPayload("1234a5", map.model(), &map, &id, &cell), "format");
+  EXPECT_EQ(CodeReader::checkPayload("123459", map.model(), &map, &id, &cell), "cell_index");
+  EXPECT_EQ(CodeReader::checkPayload("999993", map.model(), &map, &id, &cell), "unknown_id");
+  EXPECT_EQ(CodeReader::checkPayload("007773", map.model(), &map, &id, &cell), "");
+
+  auto run = [&](std::vector<DecodedCode> codes) {
+    CodeReadResult crafted;
+    crafted.attempted = true;
+    for (auto& c : codes) {
+      c.refusal = CodeReader::checkPayload(c.payload, map.model(), &map, &c.node_id, &c.cell);
+      c.accepted = c.refusal.empty();
+    }
+    crafted.node_id = CodeReader::resolveAgreement(&codes);
+    crafted.codes = codes;
+    return estimator.estimate(still.image, roi, camera, &crafted, &grid);
+  };
+  // (a) A well-formed payload of another node in the map, beside two genuine readings.
+  DecodedCode other_node = genuine;
+  other_node.payload = map.model().payload(777, genuine.cell);
+  DecodedCode second = genuine;  // a second genuine reading of the same cell is no extra evidence...
+  std::vector<DecodedCode> with_majority = real.codes;
+  with_majority.push_back(other_node);
+  PoseResult r = run(with_majority);
+  ASSERT_TRUE(r.fix);
+  for (const auto& c : r.accepted_codes) EXPECT_NE(c.node_id, 777);
+  if (real.acceptedPayloads().size() >= 2) {
+    EXPECT_EQ(r.node_id, kNodeId);
+  } else {
+    EXPECT_EQ(r.node_id, -1) << "one genuine against one misread: neither may identify the node";
+  }
+  // (b) The other node's payload alone: disagreement is impossible, but its cell must fit its
+  // position; give it a cell digit that does not match where it sits.
+  DecodedCode wrong_cell = genuine;
+  wrong_cell.payload = map.model().payload(kNodeId, genuine.cell == 8 ? 7 : genuine.cell + 1);
+  r = run({wrong_cell});
+  ASSERT_TRUE(r.fix);
+  EXPECT_EQ(r.node_id, -1);
+  ASSERT_EQ(r.refused_codes.size(), 1u);
+  EXPECT_EQ(r.refused_codes[0].refusal, "geometry");
+  EXPECT_NE(r.oriented_by, OrientationSource::kCode);
+  // (c) An id that is not in the map.
+  DecodedCode unknown = genuine;
+  unknown.payload = map.model().payload(99999, genuine.cell);
+  r = run({unknown});
+  EXPECT_EQ(r.node_id, -1);
+  ASSERT_EQ(r.refused_codes.size(), 1u);
+  EXPECT_EQ(r.refused_codes[0].refusal, "unknown_id");
+  // (d) A mirrored finder L (corners in the wrong handedness) does not fit the grid either.
+  DecodedCode mirrored = genuine;
+  std::swap(mirrored.corners[1], mirrored.corners[3]);
+  r = run({mirrored});
+  EXPECT_EQ(r.node_id, -1);
+  ASSERT_EQ(r.refused_codes.size(), 1u);
+  EXPECT_EQ(r.refused_codes[0].refusal, "geometry");
+  (void)second;
+}
+
+TEST(Pipeline, DecodeBudgetIsHonoured) {
+  const sim::StillRequest request = viewRequest(1.3, 10 * kDeg, 77);
+  const sim::Still still = sim::renderStill(request);
+  const NodeMap map = mapWith(request);
+  for (double budget_ms : {2.0, 5.0, 10.0}) {
+    CodeReaderParams params;
+    params.time_budget_ms = budget_ms;
+    params.max_codes = 8;
+    params.upscale_below_module_px = 20;  // a large, upscaled search area: the budget must stop it
+    CodeReader reader(map.model(), &map, params);
+    NodeRoi roi;
+    roi.rect = cv::Rect(0, 0, still.image.cols, still.image.rows);
+    roi.sharp = true;
+    roi.sticker_px = 150;
+    const auto start = std::chrono::steady_clock::now();
+    const CodeReadResult r = reader.read(still.image, roi);
+    const double elapsed = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - start).count();
+    EXPECT_TRUE(r.attempted);
+    EXPECT_TRUE(r.timed_out) << "a whole 2x upscaled frame cannot be searched in " << budget_ms << " ms";
+    // libdmtx checks its deadline between steps; one step on this image takes well under 4 ms
+    // (the upscale itself is included in the elapsed time).
+    EXPECT_LT(elapsed, budget_ms + 4.0 + 8.0) << "budget " << budget_ms << " ms";
+    EXPECT_LT(r.times.back().ms, budget_ms + 4.0 + 8.0);
+  }
+}
+
+TEST(Pipeline, FramesWithoutANodeGiveNoFixAndTheReason) {
+  const sim::StillRequest base = viewRequest(1.3, 0, 1);
+  const NodeMap map = mapWith(base);
+  int tested = 0;
+  for (int i = 0; i < 4; ++i) {
+    sim::StillRequest request = base;
+    // Looking at the floor 1.5 - 3 m away from the node.
+    const sim::Pose view = sim::cameraViewingNode(1.3, 50 * kDeg, i * 1.3);
+    request.camera_in_node = view;
+    request.camera_in_node.t += cv::Vec3d(1.5 + 0.5 * i, -1.0 + 0.6 * i, 0);
+    request.seed = 500 + i;
+    const sim::Still still = sim::renderStill(request);
+    ASSERT_FALSE(still.truth.has_node);
+    Pipeline pipeline(map, cameraOf(still.calibrated), PipelineParams());
+    const PipelineResult r = pipeline.process(still.image);
+    EXPECT_FALSE(r.fix);
+    EXPECT_TRUE(r.reason == FailureReason::kNoFeatures || r.reason == FailureReason::kTooFewFeatures ||
+                r.reason == FailureReason::kNoGrid)
+        << reasonName(r.reason);
+    EXPECT_FALSE(r.detail.empty());
+    EXPECT_TRUE(r.pose.camera_in_node.empty());
+    ++tested;
+  }
+  EXPECT_EQ(tested, 4);
+  // A uniform frame has no feature at all; a frame of the wrong size is a bad image.
+  Pipeline pipeline(map, cameraOf(sim::CameraIntrinsics::referenceDevice()), PipelineParams());
+  EXPECT_EQ(pipeline.process(cv::Mat(1024, 1280, CV_8U, cv::Scalar(90))).reason, FailureReason::kNoFeatures);
+  EXPECT_EQ(pipeline.process(cv::Mat(480, 640, CV_8U, cv::Scalar(90))).reason, FailureReason::kBadImage);
+}
+
+TEST(Pipeline, DeterministicAndJsonShaped) {
+  const sim::StillRequest request = viewRequest(1.2, 120 * kDeg, 9);
+  const sim::Still still = sim::renderStill(request);
+  Pipeline a(mapWith(request), cameraOf(still.calibrated), PipelineParams());
+  Pipeline b(mapWith(request), cameraOf(still.calibrated), PipelineParams());
+  const PipelineResult ra = a.process(still.image), rb = b.process(still.image);
+  ASSERT_TRUE(ra.fix);
+  for (int c = 0; c < 9; ++c) EXPECT_EQ(ra.pose.image_points[c], rb.pose.image_points[c]);
+  EXPECT_EQ(ra.detection.roi.rect, rb.detection.roi.rect);
+  const std::string json = detectionJson("x.png", ra);
+  for (const char* key : {"\"image\"", "\"fix\": true", "\"reason\": \"\"", "\"node_id\"", "\"identified_by\"",
+                          "\"orientation_by\"", "\"payloads\"", "\"rejected_payloads\"", "\"points\"",
+                          "\"reprojection_error_px\"", "\"focus_measure\"", "\"sharp\"", "\"camera_in_node\"",
+                          "\"camera_in_map\"", "\"times_ms\"", "\"total\""})
+    EXPECT_NE(json.find(key), std::string::npos) << key << " missing in " << json;
+  EXPECT_EQ(json.find('\n'), std::string::npos);
+}

@@ -63,6 +63,7 @@ include_directories(include ${catkin_INCLUDE_DIRS})
 add_library(${PROJECT_NAME}_nodelets
   src/nodelets/ros_conversions.cpp
   src/nodelets/stage_diagnostics.cpp
+  src/nodelets/stage_params.cpp
   src/nodelets/node_map_publisher.cpp
   src/nodelets/node_detector_nodelet.cpp
   src/nodelets/code_reader_nodelet.cpp
@@ -96,6 +97,7 @@ if(CATKIN_ENABLE_TESTING)
   # Every launch file parses with its arguments unset; the user-facing ones also with real values.
   roslaunch_add_file_check(launch/include IGNORE_UNSET_ARGS)
   roslaunch_add_file_check(launch/manager.launch)
+  roslaunch_add_file_check(launch/localization.launch node_map:=${CMAKE_CURRENT_SOURCE_DIR}/test/data/small_nodes.yaml)
   roslaunch_add_file_check(launch/node_map.launch node_map:=${CMAKE_CURRENT_SOURCE_DIR}/test/data/small_nodes.yaml)
 
   catkin_add_gtest(test_node_map test/core/test_node_map.cpp)
@@ -103,6 +105,11 @@ if(CATKIN_ENABLE_TESTING)
 
   catkin_add_gtest(test_pose_covariance test/core/test_pose_covariance.cpp)
   target_link_libraries(test_pose_covariance ${PROJECT_NAME}_core gtest_main)
+
+  # The .cfg files agree with the core's parameter structs.
+  catkin_add_gtest(test_stage_params test/ros/test_stage_params.cpp src/nodelets/stage_params.cpp)
+  add_dependencies(test_stage_params ${PROJECT_NAME}_gencfg)
+  target_link_libraries(test_stage_params ${PROJECT_NAME}_core ${catkin_LIBRARIES} gtest_main)
 
   catkin_add_gtest(test_camera_model test/core/test_camera_model.cpp)
   target_link_libraries(test_camera_model ${PROJECT_NAME}_core gtest_main)

@@ -11,35 +11,36 @@ node_detector:
   orb_levels: 2  # ORB pyramid levels [1, 8]
   orb_scale_factor: 1.4  # ORB pyramid scale step [1.05, 2.0]
   # --- matching
-  max_match_distance: 70  # Hamming distance under which a frame keypoint is a node feature [1, 256]
+  max_match_distance: 56  # Hamming distance under which a frame keypoint is a node feature [1, 256]
   match_ratio: 0.0  # Lowe ratio on the two best reference matches (0 = off) [0.0, 1.0]
   # --- clustering
   max_clusters: 3  # K-means clusters (the paper: 3) [1, 3]
   kmeans_attempts: 3  # K-means restarts (seeded per frame: deterministic) [1, 10]
-  cluster_merge_distance: 1.0  # clusters closer than this many times the larger cluster's RMS radius merge [0.0, 10.0]
+  cluster_merge_distance: 2.0  # clusters closer than this many times the larger cluster's RMS radius merge [0.0, 10.0]
   min_cluster_features: 12  # matched features the biggest cluster needs to go on [1, 1000]
   # --- region_of_interest
   min_node_distance_m: 0.5  # nearest camera-to-node distance searched, metres [0.1, 10.0]
   max_node_distance_m: 2.5  # farthest camera-to-node distance searched, metres [0.1, 20.0]
-  roi_margin: 1.6  # ROI side = this times the sticker side estimated from the cluster [1.0, 4.0]
+  roi_margin: 1.8  # ROI side = this times the sticker side estimated from the cluster [1.0, 4.0]
   # --- blur_gate
-  blur_alpha: 0.35  # sharp when var(Laplacian) > alpha * mean intensity (README: Blur gate) [0.0, 100.0]
+  blur_alpha: 0.63  # sharp when var(Laplacian) > alpha * mean intensity (README: Blur gate) [0.0, 100.0]
   blur_gaussian_sigma_px: 0.8  # Gaussian before the Laplacian, pixels (0 = none) [0.0, 5.0]
 
 code_reader:
   enabled: true  # decode at all (off: every frame is passed on undecoded)
-  time_budget_ms: 25.0  # hard limit of the DataMatrix search per frame, ms [1.0, 1000.0]
+  time_budget_ms: 10.0  # hard limit of the DataMatrix search per frame, ms [1.0, 1000.0]
   max_codes: 2  # stop after this many symbols [1, 8]
   decode_blurred: false  # decode even when the blur gate says not sharp (the paper: no)
   upscale_below_module_px: 3.0  # enlarge the ROI x2 when a module is expected smaller than this, pixels (0 = never) [0.0, 20.0]
   edge_tolerance: 0.35  # symbol edge search range: expected code side -/+ this fraction [0.0, 1.0]
   scan_gap_px: 2  # libdmtx scan gap, pixels of the searched image [1, 32]
   square_deviation_deg: 40  # libdmtx: largest deviation from a right angle, degrees [0, 89]
+  grid_module_px: 4.0  # pixels per module of the cell patches decoded once the grid is known [2.0, 12.0]
   edge_threshold: 10  # libdmtx edge threshold [1, 100]
 
 pose_estimator:
   # --- grid
-  work_code_px: 10.0  # the ROI is resized so that a code spans this many pixels [5.0, 40.0]
+  work_code_px: 12.0  # the ROI is resized so that a code spans this many pixels [5.0, 40.0]
   opening_iterations: 3  # morphological opening iterations (3 x 3 kernel; the paper: 3) [0, 10]
   kernel_aspect: 0.8  # minor/major axis ratio of the kernel's ellipse [0.2, 1.0]
   kernel_ring_ratio: 1.6  # outer ring diameter / inner ellipse diameter [1.1, 3.0]
@@ -48,7 +49,7 @@ pose_estimator:
   use_find_circles_grid: true  # try cv::findCirclesGrid first (the paper)
   lattice_fallback: true  # lattice search when findCirclesGrid fails
   lattice_tolerance: 0.25  # a peak matches a lattice node within this fraction of the pitch [0.05, 0.5]
-  code_size_hypotheses: 3  # code sizes tried between the ROI's bounds [1, 7]
+  code_size_hypotheses: 5  # code sizes tried between the ROI's bounds [1, 7]
   refine_window: 0.8  # sub-pixel refinement window, fraction of the cell pitch [0.3, 1.0]
   # --- orientation
   corner_std_ratio: 0.6  # corner orientation when the lowest corner std-dev is below this fraction of the second lowest [0.0, 1.0]

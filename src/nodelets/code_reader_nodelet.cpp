@@ -20,6 +20,7 @@
 #include "ground_node_localization/code_reader.h"
 #include "ground_node_localization/node_map.h"
 #include "ros_conversions.h"
+#include "stage_params.h"
 #include "stage_diagnostics.h"
 
 namespace ground_node_localization {
@@ -32,7 +33,6 @@ class CodeReaderNodelet : public nodelet::Nodelet {
   void connectCb();
   void onFrame(const sensor_msgs::ImageConstPtr& image, const NodeRegionConstPtr& region);
   void onReconfigure(Config& config, uint32_t level);
-  static CodeReaderParams toParams(const Config& config);
 
   std::unique_ptr<NodeMap> node_map_;
   std::unique_ptr<CodeReader> reader_;  // frame path only
@@ -57,19 +57,6 @@ class CodeReaderNodelet : public nodelet::Nodelet {
   StageDiagnostics diagnostics_;
   ros::WallTimer diagnostics_timer_;
 };
-
-CodeReaderParams CodeReaderNodelet::toParams(const Config& c) {
-  CodeReaderParams p;
-  p.time_budget_ms = c.time_budget_ms;
-  p.max_codes = c.max_codes;
-  p.decode_blurred = c.decode_blurred;
-  p.upscale_below_module_px = c.upscale_below_module_px;
-  p.edge_tolerance = c.edge_tolerance;
-  p.scan_gap_px = c.scan_gap_px;
-  p.square_deviation_deg = c.square_deviation_deg;
-  p.edge_threshold = c.edge_threshold;
-  return p;
-}
 
 void CodeReaderNodelet::onInit() {
   ros::NodeHandle& nh = getNodeHandle();

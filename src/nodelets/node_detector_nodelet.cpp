@@ -24,6 +24,7 @@
 #include "ground_node_localization/node_detector.h"
 #include "ground_node_localization/node_map.h"
 #include "ros_conversions.h"
+#include "stage_params.h"
 #include "stage_diagnostics.h"
 
 namespace ground_node_localization {
@@ -37,7 +38,6 @@ class NodeDetectorNodelet : public nodelet::Nodelet {
   void onCameraInfo(const sensor_msgs::CameraInfoConstPtr& info);
   void onImage(const sensor_msgs::ImageConstPtr& image);
   void onReconfigure(Config& config, uint32_t level);
-  static NodeDetectorParams toParams(const Config& config);
   void publishRefused(const sensor_msgs::ImageConstPtr& image, const std::string& reason, const std::string& kind,
                       const std::string& message, double ms);
 
@@ -68,27 +68,6 @@ class NodeDetectorNodelet : public nodelet::Nodelet {
   StageDiagnostics diagnostics_;
   ros::WallTimer diagnostics_timer_;
 };
-
-NodeDetectorParams NodeDetectorNodelet::toParams(const Config& c) {
-  NodeDetectorParams p;
-  p.decimation = c.decimation;
-  p.orb_max_features = c.orb_max_features;
-  p.orb_fast_threshold = c.orb_fast_threshold;
-  p.orb_levels = c.orb_levels;
-  p.orb_scale_factor = c.orb_scale_factor;
-  p.max_match_distance = c.max_match_distance;
-  p.match_ratio = c.match_ratio;
-  p.max_clusters = c.max_clusters;
-  p.kmeans_attempts = c.kmeans_attempts;
-  p.cluster_merge_distance = c.cluster_merge_distance;
-  p.min_cluster_features = c.min_cluster_features;
-  p.min_node_distance_m = c.min_node_distance_m;
-  p.max_node_distance_m = c.max_node_distance_m;
-  p.roi_margin = c.roi_margin;
-  p.blur_alpha = c.blur_alpha;
-  p.blur_gaussian_sigma_px = c.blur_gaussian_sigma_px;
-  return p;
-}
 
 void NodeDetectorNodelet::onInit() {
   ros::NodeHandle& nh = getNodeHandle();

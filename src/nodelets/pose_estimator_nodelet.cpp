@@ -32,6 +32,7 @@
 #include "ground_node_localization/pose_estimator.h"
 #include "ground_node_localization/wearer_pose.h"
 #include "ros_conversions.h"
+#include "stage_params.h"
 #include "stage_diagnostics.h"
 
 namespace ground_node_localization {
@@ -45,7 +46,6 @@ class PoseEstimatorNodelet : public nodelet::Nodelet {
   void onFrame(const sensor_msgs::ImageConstPtr& image, const CodeReadingConstPtr& codes);
   void onReconfigure(Config& config, uint32_t level);
   void onTfTimer(const ros::TimerEvent&);
-  static PoseEstimatorParams toParams(const Config& config);
   void resetState(const std::string& why);
   bool lookup(const std::string& target, const std::string& source, const ros::Time& stamp, Pose* pose,
               std::string* error);
@@ -90,32 +90,6 @@ class PoseEstimatorNodelet : public nodelet::Nodelet {
   StageDiagnostics diagnostics_;
   ros::WallTimer diagnostics_timer_;
 };
-
-PoseEstimatorParams PoseEstimatorNodelet::toParams(const Config& c) {
-  PoseEstimatorParams p;
-  p.work_code_px = c.work_code_px;
-  p.opening_iterations = c.opening_iterations;
-  p.kernel_aspect = c.kernel_aspect;
-  p.kernel_ring_ratio = c.kernel_ring_ratio;
-  p.peak_threshold = c.peak_threshold;
-  p.max_peaks = c.max_peaks;
-  p.use_find_circles_grid = c.use_find_circles_grid;
-  p.lattice_fallback = c.lattice_fallback;
-  p.lattice_tolerance = c.lattice_tolerance;
-  p.code_size_hypotheses = c.code_size_hypotheses;
-  p.refine_window = c.refine_window;
-  p.corner_std_ratio = c.corner_std_ratio;
-  p.corner_window = c.corner_window;
-  p.flip_error_ratio = c.flip_error_ratio;
-  p.use_normal_prior = c.use_normal_prior;
-  p.max_rms_px = c.max_rms_px;
-  p.min_depth_m = c.min_depth_m;
-  p.max_depth_m = c.max_depth_m;
-  p.min_pixel_sigma_px = c.min_pixel_sigma_px;
-  p.focal_length_sigma = c.focal_length_sigma;
-  p.principal_point_sigma_px = c.principal_point_sigma_px;
-  return p;
-}
 
 void PoseEstimatorNodelet::onInit() {
   ros::NodeHandle& nh = getNodeHandle();

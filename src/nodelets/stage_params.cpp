@@ -1,0 +1,66 @@
+#include "stage_params.h"
+
+namespace ground_node_localization {
+
+NodeDetectorParams toParams(const NodeDetectorConfig& c) {
+  NodeDetectorParams p;
+  p.decimation = c.decimation;
+  p.orb_max_features = c.orb_max_features;
+  p.orb_fast_threshold = c.orb_fast_threshold;
+  p.orb_levels = c.orb_levels;
+  p.orb_scale_factor = c.orb_scale_factor;
+  p.max_match_distance = c.max_match_distance;
+  p.match_ratio = c.match_ratio;
+  p.max_clusters = c.max_clusters;
+  p.kmeans_attempts = c.kmeans_attempts;
+  p.cluster_merge_distance = c.cluster_merge_distance;
+  p.min_cluster_features = c.min_cluster_features;
+  p.min_node_distance_m = c.min_node_distance_m;
+  p.max_node_distance_m = c.max_node_distance_m;
+  p.roi_margin = c.roi_margin;
+  p.blur_alpha = c.blur_alpha;
+  p.blur_gaussian_sigma_px = c.blur_gaussian_sigma_px;
+  return p;
+}
+
+CodeReaderParams toParams(const CodeReaderConfig& c) {
+  CodeReaderParams p;
+  p.time_budget_ms = c.time_budget_ms;
+  p.max_codes = c.max_codes;
+  p.decode_blurred = c.decode_blurred;
+  p.upscale_below_module_px = c.upscale_below_module_px;
+  p.edge_tolerance = c.edge_tolerance;
+  p.scan_gap_px = c.scan_gap_px;
+  p.square_deviation_deg = c.square_deviation_deg;
+  p.edge_threshold = c.edge_threshold;
+  p.grid_module_px = c.grid_module_px;
+  return p;
+}
+
+PoseEstimatorParams toParams(const PoseEstimatorConfig& c) {
+  PoseEstimatorParams p;
+  p.work_code_px = c.work_code_px;
+  p.opening_iterations = c.opening_iterations;
+  p.kernel_aspect = c.kernel_aspect;
+  p.kernel_ring_ratio = c.kernel_ring_ratio;
+  p.peak_threshold = c.peak_threshold;
+  p.max_peaks = c.max_peaks;
+  p.use_find_circles_grid = c.use_find_circles_grid;
+  p.lattice_fallback = c.lattice_fallback;
+  p.lattice_tolerance = c.lattice_tolerance;
+  p.code_size_hypotheses = c.code_size_hypotheses;
+  p.refine_window = c.refine_window;
+  p.corner_std_ratio = c.corner_std_ratio;
+  p.corner_window = c.corner_window;
+  p.flip_error_ratio = c.flip_error_ratio;
+  p.use_normal_prior = c.use_normal_prior;
+  p.max_rms_px = c.max_rms_px;
+  p.min_depth_m = c.min_depth_m;
+  p.max_depth_m = c.max_depth_m;
+  p.min_pixel_sigma_px = c.min_pixel_sigma_px;
+  p.focal_length_sigma = c.focal_length_sigma;
+  p.principal_point_sigma_px = c.principal_point_sigma_px;
+  return p;
+}
+
+}  // namespace ground_node_localization

@@ -1,0 +1,18 @@
+// dynamic_reconfigure configs (cfg/*.cfg) -> the core's parameter structs. The .cfg files mirror
+// the structs' defaults and ranges; test_stage_params checks that they agree.
+#pragma once
+
+#include "ground_node_localization/CodeReaderConfig.h"
+#include "ground_node_localization/NodeDetectorConfig.h"
+#include "ground_node_localization/PoseEstimatorConfig.h"
+#include "ground_node_localization/code_reader.h"
+#include "ground_node_localization/node_detector.h"
+#include "ground_node_localization/pose_estimator.h"
+
+namespace ground_node_localization {
+
+NodeDetectorParams toParams(const NodeDetectorConfig& config);
+CodeReaderParams toParams(const CodeReaderConfig& config);
+PoseEstimatorParams toParams(const PoseEstimatorConfig& config);
+
+}  // namespace ground_node_localization

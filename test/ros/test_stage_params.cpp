@@ -1,0 +1,91 @@
+// The .cfg files (dynamic_reconfigure) and the core's parameter structs must agree: the same
+// defaults, and the .cfg ranges inside what the core accepts. No roscore needed.
+#include <gtest/gtest.h>
+
+#include "../../src/nodelets/stage_params.h"
+
+using namespace ground_node_localization;
+
+#define EXPECT_SAME_DEFAULT(field) EXPECT_EQ(from_cfg.field, core.field) << #field " differs: cfg vs core"
+
+TEST(StageParams, NodeDetectorDefaultsAgree) {
+  const NodeDetectorParams from_cfg = toParams(NodeDetectorConfig::__getDefault__());
+  const NodeDetectorParams core;
+  EXPECT_SAME_DEFAULT(decimation);
+  EXPECT_SAME_DEFAULT(orb_max_features);
+  EXPECT_SAME_DEFAULT(orb_fast_threshold);
+  EXPECT_SAME_DEFAULT(orb_levels);
+  EXPECT_SAME_DEFAULT(orb_scale_factor);
+  EXPECT_SAME_DEFAULT(max_match_distance);
+  EXPECT_SAME_DEFAULT(match_ratio);
+  EXPECT_SAME_DEFAULT(max_clusters);
+  EXPECT_SAME_DEFAULT(kmeans_attempts);
+  EXPECT_SAME_DEFAULT(cluster_merge_distance);
+  EXPECT_SAME_DEFAULT(min_cluster_features);
+  EXPECT_SAME_DEFAULT(min_node_distance_m);
+  EXPECT_SAME_DEFAULT(max_node_distance_m);
+  EXPECT_SAME_DEFAULT(roi_margin);
+  EXPECT_SAME_DEFAULT(blur_alpha);
+  EXPECT_SAME_DEFAULT(blur_gaussian_sigma_px);
+  EXPECT_EQ(from_cfg.validate(), "");
+}
+
+TEST(StageParams, CodeReaderDefaultsAgree) {
+  const CodeReaderParams from_cfg = toParams(CodeReaderConfig::__getDefault__());
+  const CodeReaderParams core;
+  EXPECT_SAME_DEFAULT(time_budget_ms);
+  EXPECT_SAME_DEFAULT(max_codes);
+  EXPECT_SAME_DEFAULT(decode_blurred);
+  EXPECT_SAME_DEFAULT(upscale_below_module_px);
+  EXPECT_SAME_DEFAULT(edge_tolerance);
+  EXPECT_SAME_DEFAULT(scan_gap_px);
+  EXPECT_SAME_DEFAULT(square_deviation_deg);
+  EXPECT_SAME_DEFAULT(edge_threshold);
+  EXPECT_SAME_DEFAULT(grid_module_px);
+  EXPECT_EQ(from_cfg.validate(), "");
+}
+
+TEST(StageParams, PoseEstimatorDefaultsAgree) {
+  const PoseEstimatorParams from_cfg = toParams(PoseEstimatorConfig::__getDefault__());
+  const PoseEstimatorParams core;
+  EXPECT_SAME_DEFAULT(work_code_px);
+  EXPECT_SAME_DEFAULT(opening_iterations);
+  EXPECT_SAME_DEFAULT(kernel_aspect);
+  EXPECT_SAME_DEFAULT(kernel_ring_ratio);
+  EXPECT_SAME_DEFAULT(peak_threshold);
+  EXPECT_SAME_DEFAULT(max_peaks);
+  EXPECT_SAME_DEFAULT(use_find_circles_grid);
+  EXPECT_SAME_DEFAULT(lattice_fallback);
+  EXPECT_SAME_DEFAULT(lattice_tolerance);
+  EXPECT_SAME_DEFAULT(code_size_hypotheses);
+  EXPECT_SAME_DEFAULT(refine_window);
+  EXPECT_SAME_DEFAULT(corner_std_ratio);
+  EXPECT_SAME_DEFAULT(corner_window);
+  EXPECT_SAME_DEFAULT(flip_error_ratio);
+  EXPECT_SAME_DEFAULT(use_normal_prior);
+  EXPECT_SAME_DEFAULT(max_rms_px);
+  EXPECT_SAME_DEFAULT(min_depth_m);
+  EXPECT_SAME_DEFAULT(max_depth_m);
+  EXPECT_SAME_DEFAULT(min_pixel_sigma_px);
+  EXPECT_SAME_DEFAULT(focal_length_sigma);
+  EXPECT_SAME_DEFAULT(principal_point_sigma_px);
+  EXPECT_EQ(from_cfg.validate(), "");
+}
+
+// Every value the reconfigure GUI offers at the ends of its sliders is one the core accepts
+// (cross-field rules such as min <= max distance aside, which validate() reports by name).
+TEST(StageParams, CfgRangesAreAccepted) {
+  NodeDetectorConfig lo = NodeDetectorConfig::__getMin__(), hi = NodeDetectorConfig::__getMax__();
+  lo.max_node_distance_m = hi.max_node_distance_m;  // keep min <= max
+  hi.min_node_distance_m = lo.min_node_distance_m;
+  EXPECT_EQ(toParams(lo).validate(), "");
+  EXPECT_EQ(toParams(hi).validate(), "");
+  EXPECT_EQ(toParams(CodeReaderConfig::__getMin__()).validate(), "");
+  EXPECT_EQ(toParams(CodeReaderConfig::__getMax__()).validate(), "");
+  PoseEstimatorConfig plo = PoseEstimatorConfig::__getMin__(), phi = PoseEstimatorConfig::__getMax__();
+  plo.max_depth_m = phi.max_depth_m;
+  phi.min_depth_m = plo.min_depth_m;
+  plo.lattice_fallback = true;  // one grid finder must stay on
+  EXPECT_EQ(toParams(plo).validate(), "");
+  EXPECT_EQ(toParams(phi).validate(), "");
+}

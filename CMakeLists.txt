@@ -51,11 +51,19 @@ add_library(${PROJECT_NAME}_sim
   src/core/sim/warehouse.cpp
   src/core/sim/renderer.cpp
   src/core/sim/still.cpp
+  src/core/sim/walker.cpp
+  src/core/sim/statistics.cpp
 )
 target_link_libraries(${PROJECT_NAME}_sim PUBLIC ${PROJECT_NAME}_core)
+add_executable(simulate src/tools/simulate.cpp)
+target_include_directories(simulate PRIVATE ${catkin_INCLUDE_DIRS})
+target_link_libraries(simulate ${PROJECT_NAME}_sim ${catkin_LIBRARIES})
+install(TARGETS simulate RUNTIME DESTINATION ${CATKIN_PACKAGE_BIN_DESTINATION})
 if(CATKIN_ENABLE_TESTING)
   catkin_add_gtest(test_sim_still test/core/test_sim_still.cpp)
   target_link_libraries(test_sim_still ${PROJECT_NAME}_sim gtest_main)
+  catkin_add_gtest(test_sim_walk test/core/test_sim_walk.cpp)
+  target_link_libraries(test_sim_walk ${PROJECT_NAME}_sim gtest_main)
 endif()
 
 # --- Nodelets: thin ROS layers over the core ----------------------------------------------------

@@ -492,12 +492,35 @@ void Renderer::paintFloor(Tile* tile) const {
           std::max(ly0, ly1) + hw < tile->y_min || std::min(ly0, ly1) - hw > tile->y_max)
         continue;
       const double dx = lx1 - lx0, dy = ly1 - ly0, length2 = dx * dx + dy * dy;
-      for (int b = 0; b < tile->height; ++b) {
+      // Only the texels around the line's footprint: its corners (plus a margin) in the tile.
+      int row0 = 0, row1 = tile->height - 1, col0 = 0, col1 = tile->width - 1;
+      {
+        const cv::Matx33d floor_to_texel = tile->texel_to_floor.inv();
+        const double length = std::sqrt(length2), reach = hw + 0.03;
+        const double ux = dx / length, uy = dy / length;
+        double a0 = 1e30, a1 = -1e30, b0 = 1e30, b1 = -1e30;
+        bool in_front = true;
+        for (int corner = 0; corner < 4; ++corner) {
+          const double along = (corner & 1) ? length + reach : -reach, across = (corner & 2) ? reach : -reach;
+          const double wx = line.x0 + ux * along - uy * across, wy = line.y0 + uy * along + ux * across;
+          const cv::Vec3d h = floor_to_texel * cv::Vec3d(wx, wy, 1.0);
+          const cv::Vec3d back = tile->texel_to_floor * cv::Vec3d(h[0] / h[2], h[1] / h[2], 1.0);
+          if (std::abs(h[2]) < 1e-12 || back[2] > -1e-12) in_front = false;
+          a0 = std::min(a0, h[0] / h[2]), a1 = std::max(a1, h[0] / h[2]);
+          b0 = std::min(b0, h[1] / h[2]), b1 = std::max(b1, h[1] / h[2]);
+        }
+        if (in_front) {
+          if (a1 < 0 || b1 < 0 || a0 > tile->width || b0 > tile->height) continue;
+          col0 = std::max(0, static_cast<int>(a0) - 2), col1 = std::min(tile->width - 1, static_cast<int>(a1) + 2);
+          row0 = std::max(0, static_cast<int>(b0) - 2), row1 = std::min(tile->height - 1, static_cast<int>(b1) + 2);
+        }
+      }
+      for (int b = row0; b <= row1; ++b) {
         const float* fp = tile->footprint.ptr<float>(b);
         const float* wx = tile->world_x.ptr<float>(b);
         const float* wy = tile->world_y.ptr<float>(b);
         float* al = tile->albedo.ptr<float>(b);
-        for (int a = 0; a < tile->width; ++a) {
+        for (int a = col0; a <= col1; ++a) {
           if (!std::isfinite(fp[a])) continue;
           const double px = wx[a] - lx0, py = wy[a] - ly0;
           const double t = std::min(1.0, std::max(0.0, (px * dx + py * dy) / length2));

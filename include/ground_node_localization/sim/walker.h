@@ -1,0 +1,108 @@
+// A person walking a warehouse with the camera on the lower back, and the drifting visual
+// odometry of the vest (ROS-free).
+#pragma once
+
+#include <cstdint>
+#include <string>
+#include <vector>
+
+#include "ground_node_localization/sim/geometry.h"
+#include "ground_node_localization/sim/renderer.h"
+#include "ground_node_localization/sim/warehouse.h"
+
+namespace ground_node_localization {
+namespace sim {
+
+/// The true mount vest -> down_camera_optical (ground-node.md, "Reference device"): the camera
+/// `back_offset_m` behind the vest origin, looking backwards, `tilt_rad` below horizontal; the
+/// bottom of the image is the floor nearest the wearer.
+Pose referenceMount(double tilt_rad = 50.0 * M_PI / 180.0, double back_offset_m = 0.06);
+
+enum class Activity { kStand, kWalk, kWalkBackward, kCrouch };
+const char* activityName(Activity activity);
+
+/// One stretch of a walk.
+struct ActivitySpan {
+  Activity kind = Activity::kStand;
+  double duration_s = 1.0;
+  double speed_mps = 0.0;      ///< walking speed (walks only)
+  double turn_rad = 0.0;       ///< turn in place while standing
+};
+
+/// A named kind of walk: what the wearer does and in what light (interface.md's scenarios).
+struct Scenario {
+  std::string name;
+  std::string description;
+  ImagingConditions conditions;
+  double sway_scale = 1.0;     ///< uncontrolled body motion, relative
+  /// Appends activities (after the initial stand) until `duration_s` is covered.
+  std::vector<ActivitySpan> activities(double duration_s, std::uint64_t seed) const;
+};
+
+/// slow, fast, backward, crouch, standing, lowlight, mixed.
+std::vector<std::string> scenarioNames();
+/// Throws std::invalid_argument naming the known scenarios.
+Scenario scenarioByName(const std::string& name);
+
+struct WalkOptions {
+  double duration_s = 30.0;
+  double start_stand_s = 2.0;         ///< every walk starts standing still over a readable node
+  double standing_height_m = 1.0;     ///< vest origin (= optical centre height, about)
+  double crouch_height_m = 0.62;
+  double crouch_lean_rad = 22.0 * M_PI / 180.0;  ///< torso pitched forward while crouching
+  Pose mount = referenceMount();
+};
+
+/// The true motion of the vest: aisle routes, speeds, turns, crouching, gait bob, sway and
+/// torso oscillation, all deterministic from the seed.
+class Walk {
+ public:
+  Walk(const Warehouse& warehouse, const Scenario& scenario, const WalkOptions& options, std::uint64_t seed);
+
+  /// True pose of the vest in the map at time `t_s` (0 = start; clamped to the walk).
+  Pose vestInMap(double t_s) const;
+  /// True pose of the camera's optical frame in the map.
+  Pose cameraInMap(double t_s) const { return vestInMap(t_s) * options_.mount; }
+  Activity activityAt(double t_s) const;
+  double speedAt(double t_s) const;
+  double duration() const { return options_.duration_s; }
+  /// The node the walk starts over.
+  long long startNodeId() const { return start_node_id_; }
+  const WalkOptions& options() const { return options_; }
+
+ private:
+  struct Sample {
+    double x, y, heading, height, lean, phase, gait, speed;
+    Activity activity;
+  };
+  struct Wobble {
+    double amplitude, frequency_hz, phase;
+  };
+  std::vector<Sample> samples_;
+  double dt_ = 0.005;
+  WalkOptions options_;
+  long long start_node_id_ = 0;
+  std::vector<Wobble> wobble_[4];  // roll, pitch, yaw, height
+};
+
+struct OdometryOptions {
+  double rate_hz = 30.0;
+  double scale_error = 0.02;                              ///< |travelled_vo / travelled - 1|
+  double heading_random_walk = 0.3 * M_PI / 180.0;        ///< rad / sqrt(s)
+};
+
+struct OdometrySample {
+  double t_s = 0;
+  Pose odom_to_vest;           ///< T_odom_vest
+  cv::Vec3d linear_velocity;   ///< vest frame, m/s
+  cv::Vec3d angular_velocity;  ///< vest frame, rad/s
+};
+
+/// Visual odometry of the vest: the true increments with a constant scale error (exactly
+/// +-scale_error, sign from the seed) and a heading random walk. odom starts at the vest's
+/// true pose with x = y = yaw = 0.
+std::vector<OdometrySample> simulateOdometry(const Walk& walk, const OdometryOptions& options, std::uint64_t seed,
+                                             double* scale_factor = nullptr);
+
+}  // namespace sim
+}  // namespace ground_node_localization

@@ -1,0 +1,348 @@
+#include "ground_node_localization/sim/walker.h"
+
+#include <algorithm>
+#include <cmath>
+#include <random>
+#include <stdexcept>
+
+namespace ground_node_localization {
+namespace sim {
+
+namespace {
+constexpr double kDeg = M_PI / 180.0;
+
+double approach(double value, double target, double max_step) {
+  return value + std::max(-max_step, std::min(max_step, target - value));
+}
+}  // namespace
+
+Pose referenceMount(double tilt_rad, double back_offset_m) {
+  const double c = std::cos(tilt_rad), s = std::sin(tilt_rad);
+  Pose mount;
+  // Columns: the optical x (image right), y (image down), z (optical axis) in the vest frame.
+  mount.R = cv::Matx33d(0, s, -c,  //
+                        1, 0, 0,   //
+                        0, -c, -s);
+  mount.t = cv::Vec3d(-back_offset_m, 0, 0);
+  return mount;
+}
+
+const char* activityName(Activity activity) {
+  switch (activity) {
+    case Activity::kStand: return "stand";
+    case Activity::kWalk: return "walk";
+    case Activity::kWalkBackward: return "walk_backward";
+    case Activity::kCrouch: return "crouch";
+  }
+  return "?";
+}
+
+std::vector<std::string> scenarioNames() { return {"slow", "fast", "backward", "crouch", "standing", "lowlight", "mixed"}; }
+
+Scenario scenarioByName(const std::string& name) {
+  Scenario s;
+  s.name = name;
+  // Warehouse light (about 500 lux) with a short exposure; low light (160 lux, the paper's
+  // hardest recording) needs a long exposure and a high gain.
+  ImagingConditions normal;
+  normal.illuminance_lux = 500;
+  normal.exposure_ms = 3.0;
+  ImagingConditions low = normal;
+  low.illuminance_lux = 160;
+  low.exposure_ms = 8.0;
+  if (name == "slow") {
+    s.description = "slow walk (0.5-0.9 m/s) through the aisles, short stops and turns, 500 lux";
+    s.conditions = normal;
+  } else if (name == "fast") {
+    s.description = "fast walk (1.5-2.0 m/s), 500 lux";
+    s.conditions = normal;
+    s.sway_scale = 1.4;
+  } else if (name == "backward") {
+    s.description = "walking backwards (0.4-0.8 m/s) with short forward stretches, 500 lux";
+    s.conditions = normal;
+  } else if (name == "crouch") {
+    s.description = "short walks, then crouching between the racks, 500 lux";
+    s.conditions = normal;
+  } else if (name == "standing") {
+    s.description = "standing still with body sway and slow turns, the odd step, 500 lux";
+    s.conditions = normal;
+    s.sway_scale = 0.6;
+  } else if (name == "lowlight") {
+    s.description = "normal walk (0.8-1.3 m/s) at 160 lux: 8 ms exposure, high gain";
+    s.conditions = low;
+  } else if (name == "mixed") {
+    s.description = "fast walking alternating with crouching, 160 lux (the paper's hardest recording)";
+    s.conditions = low;
+    s.sway_scale = 1.4;
+  } else {
+    std::string known;
+    for (const std::string& n : scenarioNames()) known += (known.empty() ? "" : ", ") + n;
+    throw std::invalid_argument("unknown scenario '" + name + "' (known: " + known + ")");
+  }
+  return s;
+}
+
+std::vector<ActivitySpan> Scenario::activities(double duration_s, std::uint64_t seed) const {
+  std::mt19937_64 rng(mixSeed(seed, 0xac71));
+  std::uniform_real_distribution<double> u(0.0, 1.0);
+  const auto range = [&](double a, double b) { return a + (b - a) * u(rng); };
+  const auto turn = [&]() { return (u(rng) < 0.5 ? -1 : 1) * range(0.5, 2.0); };
+  std::vector<ActivitySpan> out;
+  double total = 0;
+  const auto add = [&](Activity kind, double duration, double speed = 0, double turn_rad = 0) {
+    out.push_back({kind, duration, speed, turn_rad});
+    total += duration;
+  };
+  while (total < duration_s) {
+    if (name == "slow") {
+      add(Activity::kWalk, range(5, 14), range(0.5, 0.9));
+      if (u(rng) < 0.5) add(Activity::kStand, range(1, 3), 0, u(rng) < 0.4 ? turn() : 0);
+    } else if (name == "fast") {
+      add(Activity::kWalk, range(6, 16), range(1.5, 2.0));
+      if (u(rng) < 0.3) add(Activity::kStand, range(0.5, 1.5));
+    } else if (name == "backward") {
+      add(Activity::kWalkBackward, range(4, 10), range(0.4, 0.8));
+      if (u(rng) < 0.4) add(Activity::kWalk, range(2, 4), range(0.6, 1.0));
+      else add(Activity::kStand, range(0.5, 1.5));
+    } else if (name == "crouch") {
+      add(Activity::kWalk, range(3, 7), range(0.6, 1.0));
+      add(Activity::kCrouch, range(3, 7));
+    } else if (name == "standing") {
+      add(Activity::kStand, range(6, 15), 0, u(rng) < 0.5 ? 0.5 * turn() : 0);
+      if (u(rng) < 0.5) add(Activity::kWalk, range(1, 2.5), range(0.3, 0.5));
+    } else if (name == "lowlight") {
+      add(Activity::kWalk, range(6, 14), range(0.8, 1.3));
+      if (u(rng) < 0.4) add(Activity::kStand, range(1, 3), 0, u(rng) < 0.4 ? turn() : 0);
+    } else {  // mixed
+      add(Activity::kWalk, range(4, 8), range(1.5, 2.0));
+      add(Activity::kCrouch, range(3, 5));
+    }
+  }
+  return out;
+}
+
+Walk::Walk(const Warehouse& warehouse, const Scenario& scenario, const WalkOptions& options, std::uint64_t seed)
+    : options_(options) {
+  if (!(options.duration_s > 0)) throw std::invalid_argument("walk: duration must be > 0");
+  std::mt19937_64 rng(mixSeed(seed, 0x3a1c));
+  std::uniform_real_distribution<double> u(0.0, 1.0);
+  const std::vector<double>& xs = warehouse.aisleXs();
+  const std::vector<double>& ys = warehouse.aisleYs();
+
+  // Start: standing still over a node on a cross aisle (along x), the node in the image centre.
+  std::vector<GroundNode> starts;
+  for (const GroundNode& n : warehouse.aisleNodes()) {
+    bool on_row = ys.empty();
+    for (double y : ys) on_row |= std::abs(n.y - y) < 0.1;
+    const bool room = xs.size() < 2 || (n.x > xs.front() + 2.5 && n.x < xs.back() - 2.5);
+    if (on_row && room) starts.push_back(n);
+  }
+  if (starts.empty()) starts = warehouse.aisleNodes();
+  if (starts.empty()) throw std::invalid_argument("walk: the warehouse has no node to start over");
+  const GroundNode start = starts[rng() % starts.size()];
+  start_node_id_ = start.id;
+  const double camera_height = options.standing_height_m + options.mount.t[2];
+  const cv::Vec3d axis = options.mount.R * cv::Vec3d(0, 0, 1);  // optical axis in the vest frame
+  const double look_back = camera_height * std::hypot(axis[0], axis[1]) / -axis[2] - options.mount.t[0];
+  double heading = (u(rng) < 0.5) ? 0.0 : M_PI;
+  if (xs.size() >= 2) {
+    // Face the longer way along the aisle.
+    heading = (xs.back() - start.x > start.x - xs.front()) ? 0.0 : M_PI;
+  }
+  double x = start.x + look_back * std::cos(heading) + 0.03 * (2 * u(rng) - 1);
+  double y = start.y + look_back * std::sin(heading) + 0.03 * (2 * u(rng) - 1);
+
+  // Route: aisle intersections, a random walk on the aisle grid; the wearer keeps a personal
+  // lateral offset from the centre line.
+  const double row_y = y;
+  std::vector<cv::Vec2d> route;
+  int ix = -1, iy = -1, dir_x = std::cos(heading) > 0 ? 1 : -1, dir_y = 0;
+  if (!xs.empty() && !ys.empty()) {
+    iy = 0;
+    for (std::size_t j = 0; j < ys.size(); ++j)
+      if (std::abs(ys[j] - row_y) < std::abs(ys[iy] - row_y)) iy = static_cast<int>(j);
+    ix = dir_x > 0 ? 0 : static_cast<int>(xs.size()) - 1;
+    for (std::size_t i = 0; i < xs.size(); ++i) {
+      const int k = dir_x > 0 ? static_cast<int>(i) : static_cast<int>(xs.size() - 1 - i);
+      if ((xs[k] - x) * dir_x > 0.5) {
+        ix = k;
+        break;
+      }
+    }
+  }
+  const auto extendRoute = [&]() {
+    if (ix < 0) {  // no aisles: straight on
+      const cv::Vec2d last = route.empty() ? cv::Vec2d(x, y) : route.back();
+      route.push_back(last + cv::Vec2d(std::cos(heading), std::sin(heading)) * 5.0);
+      return;
+    }
+    route.push_back({xs[ix] + 0.12 * (2 * u(rng) - 1), ys[iy] + 0.12 * (2 * u(rng) - 1)});
+    // Next intersection: any neighbour but the way back, unless it is a dead end.
+    std::vector<std::pair<int, int>> options_xy;
+    for (const auto& d : {std::make_pair(1, 0), std::make_pair(-1, 0), std::make_pair(0, 1), std::make_pair(0, -1)}) {
+      const int nx = ix + d.first, ny = iy + d.second;
+      if (nx < 0 || ny < 0 || nx >= static_cast<int>(xs.size()) || ny >= static_cast<int>(ys.size())) continue;
+      if (d.first == -dir_x && d.second == -dir_y && (dir_x != 0 || dir_y != 0)) continue;
+      options_xy.push_back(d);
+    }
+    if (options_xy.empty()) options_xy.push_back({-dir_x, -dir_y});
+    // Prefer going straight (people walk long aisles).
+    std::pair<int, int> pick = options_xy[rng() % options_xy.size()];
+    for (const auto& d : options_xy)
+      if (d.first == dir_x && d.second == dir_y && u(rng) < 0.5) pick = d;
+    dir_x = pick.first, dir_y = pick.second;
+    ix += dir_x, iy += dir_y;
+  };
+  extendRoute();
+  extendRoute();
+
+  std::vector<ActivitySpan> spans{{Activity::kStand, options.start_stand_s, 0, 0}};
+  for (const ActivitySpan& span : scenario.activities(options.duration_s, seed)) spans.push_back(span);
+
+  double speed = 0, height = options.standing_height_m, lean = 0, phase = 0, gait = 0;
+  std::size_t next = 0;
+  const double end_time = options.duration_s + 1.0;
+  double t = 0, span_start = 0;
+  std::size_t span_index = 0;
+  const double dt = dt_;
+  while (t <= end_time) {
+    while (span_index + 1 < spans.size() && t >= span_start + spans[span_index].duration_s) {
+      span_start += spans[span_index].duration_s;
+      ++span_index;
+    }
+    const ActivitySpan& span = spans[span_index];
+    const double span_left = span_start + span.duration_s - t;
+    const bool walking = span.kind == Activity::kWalk || span.kind == Activity::kWalkBackward;
+    double target_speed = walking ? span.speed_mps : 0.0;
+    // Towards the next waypoint; slow down before sharp corners.
+    while (next + 1 >= route.size()) extendRoute();
+    cv::Vec2d to_next = route[next] - cv::Vec2d(x, y);
+    double distance = cv::norm(to_next);
+    const cv::Vec2d after = route[next + 1] - route[next];
+    const double corner = std::abs(std::remainder(std::atan2(after[1], after[0]) - std::atan2(to_next[1], to_next[0]), 2 * M_PI));
+    if (corner > 0.5 && distance < 1.5) target_speed = std::min(target_speed, 0.5 + 0.5 * distance);
+    speed = approach(speed, target_speed, (target_speed > speed ? 1.2 : 1.8) * dt);
+    double step = speed * dt;
+    while (step > 0 && distance <= step) {
+      x = route[next][0], y = route[next][1];
+      step -= distance;
+      ++next;
+      while (next + 1 >= route.size()) extendRoute();
+      to_next = route[next] - cv::Vec2d(x, y);
+      distance = cv::norm(to_next);
+    }
+    if (step > 0 && distance > 1e-9) {
+      x += to_next[0] / distance * step;
+      y += to_next[1] / distance * step;
+    }
+    const double motion_heading = std::atan2(to_next[1], to_next[0]);
+    double target_heading = heading;
+    if (span.kind == Activity::kWalk && speed > 0.05) target_heading = motion_heading;
+    if (span.kind == Activity::kWalkBackward && speed > 0.02) target_heading = motion_heading + M_PI;
+    double heading_rate = 2.0;  // rad/s, a body turn
+    if (!walking && span.turn_rad != 0) {
+      target_heading = heading + (span.turn_rad > 0 ? 1 : -1);
+      heading_rate = std::abs(span.turn_rad) / std::max(0.5, span.duration_s - 0.5);
+      if (span_left < 0.5) heading_rate = 0;
+    }
+    heading += std::max(-heading_rate * dt, std::min(heading_rate * dt, std::remainder(target_heading - heading, 2 * M_PI)));
+    // Crouch once stopped; stand up during the last second.
+    const bool crouched = span.kind == Activity::kCrouch && speed < 0.1 && span_left > 1.0;
+    height = approach(height, crouched ? options.crouch_height_m : options.standing_height_m, 0.45 * dt);
+    lean = approach(lean, crouched ? options.crouch_lean_rad : 0.0, 0.4 * dt);
+    const double gait_target = std::min(1.7, speed / 1.2);
+    gait += (gait_target - gait) * std::min(1.0, dt / 0.3);
+    if (speed > 0.02) phase += 2 * M_PI * 0.5 * (1.4 + 0.45 * speed) * dt;
+    samples_.push_back({x, y, heading, height, lean, phase, gait, speed, span.kind});
+    t += dt;
+  }
+  // Uncontrolled body motion: a few incommensurate sinusoids per channel.
+  const double amplitudes[4] = {1.0 * kDeg, 1.0 * kDeg, 1.5 * kDeg, 0.006};
+  for (int channel = 0; channel < 4; ++channel) {
+    for (int k = 0; k < 3; ++k) {
+      wobble_[channel].push_back({scenario.sway_scale * amplitudes[channel] * (0.5 + u(rng)) / 1.5,
+                                  0.2 + 2.0 * u(rng), 2 * M_PI * u(rng)});
+    }
+  }
+}
+
+Pose Walk::vestInMap(double t_s) const {
+  const double position = std::max(0.0, std::min(t_s / dt_, static_cast<double>(samples_.size() - 1)));
+  const std::size_t i = std::min(static_cast<std::size_t>(position), samples_.size() - 2);
+  const double f = position - i;
+  const Sample& a = samples_[i];
+  const Sample& b = samples_[i + 1];
+  const auto lerp = [f](double p, double q) { return p + (q - p) * f; };
+  const double heading = a.heading + std::remainder(b.heading - a.heading, 2 * M_PI) * f;
+  const double gait = lerp(a.gait, b.gait), phase = lerp(a.phase, b.phase);
+  double wobble[4] = {0, 0, 0, 0};
+  const double calm = 0.5 + 0.5 * std::min(1.0, gait);  // standing people sway less
+  for (int channel = 0; channel < 4; ++channel)
+    for (const Wobble& w : wobble_[channel]) wobble[channel] += calm * w.amplitude * std::sin(2 * M_PI * w.frequency_hz * t_s + w.phase);
+  // Gait: vertical bob at the step frequency, lateral sway and torso yaw/roll at the stride
+  // frequency, pitch nodding at the step frequency.
+  const double lateral = 0.018 * gait * std::sin(phase);
+  const double z = lerp(a.height, b.height) + 0.022 * gait * std::cos(2 * phase) + wobble[3];
+  const double yaw = heading + 3.5 * kDeg * gait * std::sin(phase + 0.4) + wobble[2];
+  const double roll = 2.5 * kDeg * gait * std::sin(phase) + wobble[0];
+  const double pitch = lerp(a.lean, b.lean) + 1.5 * kDeg * gait * std::sin(2 * phase + 0.8) + wobble[1];
+  const double x = lerp(a.x, b.x) - lateral * std::sin(heading);
+  const double y = lerp(a.y, b.y) + lateral * std::cos(heading);
+  return Pose::fromXyzRpy(x, y, z, roll, pitch, yaw);
+}
+
+Activity Walk::activityAt(double t_s) const {
+  const std::size_t i = std::min(samples_.size() - 1, static_cast<std::size_t>(std::max(0.0, t_s / dt_)));
+  return samples_[i].activity;
+}
+
+double Walk::speedAt(double t_s) const {
+  const std::size_t i = std::min(samples_.size() - 1, static_cast<std::size_t>(std::max(0.0, t_s / dt_)));
+  return samples_[i].speed;
+}
+
+std::vector<OdometrySample> simulateOdometry(const Walk& walk, const OdometryOptions& options, std::uint64_t seed,
+                                             double* scale_factor) {
+  if (!(options.rate_hz > 0)) throw std::invalid_argument("odometry: rate must be > 0");
+  std::mt19937_64 rng(mixSeed(seed, 0x0d0));
+  std::normal_distribution<double> normal(0.0, 1.0);
+  const double scale = 1.0 + ((rng() & 1) ? 1.0 : -1.0) * options.scale_error;
+  if (scale_factor) *scale_factor = scale;
+  const double dt = 1.0 / options.rate_hz;
+  const int count = static_cast<int>(std::floor(walk.duration() * options.rate_hz)) + 1;
+  std::vector<OdometrySample> out;
+  out.reserve(count);
+  Pose previous_truth = walk.vestInMap(0.0);
+  // odom starts at the vest with x = y = yaw = 0 (roll, pitch and height are observable).
+  const cv::Matx33d& r0 = previous_truth.R;
+  Pose odom = Pose::fromXyzRpy(0, 0, previous_truth.t[2], std::atan2(r0(2, 1), r0(2, 2)), -std::asin(r0(2, 0)), 0);
+  out.push_back({0.0, odom, {0, 0, 0}, {0, 0, 0}});
+  for (int k = 1; k < count; ++k) {
+    const double t = k * dt;
+    const Pose truth = walk.vestInMap(t);
+    const Pose increment = previous_truth.inverse() * truth;
+    Pose measured = increment;
+    measured.t = increment.t * scale;
+    const double heading_error = options.heading_random_walk * std::sqrt(dt) * normal(rng);
+    measured.R = increment.R * Pose::axisAngle({0, 0, 1}, heading_error);
+    odom = odom * measured;
+    OdometrySample sample;
+    sample.t_s = t;
+    sample.odom_to_vest = odom;
+    sample.linear_velocity = measured.R.t() * measured.t * (1.0 / dt);  // in the new vest frame
+    cv::Vec3d rotation_vector;
+    {
+      const cv::Matx33d& m = measured.R;
+      const double angle = std::acos(std::max(-1.0, std::min(1.0, 0.5 * (m(0, 0) + m(1, 1) + m(2, 2) - 1))));
+      const cv::Vec3d axis(m(2, 1) - m(1, 2), m(0, 2) - m(2, 0), m(1, 0) - m(0, 1));
+      rotation_vector = angle < 1e-12 ? 0.5 * axis : axis * (angle / (2 * std::sin(angle)));
+    }
+    sample.angular_velocity = rotation_vector * (1.0 / dt);
+    out.push_back(sample);
+    previous_truth = truth;
+  }
+  return out;
+}
+
+}  // namespace sim
+}  // namespace ground_node_localization

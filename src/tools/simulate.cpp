@@ -1,0 +1,531 @@
+// simulate: renders a warehouse walk into a bag of interface.md's layout (plus _nodes.yaml and
+// _truth.csv), or still PNGs with camera.yaml, nodes.yaml and truth.json. A thin layer over the
+// ROS-free simulator library (src/core/sim/).
+#include <malloc.h>
+
+#include <chrono>
+#include <cmath>
+#include <cstdio>
+#include <fstream>
+#include <iostream>
+#include <map>
+#include <memory>
+#include <random>
+#include <sstream>
+#include <stdexcept>
+#include <string>
+#include <sys/stat.h>
+#include <vector>
+
+#include <geometry_msgs/PoseStamped.h>
+#include <nav_msgs/Odometry.h>
+#include <opencv2/core.hpp>
+#include <opencv2/imgcodecs.hpp>
+#include <ros/time.h>
+#include <rosbag/bag.h>
+#include <sensor_msgs/CameraInfo.h>
+#include <sensor_msgs/Image.h>
+#include <tf2_msgs/TFMessage.h>
+
+#include "ground_node_localization/sim/statistics.h"
+#include "ground_node_localization/sim/still.h"
+#include "ground_node_localization/sim/walker.h"
+
+namespace sim = ground_node_localization::sim;
+using ground_node_localization::NodeMap;
+using ground_node_localization::NodeModel;
+
+namespace {
+
+constexpr double kDeg = M_PI / 180.0;
+constexpr std::uint32_t kBagStartSec = 1700000000;  // fixed, so that a seed gives the same bytes
+
+const char* kUsage =
+    "usage: simulate --scenario NAME --seed N --duration S --out FILE.bag [options]\n"
+    "       simulate --scenario NAME --seed N --stills DIR --count N [options]\n"
+    "\n"
+    "Renders a worker's walk through a simulated warehouse as the down camera on the lower back\n"
+    "sees it. Bag mode writes FILE.bag (interface.md layout), FILE_nodes.yaml (the surveyed node\n"
+    "map) and FILE_truth.csv; stills mode writes DIR/still_NNNN.png, camera.yaml, nodes.yaml and\n"
+    "truth.json. A statistics line ends every run.\n"
+    "\n"
+    "scenarios: slow fast backward crouch standing lowlight mixed\n"
+    "\n"
+    "options (defaults in brackets):\n"
+    "  --scenario NAME            kind of walk and light [slow]\n"
+    "  --seed N                   everything random derives from it [1]\n"
+    "  --duration S               seconds of walk (bag mode) [30]\n"
+    "  --rate HZ                  camera frame rate, 5..30 [15]\n"
+    "  --width PX --height PX     image size [1280 1024]\n"
+    "  --focal PX                 true focal length [2400]\n"
+    "  --lux L --exposure-ms MS --gain G   override the scenario's light (gain <= 0: auto)\n"
+    "  --warehouse-length M --warehouse-width M --node-spacing M   [24 18 1.2]\n"
+    "  --survey-error-m M         per-axis std of surveyed node positions [0.002]\n"
+    "  --survey-error-deg D       std of surveyed node headings [0.2]\n"
+    "  --calib-focal-error R      |fx_cal/fx - 1| of camera_info [0.003]\n"
+    "  --calib-pp-error-px P      principal point offset of camera_info [1.5]\n"
+    "  --calib-distortion-error K |k1_cal - k1|, |k2_cal - k2| [0.004]\n"
+    "  --mount-error-m M --mount-error-deg D   /tf_static mount vs the true one [0.005 0.3]\n"
+    "  --vo-scale-error R         |VO distance / true distance - 1| [0.02]\n"
+    "  --vo-heading-rw-deg D      VO heading random walk, deg/sqrt(s) [0.3]\n"
+    "  --exact                    every error amount above 0 (unit tests)\n"
+    "  --no-decode-stats          skip the libdmtx pass of the statistics\n"
+    "  --quiet                    no progress line\n"
+    "  --help\n";
+
+struct Options {
+  std::string scenario = "slow";
+  std::uint64_t seed = 1;
+  double duration_s = 30;
+  std::string out;
+  std::string stills_dir;
+  int count = 20;
+  double rate_hz = 15;
+  int width = 1280, height = 1024;
+  double focal_px = 2400;
+  double lux = -1, exposure_ms = -1, gain = -1e9;
+  sim::WarehouseOptions warehouse;
+  sim::CalibrationError calibration;
+  double mount_error_m = 0.005, mount_error_rad = 0.3 * kDeg;
+  sim::OdometryOptions odometry;
+  bool decode_stats = true;
+  bool quiet = false;
+};
+
+struct UsageError : std::runtime_error {
+  using std::runtime_error::runtime_error;
+};
+
+double parseNumber(const std::string& flag, const std::string& text) {
+  std::size_t used = 0;
+  double value = 0;
+  try {
+    value = std::stod(text, &used);
+  } catch (const std::exception&) {
+    used = 0;
+  }
+  if (used != text.size() || !std::isfinite(value)) throw UsageError("bad value for " + flag + ": '" + text + "'");
+  return value;
+}
+
+Options parse(int argc, char** argv) {
+  Options o;
+  bool exact = false;
+  std::map<std::string, std::string> seen;
+  for (int i = 1; i < argc; ++i) {
+    const std::string flag = argv[i];
+    if (flag == "--help" || flag == "-h") {
+      std::cout << kUsage;
+      std::exit(0);
+    }
+    if (flag == "--exact") { exact = true; continue; }
+    if (flag == "--no-decode-stats") { o.decode_stats = false; continue; }
+    if (flag == "--quiet") { o.quiet = true; continue; }
+    if (i + 1 >= argc) throw UsageError("missing value after " + flag);
+    const std::string value = argv[++i];
+    const auto number = [&]() { return parseNumber(flag, value); };
+    const auto positive = [&]() {
+      const double v = number();
+      if (!(v > 0)) throw UsageError(flag + " must be > 0, not " + value);
+      return v;
+    };
+    const auto non_negative = [&]() {
+      const double v = number();
+      if (v < 0) throw UsageError(flag + " must be >= 0, not " + value);
+      return v;
+    };
+    if (flag == "--scenario") o.scenario = value;
+    else if (flag == "--seed") {
+      const double v = number();
+      if (v < 0 || v != std::floor(v) || v > 9e15) throw UsageError("--seed must be a non-negative integer, not " + value);
+      o.seed = static_cast<std::uint64_t>(v);
+    } else if (flag == "--duration") o.duration_s = positive();
+    else if (flag == "--out") o.out = value;
+    else if (flag == "--stills") o.stills_dir = value;
+    else if (flag == "--count") {
+      const double v = positive();
+      if (v != std::floor(v) || v > 100000) throw UsageError("--count must be a whole number, not " + value);
+      o.count = static_cast<int>(v);
+    } else if (flag == "--rate") {
+      o.rate_hz = positive();
+      if (o.rate_hz < 5 || o.rate_hz > 30) throw UsageError("--rate must be 5..30 Hz (ground-node.md), not " + value);
+    } else if (flag == "--width") o.width = static_cast<int>(positive());
+    else if (flag == "--height") o.height = static_cast<int>(positive());
+    else if (flag == "--focal") o.focal_px = positive();
+    else if (flag == "--lux") o.lux = positive();
+    else if (flag == "--exposure-ms") o.exposure_ms = positive();
+    else if (flag == "--gain") o.gain = number();
+    else if (flag == "--warehouse-length") o.warehouse.length_m = positive();
+    else if (flag == "--warehouse-width") o.warehouse.width_m = positive();
+    else if (flag == "--node-spacing") o.warehouse.node_spacing_m = positive();
+    else if (flag == "--survey-error-m") o.warehouse.survey_position_sigma_m = non_negative();
+    else if (flag == "--survey-error-deg") o.warehouse.survey_yaw_sigma_rad = non_negative() * kDeg;
+    else if (flag == "--calib-focal-error") o.calibration.focal_relative = non_negative();
+    else if (flag == "--calib-pp-error-px") o.calibration.principal_point_px = non_negative();
+    else if (flag == "--calib-distortion-error") o.calibration.distortion = non_negative();
+    else if (flag == "--mount-error-m") o.mount_error_m = non_negative();
+    else if (flag == "--mount-error-deg") o.mount_error_rad = non_negative() * kDeg;
+    else if (flag == "--vo-scale-error") o.odometry.scale_error = non_negative();
+    else if (flag == "--vo-heading-rw-deg") o.odometry.heading_random_walk = non_negative() * kDeg;
+    else throw UsageError("unknown option " + flag + " (see --help)");
+  }
+  if (exact) {
+    o.warehouse.survey_position_sigma_m = o.warehouse.survey_yaw_sigma_rad = 0;
+    o.calibration = {0, 0, 0};
+    o.mount_error_m = o.mount_error_rad = 0;
+    o.odometry.scale_error = o.odometry.heading_random_walk = 0;
+  }
+  if (o.out.empty() == o.stills_dir.empty()) throw UsageError("give exactly one of --out FILE.bag and --stills DIR");
+  if (!o.out.empty() && (o.out.size() < 5 || o.out.substr(o.out.size() - 4) != ".bag"))
+    throw UsageError("--out must name a .bag file, not '" + o.out + "'");
+  if (o.width < 64 || o.height < 64 || o.width > 8192 || o.height > 8192) throw UsageError("image size must be 64..8192 px");
+  sim::scenarioByName(o.scenario);  // throws std::invalid_argument naming the known ones
+  return o;
+}
+
+ros::Time stampAt(double t_s) {
+  const double whole = std::floor(t_s);
+  std::uint32_t nsec = static_cast<std::uint32_t>(std::llround((t_s - whole) * 1e9));
+  std::uint32_t sec = kBagStartSec + static_cast<std::uint32_t>(whole);
+  if (nsec >= 1000000000u) ++sec, nsec -= 1000000000u;
+  return ros::Time(sec, nsec);
+}
+
+geometry_msgs::Pose poseMsg(const sim::Pose& p) {
+  geometry_msgs::Pose m;
+  m.position.x = p.t[0], m.position.y = p.t[1], m.position.z = p.t[2];
+  const auto q = p.quaternion();
+  m.orientation.x = q[0], m.orientation.y = q[1], m.orientation.z = q[2], m.orientation.w = q[3];
+  return m;
+}
+
+geometry_msgs::TransformStamped transformMsg(const sim::Pose& p, const ros::Time& stamp, const std::string& parent,
+                                             const std::string& child) {
+  geometry_msgs::TransformStamped m;
+  m.header.stamp = stamp;
+  m.header.frame_id = parent;
+  m.child_frame_id = child;
+  m.transform.translation.x = p.t[0], m.transform.translation.y = p.t[1], m.transform.translation.z = p.t[2];
+  const auto q = p.quaternion();
+  m.transform.rotation.x = q[0], m.transform.rotation.y = q[1], m.transform.rotation.z = q[2], m.transform.rotation.w = q[3];
+  return m;
+}
+
+sensor_msgs::CameraInfo cameraInfoMsg(const sim::CameraIntrinsics& k) {
+  sensor_msgs::CameraInfo info;
+  info.width = k.width;
+  info.height = k.height;
+  info.distortion_model = "plumb_bob";
+  info.D.assign(k.distortion.begin(), k.distortion.end());
+  info.K = {k.fx, 0, k.cx, 0, k.fy, k.cy, 0, 0, 1};
+  info.R = {1, 0, 0, 0, 1, 0, 0, 0, 1};
+  info.P = {k.fx, 0, k.cx, 0, 0, k.fy, k.cy, 0, 0, 0, 1, 0};
+  return info;
+}
+
+std::string baseName(const std::string& bag_path) { return bag_path.substr(0, bag_path.size() - 4); }
+
+std::string jsonPose(const sim::Pose& p) {
+  const auto q = p.quaternion();
+  char buffer[256];
+  std::snprintf(buffer, sizeof(buffer), "{\"x\": %.6f, \"y\": %.6f, \"z\": %.6f, \"qx\": %.8f, \"qy\": %.8f, \"qz\": %.8f, \"qw\": %.8f}",
+                p.t[0], p.t[1], p.t[2], q[0], q[1], q[2], q[3]);
+  return buffer;
+}
+
+void writeCameraYaml(const std::string& path, const sim::CameraIntrinsics& k) {
+  std::ofstream out(path);
+  if (!out) throw std::runtime_error("cannot write " + path);
+  out.precision(10);
+  out << "image_width: " << k.width << "\nimage_height: " << k.height << "\ncamera_name: down_camera\n"
+      << "camera_matrix:\n  rows: 3\n  cols: 3\n  data: [" << k.fx << ", 0, " << k.cx << ", 0, " << k.fy << ", " << k.cy
+      << ", 0, 0, 1]\n"
+      << "distortion_model: plumb_bob\n"
+      << "distortion_coefficients:\n  rows: 1\n  cols: 5\n  data: [" << k.distortion[0] << ", " << k.distortion[1]
+      << ", " << k.distortion[2] << ", " << k.distortion[3] << ", " << k.distortion[4] << "]\n"
+      << "rectification_matrix:\n  rows: 3\n  cols: 3\n  data: [1, 0, 0, 0, 1, 0, 0, 0, 1]\n"
+      << "projection_matrix:\n  rows: 3\n  cols: 4\n  data: [" << k.fx << ", 0, " << k.cx << ", 0, 0, " << k.fy << ", "
+      << k.cy << ", 0, 0, 0, 1, 0]\n";
+  if (!out) throw std::runtime_error("cannot write " + path);
+}
+
+// Progress on stderr at most once a second (a single rewritten line).
+class Progress {
+ public:
+  Progress(bool quiet, int total) : quiet_(quiet), total_(total), start_(std::chrono::steady_clock::now()), last_(start_) {}
+  void update(int done) {
+    if (quiet_) return;
+    const auto now = std::chrono::steady_clock::now();
+    if (std::chrono::duration<double>(now - last_).count() < 1.0 && done < total_) return;
+    last_ = now;
+    const double elapsed = std::chrono::duration<double>(now - start_).count();
+    std::fprintf(stderr, "\rsimulate: frame %d/%d, %.1f frames/s   ", done, total_, elapsed > 0 ? done / elapsed : 0.0);
+    if (done >= total_) std::fprintf(stderr, "\n");
+  }
+
+ private:
+  bool quiet_;
+  int total_;
+  std::chrono::steady_clock::time_point start_, last_;
+};
+
+struct RunContext {
+  Options options;
+  sim::Scenario scenario;
+  std::shared_ptr<sim::Warehouse> warehouse;
+  sim::CameraIntrinsics optics, calibrated;
+  std::unique_ptr<sim::Renderer> renderer;
+  sim::RunStatistics statistics;
+  double render_seconds = 0;
+  int rendered = 0;
+};
+
+std::vector<sim::NodeInView> wholeNodes(const std::vector<sim::NodeInView>& nodes) {
+  std::vector<sim::NodeInView> out;
+  for (const sim::NodeInView& n : nodes)
+    if (n.whole) out.push_back(n);
+  return out;
+}
+
+sim::RenderedFrame renderCounted(RunContext& run, const sim::ExposurePath& path, std::uint64_t frame_seed) {
+  const auto a = std::chrono::steady_clock::now();
+  sim::RenderedFrame frame = run.renderer->render(path, run.scenario.conditions, frame_seed);
+  run.render_seconds += std::chrono::duration<double>(std::chrono::steady_clock::now() - a).count();
+  ++run.rendered;
+  return frame;
+}
+
+void addStatistics(RunContext& run, const sim::RenderedFrame& frame, const std::vector<sim::NodeInView>& whole) {
+  bool decoded = false, misread = false;
+  if (run.options.decode_stats) {
+    for (std::size_t i = 0; i < whole.size() && i < 2 && !decoded; ++i) {
+      const sim::DecodeOutcome outcome = sim::decodeNodeRegion(frame.image, whole[i], run.warehouse->model(), 80);
+      decoded |= outcome.decoded;
+      misread |= outcome.misread;
+    }
+  }
+  run.statistics.addFrame(whole, decoded, misread);
+}
+
+void runBag(RunContext& run) {
+  const Options& o = run.options;
+  sim::WalkOptions walk_options;
+  walk_options.duration_s = o.duration_s;
+  const sim::Walk walk(*run.warehouse, run.scenario, walk_options, o.seed);
+  const sim::Pose mount_true = walk_options.mount;
+  const sim::Pose mount_published = sim::perturbPose(mount_true, o.mount_error_m, o.mount_error_rad, o.seed);
+  const std::vector<sim::OdometrySample> odometry = sim::simulateOdometry(walk, o.odometry, o.seed);
+
+  const std::string base = baseName(o.out);
+  run.warehouse->surveyedMap().saveFile(base + "_nodes.yaml");
+  std::ofstream csv(base + "_truth.csv");
+  if (!csv) throw std::runtime_error("cannot write " + base + "_truth.csv");
+  csv << "stamp_ns,node_id,rotation,code_px,blur_px\n";
+
+  rosbag::Bag bag;
+  bag.open(o.out, rosbag::bagmode::Write);
+  const ros::Time t0 = stampAt(0.0);
+  {
+    // /tf_static, latched as tf2_ros' static broadcaster publishes it.
+    tf2_msgs::TFMessage message;
+    message.transforms.push_back(transformMsg(mount_published, t0, "vest", "down_camera_optical"));
+    auto header = boost::make_shared<ros::M_string>();
+    (*header)["callerid"] = "/simulate";
+    (*header)["latching"] = "1";
+    (*header)["type"] = ros::message_traits::datatype(message);
+    (*header)["md5sum"] = ros::message_traits::md5sum(message);
+    (*header)["message_definition"] = ros::message_traits::definition(message);
+    bag.write("/tf_static", t0, message, header);
+  }
+  const auto writeTruth = [&](double t) {
+    geometry_msgs::PoseStamped truth;
+    truth.header.stamp = stampAt(t);
+    truth.header.frame_id = "map";
+    truth.pose = poseMsg(walk.vestInMap(t));
+    bag.write("/ground_truth/pose", truth.header.stamp, truth);
+  };
+  const double exposure_s = run.scenario.conditions.exposure_ms * 1e-3;
+  const int frames = static_cast<int>(std::floor((o.duration_s - exposure_s) * o.rate_hz)) + 1;
+  std::size_t next_odometry = 0;
+  Progress progress(o.quiet, frames);
+  const sensor_msgs::CameraInfo info_template = cameraInfoMsg(run.calibrated);
+  for (int k = 0; k < frames; ++k) {
+    const double start = k / o.rate_hz, mid = start + 0.5 * exposure_s;
+    // Odometry (and truth at its stamps) up to this image, in time order.
+    while (next_odometry < odometry.size() && odometry[next_odometry].t_s <= mid) {
+      const sim::OdometrySample& s = odometry[next_odometry++];
+      const ros::Time stamp = stampAt(s.t_s);
+      tf2_msgs::TFMessage tf;
+      tf.transforms.push_back(transformMsg(s.odom_to_vest, stamp, "odom", "vest"));
+      bag.write("/tf", stamp, tf);
+      nav_msgs::Odometry vo;
+      vo.header.stamp = stamp;
+      vo.header.frame_id = "odom";
+      vo.child_frame_id = "vest";
+      vo.pose.pose = poseMsg(s.odom_to_vest);
+      vo.twist.twist.linear.x = s.linear_velocity[0], vo.twist.twist.linear.y = s.linear_velocity[1];
+      vo.twist.twist.linear.z = s.linear_velocity[2];
+      vo.twist.twist.angular.x = s.angular_velocity[0], vo.twist.twist.angular.y = s.angular_velocity[1];
+      vo.twist.twist.angular.z = s.angular_velocity[2];
+      // Drift grows with time: a covariance that says so (metres^2, radians^2).
+      const double position_var = std::pow(0.01 + o.odometry.scale_error * 0.5 * s.t_s, 2);
+      const double yaw_var = std::pow(o.odometry.heading_random_walk, 2) * std::max(s.t_s, 1.0);
+      vo.pose.covariance[0] = vo.pose.covariance[7] = position_var;
+      vo.pose.covariance[14] = 1e-4;
+      vo.pose.covariance[21] = vo.pose.covariance[28] = 1e-5;
+      vo.pose.covariance[35] = yaw_var;
+      for (int d = 0; d < 6; ++d) vo.twist.covariance[7 * d] = d < 3 ? 0.01 : 0.001;
+      bag.write("/vo/odom", stamp, vo);
+      writeTruth(s.t_s);
+    }
+    const sim::ExposurePath path = [&](double f) { return walk.cameraInMap(start + f * exposure_s); };
+    const sim::RenderedFrame frame = renderCounted(run, path, sim::mixSeed(o.seed, 0xf7a3, k));
+    const ros::Time stamp = stampAt(mid);
+    sensor_msgs::Image image;
+    image.header.stamp = stamp;
+    image.header.frame_id = "down_camera_optical";
+    image.height = frame.image.rows;
+    image.width = frame.image.cols;
+    image.encoding = "mono8";
+    image.is_bigendian = 0;
+    image.step = frame.image.cols;
+    image.data.assign(frame.image.data, frame.image.data + frame.image.total());
+    bag.write("/camera/image_raw", stamp, image);
+    sensor_msgs::CameraInfo info = info_template;
+    info.header = image.header;
+    bag.write("/camera/camera_info", stamp, info);
+    writeTruth(mid);
+    const std::vector<sim::NodeInView> whole = wholeNodes(frame.nodes);
+    const long long stamp_ns = static_cast<long long>(stamp.sec) * 1000000000LL + stamp.nsec;
+    for (const sim::NodeInView& n : whole) {
+      char row[160];
+      std::snprintf(row, sizeof(row), "%lld,%lld,%d,%.3f,%.3f\n", stamp_ns, n.id, n.rotation, n.code_px, n.blur_px);
+      csv << row;
+    }
+    addStatistics(run, frame, whole);
+    progress.update(k + 1);
+  }
+  while (next_odometry < odometry.size()) {  // the tail after the last image
+    const sim::OdometrySample& s = odometry[next_odometry++];
+    const ros::Time stamp = stampAt(s.t_s);
+    tf2_msgs::TFMessage tf;
+    tf.transforms.push_back(transformMsg(s.odom_to_vest, stamp, "odom", "vest"));
+    bag.write("/tf", stamp, tf);
+    nav_msgs::Odometry vo;
+    vo.header.stamp = stamp;
+    vo.header.frame_id = "odom";
+    vo.child_frame_id = "vest";
+    vo.pose.pose = poseMsg(s.odom_to_vest);
+    bag.write("/vo/odom", stamp, vo);
+    writeTruth(s.t_s);
+  }
+  bag.close();
+  if (!csv) throw std::runtime_error("cannot write " + base + "_truth.csv");
+}
+
+void runStills(RunContext& run) {
+  const Options& o = run.options;
+  if (mkdir(o.stills_dir.c_str(), 0755) != 0 && errno != EEXIST)
+    throw std::runtime_error("cannot create " + o.stills_dir);
+  writeCameraYaml(o.stills_dir + "/camera.yaml", run.calibrated);
+  run.warehouse->surveyedMap().saveFile(o.stills_dir + "/nodes.yaml");
+  std::mt19937_64 rng(sim::mixSeed(o.seed, 0x571115));
+  std::uniform_real_distribution<double> u(0.0, 1.0);
+  const std::vector<ground_node_localization::GroundNode> nodes = run.warehouse->trueMap().nodes();
+  const double exposure_s = run.scenario.conditions.exposure_ms * 1e-3;
+  std::ofstream json(o.stills_dir + "/truth.json");
+  if (!json) throw std::runtime_error("cannot write " + o.stills_dir + "/truth.json");
+  json << "[\n";
+  Progress progress(o.quiet, o.count);
+  for (int i = 0; i < o.count; ++i) {
+    // One in five views shows no node; the others a whole node from the device's envelope:
+    // camera 0.55..1.1 m high, 25..60 deg below horizontal, the node anywhere in the image.
+    const bool want_node = i % 5 != 4;
+    sim::Pose camera;
+    std::vector<sim::NodeInView> in_view;
+    const ground_node_localization::GroundNode* target = nullptr;
+    for (int attempt = 0; attempt < 200; ++attempt) {
+      const auto& n = nodes[rng() % nodes.size()];
+      const double height = 0.55 + 0.55 * u(rng), tilt = (25 + 35 * u(rng)) * kDeg;
+      const double azimuth = 2 * M_PI * u(rng);
+      const double reach = height / std::tan(tilt);
+      const cv::Vec3d look(n.x + (want_node ? 0.3 : 0.8) * (2 * u(rng) - 1), n.y + (want_node ? 0.3 : 0.8) * (2 * u(rng) - 1), 0);
+      const cv::Vec3d eye = look - reach * cv::Vec3d(std::cos(azimuth), std::sin(azimuth), 0) + cv::Vec3d(0, 0, height);
+      camera = sim::cameraLookingAt(eye, look, (2 * u(rng) - 1) * 6 * kDeg);
+      in_view = run.renderer->nodesInView([&](double) { return camera; });
+      const std::vector<sim::NodeInView> whole = wholeNodes(in_view);
+      if (want_node && !whole.empty()) {
+        target = run.warehouse->trueMap().find(whole.front().id);
+        break;
+      }
+      if (!want_node && in_view.empty()) break;
+    }
+    // Motion during the exposure as when walking at the scenario's pace.
+    const double speed = (run.scenario.name == "standing") ? 0.05 : (run.scenario.name == "fast" || run.scenario.name == "mixed") ? 1.8 : 0.9;
+    const double direction = 2 * M_PI * u(rng);
+    const cv::Vec3d velocity = speed * u(rng) * cv::Vec3d(std::cos(direction), std::sin(direction), 0);
+    const cv::Vec3d spin((2 * u(rng) - 1) * 0.4, (2 * u(rng) - 1) * 0.4, (2 * u(rng) - 1) * 0.3);
+    const sim::ExposurePath path = sim::constantVelocityPath(camera, velocity, spin, exposure_s);
+    const sim::RenderedFrame frame = renderCounted(run, path, sim::mixSeed(o.seed, 0x5e1f, i));
+    char name[64];
+    std::snprintf(name, sizeof(name), "still_%04d.png", i);
+    if (!cv::imwrite(o.stills_dir + "/" + name, frame.image)) throw std::runtime_error(std::string("cannot write ") + name);
+    const std::vector<sim::NodeInView> whole = wholeNodes(frame.nodes);
+    const sim::NodeInView* view = nullptr;
+    for (const sim::NodeInView& n : whole)
+      if (target && n.id == target->id) view = &n;
+    if (!view && !whole.empty()) view = &whole.front();
+    json << "  {\"image\": \"" << name << "\", \"camera_in_map\": " << jsonPose(camera);
+    if (view) {
+      json << ", \"node_id\": " << view->id << ", \"camera_in_node\": " << jsonPose(view->camera_in_node)
+           << ", \"rotation\": " << view->rotation << ", \"code_px\": " << view->code_px << ", \"blur_px\": " << view->blur_px
+           << ", \"points\": [";
+      for (int c = 0; c < 9; ++c)
+        json << (c ? ", " : "") << "[" << view->cell_centres[c][0] << ", " << view->cell_centres[c][1] << "]";
+      json << "]";
+    } else {
+      json << ", \"node_id\": null, \"camera_in_node\": null, \"rotation\": null, \"code_px\": null, \"blur_px\": null, \"points\": null";
+    }
+    json << ", \"nodes_partly_in_view\": " << frame.nodes.size() << "}" << (i + 1 < o.count ? "," : "") << "\n";
+    addStatistics(run, frame, whole);
+    progress.update(i + 1);
+  }
+  json << "]\n";
+  if (!json) throw std::runtime_error("cannot write truth.json");
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  // Frames allocate the same large buffers again and again: keep them in the heap (no page faults).
+  mallopt(M_MMAP_THRESHOLD, 256 << 20);
+  mallopt(M_TRIM_THRESHOLD, 1 << 30);
+  cv::setNumThreads(1);  // the speed figure is per core; bytes do not depend on it
+  RunContext run;
+  try {
+    run.options = parse(argc, argv);
+  } catch (const std::exception& e) {
+    std::fprintf(stderr, "simulate: %s\n", e.what());
+    return 2;
+  }
+  try {
+    const Options& o = run.options;
+    run.scenario = sim::scenarioByName(o.scenario);
+    if (o.lux > 0) run.scenario.conditions.illuminance_lux = o.lux;
+    if (o.exposure_ms > 0) run.scenario.conditions.exposure_ms = o.exposure_ms;
+    if (o.gain > -1e8) run.scenario.conditions.gain = o.gain;
+    run.warehouse = std::make_shared<sim::Warehouse>(o.warehouse, NodeModel(), o.seed);
+    run.optics = sim::CameraIntrinsics::referenceDevice(o.width, o.height, o.focal_px);
+    run.calibrated = sim::perturbCalibration(run.optics, o.calibration, o.seed);
+    run.renderer = std::make_unique<sim::Renderer>(run.warehouse, run.optics);
+    if (!o.out.empty()) runBag(run);
+    else runStills(run);
+  } catch (const std::exception& e) {
+    std::fprintf(stderr, "simulate: %s\n", e.what());
+    return 1;
+  }
+  std::printf("%s\n", run.statistics.line(run.scenario.name).c_str());
+  std::printf("rendering: %d frames of %dx%d in %.1f s on one core = %.1f frames/s\n", run.rendered, run.optics.width,
+              run.optics.height, run.render_seconds, run.render_seconds > 0 ? run.rendered / run.render_seconds : 0.0);
+  return 0;
+}

@@ -64,6 +64,11 @@ if(CATKIN_ENABLE_TESTING)
   target_link_libraries(test_sim_still ${PROJECT_NAME}_sim gtest_main)
   catkin_add_gtest(test_sim_walk test/core/test_sim_walk.cpp)
   target_link_libraries(test_sim_walk ${PROJECT_NAME}_sim gtest_main)
+  catkin_add_gtest(test_sim_bag test/core/test_sim_bag.cpp)
+  target_include_directories(test_sim_bag PRIVATE ${catkin_INCLUDE_DIRS})
+  target_link_libraries(test_sim_bag ${PROJECT_NAME}_sim ${catkin_LIBRARIES} gtest_main)
+  target_compile_definitions(test_sim_bag PRIVATE SIMULATE_EXECUTABLE="$<TARGET_FILE:simulate>")
+  add_dependencies(test_sim_bag simulate)
 endif()
 
 # --- Nodelets: thin ROS layers over the core ----------------------------------------------------

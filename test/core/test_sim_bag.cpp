@@ -1,0 +1,243 @@
+// The simulate tool's bag against interface.md: topics, types, frames, latching, rates, stamps,
+// the files beside it, the error amounts, determinism and argument errors. Reads the bag with the
+// rosbag C++ API (no roscore).
+#include <gtest/gtest.h>
+
+#include <unistd.h>
+
+#include <algorithm>
+#include <cmath>
+#include <cstdio>
+#include <cstdlib>
+#include <fstream>
+#include <map>
+#include <set>
+#include <sstream>
+#include <string>
+#include <vector>
+
+#include <geometry_msgs/PoseStamped.h>
+#include <nav_msgs/Odometry.h>
+#include <rosbag/bag.h>
+#include <rosbag/view.h>
+#include <sensor_msgs/CameraInfo.h>
+#include <sensor_msgs/Image.h>
+#include <tf2_msgs/TFMessage.h>
+
+#include "ground_node_localization/node_map.h"
+#include "ground_node_localization/sim/walker.h"
+
+namespace sim = ground_node_localization::sim;
+
+namespace {
+
+constexpr double kDeg = M_PI / 180.0;
+
+std::string readFile(const std::string& path) {
+  std::ifstream in(path, std::ios::binary);
+  std::stringstream s;
+  s << in.rdbuf();
+  return s.str();
+}
+
+int run(const std::string& arguments, const std::string& stdout_path, const std::string& stderr_path) {
+  const std::string command = std::string(SIMULATE_EXECUTABLE) + " " + arguments + " >" + stdout_path + " 2>" + stderr_path;
+  const int status = std::system(command.c_str());
+  return WIFEXITED(status) ? WEXITSTATUS(status) : -1;
+}
+
+sim::Pose toPose(const geometry_msgs::Transform& t) {
+  return sim::Pose::fromQuaternion({t.translation.x, t.translation.y, t.translation.z}, t.rotation.x, t.rotation.y,
+                                   t.rotation.z, t.rotation.w);
+}
+
+// One generated bag shared by the tests of this file (the simulator runs once, small images).
+class SimBag : public ::testing::Test {
+ protected:
+  static void SetUpTestSuite() {
+    char pattern[] = "/tmp/test_sim_bag_XXXXXX";
+    dir_ = mkdtemp(pattern);
+    const std::string common = "--scenario slow --seed 5 --duration 3 --width 320 --height 256 --focal 600 --quiet";
+    exit_a_ = run(common + " --out " + dir_ + "/a.bag", dir_ + "/a.out", dir_ + "/a.err");
+    exit_b_ = run(common + " --out " + dir_ + "/b.bag", dir_ + "/b.out", dir_ + "/b.err");
+  }
+  static void TearDownTestSuite() { std::system(("rm -rf " + dir_).c_str()); }
+
+  static std::string dir_;
+  static int exit_a_, exit_b_;
+};
+std::string SimBag::dir_;
+int SimBag::exit_a_ = -1, SimBag::exit_b_ = -1;
+
+}  // namespace
+
+TEST_F(SimBag, TopicsTypesAndFrames) {
+  ASSERT_EQ(exit_a_, 0) << readFile(dir_ + "/a.err");
+  rosbag::Bag bag(dir_ + "/a.bag");
+  rosbag::View view(bag);
+  std::map<std::string, std::string> types;
+  for (const rosbag::ConnectionInfo* c : view.getConnections()) types[c->topic] = c->datatype;
+  const std::map<std::string, std::string> expected = {{"/camera/image_raw", "sensor_msgs/Image"},
+                                                       {"/camera/camera_info", "sensor_msgs/CameraInfo"},
+                                                       {"/tf", "tf2_msgs/TFMessage"},
+                                                       {"/tf_static", "tf2_msgs/TFMessage"},
+                                                       {"/vo/odom", "nav_msgs/Odometry"},
+                                                       {"/ground_truth/pose", "geometry_msgs/PoseStamped"}};
+  EXPECT_EQ(types, expected);
+  for (const rosbag::MessageInstance& m : rosbag::View(bag, rosbag::TopicQuery(std::string("/camera/image_raw")))) {
+    const auto image = m.instantiate<sensor_msgs::Image>();
+    ASSERT_TRUE(image);
+    EXPECT_EQ(image->header.frame_id, "down_camera_optical");
+    EXPECT_EQ(image->encoding, "mono8");
+    EXPECT_EQ(image->width, 320u);
+    EXPECT_EQ(image->height, 256u);
+    EXPECT_EQ(image->step, 320u);
+    EXPECT_EQ(image->data.size(), 320u * 256u);
+    EXPECT_EQ(m.getTime(), image->header.stamp);
+  }
+  for (const rosbag::MessageInstance& m : rosbag::View(bag, rosbag::TopicQuery(std::string("/tf")))) {
+    const auto tf = m.instantiate<tf2_msgs::TFMessage>();
+    ASSERT_EQ(tf->transforms.size(), 1u);
+    EXPECT_EQ(tf->transforms[0].header.frame_id, "odom");
+    EXPECT_EQ(tf->transforms[0].child_frame_id, "vest");
+  }
+  for (const rosbag::MessageInstance& m : rosbag::View(bag, rosbag::TopicQuery(std::string("/vo/odom")))) {
+    const auto odom = m.instantiate<nav_msgs::Odometry>();
+    EXPECT_EQ(odom->header.frame_id, "odom");
+    EXPECT_EQ(odom->child_frame_id, "vest");
+  }
+  for (const rosbag::MessageInstance& m : rosbag::View(bag, rosbag::TopicQuery(std::string("/ground_truth/pose"))))
+    EXPECT_EQ(m.instantiate<geometry_msgs::PoseStamped>()->header.frame_id, "map");
+  bag.close();
+}
+
+TEST_F(SimBag, TfStaticIsLatchedAndTheMountIsOffByTheDefaultAmounts) {
+  ASSERT_EQ(exit_a_, 0);
+  rosbag::Bag bag(dir_ + "/a.bag");
+  rosbag::View view(bag, rosbag::TopicQuery(std::string("/tf_static")));
+  ASSERT_EQ(view.size(), 1u);
+  const rosbag::ConnectionInfo* connection = view.getConnections().at(0);
+  ASSERT_TRUE(connection->header);
+  EXPECT_EQ(connection->header->at("latching"), "1");
+  const auto message = view.begin()->instantiate<tf2_msgs::TFMessage>();
+  ASSERT_EQ(message->transforms.size(), 1u);
+  EXPECT_EQ(message->transforms[0].header.frame_id, "vest");
+  EXPECT_EQ(message->transforms[0].child_frame_id, "down_camera_optical");
+  const sim::Pose published = toPose(message->transforms[0].transform), truth = sim::referenceMount();
+  EXPECT_NEAR(cv::norm(published.t - truth.t), 0.005, 1e-6);
+  EXPECT_NEAR(sim::rotationAngle(published.R, truth.R), 0.3 * kDeg, 1e-5);
+  bag.close();
+}
+
+TEST_F(SimBag, RatesAndMidExposureStamps) {
+  ASSERT_EQ(exit_a_, 0);
+  rosbag::Bag bag(dir_ + "/a.bag");
+  const auto stamps = [&](const std::string& topic) {
+    std::vector<double> out;
+    for (const rosbag::MessageInstance& m : rosbag::View(bag, rosbag::TopicQuery(std::string(topic)))) out.push_back(m.getTime().toSec());
+    return out;
+  };
+  const std::vector<double> images = stamps("/camera/image_raw"), infos = stamps("/camera/camera_info");
+  const std::vector<double> tf = stamps("/tf"), odom = stamps("/vo/odom"), truth = stamps("/ground_truth/pose");
+  ASSERT_EQ(images.size(), 45u);  // 3 s at 15 Hz
+  EXPECT_EQ(infos, images);
+  for (std::size_t k = 1; k < images.size(); ++k) EXPECT_NEAR(images[k] - images[k - 1], 1.0 / 15, 2e-6);
+  // Mid-exposure: the slow scenario exposes 3 ms from each frame start.
+  EXPECT_NEAR(images[0] - 1700000000.0, 0.0015, 2e-6);
+  ASSERT_GE(tf.size(), 90u);
+  EXPECT_EQ(odom, tf);
+  EXPECT_NEAR((tf.back() - tf.front()) / (tf.size() - 1), 1.0 / 30, 1e-6);
+  // Ground truth at every image stamp (and at the odometry's).
+  const std::set<double> truth_set(truth.begin(), truth.end());
+  for (double t : images) EXPECT_EQ(truth_set.count(t), 1u) << "no truth at " << t;
+  for (double t : tf) EXPECT_EQ(truth_set.count(t), 1u);
+  bag.close();
+}
+
+TEST_F(SimBag, CameraInfoIsACalibrationSlightlyOffTheTruth) {
+  ASSERT_EQ(exit_a_, 0);
+  rosbag::Bag bag(dir_ + "/a.bag");
+  rosbag::View view(bag, rosbag::TopicQuery(std::string("/camera/camera_info")));
+  const auto info = view.begin()->instantiate<sensor_msgs::CameraInfo>();
+  EXPECT_EQ(info->header.frame_id, "down_camera_optical");
+  EXPECT_EQ(info->distortion_model, "plumb_bob");
+  ASSERT_EQ(info->D.size(), 5u);
+  const sim::CameraIntrinsics truth = sim::CameraIntrinsics::referenceDevice(320, 256, 600);
+  EXPECT_NEAR(std::abs(info->K[0] / truth.fx - 1), 0.003, 1e-9);
+  EXPECT_NEAR(std::abs(info->K[4] / truth.fy - 1), 0.003, 1e-9);
+  EXPECT_NEAR(std::hypot(info->K[2] - truth.cx, info->K[5] - truth.cy), 1.5, 1e-9);
+  EXPECT_NEAR(std::abs(info->D[0] - truth.distortion[0]), 0.004, 1e-9);
+  EXPECT_EQ(info->P[0], info->K[0]);
+  bag.close();
+}
+
+TEST_F(SimBag, NodeMapAndTruthCsvBesideTheBag) {
+  ASSERT_EQ(exit_a_, 0);
+  const auto surveyed = ground_node_localization::NodeMap::loadFile(dir_ + "/a_nodes.yaml");
+  const sim::Warehouse truth(sim::WarehouseOptions(), ground_node_localization::NodeModel(), 5);
+  ASSERT_EQ(surveyed.size(), truth.trueMap().size());
+  double worst = 0, sum2 = 0;
+  for (const auto& n : truth.trueMap().nodes()) {
+    const auto* s = surveyed.find(n.id);
+    ASSERT_NE(s, nullptr);
+    const double d = std::hypot(s->x - n.x, s->y - n.y);
+    worst = std::max(worst, d);
+    sum2 += d * d;
+  }
+  const double rms = std::sqrt(sum2 / truth.trueMap().size());
+  EXPECT_GT(rms, 0.002);  // about 2 mm per axis: 2.8 mm radial
+  EXPECT_LT(rms, 0.0036);
+  EXPECT_LT(worst, 0.015);
+
+  std::ifstream csv(dir_ + "/a_truth.csv");
+  std::string line;
+  ASSERT_TRUE(std::getline(csv, line));
+  EXPECT_EQ(line, "stamp_ns,node_id,rotation,code_px,blur_px");
+  rosbag::Bag bag(dir_ + "/a.bag");
+  std::set<long long> image_ns;
+  for (const rosbag::MessageInstance& m : rosbag::View(bag, rosbag::TopicQuery(std::string("/camera/image_raw"))))
+    image_ns.insert(static_cast<long long>(m.getTime().toNSec()));
+  int rows = 0;
+  while (std::getline(csv, line)) {
+    long long stamp, id;
+    int rotation;
+    double code, blur;
+    ASSERT_EQ(std::sscanf(line.c_str(), "%lld,%lld,%d,%lf,%lf", &stamp, &id, &rotation, &code, &blur), 5) << line;
+    EXPECT_EQ(image_ns.count(stamp), 1u) << line;
+    EXPECT_NE(truth.trueMap().find(id), nullptr) << line;
+    EXPECT_GE(rotation, 0);
+    EXPECT_LE(rotation, 3);
+    EXPECT_GT(code, 2);  // 320 px image, 600 px focal: small codes
+    EXPECT_GE(blur, 0);
+    ++rows;
+  }
+  EXPECT_GT(rows, 10);  // the walk starts over a node
+  bag.close();
+  // The statistics line.
+  const std::string out = readFile(dir_ + "/a.out");
+  EXPECT_NE(out.find("scenario slow: 45 frames"), std::string::npos) << out;
+  EXPECT_NE(out.find("frames/s"), std::string::npos) << out;
+}
+
+TEST_F(SimBag, SameSeedSameBytes) {
+  ASSERT_EQ(exit_a_, 0);
+  ASSERT_EQ(exit_b_, 0);
+  const std::string a = readFile(dir_ + "/a.bag"), b = readFile(dir_ + "/b.bag");
+  ASSERT_GT(a.size(), 45u * 320 * 256);
+  EXPECT_TRUE(a == b) << "bags differ";
+  EXPECT_EQ(readFile(dir_ + "/a_truth.csv"), readFile(dir_ + "/b_truth.csv"));
+  EXPECT_EQ(readFile(dir_ + "/a_nodes.yaml"), readFile(dir_ + "/b_nodes.yaml"));
+}
+
+TEST_F(SimBag, BadArgumentsExitNonZeroWithOneLine) {
+  for (const std::string& arguments :
+       {std::string("--scenario nope --out ") + dir_ + "/x.bag", std::string("--seed x --out ") + dir_ + "/x.bag",
+        std::string("--out ") + dir_ + "/x.txt", std::string("--rate 100 --out ") + dir_ + "/x.bag", std::string("--bogus 1")}) {
+    EXPECT_NE(run(arguments, dir_ + "/bad.out", dir_ + "/bad.err"), 0) << arguments;
+    const std::string err = readFile(dir_ + "/bad.err");
+    EXPECT_EQ(err.rfind("simulate: ", 0), 0u) << err;
+    EXPECT_EQ(std::count(err.begin(), err.end(), '\n'), 1) << err;
+  }
+  EXPECT_EQ(run("--help", dir_ + "/help.out", dir_ + "/help.err"), 0);
+  EXPECT_NE(readFile(dir_ + "/help.out").find("--scenario"), std::string::npos);
+}

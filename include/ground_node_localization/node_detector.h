@@ -34,6 +34,8 @@ struct NodeDetectorParams {
   int max_match_distance = 56;       ///< [1, 256] Hamming distance under which a frame keypoint is a node feature
   double match_ratio = 0.0;          ///< [0, 1] Lowe ratio on the two best reference matches; 0 = off (the
                                      ///< reference is self-similar, codes differ between nodes)
+  double reference_squeeze = 0.6;    ///< [0, 1) also match a copy of the reference squeezed to this fraction along
+                                     ///< one axis (oblique views); 0 = off
   // --- clustering
   int max_clusters = 3;              ///< [1, 3] K-means clusters
   int kmeans_attempts = 3;           ///< [1, 10] K-means restarts (RNG seeded per frame: deterministic)

@@ -60,6 +60,9 @@ struct PoseEstimatorParams {
   bool use_normal_prior = true;      ///< [bool] use floor_normal_in_camera to resolve the flip
   cv::Vec3d floor_normal_in_camera{0.0, -0.64, -0.77};  ///< expected floor normal (node +z) in the optical frame;
                                      ///< default: the reference mount, 50 degrees below horizontal
+  double normal_prior_min_difference_rad = 0.0;  ///< [0, 1.5] the prior decides the flip only when one
+                                     ///< solution's normal is this much closer to it than the other's (0: always;
+                                     ///< looking straight down neither is closer and the flip stays a guess)
   double max_rms_px = 2.5;           ///< [0.1, 20] above: bad_geometry
   double min_depth_m = 0.1;          ///< [0, 10] a node nearer than this (or behind the camera): bad_geometry
   double max_depth_m = 6.0;          ///< [min, 100] a node farther than this: bad_geometry

@@ -120,6 +120,7 @@ std::string NodeDetectorParams::validate() const {
   check(orb_scale_factor >= 1.05 && orb_scale_factor <= 2.0, "orb_scale_factor", orb_scale_factor, "in [1.05, 2]");
   check(max_match_distance >= 1 && max_match_distance <= 256, "max_match_distance", max_match_distance, "in [1, 256]");
   check(match_ratio >= 0 && match_ratio <= 1, "match_ratio", match_ratio, "in [0, 1]");
+  check(reference_squeeze >= 0 && reference_squeeze < 1, "reference_squeeze", reference_squeeze, "in [0, 1)");
   check(max_clusters >= 1 && max_clusters <= 3, "max_clusters", max_clusters, "in [1, 3]");
   check(kmeans_attempts >= 1 && kmeans_attempts <= 10, "kmeans_attempts", kmeans_attempts, "in [1, 10]");
   check(cluster_merge_distance >= 0 && cluster_merge_distance <= 10, "cluster_merge_distance",
@@ -215,6 +216,19 @@ void NodeDetector::buildReference(const CameraModel& camera) {
   cv::resize(reference, reference_large, cv::Size(), up, up, cv::INTER_LINEAR);
   reference_keypoints_.clear();
   reference_orb->detectAndCompute(reference_large, cv::noArray(), reference_keypoints_, reference_descriptors_);
+  // Oblique views squeeze the node along one image axis; ORB is rotation- but not
+  // affine-invariant, so a squeezed copy of the reference adds the features such views show.
+  if (params_.reference_squeeze > 0 && params_.reference_squeeze < 1) {
+    cv::Mat squeezed;
+    cv::resize(reference_large, squeezed, cv::Size(), 1.0, params_.reference_squeeze, cv::INTER_AREA);
+    std::vector<cv::KeyPoint> keypoints;
+    cv::Mat descriptors;
+    reference_orb->detectAndCompute(squeezed, cv::noArray(), keypoints, descriptors);
+    if (!descriptors.empty()) {
+      reference_keypoints_.insert(reference_keypoints_.end(), keypoints.begin(), keypoints.end());
+      cv::vconcat(reference_descriptors_, descriptors, reference_descriptors_);
+    }
+  }
   reference_fx_ = camera.fx();
 }
 

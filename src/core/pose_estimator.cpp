@@ -218,6 +218,8 @@ std::string PoseEstimatorParams::validate() const {
   check(flip_error_ratio >= 1 && flip_error_ratio <= 100, "flip_error_ratio", flip_error_ratio, "in [1, 100]");
   check(cv::norm(floor_normal_in_camera) > 1e-6, "floor_normal_in_camera", cv::norm(floor_normal_in_camera),
         "a non-zero vector");
+  check(normal_prior_min_difference_rad >= 0 && normal_prior_min_difference_rad <= 1.5,
+        "normal_prior_min_difference_rad", normal_prior_min_difference_rad, "in [0, 1.5]");
   check(max_rms_px >= 0.1 && max_rms_px <= 20, "max_rms_px", max_rms_px, "in [0.1, 20]");
   check(min_depth_m >= 0 && min_depth_m <= 10, "min_depth_m", min_depth_m, "in [0, 10]");
   check(max_depth_m >= min_depth_m && max_depth_m <= 100, "max_depth_m", max_depth_m, "in [min_depth_m, 100]");
@@ -250,6 +252,7 @@ void PoseEstimator::refineCentres(const cv::Mat& image, std::array<cv::Point2d, 
     const double pitch_px = std::min(cv::norm(x_axis), cv::norm(y_axis));
     const double module_px = pitch_px / pitch_per_code / model_.code_modules;
     const int close_k = std::max(3, 2 * static_cast<int>(std::lround(0.75 * module_px)) + 1);
+    const int open_k = std::max(3, 2 * static_cast<int>(std::lround(1.25 * module_px)) + 1);
     for (int cell = 0; cell < 9; ++cell) {
       const cv::Point2d centre = lattice[cell];
       const double ex = half * (std::abs(x_axis.x) + std::abs(y_axis.x)) + 3;
@@ -258,7 +261,10 @@ void PoseEstimator::refineCentres(const cv::Mat& image, std::array<cv::Point2d, 
                                     static_cast<int>(std::ceil(2 * ex)) + 1, static_cast<int>(std::ceil(2 * ey)) + 1) &
                            cv::Rect(0, 0, image.cols, image.rows);
       if (box.width < 5 || box.height < 5) continue;
-      const cv::Mat patch = image(box);
+      // Opening (of the light paper) first: the timing pattern's isolated dark modules become a
+      // continuous edge with a continuous blurred flank, like the finder L's.
+      cv::Mat patch;
+      cv::morphologyEx(image(box), patch, cv::MORPH_OPEN, cv::getStructuringElement(cv::MORPH_RECT, cv::Size(open_k, open_k)));
       cv::Mat window(box.size(), CV_8U, cv::Scalar(0));
       int hist[256] = {0};
       int count = 0;
@@ -304,6 +310,17 @@ void PoseEstimator::refineCentres(const cv::Mat& image, std::array<cv::Point2d, 
       // Weight 1 on the filled square (also on the light modules of the timing pattern, which are
       // part of the square), the grey level's coverage on a band outside it (the blurred edge).
       cv::Mat interior = labels == best;
+      // Its convex hull: a corner module of the timing pattern is light (a notch no closing fills).
+      {
+        std::vector<std::vector<cv::Point>> contours;
+        cv::findContours(interior.clone(), contours, cv::RETR_EXTERNAL, cv::CHAIN_APPROX_NONE);
+        if (!contours.empty()) {
+          std::vector<cv::Point> all, hull;
+          for (const auto& c : contours) all.insert(all.end(), c.begin(), c.end());
+          cv::convexHull(all, hull);
+          cv::fillConvexPoly(interior, hull, cv::Scalar(255));
+        }
+      }
       cv::Mat outer;
       cv::dilate(interior, outer, cv::getStructuringElement(cv::MORPH_RECT, cv::Size(5, 5)));
       outer &= window;
@@ -706,12 +723,15 @@ PoseResult PoseEstimator::estimate(const cv::Mat& image, const NodeRoi& roi, con
     const double ratio = solutions[1].rms / std::max(1e-9, solutions[0].rms);
     result.flip_error_ratio = static_cast<float>(ratio);
     if (ratio < params_.flip_error_ratio && params_.use_normal_prior) {
-      auto prior_score = [&](const Solution& s) {
+      auto prior_angle = [&](const Solution& s) {
         cv::Matx33d r;
         cv::Rodrigues(s.rvec, r);
-        return cv::Vec3d(r(0, 2), r(1, 2), r(2, 2)).dot(prior);
+        return std::acos(std::max(-1.0, std::min(1.0, cv::Vec3d(r(0, 2), r(1, 2), r(2, 2)).dot(prior))));
       };
-      if (prior_score(solutions[1]) > prior_score(solutions[0])) chosen = 1;
+      // The prior decides only when it tells the two apart (not, e.g., when the camera looks
+      // straight down and both normals are equally far from it).
+      const double a0 = prior_angle(solutions[0]), a1 = prior_angle(solutions[1]);
+      if (a1 + params_.normal_prior_min_difference_rad < a0) chosen = 1;
     }
     if (chosen == 1) result.flip_error_ratio = static_cast<float>(1.0 / ratio);
   }

@@ -128,7 +128,7 @@ TEST(Pipeline, FourCandidatesAreNinetyDegreeTurnsOfOneAnother) {
     const Pose& b = r.pose.camera_in_node[(k + 1) % 4];
     const Pose expected = turn * a;
     EXPECT_LT(cv::norm(expected.translation - b.translation), 1e-9);
-    EXPECT_LT(expected.angleTo(b), 1e-9);
+    EXPECT_LT(expected.angleTo(b), 1e-6);  // acos resolves ~1e-8 rad near 1
     EXPECT_NEAR(a.translation[2], b.translation[2], 1e-12);  // the same height above the node
     EXPECT_NEAR(std::hypot(a.translation[0], a.translation[1]), std::hypot(b.translation[0], b.translation[1]), 1e-9);
   }

@@ -131,4 +131,30 @@ if(CATKIN_ENABLE_TESTING)
 
   add_rostest(test/node_map.test)
   add_rostest(test/bad_node_map.test)
+
+  # --- Bag rostests: bags rendered by the simulator when the tests are built (fixed seeds, short) ---
+  set(TEST_BAG_DIR ${CMAKE_CURRENT_BINARY_DIR}/test_bags)
+  set(TEST_BAGS)
+  function(add_test_bag name scenario seed duration_s)
+    add_custom_command(OUTPUT ${TEST_BAG_DIR}/${name}.bag
+      COMMAND ${CMAKE_COMMAND} -E make_directory ${TEST_BAG_DIR}
+      COMMAND $<TARGET_FILE:simulate> --scenario ${scenario} --seed ${seed} --duration ${duration_s}
+              --out ${TEST_BAG_DIR}/${name}.bag --quiet ${ARGN}
+      DEPENDS simulate
+      COMMENT "Rendering test bag ${name} (${scenario}, seed ${seed}, ${duration_s} s)" VERBATIM)
+    set(TEST_BAGS ${TEST_BAGS} ${TEST_BAG_DIR}/${name}.bag PARENT_SCOPE)
+  endfunction()
+  add_test_bag(standing standing 3 12)
+  add_custom_target(test_bags DEPENDS ${TEST_BAGS})
+  add_dependencies(tests test_bags)
+
+  catkin_add_executable_with_gtest(test_localization_bag test/ros/test_localization_bag.cpp EXCLUDE_FROM_ALL)
+  add_dependencies(test_localization_bag ${PROJECT_NAME}_gencfg ${PROJECT_NAME}_generate_messages_cpp)
+  target_link_libraries(test_localization_bag ${catkin_LIBRARIES})
+  add_rostest(test/localization_bag.test DEPENDENCIES test_localization_bag test_bags
+    ARGS bag:=${TEST_BAG_DIR}/standing.bag node_map:=${TEST_BAG_DIR}/standing_nodes.yaml)
+  add_rostest(test/pose_rate_bag.test DEPENDENCIES test_bags
+    ARGS bag:=${TEST_BAG_DIR}/standing.bag node_map:=${TEST_BAG_DIR}/standing_nodes.yaml)
+  add_rostest(test/reconfigure_bag.test DEPENDENCIES test_localization_bag
+    ARGS bag:=${TEST_BAG_DIR}/standing.bag node_map:=${TEST_BAG_DIR}/standing_nodes.yaml)
 endif()

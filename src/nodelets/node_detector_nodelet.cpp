@@ -61,6 +61,7 @@ class NodeDetectorNodelet : public nodelet::Nodelet {
   image_transport::Subscriber image_sub_;
   ros::Subscriber info_sub_;
   std::string image_topic_;
+  ros::WallTime first_image_at_;  // since (re)subscribing; a missing camera_info is an error 2 s after it
   ros::Publisher region_pub_;
   ros::Publisher image_pub_;
 
@@ -133,6 +134,7 @@ void NodeDetectorNodelet::connectCb() {
     image_sub_ = it_->subscribe("camera/image_raw", 2, &NodeDetectorNodelet::onImage, this, hints);
     const std::string info_topic = image_transport::getCameraInfoTopic(image_topic_);
     info_sub_ = nh.subscribe(info_topic, 2, &NodeDetectorNodelet::onCameraInfo, this);
+    first_image_at_ = ros::WallTime();
     NODELET_INFO("Subscribed to %s (transport %s) and %s", image_topic_.c_str(), hints.getTransport().c_str(),
                  info_topic.c_str());
   }
@@ -157,8 +159,10 @@ void NodeDetectorNodelet::onCameraInfo(const sensor_msgs::CameraInfoConstPtr& in
 
 void NodeDetectorNodelet::publishRefused(const sensor_msgs::ImageConstPtr& image, const std::string& reason,
                                          const std::string& kind, const std::string& message, double ms) {
-  NODELET_ERROR_THROTTLE(5.0, "%s", message.c_str());
-  diagnostics_.refuse(kind, message);
+  if (!kind.empty()) {  // empty: an expected transient, already reported by the caller
+    NODELET_ERROR_THROTTLE(5.0, "%s", message.c_str());
+    diagnostics_.refuse(kind, message);
+  }
   diagnostics_.frame(ms);
   NodeRegionPtr region(new NodeRegion);
   region->header = image->header;
@@ -180,6 +184,13 @@ void NodeDetectorNodelet::onImage(const sensor_msgs::ImageConstPtr& image) {
   {
     std::lock_guard<std::mutex> lock(info_mutex_);
     info = latest_info_;
+  }
+  if (first_image_at_.isZero()) first_image_at_ = ros::WallTime::now();
+  if (!info && (ros::WallTime::now() - first_image_at_).toSec() < 2.0) {
+    // The driver's first camera_info may trail its first image: not yet an error.
+    NODELET_WARN_THROTTLE(1.0, "Waiting for camera_info on %s", image_transport::getCameraInfoTopic(image_topic_).c_str());
+    publishRefused(image, "bad_calibration", "", "waiting for camera_info", total.elapsedMs());
+    return;
   }
   if (!info) {
     publishRefused(image, "bad_calibration", "no_camera_info",

@@ -22,6 +22,7 @@
 #include <tf2_ros/transform_listener.h>
 
 #include <boost/thread/recursive_mutex.hpp>
+#include <deque>
 #include <memory>
 #include <mutex>
 
@@ -74,10 +75,17 @@ class PoseEstimatorNodelet : public nodelet::Nodelet {
   std::unique_ptr<tf2_ros::TransformListener> tf_listener_;
   tf2_ros::TransformBroadcaster tf_broadcaster_;
 
-  std::mutex correction_mutex_;  // map -> odom, shared with the tf timer
+  // map -> odom, shared with the tf timer. A fix becomes a correction once odometry at its stamp
+  // has arrived (it usually lags the image by up to one odometry period): the timer retries.
+  struct PendingFix {
+    ros::Time stamp;
+    Pose base_in_map;
+  };
+  std::mutex correction_mutex_;
   bool have_correction_ = false;
   Pose map_to_odom_;
   ros::Time last_fix_stamp_;
+  std::deque<PendingFix> pending_fixes_;
   ros::Timer tf_timer_;
 
   message_filters::Subscriber<sensor_msgs::Image> image_sub_;
@@ -189,6 +197,7 @@ void PoseEstimatorNodelet::resetState(const std::string& why) {
   tf_buffer_->clear();
   std::lock_guard<std::mutex> lock(correction_mutex_);
   have_correction_ = false;
+  pending_fixes_.clear();
 }
 
 bool PoseEstimatorNodelet::lookup(const std::string& target, const std::string& source, const ros::Time& stamp,
@@ -207,6 +216,24 @@ void PoseEstimatorNodelet::onTfTimer(const ros::TimerEvent&) {
   geometry_msgs::TransformStamped t;
   {
     std::lock_guard<std::mutex> lock(correction_mutex_);
+    while (!pending_fixes_.empty()) {
+      const PendingFix& fix = pending_fixes_.front();
+      Pose base_in_odom;
+      std::string error;
+      if (lookup(odom_frame_, base_frame_, fix.stamp, &base_in_odom, &error)) {
+        map_to_odom_ = fix.base_in_map * base_in_odom.inverse();
+        have_correction_ = true;
+        last_fix_stamp_ = fix.stamp;
+      } else if ((ros::Time::now() - fix.stamp).toSec() < 1.0) {
+        break;  // odometry for this stamp may still come
+      } else {
+        const std::string message = "No odometry " + odom_frame_ + " -> " + base_frame_ + " at the fix (" + error +
+                                    "): is the visual odometry running? (tf_mode:=map_to_base without it)";
+        NODELET_ERROR_THROTTLE(5.0, "%s", message.c_str());
+        diagnostics_.refuse("missing_odometry", message);
+      }
+      pending_fixes_.pop_front();
+    }
     if (!have_correction_) return;
     const geometry_msgs::Pose p = toPoseMsg(map_to_odom_);
     t.transform.translation.x = p.position.x;
@@ -335,18 +362,9 @@ void PoseEstimatorNodelet::onFrame(const sensor_msgs::ImageConstPtr& image, cons
       tf_broadcaster_.sendTransform(t);
     }
   } else if (tf_mode_ == TfMode::kMapToOdom) {
-    Pose base_in_odom;
-    if (!lookup(odom_frame_, base_frame_, image->header.stamp, &base_in_odom, &error)) {
-      const std::string message = "No odometry " + odom_frame_ + " -> " + base_frame_ + " at the image stamp (" +
-                                  error + "): is the visual odometry running? (tf_mode:=map_to_base without it)";
-      NODELET_ERROR_THROTTLE(5.0, "%s", message.c_str());
-      diagnostics_.refuse("missing_odometry", message);
-    } else {
-      std::lock_guard<std::mutex> lock(correction_mutex_);
-      map_to_odom_ = wearer.base_in_map[0] * base_in_odom.inverse();
-      have_correction_ = true;
-      last_fix_stamp_ = image->header.stamp;
-    }
+    std::lock_guard<std::mutex> lock(correction_mutex_);
+    pending_fixes_.push_back({image->header.stamp, wearer.base_in_map[0]});
+    if (pending_fixes_.size() > 30) pending_fixes_.pop_front();
   }
   pose_pub_.publish(out);
   ++fixes_;

@@ -37,20 +37,19 @@ class BagRun {
   BagRun() : pnh_("~") {
     const std::string bag_path = pnh_.param<std::string>("bag", "");
     rosbag::Bag bag(bag_path, rosbag::bagmode::Read);
-    for (const rosbag::MessageInstance& m : rosbag::View(bag, rosbag::TopicQuery({"/ground_truth/pose"}))) {
+    for (const rosbag::MessageInstance& m : rosbag::View(bag, rosbag::TopicQuery(std::string("/ground_truth/pose")))) {
       const auto truth = m.instantiate<geometry_msgs::PoseStamped>();
       if (truth) truth_[truth->header.stamp.toNSec()] = truth->pose;
     }
-    for (const rosbag::MessageInstance& m : rosbag::View(bag, rosbag::TopicQuery({"/camera/image_raw"}))) {
+    for (const rosbag::MessageInstance& m : rosbag::View(bag, rosbag::TopicQuery(std::string("/camera/image_raw")))) {
       const auto image = m.instantiate<sensor_msgs::Image>();
       if (image) image_stamps_.push_back(image->header.stamp);
     }
     pose_sub_ = nh_.subscribe("ground_node/pose", 100, &BagRun::onPose, this);
     detection_sub_ = nh_.subscribe("ground_node/detections", 100, &BagRun::onDetection, this);
     // rosbag play --wait-for-subscribers waits for a listener on every topic of the bag, these too.
-    odom_sub_ = nh_.subscribe<nav_msgs::Odometry>("/vo/odom", 10, [](const nav_msgs::OdometryConstPtr&) {});
-    truth_sub_ = nh_.subscribe<geometry_msgs::PoseStamped>("/ground_truth/pose", 10,
-                                                           [](const geometry_msgs::PoseStampedConstPtr&) {});
+    odom_sub_ = nh_.subscribe("/vo/odom", 10, &BagRun::ignoreOdometry, this);
+    truth_sub_ = nh_.subscribe("/ground_truth/pose", 10, &BagRun::ignoreTruth, this);
   }
 
   // Spins until every image has a detection, or `wall_limit_s` passes.
@@ -80,6 +79,8 @@ class BagRun {
     return poses_.size();
   }
 
+  void ignoreOdometry(const nav_msgs::OdometryConstPtr&) {}
+  void ignoreTruth(const geometry_msgs::PoseStampedConstPtr&) {}
   void onPose(const geometry_msgs::PoseWithCovarianceStampedConstPtr& msg) {
     std::lock_guard<std::mutex> lock(mutex_);
     poses_.push_back(msg);

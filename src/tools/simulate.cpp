@@ -5,6 +5,7 @@
 
 #include <chrono>
 #include <cmath>
+#include <ctime>
 #include <cstdio>
 #include <fstream>
 #include <iostream>
@@ -276,7 +277,8 @@ struct RunContext {
   sim::CameraIntrinsics optics, calibrated;
   std::unique_ptr<sim::Renderer> renderer;
   sim::RunStatistics statistics;
-  double render_seconds = 0;
+  double render_seconds = 0;      // wall clock
+  double render_cpu_seconds = 0;  // CPU time of this (single-threaded) process
   int rendered = 0;
 };
 
@@ -289,7 +291,9 @@ std::vector<sim::NodeInView> wholeNodes(const std::vector<sim::NodeInView>& node
 
 sim::RenderedFrame renderCounted(RunContext& run, const sim::ExposurePath& path, std::uint64_t frame_seed) {
   const auto a = std::chrono::steady_clock::now();
+  const std::clock_t cpu = std::clock();
   sim::RenderedFrame frame = run.renderer->render(path, run.scenario.conditions, frame_seed);
+  run.render_cpu_seconds += static_cast<double>(std::clock() - cpu) / CLOCKS_PER_SEC;
   run.render_seconds += std::chrono::duration<double>(std::chrono::steady_clock::now() - a).count();
   ++run.rendered;
   return frame;
@@ -431,7 +435,9 @@ void runStills(RunContext& run) {
   run.warehouse->surveyedMap().saveFile(o.stills_dir + "/nodes.yaml");
   std::mt19937_64 rng(sim::mixSeed(o.seed, 0x571115));
   std::uniform_real_distribution<double> u(0.0, 1.0);
-  const std::vector<ground_node_localization::GroundNode> nodes = run.warehouse->trueMap().nodes();
+  // Mostly nodes on the aisles (where people walk), some under the racks.
+  const std::vector<ground_node_localization::GroundNode> all_nodes = run.warehouse->trueMap().nodes();
+  const std::vector<ground_node_localization::GroundNode> aisle_nodes = run.warehouse->aisleNodes();
   const double exposure_s = run.scenario.conditions.exposure_ms * 1e-3;
   std::ofstream json(o.stills_dir + "/truth.json");
   if (!json) throw std::runtime_error("cannot write " + o.stills_dir + "/truth.json");
@@ -445,6 +451,7 @@ void runStills(RunContext& run) {
     std::vector<sim::NodeInView> in_view;
     const ground_node_localization::GroundNode* target = nullptr;
     for (int attempt = 0; attempt < 200; ++attempt) {
+      const auto& nodes = (u(rng) < 0.8 && !aisle_nodes.empty()) ? aisle_nodes : all_nodes;
       const auto& n = nodes[rng() % nodes.size()];
       const double height = 0.55 + 0.55 * u(rng), tilt = (25 + 35 * u(rng)) * kDeg;
       const double azimuth = 2 * M_PI * u(rng);
@@ -525,7 +532,10 @@ int main(int argc, char** argv) {
     return 1;
   }
   std::printf("%s\n", run.statistics.line(run.scenario.name).c_str());
-  std::printf("rendering: %d frames of %dx%d in %.1f s on one core = %.1f frames/s\n", run.rendered, run.optics.width,
-              run.optics.height, run.render_seconds, run.render_seconds > 0 ? run.rendered / run.render_seconds : 0.0);
+  std::printf("rendering: %d frames of %dx%d (motion blur, anti-aliasing, noise) in %.1f s CPU on one thread = %.1f "
+              "frames/s (wall clock %.1f frames/s)\n",
+              run.rendered, run.optics.width, run.optics.height, run.render_cpu_seconds,
+              run.render_cpu_seconds > 0 ? run.rendered / run.render_cpu_seconds : 0.0,
+              run.render_seconds > 0 ? run.rendered / run.render_seconds : 0.0);
   return 0;
 }

@@ -142,8 +142,9 @@ TEST_F(SimBag, RatesAndMidExposureStamps) {
   ASSERT_EQ(images.size(), 45u);  // 3 s at 15 Hz
   EXPECT_EQ(infos, images);
   for (std::size_t k = 1; k < images.size(); ++k) EXPECT_NEAR(images[k] - images[k - 1], 1.0 / 15, 2e-6);
-  // Mid-exposure: the slow scenario exposes 3 ms from each frame start.
-  EXPECT_NEAR(images[0] - 1700000000.0, 0.0015, 2e-6);
+  // Mid-exposure: the slow scenario exposes 4 ms from each frame start.
+  EXPECT_NEAR(images[0] - 1700000000.0, 0.5 * sim::scenarioByName("slow").conditions.exposure_ms * 1e-3, 2e-6);
+  EXPECT_NEAR(images[0] - 1700000000.0, 0.002, 2e-6);
   ASSERT_GE(tf.size(), 90u);
   EXPECT_EQ(odom, tf);
   EXPECT_NEAR((tf.back() - tf.front()) / (tf.size() - 1), 1.0 / 30, 1e-6);

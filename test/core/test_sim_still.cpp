@@ -186,6 +186,45 @@ TEST(SimStill, BlurIsTheNodeCentreTravel) {
   EXPECT_LT(sharpness(still), 0.6 * sharpness(sharp));
 }
 
+TEST(SimStill, SmallModulesAreAntiAliasedLikeASupersampledRender) {
+  // The same view rendered 4x larger and area-averaged down is the reference for what a pixel
+  // integrates; a point-sampled (aliased) render of 1.4 px modules would miss it by far more.
+  sim::StillRequest small = plainRequest(1.9, 40, 25);
+  small.optics.width = 320, small.optics.height = 256;
+  small.optics.fx = small.optics.fy = 600;
+  small.optics.cx = 160.3, small.optics.cy = 127.2;
+  sim::StillRequest large = small;
+  large.optics.width = 1280, large.optics.height = 1024;
+  large.optics.fx = large.optics.fy = 2400;
+  large.optics.cx = (160.3 + 0.5) * 4 - 0.5, large.optics.cy = (127.2 + 0.5) * 4 - 0.5;
+  const sim::Still a = sim::renderStill(small), b = sim::renderStill(large);
+  ASSERT_TRUE(a.truth.whole);
+  EXPECT_LT(a.truth.code_px, 4.0);  // modules well under a pixel: the hard case for aliasing
+  EXPECT_NEAR(b.truth.code_px, 4 * a.truth.code_px, 0.05 * b.truth.code_px);
+  cv::Mat reference;
+  cv::resize(b.image, reference, a.image.size(), 0, 0, cv::INTER_AREA);
+  double u0 = 1e9, v0 = 1e9, u1 = -1e9, v1 = -1e9;
+  for (const cv::Vec2d& c : a.truth.sticker_corners)
+    u0 = std::min(u0, c[0]), v0 = std::min(v0, c[1]), u1 = std::max(u1, c[0]), v1 = std::max(v1, c[1]);
+  const cv::Rect roi(cv::Point(u0 - 3, v0 - 3), cv::Point(u1 + 4, v1 + 4));
+  cv::Mat difference;
+  cv::absdiff(a.image(roi), reference(roi), difference);
+  const double mean_difference = cv::mean(difference)[0];
+  EXPECT_LT(mean_difference, 5.0);
+  // Seen through the default lens blur (0.7 px): aliasing would leave spurious patterns here;
+  // the renderer's own resampling softness (about half a pixel) does not.
+  cv::Mat blurred_a, blurred_reference;
+  cv::GaussianBlur(a.image(roi), blurred_a, cv::Size(0, 0), 0.7);
+  cv::GaussianBlur(reference(roi), blurred_reference, cv::Size(0, 0), 0.7);
+  cv::absdiff(blurred_a, blurred_reference, difference);
+  double max_difference = 0;
+  cv::minMaxLoc(difference, nullptr, &max_difference);
+  EXPECT_LT(cv::mean(difference)[0], 2.5);
+  EXPECT_LT(max_difference, 25.0);
+  RecordProperty("mean_difference_dn", std::to_string(mean_difference));
+  RecordProperty("max_blurred_difference_dn", std::to_string(max_difference));
+}
+
 TEST(SimStill, EncoderPrintsTheFinderAlongLeftAndBottom) {
   const std::vector<std::uint8_t> modules = sim::encodeDataMatrix("123451", 10);
   ASSERT_EQ(modules.size(), 100u);

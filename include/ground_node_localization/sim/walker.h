@@ -82,7 +82,7 @@ class Walk {
   double dt_ = 0.005;
   WalkOptions options_;
   long long start_node_id_ = 0;
-  std::vector<Wobble> wobble_[4];  // roll, pitch, yaw, height
+  std::vector<Wobble> wobble_[4], standing_wobble_[4];  // roll, pitch, yaw, height
 };
 
 struct OdometryOptions {

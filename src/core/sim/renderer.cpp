@@ -24,6 +24,7 @@ constexpr double kWhiteAlbedo = 0.84;
 constexpr double kInkAlbedo = 0.07;
 constexpr std::size_t kStickerCacheSize = 48;
 constexpr int kMapStep = 8;
+constexpr double kStickerPrefilter = 0.7;  // sticker area-average size, in tile texels
 constexpr double kRadianceScale = 230.0;  // 8-bit tile value of radiance 1               // pixels between exactly computed remap coordinates
 
 inline std::uint32_t hash32(std::int64_t ix, std::int64_t iy, std::uint32_t key) {
@@ -573,8 +574,11 @@ void Renderer::paintStickers(Tile* tile) const {
     if (!texelOnFloor(tile->texel_to_floor, hc[0] / hc[2], hc[1] / hc[2], &x, &y, &f_max, &f_geo)) continue;
     cv::Mat patch = master.patch;
     double texel = kMasterTexelM;
-    if (f_geo > 1.2 * kMasterTexelM) {
-      const int size = std::max(4, static_cast<int>(std::lround(2 * he / f_geo)));
+    // The tile's bilinear sampling and the remap add about a texel of blur themselves, so the
+    // area average covers a bit less than a texel.
+    const double prefilter = kStickerPrefilter * f_geo;
+    if (prefilter > 1.2 * kMasterTexelM) {
+      const int size = std::max(4, static_cast<int>(std::lround(2 * he / prefilter)));
       cv::resize(master.patch, patch, cv::Size(size, size), 0, 0, cv::INTER_AREA);
       texel = 2 * he / size;
     }

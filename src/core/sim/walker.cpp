@@ -46,10 +46,10 @@ Scenario scenarioByName(const std::string& name) {
   // hardest recording) needs a long exposure and a high gain.
   ImagingConditions normal;
   normal.illuminance_lux = 500;
-  normal.exposure_ms = 3.0;
+  normal.exposure_ms = 4.0;
   ImagingConditions low = normal;
   low.illuminance_lux = 160;
-  low.exposure_ms = 8.0;
+  low.exposure_ms = 10.0;
   if (name == "slow") {
     s.description = "slow walk (0.5-0.9 m/s) through the aisles, short stops and turns, 500 lux";
     s.conditions = normal;
@@ -68,7 +68,7 @@ Scenario scenarioByName(const std::string& name) {
     s.conditions = normal;
     s.sway_scale = 0.6;
   } else if (name == "lowlight") {
-    s.description = "normal walk (0.8-1.3 m/s) at 160 lux: 8 ms exposure, high gain";
+    s.description = "normal walk (0.8-1.3 m/s) at 160 lux: 10 ms exposure, high gain";
     s.conditions = low;
   } else if (name == "mixed") {
     s.description = "fast walking alternating with crouching, 160 lux (the paper's hardest recording)";
@@ -256,12 +256,15 @@ Walk::Walk(const Warehouse& warehouse, const Scenario& scenario, const WalkOptio
     samples_.push_back({x, y, heading, height, lean, phase, gait, speed, span.kind});
     t += dt;
   }
-  // Uncontrolled body motion: a few incommensurate sinusoids per channel.
+  // Uncontrolled body motion: a few incommensurate sinusoids per channel; slow sway when
+  // standing, quicker jolts when walking (blended by the gait amplitude).
   const double amplitudes[4] = {1.0 * kDeg, 1.0 * kDeg, 1.5 * kDeg, 0.006};
   for (int channel = 0; channel < 4; ++channel) {
     for (int k = 0; k < 3; ++k) {
       wobble_[channel].push_back({scenario.sway_scale * amplitudes[channel] * (0.5 + u(rng)) / 1.5,
-                                  0.2 + 2.0 * u(rng), 2 * M_PI * u(rng)});
+                                  0.5 + 2.0 * u(rng), 2 * M_PI * u(rng)});
+      standing_wobble_[channel].push_back({scenario.sway_scale * 0.5 * amplitudes[channel] * (0.5 + u(rng)) / 1.5,
+                                           0.08 + 0.5 * u(rng), 2 * M_PI * u(rng)});
     }
   }
 }
@@ -276,9 +279,16 @@ Pose Walk::vestInMap(double t_s) const {
   const double heading = a.heading + std::remainder(b.heading - a.heading, 2 * M_PI) * f;
   const double gait = lerp(a.gait, b.gait), phase = lerp(a.phase, b.phase);
   double wobble[4] = {0, 0, 0, 0};
-  const double calm = 0.5 + 0.5 * std::min(1.0, gait);  // standing people sway less
-  for (int channel = 0; channel < 4; ++channel)
-    for (const Wobble& w : wobble_[channel]) wobble[channel] += calm * w.amplitude * std::sin(2 * M_PI * w.frequency_hz * t_s + w.phase);
+  // Crouched people fidget (reach, shift, look around): part of the walking jolts.
+  const double crouched = std::min(1.0, std::max(0.0, (options_.standing_height_m - lerp(a.height, b.height)) /
+                                                          (options_.standing_height_m - options_.crouch_height_m + 1e-9)));
+  const double moving = std::max(std::min(1.0, gait), 0.6 * crouched);
+  for (int channel = 0; channel < 4; ++channel) {
+    for (const Wobble& w : wobble_[channel])
+      wobble[channel] += moving * w.amplitude * std::sin(2 * M_PI * w.frequency_hz * t_s + w.phase);
+    for (const Wobble& w : standing_wobble_[channel])
+      wobble[channel] += w.amplitude * std::sin(2 * M_PI * w.frequency_hz * t_s + w.phase);
+  }
   // Gait: vertical bob at the step frequency, lateral sway and torso yaw/roll at the stride
   // frequency, pitch nodding at the step frequency.
   const double lateral = 0.018 * gait * std::sin(phase);

@@ -155,6 +155,13 @@ if(CATKIN_ENABLE_TESTING)
     ARGS bag:=${TEST_BAG_DIR}/standing.bag node_map:=${TEST_BAG_DIR}/standing_nodes.yaml)
   add_rostest(test/pose_rate_bag.test DEPENDENCIES test_bags
     ARGS bag:=${TEST_BAG_DIR}/standing.bag node_map:=${TEST_BAG_DIR}/standing_nodes.yaml)
+  # Zero-copy: a probe nodelet (test only) in the pipeline's manager compares image buffer addresses.
+  add_library(${PROJECT_NAME}_test_nodelets EXCLUDE_FROM_ALL test/ros/image_address_probe.cpp)
+  add_dependencies(${PROJECT_NAME}_test_nodelets ${PROJECT_NAME}_generate_messages_cpp)
+  target_link_libraries(${PROJECT_NAME}_test_nodelets ${catkin_LIBRARIES})
+  add_dependencies(tests ${PROJECT_NAME}_test_nodelets)
+  add_rostest(test/zero_copy_bag.test DEPENDENCIES ${PROJECT_NAME}_test_nodelets test_bags
+    ARGS bag:=${TEST_BAG_DIR}/standing.bag node_map:=${TEST_BAG_DIR}/standing_nodes.yaml)
   add_rostest(test/reconfigure_bag.test DEPENDENCIES test_localization_bag
     ARGS bag:=${TEST_BAG_DIR}/standing.bag node_map:=${TEST_BAG_DIR}/standing_nodes.yaml)
 endif()

@@ -49,5 +49,7 @@
 
   <export>
     <nodelet plugin="${prefix}/nodelet_plugins.xml"/>
+    <!-- test only (built with the tests): the zero-copy probe -->
+    <nodelet plugin="${prefix}/test/test_nodelet_plugins.xml"/>
   </export>
 </package>

@@ -49,6 +49,9 @@ struct PoseEstimatorParams {
   bool lattice_fallback = true;      ///< [bool] lattice search when findCirclesGrid fails
   double lattice_tolerance = 0.25;   ///< [0.05, 0.5] a peak matches a lattice node within this fraction of the pitch
   int code_size_hypotheses = 5;      ///< [1, 7] code sizes tried between the ROI's estimate bounds
+  bool refine_edges = true;          ///< [bool] finish the sub-pixel refinement on the cells' edges (each at half
+                                     ///< its own darkness); false: darkness centroid only (pulled ~0.1 module
+                                     ///< towards the finder L under blur)
   double refine_window = 0.8;        ///< [0.3, 1.0] sub-pixel refinement window, fraction of the cell pitch
   // --- orientation
   double corner_std_ratio = 0.6;     ///< [0, 1] corner orientation when the lowest corner std-dev is below

@@ -67,6 +67,7 @@ PipelineParams PipelineParams::paperLiteral() {
   PipelineParams params;
   params.undistort_full_frame = true;
   params.detector.decimation = 1;
+  params.detector.reference_squeeze = 0.0;  // one top-view reference, as in the paper
   params.detector.orb_max_features = 2000;
   params.detector.orb_levels = 4;
   return params;

@@ -339,6 +339,78 @@ void PoseEstimator::refineCentres(const cv::Mat& image, std::array<cv::Point2d, 
         }
       }
       if (sw > 0) lattice[cell] = cv::Point2d(sx / sw + box.x, sy / sw + box.y);
+      if (iteration == 0 || sw <= 0 || !params_.refine_edges) continue;
+      // Last pass: the cell's four edges, each at half of its own nearby darkness. A centroid is
+      // pulled towards the finder L, because blur leaves the timing pattern's isolated modules
+      // (even after the opening) less dark than the solid L; edges at their own half-maximum are not.
+      const cv::Point2d here = lattice[cell] - cv::Point2d(box.x, box.y);
+      const double det = cross2(x_axis, y_axis);
+      const double pitch_axis[2] = {cv::norm(x_axis), cv::norm(y_axis)};
+      const double cell_half = 0.5 * model_.cell_size / model_.cell_pitch;  // pitch units
+      const double module = model_.moduleSize() / model_.cell_pitch;          // pitch units
+      double shift[2] = {0, 0};
+      bool ok = true;
+      for (int axis = 0; axis < 2 && ok; ++axis) {
+        // Mean darkness in bins of a quarter pixel along this axis, over the central half of the
+        // cell across it.
+        const double bin = 0.5 / pitch_axis[axis];
+        const int bins = static_cast<int>(std::ceil(2 * half / bin)) + 1;
+        std::vector<double> sum(bins, 0), count(bins, 0);
+        for (int y = 0; y < patch.rows; ++y) {
+          const unsigned char* v = patch.ptr<unsigned char>(y);
+          const unsigned char* win = window.ptr<unsigned char>(y);
+          for (int x = 0; x < patch.cols; ++x) {
+            if (!win[x]) continue;
+            const cv::Point2d d(x - here.x, y - here.y);
+            const double a = cross2(d, y_axis) / det, b = cross2(x_axis, d) / det;
+            const double along = axis == 0 ? a : b, across = axis == 0 ? b : a;
+            if (std::abs(across) > 0.8 * cell_half) continue;
+            // Linear splatting onto the two nearest bins: no empty bins when the grid is aligned
+            // with the pixel rows.
+            const double u = (along + half) / bin - 0.5;
+            const int i = static_cast<int>(std::floor(u));
+            const double f = u - i;
+            const double darkness = std::min(1.0, std::max(0.0, (white - v[x]) / (white - black)));
+            if (i >= 0 && i < bins) sum[i] += (1 - f) * darkness, count[i] += 1 - f;
+            if (i + 1 >= 0 && i + 1 < bins) sum[i + 1] += f * darkness, count[i + 1] += f;
+          }
+        }
+        auto profile = [&](int i) { return count[i] > 0.05 ? sum[i] / count[i] : -1.0; };
+        auto position = [&](double i) { return (i + 0.5) * bin - half; };
+        double edges[2];
+        for (int side = 0; side < 2 && ok; ++side) {
+          const int sign = side == 0 ? -1 : 1;
+          // The darkest bin of the outermost module (the L, or the timing pattern, which can be
+          // lighter than the data modules next to it), then outwards to half of it.
+          const double edge_guess = sign * cell_half;
+          int peak = -1;
+          double peak_value = 0;
+          for (int i = 0; i < bins; ++i) {
+            const double p = position(i);
+            const double inside = sign * (edge_guess - p);  // > 0 inside the cell
+            if (inside < -0.3 * module || inside > 1.0 * module || profile(i) < 0) continue;
+            if (profile(i) > peak_value) peak_value = profile(i), peak = i;
+          }
+          if (peak < 0 || peak_value < 0.15) {
+            ok = false;
+            break;
+          }
+          const double level = 0.5 * peak_value;
+          int i = peak;
+          while (i + sign >= 0 && i + sign < bins && (profile(i + sign) < 0 || profile(i + sign) > level)) i += sign;
+          const int j = i + sign;
+          if (j < 0 || j >= bins || profile(i) < 0 || profile(j) < 0) {
+            ok = false;
+            break;
+          }
+          const double fi = profile(i), fj = profile(j);
+          const double t = fi != fj ? (fi - level) / (fi - fj) : 0.5;
+          edges[side] = position(i) + sign * t * bin;
+        }
+        if (ok) shift[axis] = 0.5 * (edges[0] + edges[1]);
+      }
+      if (ok && std::abs(shift[0]) < 0.1 && std::abs(shift[1]) < 0.1)
+        lattice[cell] += shift[0] * x_axis + shift[1] * y_axis;
     }
     latticeAxes(lattice, &x_axis, &y_axis);
   }

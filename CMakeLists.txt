@@ -131,6 +131,7 @@ if(CATKIN_ENABLE_TESTING)
 
   add_rostest(test/node_map.test)
   add_rostest(test/bad_node_map.test)
+  add_rostest(test/bad_input.test)
 
   # --- Bag rostests: bags rendered by the simulator when the tests are built (fixed seeds, short) ---
   set(TEST_BAG_DIR ${CMAKE_CURRENT_BINARY_DIR}/test_bags)

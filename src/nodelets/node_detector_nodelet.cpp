@@ -16,6 +16,7 @@
 #include <opencv2/imgcodecs.hpp>
 
 #include <boost/thread/recursive_mutex.hpp>
+#include <map>
 #include <memory>
 #include <mutex>
 
@@ -65,6 +66,7 @@ class NodeDetectorNodelet : public nodelet::Nodelet {
   ros::Publisher region_pub_;
   ros::Publisher image_pub_;
 
+  std::map<std::string, ros::WallTime> last_logged_;  // frame path only: per-kind error throttle
   diagnostic_updater::Updater updater_;
   StageDiagnostics diagnostics_;
   ros::WallTimer diagnostics_timer_;
@@ -160,7 +162,12 @@ void NodeDetectorNodelet::onCameraInfo(const sensor_msgs::CameraInfoConstPtr& in
 void NodeDetectorNodelet::publishRefused(const sensor_msgs::ImageConstPtr& image, const std::string& reason,
                                          const std::string& kind, const std::string& message, double ms) {
   if (!kind.empty()) {  // empty: an expected transient, already reported by the caller
-    NODELET_ERROR_THROTTLE(5.0, "%s", message.c_str());
+    // Throttled per kind, so that one problem does not hide another.
+    ros::WallTime& last = last_logged_[kind];
+    if ((ros::WallTime::now() - last).toSec() > 5.0) {
+      NODELET_ERROR("%s", message.c_str());
+      last = ros::WallTime::now();
+    }
     diagnostics_.refuse(kind, message);
   }
   diagnostics_.frame(ms);

@@ -46,6 +46,9 @@ struct NodeDetectorParams {
   double min_node_distance_m = 0.5;  ///< [0.1, 10] nearest camera-to-node distance searched
   double max_node_distance_m = 2.5;  ///< [min, 20] farthest camera-to-node distance searched
   double roi_margin = 1.8;           ///< [1, 4] ROI side = this times the sticker side estimated from the cluster
+  // --- fallback when ORB finds too little (motion blur)
+  bool bright_square_fallback = true;  ///< [bool] look for the bright sticker itself (box means, integral image)
+  double bright_square_min_contrast = 0.15; ///< [0, 1] (inner - ring) / (inner + ring) mean brightness it needs
   // --- blur gate
   double blur_alpha = 0.63;          ///< [0, 100] sharp when var(Laplacian) > alpha * mean intensity, both on the
                                      ///< sticker-sized centre of the ROI. Calibrated on the simulator with
@@ -117,6 +120,8 @@ class NodeDetector {
 
  private:
   void buildReference(const CameraModel& camera);
+  NodeDetectorResult detectWithOrb(const cv::Mat& image, const CameraModel& camera);
+  void brightSquareFallback(const cv::Mat& image, const CameraModel& camera, NodeDetectorResult* result);
 
   NodeModel model_;
   NodeDetectorParams params_;

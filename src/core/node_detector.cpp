@@ -132,6 +132,8 @@ std::string NodeDetectorParams::validate() const {
   check(max_node_distance_m >= min_node_distance_m && max_node_distance_m <= 20, "max_node_distance_m",
         max_node_distance_m, "in [min_node_distance_m, 20]");
   check(roi_margin >= 1 && roi_margin <= 4, "roi_margin", roi_margin, "in [1, 4]");
+  check(bright_square_min_contrast >= 0 && bright_square_min_contrast <= 1, "bright_square_min_contrast",
+        bright_square_min_contrast, "in [0, 1]");
   check(blur_alpha >= 0 && blur_alpha <= 100, "blur_alpha", blur_alpha, "in [0, 100]");
   check(blur_gaussian_sigma_px >= 0 && blur_gaussian_sigma_px <= 5, "blur_gaussian_sigma_px", blur_gaussian_sigma_px,
         "in [0, 5]");
@@ -233,6 +235,87 @@ void NodeDetector::buildReference(const CameraModel& camera) {
 }
 
 NodeDetectorResult NodeDetector::detect(const cv::Mat& image, const CameraModel& camera) {
+  NodeDetectorResult result = detectWithOrb(image, camera);
+  const bool no_node = result.reason == FailureReason::kNoFeatures || result.reason == FailureReason::kTooFewFeatures;
+  if (no_node && params_.bright_square_fallback && result.frame_keypoints >= 0) brightSquareFallback(image, camera, &result);
+  return result;
+}
+
+void NodeDetector::brightSquareFallback(const cv::Mat& image, const CameraModel& camera, NodeDetectorResult* result) {
+  // Motion blur smears the corners ORB needs, not the sticker: a bright square (white paper)
+  // on a darker floor. Box means on a coarse frame (integral image) at the sticker sizes the
+  // camera geometry allows: inner square against the ring around it. The grid stage verifies.
+  Stopwatch lap;
+  const double sticker_far = camera.fx() * model_.sticker_size / params_.max_node_distance_m;
+  const double sticker_near = camera.fx() * model_.sticker_size / params_.min_node_distance_m;
+  // A power of two that keeps the farthest sticker >= 10 px (OpenCV's integer-factor area resize is fast).
+  int factor = 1;
+  while (factor * 2 <= sticker_far / 10.0 && factor < 32) factor *= 2;
+  cv::Mat coarse, integral;
+  cv::resize(image, coarse, cv::Size(image.cols / factor, image.rows / factor), 0, 0, cv::INTER_AREA);
+  cv::integral(coarse, integral, CV_64F);
+  auto box = [&](int x0, int y0, int x1, int y1) {  // sum over [x0, x1) x [y0, y1)
+    return integral.at<double>(y1, x1) - integral.at<double>(y0, x1) - integral.at<double>(y1, x0) +
+           integral.at<double>(y0, x0);
+  };
+  double best_contrast = 0, best_side = 0;
+  cv::Point2d best_centre;
+  for (double side = sticker_far / factor; side <= sticker_near / factor * 1.01; side *= std::sqrt(2.0)) {
+    // A turned sticker covers at least the inscribed square of side / sqrt(2).
+    const int inner = std::max(2, static_cast<int>(std::lround(side / std::sqrt(2.0))));
+    const int outer = static_cast<int>(std::lround(side * 1.6));
+    const int step = std::max(1, inner / 4);
+    for (int y = outer / 2; y + (outer + 1) / 2 < coarse.rows; y += step) {
+      for (int x = outer / 2; x + (outer + 1) / 2 < coarse.cols; x += step) {
+        const int ix0 = x - inner / 2, iy0 = y - inner / 2, ox0 = x - outer / 2, oy0 = y - outer / 2;
+        const double inner_sum = box(ix0, iy0, ix0 + inner, iy0 + inner);
+        const double outer_sum = box(ox0, oy0, ox0 + outer, oy0 + outer);
+        const double inner_mean = inner_sum / (inner * inner);
+        const double ring_mean = (outer_sum - inner_sum) / (outer * outer - inner * inner);
+        const double contrast = (inner_mean - ring_mean) / (inner_mean + ring_mean + 1.0);
+        if (contrast > best_contrast) {
+          best_contrast = contrast;
+          best_side = side;
+          best_centre = cv::Point2d((x + 0.5) * factor - 0.5, (y + 0.5) * factor - 0.5);
+        }
+      }
+    }
+  }
+  result->times.push_back({"bright_square", lap.lapMs()});
+  if (best_contrast < params_.bright_square_min_contrast) return;
+  const double sticker_estimate = best_side * factor;
+  NodeRoi& roi = result->roi;
+  roi.centre = cv::Point2f(best_centre);
+  roi.sticker_px = static_cast<float>(sticker_estimate);
+  roi.min_code_px = static_cast<float>(camera.fx() * model_.cell_size / params_.max_node_distance_m);
+  roi.max_code_px = static_cast<float>(camera.fx() * model_.cell_size / params_.min_node_distance_m);
+  roi.feature_count = 0;
+  const double side = params_.roi_margin * sticker_estimate;
+  const cv::Rect unclipped(static_cast<int>(std::lround(best_centre.x - side / 2)),
+                           static_cast<int>(std::lround(best_centre.y - side / 2)), static_cast<int>(std::lround(side)),
+                           static_cast<int>(std::lround(side)));
+  roi.rect = unclipped & cv::Rect(0, 0, image.cols, image.rows);
+  roi.at_border = roi.rect != unclipped;
+  if (roi.rect.area() == 0) return;
+  const int focus_side = static_cast<int>(std::lround(sticker_estimate));
+  const cv::Rect focus_rect = cv::Rect(static_cast<int>(std::lround(best_centre.x - focus_side / 2.0)),
+                                       static_cast<int>(std::lround(best_centre.y - focus_side / 2.0)), focus_side,
+                                       focus_side) &
+                              roi.rect;
+  double mean_intensity = 0;
+  const double focus = focusMeasure(image(focus_rect.area() > 0 ? focus_rect : roi.rect),
+                                    params_.blur_gaussian_sigma_px, &mean_intensity);
+  roi.focus_measure = static_cast<float>(focus);
+  roi.mean_intensity = static_cast<float>(mean_intensity);
+  roi.sharp = focus > params_.blur_alpha * mean_intensity;
+  result->found = true;
+  result->reason = FailureReason::kNone;
+  result->detail = "ORB: " + result->detail + "; a bright square of contrast " + std::to_string(best_contrast) +
+                   " stands in (blur?)";
+  result->times.push_back({"focus", lap.lapMs()});
+}
+
+NodeDetectorResult NodeDetector::detectWithOrb(const cv::Mat& image, const CameraModel& camera) {
   NodeDetectorResult result;
   Stopwatch lap;
   if (image.empty() || image.type() != CV_8UC1) {

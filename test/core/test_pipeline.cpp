@@ -338,3 +338,28 @@ TEST(Pipeline, DeterministicAndJsonShaped) {
     EXPECT_NE(json.find(key), std::string::npos) << key << " missing in " << json;
   EXPECT_EQ(json.find('\n'), std::string::npos);
 }
+
+TEST(Pipeline, BlurredFramesSkipDecodingButStillGiveAPose) {
+  int blurred = 0, fixes = 0;
+  for (int i = 0; i < 6; ++i) {
+    sim::StillRequest request = viewRequest(1.3, (i * 60 + 5) * kDeg, 900 + i);
+    // About 8 px of motion blur (3 modules): far beyond what decodes.
+    request.linear_velocity = {1.4 * std::cos(i * 1.1), 1.4 * std::sin(i * 1.1), 0.0};
+    const sim::Still still = sim::renderStill(request);
+    ASSERT_GT(still.truth.blur_px, 1.5 * still.truth.code_px / 10) << "not blurred enough to test this";
+    Pipeline pipeline(mapWith(request), cameraOf(still.calibrated), PipelineParams());
+    const PipelineResult r = pipeline.process(still.image);
+    if (!r.detection.found) continue;
+    if (!r.detection.roi.sharp) {
+      ++blurred;
+      EXPECT_FALSE(r.codes.attempted);
+    }
+    if (!r.fix) continue;
+    ++fixes;
+    double error = 0;
+    nearestCandidate(r.pose, still.truth.camera_in_node, &error);
+    EXPECT_LT(error, 0.05) << "view " << i;
+  }
+  EXPECT_GE(blurred, 5) << "the blur gate let heavily blurred frames through";
+  EXPECT_GE(fixes, 5) << "poses on " << fixes << " of 6 blurred views";
+}

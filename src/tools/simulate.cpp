@@ -279,6 +279,8 @@ struct RunContext {
   sim::RunStatistics statistics;
   double render_seconds = 0;      // wall clock
   double render_cpu_seconds = 0;  // CPU time of this (single-threaded) process
+  std::vector<std::pair<std::string, double>> stage_ms_sum;
+  long long sub_exposures = 0;
   int rendered = 0;
 };
 
@@ -296,6 +298,11 @@ sim::RenderedFrame renderCounted(RunContext& run, const sim::ExposurePath& path,
   run.render_cpu_seconds += static_cast<double>(std::clock() - cpu) / CLOCKS_PER_SEC;
   run.render_seconds += std::chrono::duration<double>(std::chrono::steady_clock::now() - a).count();
   ++run.rendered;
+  run.sub_exposures += frame.sub_exposures;
+  if (run.stage_ms_sum.empty())
+    for (const auto& stage : frame.stage_ms) run.stage_ms_sum.emplace_back(stage.first, 0.0);
+  for (std::size_t i = 0; i < frame.stage_ms.size() && i < run.stage_ms_sum.size(); ++i)
+    run.stage_ms_sum[i].second += frame.stage_ms[i].second;
   return frame;
 }
 
@@ -348,6 +355,31 @@ void runBag(RunContext& run) {
     truth.pose = poseMsg(walk.vestInMap(t));
     bag.write("/ground_truth/pose", truth.header.stamp, truth);
   };
+  const auto writeOdometry = [&](const sim::OdometrySample& s) {
+    const ros::Time stamp = stampAt(s.t_s);
+    tf2_msgs::TFMessage tf;
+    tf.transforms.push_back(transformMsg(s.odom_to_vest, stamp, "odom", "vest"));
+    bag.write("/tf", stamp, tf);
+    nav_msgs::Odometry vo;
+    vo.header.stamp = stamp;
+    vo.header.frame_id = "odom";
+    vo.child_frame_id = "vest";
+    vo.pose.pose = poseMsg(s.odom_to_vest);
+    vo.twist.twist.linear.x = s.linear_velocity[0], vo.twist.twist.linear.y = s.linear_velocity[1];
+    vo.twist.twist.linear.z = s.linear_velocity[2];
+    vo.twist.twist.angular.x = s.angular_velocity[0], vo.twist.twist.angular.y = s.angular_velocity[1];
+    vo.twist.twist.angular.z = s.angular_velocity[2];
+    // Drift grows with time: a covariance that says so (metres^2, radians^2).
+    const double position_var = std::pow(0.01 + o.odometry.scale_error * 0.5 * s.t_s, 2);
+    const double yaw_var = std::pow(o.odometry.heading_random_walk, 2) * std::max(s.t_s, 1.0);
+    vo.pose.covariance[0] = vo.pose.covariance[7] = position_var;
+    vo.pose.covariance[14] = 1e-4;
+    vo.pose.covariance[21] = vo.pose.covariance[28] = 1e-5;
+    vo.pose.covariance[35] = yaw_var;
+    for (int d = 0; d < 6; ++d) vo.twist.covariance[7 * d] = d < 3 ? 0.01 : 0.001;
+    bag.write("/vo/odom", stamp, vo);
+    writeTruth(s.t_s);
+  };
   const double exposure_s = run.scenario.conditions.exposure_ms * 1e-3;
   const int frames = static_cast<int>(std::floor((o.duration_s - exposure_s) * o.rate_hz)) + 1;
   std::size_t next_odometry = 0;
@@ -356,32 +388,7 @@ void runBag(RunContext& run) {
   for (int k = 0; k < frames; ++k) {
     const double start = k / o.rate_hz, mid = start + 0.5 * exposure_s;
     // Odometry (and truth at its stamps) up to this image, in time order.
-    while (next_odometry < odometry.size() && odometry[next_odometry].t_s <= mid) {
-      const sim::OdometrySample& s = odometry[next_odometry++];
-      const ros::Time stamp = stampAt(s.t_s);
-      tf2_msgs::TFMessage tf;
-      tf.transforms.push_back(transformMsg(s.odom_to_vest, stamp, "odom", "vest"));
-      bag.write("/tf", stamp, tf);
-      nav_msgs::Odometry vo;
-      vo.header.stamp = stamp;
-      vo.header.frame_id = "odom";
-      vo.child_frame_id = "vest";
-      vo.pose.pose = poseMsg(s.odom_to_vest);
-      vo.twist.twist.linear.x = s.linear_velocity[0], vo.twist.twist.linear.y = s.linear_velocity[1];
-      vo.twist.twist.linear.z = s.linear_velocity[2];
-      vo.twist.twist.angular.x = s.angular_velocity[0], vo.twist.twist.angular.y = s.angular_velocity[1];
-      vo.twist.twist.angular.z = s.angular_velocity[2];
-      // Drift grows with time: a covariance that says so (metres^2, radians^2).
-      const double position_var = std::pow(0.01 + o.odometry.scale_error * 0.5 * s.t_s, 2);
-      const double yaw_var = std::pow(o.odometry.heading_random_walk, 2) * std::max(s.t_s, 1.0);
-      vo.pose.covariance[0] = vo.pose.covariance[7] = position_var;
-      vo.pose.covariance[14] = 1e-4;
-      vo.pose.covariance[21] = vo.pose.covariance[28] = 1e-5;
-      vo.pose.covariance[35] = yaw_var;
-      for (int d = 0; d < 6; ++d) vo.twist.covariance[7 * d] = d < 3 ? 0.01 : 0.001;
-      bag.write("/vo/odom", stamp, vo);
-      writeTruth(s.t_s);
-    }
+    while (next_odometry < odometry.size() && odometry[next_odometry].t_s <= mid) writeOdometry(odometry[next_odometry++]);
     const sim::ExposurePath path = [&](double f) { return walk.cameraInMap(start + f * exposure_s); };
     const sim::RenderedFrame frame = renderCounted(run, path, sim::mixSeed(o.seed, 0xf7a3, k));
     const ros::Time stamp = stampAt(mid);
@@ -409,20 +416,7 @@ void runBag(RunContext& run) {
     addStatistics(run, frame, whole);
     progress.update(k + 1);
   }
-  while (next_odometry < odometry.size()) {  // the tail after the last image
-    const sim::OdometrySample& s = odometry[next_odometry++];
-    const ros::Time stamp = stampAt(s.t_s);
-    tf2_msgs::TFMessage tf;
-    tf.transforms.push_back(transformMsg(s.odom_to_vest, stamp, "odom", "vest"));
-    bag.write("/tf", stamp, tf);
-    nav_msgs::Odometry vo;
-    vo.header.stamp = stamp;
-    vo.header.frame_id = "odom";
-    vo.child_frame_id = "vest";
-    vo.pose.pose = poseMsg(s.odom_to_vest);
-    bag.write("/vo/odom", stamp, vo);
-    writeTruth(s.t_s);
-  }
+  while (next_odometry < odometry.size()) writeOdometry(odometry[next_odometry++]);  // after the last image
   bag.close();
   if (!csv) throw std::runtime_error("cannot write " + base + "_truth.csv");
 }
@@ -537,5 +531,10 @@ int main(int argc, char** argv) {
               run.rendered, run.optics.width, run.optics.height, run.render_cpu_seconds,
               run.render_cpu_seconds > 0 ? run.rendered / run.render_cpu_seconds : 0.0,
               run.render_seconds > 0 ? run.rendered / run.render_seconds : 0.0);
+  if (run.rendered > 0) {
+    std::printf("mean per frame: %.1f sub-exposures;", static_cast<double>(run.sub_exposures) / run.rendered);
+    for (const auto& stage : run.stage_ms_sum) std::printf(" %s %.1f ms", stage.first.c_str(), stage.second / run.rendered);
+    std::printf(" (wall clock)\n");
+  }
   return 0;
 }

@@ -225,6 +225,32 @@ TEST(SimStill, SmallModulesAreAntiAliasedLikeASupersampledRender) {
   RecordProperty("max_blurred_difference_dn", std::to_string(max_difference));
 }
 
+TEST(SimStill, SensorNoiseIsShotPlusReadNoiseThroughTheGain) {
+  // A plain floor away from the node: every pixel sees the same radiance, so the spread is the
+  // sensor's: sqrt(electrons + read^2) * gain / (electrons per DN), plus 1/12 DN^2 of rounding.
+  sim::StillRequest request = plainRequest(1.3, 50, 0);
+  request.floor.lines = false;
+  request.camera_in_node = sim::cameraLookingAt({-5, 0, 1}, {-4, 0, 0});
+  request.conditions.noise = true;
+  request.conditions.illuminance_lux = 160;
+  request.conditions.exposure_ms = 10;
+  const sim::Still still = sim::renderStill(request);
+  EXPECT_FALSE(still.truth.has_node);
+  const cv::Rect centre(540, 412, 200, 200);
+  cv::Mat mean, sd;
+  cv::meanStdDev(still.image(centre), mean, sd);
+  const sim::ImagingConditions& c = request.conditions;
+  const double gain = sim::autoGain(c);
+  const double electrons = request.floor.base_albedo * c.illuminance_lux * c.exposure_ms * c.electrons_per_lux_ms;
+  const double expected_mean = electrons * gain / c.electrons_per_dn + c.black_level_dn;
+  const double expected_sd =
+      std::sqrt(std::pow(std::sqrt(electrons + c.read_noise_electrons * c.read_noise_electrons) * gain / c.electrons_per_dn, 2) +
+                1.0 / 12);
+  EXPECT_NEAR(mean.at<double>(0), expected_mean, 0.02 * expected_mean);
+  EXPECT_NEAR(sd.at<double>(0), expected_sd, 0.05 * expected_sd);
+  EXPECT_GT(gain, 5.0);  // 160 lux: high gain
+}
+
 TEST(SimStill, EncoderPrintsTheFinderAlongLeftAndBottom) {
   const std::vector<std::uint8_t> modules = sim::encodeDataMatrix("123451", 10);
   ASSERT_EQ(modules.size(), 100u);

@@ -108,7 +108,6 @@ class Renderer {
   // per-pose maps are exact there and interpolated between (the mapping is smooth).
   cv::Mat coarse_ray_x_, coarse_ray_y_;
   cv::Mat vignette_;     ///< squared radius from the principal point over the corner's (CV_32F)
-  cv::Mat noise_table_;  ///< unit normal deviates, 4 frames' worth; a frame reads a window
 
   // Not thread-safe: one Renderer per thread.
   mutable std::map<long long, std::shared_ptr<StickerMaster>> sticker_cache_;

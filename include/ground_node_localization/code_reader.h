@@ -4,9 +4,10 @@
 // The decoder sits behind CodeDecoder (libdmtx now; a zxing-cpp backend could be added). The
 // libdmtx search runs under a hard time budget (the DmtxTime given to dmtxRegionFindNext),
 // narrowed to the node model's symbol size and to the code edge lengths the camera geometry
-// allows, on the ROI only (the image is wrapped, not copied). libdmtx's images are y-up unless
-// DmtxPropImageFlip = DmtxFlipY: it is set, so the corners it reports are image pixels and the
-// finder "L" is not mirrored.
+// allows, on the ROI only (the image is wrapped, not copied). libdmtx addresses images y-up: with
+// DmtxPropImageFlip = DmtxFlipNone it reads a top-row-first buffer upright and reports y from the
+// bottom row (mapped back here); with DmtxFlipY libdmtx 0.7.7 sees the symbol mirrored and does
+// not decode it. Either way the finder "L" comes out where it was printed (tested).
 //
 // Validation here: format (id_digits + 1 ASCII digits), cell index 1..8, id in the node map,
 // agreement between the codes of one node. The last check, that a code's cell index matches where

@@ -24,7 +24,9 @@ struct PipelineParams {
   bool decode_without_grid = false;   ///< [bool] search the whole ROI for codes when no grid was found (costs up
                                       ///< to reader.time_budget_ms on frames that cannot give a fix)
 
-  /// The paper's literal variant: whole-frame undistortion, ORB on the full frame.
+  /// The paper's literal variant, for timing beside ours: whole-frame undistortion, ORB on the full
+  /// frame (2000 features, 4 levels) against one top-view reference, no bright-square fallback,
+  /// centroid-only cell refinement. The later stages (grid, per-cell decoding, PnP) are shared.
   static PipelineParams paperLiteral();
   /// Empty when valid, else "detector.NAME = VALUE: ..." for the first bad field.
   std::string validate() const;

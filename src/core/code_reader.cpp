@@ -29,7 +29,8 @@ std::vector<RawCode> DmtxCodeDecoder::decode(const cv::Mat& image_mono8, const D
   // default) it reads our top-row-first buffer as an upright image and reports coordinates with
   // y = 0 at the bottom row; with DmtxFlipY it sees the symbol mirrored and (libdmtx 0.7.7) does
   // not decode it at all, so FlipNone is set explicitly and y is mapped back below. Checked by
-  // test_code_reader (the finder L of a decoded code must come out where it was drawn).
+  // test_pipeline (OrientationFromCodeAndFromCornerMark: a code's L orients the grid right;
+  // CraftedMisreadsAreRefused: a mirrored L does not fit the grid).
   dmtxImageSetProp(image, DmtxPropImageFlip, DmtxFlipNone);
   DmtxDecode* decoder = dmtxDecodeCreate(image, 1);
   if (!decoder) {

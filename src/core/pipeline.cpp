@@ -68,6 +68,8 @@ PipelineParams PipelineParams::paperLiteral() {
   params.undistort_full_frame = true;
   params.detector.decimation = 1;
   params.detector.reference_squeeze = 0.0;  // one top-view reference, as in the paper
+  params.detector.bright_square_fallback = false;
+  params.estimator.refine_edges = false;
   params.detector.orb_max_features = 2000;
   params.detector.orb_levels = 4;
   return params;

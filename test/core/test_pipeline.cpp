@@ -3,13 +3,16 @@
 // misread payloads refused, the decode budget, frames without a node.
 #include <algorithm>
 #include <chrono>
+#include <memory>
 #include <cmath>
 #include <vector>
 
 #include <gtest/gtest.h>
 
 #include "ground_node_localization/pipeline.h"
+#include "ground_node_localization/sim/renderer.h"
 #include "ground_node_localization/sim/still.h"
+#include "ground_node_localization/sim/warehouse.h"
 
 using namespace ground_node_localization;
 namespace sim = ground_node_localization::sim;
@@ -362,4 +365,52 @@ TEST(Pipeline, BlurredFramesSkipDecodingButStillGiveAPose) {
   }
   EXPECT_GE(blurred, 5) << "the blur gate let heavily blurred frames through";
   EXPECT_GE(fixes, 5) << "poses on " << fixes << " of 6 blurred views";
+}
+
+TEST(Pipeline, FramesOfAWarehouseWalk) {
+  // The simulator's frame renderer (warehouse floor, racks, lines, neighbouring nodes), walking
+  // slowly along a row of nodes: every sharp whole node gives a fix near the truth with the right
+  // id when decoded; frames with no node in view give no fix.
+  const NodeModel model;
+  sim::WarehouseOptions options;
+  auto warehouse = std::make_shared<sim::Warehouse>(options, model, 11);
+  const NodeMap surveyed = warehouse->surveyedMap();
+  const sim::CameraIntrinsics optics = sim::CameraIntrinsics::referenceDevice();
+  const CameraModel camera = cameraOf(sim::perturbCalibration(optics, sim::CalibrationError(), 11));
+  sim::Renderer renderer(warehouse, optics);
+  Pipeline pipeline(surveyed, camera, PipelineParams());
+  const auto aisle = warehouse->aisleNodes();
+  ASSERT_FALSE(aisle.empty());
+  const GroundNode start = aisle[aisle.size() / 2];
+  int sharp_whole = 0, fixes = 0, empty = 0;
+  for (int f = 0; f < 24; ++f) {
+    const cv::Vec3d eye(start.x - 0.6 + 0.05 * f, start.y + 0.05 * std::sin(f * 0.7), 1.0);
+    const cv::Vec3d target = eye + cv::Vec3d(-1.0 / std::tan(50 * kDeg), 0.0, -1.0);
+    const sim::Pose mid = sim::cameraLookingAt(eye, target, 0.02);
+    const sim::ExposurePath path = sim::constantVelocityPath(mid, {0.15, 0, 0}, {0, 0, 0}, 0.003);
+    const sim::RenderedFrame frame = renderer.render(path, sim::ImagingConditions(), 100 + f);
+    const PipelineResult r = pipeline.process(frame.image);
+    if (frame.nodes.empty()) {
+      ++empty;
+      EXPECT_FALSE(r.fix) << "frame " << f << ": a fix without a node in view";
+      continue;
+    }
+    const sim::NodeInView& truth = frame.nodes.front();
+    if (!truth.whole || truth.blur_px > 0.5 * truth.code_px / model.code_modules) continue;
+    ++sharp_whole;
+    if (!r.fix) {
+      ADD_FAILURE() << "frame " << f << ": no fix on a sharp whole node: " << reasonName(r.reason) << " " << r.detail;
+      continue;
+    }
+    ++fixes;
+    double error = 0;
+    nearestCandidate(r.pose, truth.camera_in_node, &error);
+    EXPECT_LT(error, 0.03) << "frame " << f;
+    if (r.pose.node_id >= 0) {
+      EXPECT_EQ(r.pose.node_id, truth.id) << "frame " << f;
+    }
+  }
+  EXPECT_GE(sharp_whole, 8) << "the walk saw too few sharp whole nodes to test anything";
+  EXPECT_EQ(fixes, sharp_whole);
+  (void)empty;
 }

@@ -4,6 +4,7 @@
 //   detect_image --camera CAMERA.yaml --node-map NODES.yaml [--annotate DIR] IMAGE...
 #include <cstdio>
 #include <cstring>
+#include <fstream>
 #include <iostream>
 #include <string>
 #include <vector>
@@ -96,6 +97,7 @@ int main(int argc, char** argv) {
     return fail(e.what());
   }
   for (const std::string& path : images) {
+    if (!std::ifstream(path).good()) return fail(path + ": cannot read the image");  // before OpenCV warns
     cv::Mat raw = cv::imread(path, cv::IMREAD_UNCHANGED);
     if (raw.empty()) return fail(path + ": cannot read the image");
     cv::Mat gray;

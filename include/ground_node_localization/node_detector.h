@@ -47,7 +47,9 @@ struct NodeDetectorParams {
   double max_node_distance_m = 2.5;  ///< [min, 20] farthest camera-to-node distance searched
   double roi_margin = 1.8;           ///< [1, 4] ROI side = this times the sticker side estimated from the cluster
   // --- fallback when ORB finds too little (motion blur)
-  bool bright_square_fallback = true;  ///< [bool] look for the bright sticker itself (box means, integral image)
+  bool bright_square_fallback = true;  ///< [bool] look for the bright sticker itself (box means, integral image);
+                                       ///< taken only when its region is blurred (not sharp): on a sharp frame
+                                       ///< ORB's verdict (min_cluster_features) stands
   double bright_square_min_contrast = 0.15; ///< [0, 1] (inner - ring) / (inner + ring) mean brightness it needs
   // --- blur gate
   double blur_alpha = 0.63;          ///< [0, 100] sharp when var(Laplacian) > alpha * mean intensity, both on the

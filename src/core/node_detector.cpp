@@ -284,7 +284,7 @@ void NodeDetector::brightSquareFallback(const cv::Mat& image, const CameraModel&
   result->times.push_back({"bright_square", lap.lapMs()});
   if (best_contrast < params_.bright_square_min_contrast) return;
   const double sticker_estimate = best_side * factor;
-  NodeRoi& roi = result->roi;
+  NodeRoi roi = result->roi;  // keeps ORB's clusters for the annotation
   roi.centre = cv::Point2f(best_centre);
   roi.sticker_px = static_cast<float>(sticker_estimate);
   roi.min_code_px = static_cast<float>(camera.fx() * model_.cell_size / params_.max_node_distance_m);
@@ -305,9 +305,16 @@ void NodeDetector::brightSquareFallback(const cv::Mat& image, const CameraModel&
   double mean_intensity = 0;
   const double focus = focusMeasure(image(focus_rect.area() > 0 ? focus_rect : roi.rect),
                                     params_.blur_gaussian_sigma_px, &mean_intensity);
+  // Only for blur: on a sharp square ORB would have found its corners, so the features' verdict
+  // (min_cluster_features) stands.
+  if (focus > params_.blur_alpha * mean_intensity) {
+    result->times.push_back({"focus", lap.lapMs()});
+    return;
+  }
   roi.focus_measure = static_cast<float>(focus);
   roi.mean_intensity = static_cast<float>(mean_intensity);
-  roi.sharp = focus > params_.blur_alpha * mean_intensity;
+  roi.sharp = false;
+  result->roi = roi;
   result->found = true;
   result->reason = FailureReason::kNone;
   result->detail = "ORB: " + result->detail + "; a bright square of contrast " + std::to_string(best_contrast) +

@@ -99,6 +99,8 @@ install(TARGETS ${PROJECT_NAME}_core ${PROJECT_NAME}_nodelets
   LIBRARY DESTINATION ${CATKIN_PACKAGE_LIB_DESTINATION}
   RUNTIME DESTINATION ${CATKIN_GLOBAL_BIN_DESTINATION})
 install(TARGETS benchmark_node_map RUNTIME DESTINATION ${CATKIN_PACKAGE_BIN_DESTINATION})
+catkin_install_python(PROGRAMS scripts/run_summary DESTINATION ${CATKIN_PACKAGE_BIN_DESTINATION})
+install(PROGRAMS scripts/demo_walk DESTINATION ${CATKIN_PACKAGE_BIN_DESTINATION})
 install(DIRECTORY include/${PROJECT_NAME}/ DESTINATION ${CATKIN_PACKAGE_INCLUDE_DESTINATION})
 install(FILES nodelet_plugins.xml DESTINATION ${CATKIN_PACKAGE_SHARE_DESTINATION})
 install(DIRECTORY launch cfg config DESTINATION ${CATKIN_PACKAGE_SHARE_DESTINATION})
@@ -111,6 +113,8 @@ if(CATKIN_ENABLE_TESTING)
   roslaunch_add_file_check(launch/include IGNORE_UNSET_ARGS)
   roslaunch_add_file_check(launch/manager.launch)
   roslaunch_add_file_check(launch/localization.launch node_map:=${CMAKE_CURRENT_SOURCE_DIR}/test/data/small_nodes.yaml)
+  # With bag:= given, demo.launch renders nothing while it is read.
+  roslaunch_add_file_check(launch/demo.launch bag:=${CMAKE_CURRENT_SOURCE_DIR}/test/data/demo.bag)
   roslaunch_add_file_check(launch/node_map.launch node_map:=${CMAKE_CURRENT_SOURCE_DIR}/test/data/small_nodes.yaml)
 
   catkin_add_gtest(test_node_map test/core/test_node_map.cpp)

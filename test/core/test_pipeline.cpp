@@ -414,3 +414,35 @@ TEST(Pipeline, FramesOfAWarehouseWalk) {
   EXPECT_EQ(fixes, sharp_whole);
   (void)empty;
 }
+
+TEST(Pipeline, CovarianceIsHonest) {
+  // Normalized estimation error squared of the 6-dof pose (position, small rotation in the node
+  // frame) over sharp views at 1.0 - 1.5 m with the calibration off by 0.3 % / 1.5 px: its mean
+  // must be near the dimension, 6 (a covariance 2x too small or too large fails; measured 5.0).
+  std::vector<double> nees;
+  for (int i = 0; i < 24; ++i) {
+    const sim::StillRequest request = viewRequest(1.0 + 0.5 * (i % 3) / 2.0, (i * 47 + 11) * kDeg, 2000 + i,
+                                                  45 + (i % 4) * 3);
+    const sim::Still still = sim::renderStill(request);
+    Pipeline pipeline(mapWith(request), cameraOf(still.calibrated), PipelineParams());
+    const PipelineResult r = pipeline.process(still.image);
+    if (!r.fix) continue;
+    double error = 0;
+    if (nearestCandidate(r.pose, still.truth.camera_in_node, &error) != 0) continue;  // orientation is scored elsewhere
+    const Pose& estimate = r.pose.camera_in_node[0];
+    const cv::Matx33d true_rotation = still.truth.camera_in_node.R;
+    const cv::Matx33d delta = estimate.rotation * true_rotation.t();
+    const cv::Vec6d e(estimate.translation[0] - still.truth.camera_in_node.t[0],
+                      estimate.translation[1] - still.truth.camera_in_node.t[1],
+                      estimate.translation[2] - still.truth.camera_in_node.t[2], 0.5 * (delta(2, 1) - delta(1, 2)),
+                      0.5 * (delta(0, 2) - delta(2, 0)), 0.5 * (delta(1, 0) - delta(0, 1)));
+    nees.push_back((e.t() * r.pose.covariance.inv(cv::DECOMP_SVD) * e)(0));
+  }
+  ASSERT_GE(nees.size(), 18u);
+  double mean = 0;
+  for (double v : nees) mean += v;
+  mean /= nees.size();
+  RecordProperty("nees_mean", std::to_string(mean));
+  EXPECT_GT(mean, 3.0) << "covariance too pessimistic";
+  EXPECT_LT(mean, 12.0) << "covariance too optimistic";
+}

@@ -138,7 +138,8 @@ Options parse(int argc, char** argv) {
     if (flag == "--scenario") o.scenario = value;
     else if (flag == "--seed") {
       const double v = number();
-      if (v < 0 || v != std::floor(v) || v > 9e15) throw UsageError("--seed must be a non-negative integer, not " + value);
+      if (v < 0 || v != std::floor(v) || v > 9e15)
+        throw UsageError("--seed must be a non-negative integer, not " + value);
       o.seed = static_cast<std::uint64_t>(v);
     } else if (flag == "--duration") o.duration_s = positive();
     else if (flag == "--out") o.out = value;
@@ -179,7 +180,8 @@ Options parse(int argc, char** argv) {
   if (o.out.empty() == o.stills_dir.empty()) throw UsageError("give exactly one of --out FILE.bag and --stills DIR");
   if (!o.out.empty() && (o.out.size() < 5 || o.out.substr(o.out.size() - 4) != ".bag"))
     throw UsageError("--out must name a .bag file, not '" + o.out + "'");
-  if (o.width < 64 || o.height < 64 || o.width > 8192 || o.height > 8192) throw UsageError("image size must be 64..8192 px");
+  if (o.width < 64 || o.height < 64 || o.width > 8192 || o.height > 8192)
+    throw UsageError("image size must be 64..8192 px");
   sim::scenarioByName(o.scenario);  // throws std::invalid_argument naming the known ones
   return o;
 }
@@ -208,7 +210,8 @@ geometry_msgs::TransformStamped transformMsg(const sim::Pose& p, const ros::Time
   m.child_frame_id = child;
   m.transform.translation.x = p.t[0], m.transform.translation.y = p.t[1], m.transform.translation.z = p.t[2];
   const auto q = p.quaternion();
-  m.transform.rotation.x = q[0], m.transform.rotation.y = q[1], m.transform.rotation.z = q[2], m.transform.rotation.w = q[3];
+  m.transform.rotation.x = q[0], m.transform.rotation.y = q[1];
+  m.transform.rotation.z = q[2], m.transform.rotation.w = q[3];
   return m;
 }
 
@@ -229,7 +232,9 @@ std::string baseName(const std::string& bag_path) { return bag_path.substr(0, ba
 std::string jsonPose(const sim::Pose& p) {
   const auto q = p.quaternion();
   char buffer[256];
-  std::snprintf(buffer, sizeof(buffer), "{\"x\": %.6f, \"y\": %.6f, \"z\": %.6f, \"qx\": %.8f, \"qy\": %.8f, \"qz\": %.8f, \"qw\": %.8f}",
+  std::snprintf(buffer, sizeof(buffer),
+                "{\"x\": %.6f, \"y\": %.6f, \"z\": %.6f, "
+                "\"qx\": %.8f, \"qy\": %.8f, \"qz\": %.8f, \"qw\": %.8f}",
                 p.t[0], p.t[1], p.t[2], q[0], q[1], q[2], q[3]);
   return buffer;
 }
@@ -253,7 +258,8 @@ void writeCameraYaml(const std::string& path, const sim::CameraIntrinsics& k) {
 // Progress on stderr at most once a second (a single rewritten line).
 class Progress {
  public:
-  Progress(bool quiet, int total) : quiet_(quiet), total_(total), start_(std::chrono::steady_clock::now()), last_(start_) {}
+  Progress(bool quiet, int total)
+      : quiet_(quiet), total_(total), start_(std::chrono::steady_clock::now()), last_(start_) {}
   void update(int done) {
     if (quiet_) return;
     const auto now = std::chrono::steady_clock::now();
@@ -388,7 +394,8 @@ void runBag(RunContext& run) {
   for (int k = 0; k < frames; ++k) {
     const double start = k / o.rate_hz, mid = start + 0.5 * exposure_s;
     // Odometry (and truth at its stamps) up to this image, in time order.
-    while (next_odometry < odometry.size() && odometry[next_odometry].t_s <= mid) writeOdometry(odometry[next_odometry++]);
+    while (next_odometry < odometry.size() && odometry[next_odometry].t_s <= mid)
+      writeOdometry(odometry[next_odometry++]);
     const sim::ExposurePath path = [&](double f) { return walk.cameraInMap(start + f * exposure_s); };
     const sim::RenderedFrame frame = renderCounted(run, path, sim::mixSeed(o.seed, 0xf7a3, k));
     const ros::Time stamp = stampAt(mid);
@@ -450,7 +457,8 @@ void runStills(RunContext& run) {
       const double height = 0.55 + 0.55 * u(rng), tilt = (25 + 35 * u(rng)) * kDeg;
       const double azimuth = 2 * M_PI * u(rng);
       const double reach = height / std::tan(tilt);
-      const cv::Vec3d look(n.x + (want_node ? 0.3 : 0.8) * (2 * u(rng) - 1), n.y + (want_node ? 0.3 : 0.8) * (2 * u(rng) - 1), 0);
+      const double spread = want_node ? 0.3 : 0.8;  // metres of floor around the node to aim at
+      const cv::Vec3d look(n.x + spread * (2 * u(rng) - 1), n.y + spread * (2 * u(rng) - 1), 0);
       const cv::Vec3d eye = look - reach * cv::Vec3d(std::cos(azimuth), std::sin(azimuth), 0) + cv::Vec3d(0, 0, height);
       camera = sim::cameraLookingAt(eye, look, (2 * u(rng) - 1) * 6 * kDeg);
       in_view = run.renderer->nodesInView([&](double) { return camera; });
@@ -462,7 +470,8 @@ void runStills(RunContext& run) {
       if (!want_node && in_view.empty()) break;
     }
     // Motion during the exposure as when walking at the scenario's pace.
-    const double speed = (run.scenario.name == "standing") ? 0.05 : (run.scenario.name == "fast" || run.scenario.name == "mixed") ? 1.8 : 0.9;
+    const bool quick = run.scenario.name == "fast" || run.scenario.name == "mixed";
+    const double speed = run.scenario.name == "standing" ? 0.05 : quick ? 1.8 : 0.9;  // m/s, at most
     const double direction = 2 * M_PI * u(rng);
     const cv::Vec3d velocity = speed * u(rng) * cv::Vec3d(std::cos(direction), std::sin(direction), 0);
     const cv::Vec3d spin((2 * u(rng) - 1) * 0.4, (2 * u(rng) - 1) * 0.4, (2 * u(rng) - 1) * 0.3);
@@ -470,7 +479,8 @@ void runStills(RunContext& run) {
     const sim::RenderedFrame frame = renderCounted(run, path, sim::mixSeed(o.seed, 0x5e1f, i));
     char name[64];
     std::snprintf(name, sizeof(name), "still_%04d.png", i);
-    if (!cv::imwrite(o.stills_dir + "/" + name, frame.image)) throw std::runtime_error(std::string("cannot write ") + name);
+    if (!cv::imwrite(o.stills_dir + "/" + name, frame.image))
+      throw std::runtime_error(std::string("cannot write ") + name);
     const std::vector<sim::NodeInView> whole = wholeNodes(frame.nodes);
     const sim::NodeInView* view = nullptr;
     for (const sim::NodeInView& n : whole)
@@ -479,13 +489,14 @@ void runStills(RunContext& run) {
     json << "  {\"image\": \"" << name << "\", \"camera_in_map\": " << jsonPose(camera);
     if (view) {
       json << ", \"node_id\": " << view->id << ", \"camera_in_node\": " << jsonPose(view->camera_in_node)
-           << ", \"rotation\": " << view->rotation << ", \"code_px\": " << view->code_px << ", \"blur_px\": " << view->blur_px
-           << ", \"points\": [";
+           << ", \"rotation\": " << view->rotation << ", \"code_px\": " << view->code_px
+           << ", \"blur_px\": " << view->blur_px << ", \"points\": [";
       for (int c = 0; c < 9; ++c)
         json << (c ? ", " : "") << "[" << view->cell_centres[c][0] << ", " << view->cell_centres[c][1] << "]";
       json << "]";
     } else {
-      json << ", \"node_id\": null, \"camera_in_node\": null, \"rotation\": null, \"code_px\": null, \"blur_px\": null, \"points\": null";
+      json << ", \"node_id\": null, \"camera_in_node\": null, \"rotation\": null, \"code_px\": null, "
+              "\"blur_px\": null, \"points\": null";
     }
     json << ", \"nodes_partly_in_view\": " << frame.nodes.size() << "}" << (i + 1 < o.count ? "," : "") << "\n";
     addStatistics(run, frame, whole);
@@ -533,7 +544,8 @@ int main(int argc, char** argv) {
               run.render_seconds > 0 ? run.rendered / run.render_seconds : 0.0);
   if (run.rendered > 0) {
     std::printf("mean per frame: %.1f sub-exposures;", static_cast<double>(run.sub_exposures) / run.rendered);
-    for (const auto& stage : run.stage_ms_sum) std::printf(" %s %.1f ms", stage.first.c_str(), stage.second / run.rendered);
+    for (const auto& stage : run.stage_ms_sum)
+      std::printf(" %s %.1f ms", stage.first.c_str(), stage.second / run.rendered);
     std::printf(" (wall clock)\n");
   }
   return 0;

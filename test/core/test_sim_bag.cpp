@@ -41,7 +41,8 @@ std::string readFile(const std::string& path) {
 }
 
 int run(const std::string& arguments, const std::string& stdout_path, const std::string& stderr_path) {
-  const std::string command = std::string(SIMULATE_EXECUTABLE) + " " + arguments + " >" + stdout_path + " 2>" + stderr_path;
+  const std::string command =
+      std::string(SIMULATE_EXECUTABLE) + " " + arguments + " >" + stdout_path + " 2>" + stderr_path;
   const int status = std::system(command.c_str());
   return WIFEXITED(status) ? WEXITSTATUS(status) : -1;
 }
@@ -134,7 +135,8 @@ TEST_F(SimBag, RatesAndMidExposureStamps) {
   rosbag::Bag bag(dir_ + "/a.bag");
   const auto stamps = [&](const std::string& topic) {
     std::vector<double> out;
-    for (const rosbag::MessageInstance& m : rosbag::View(bag, rosbag::TopicQuery(std::string(topic)))) out.push_back(m.getTime().toSec());
+    for (const rosbag::MessageInstance& m : rosbag::View(bag, rosbag::TopicQuery(topic)))
+      out.push_back(m.getTime().toSec());
     return out;
   };
   const std::vector<double> images = stamps("/camera/image_raw"), infos = stamps("/camera/camera_info");
@@ -233,7 +235,8 @@ TEST_F(SimBag, SameSeedSameBytes) {
 TEST_F(SimBag, BadArgumentsExitNonZeroWithOneLine) {
   for (const std::string& arguments :
        {std::string("--scenario nope --out ") + dir_ + "/x.bag", std::string("--seed x --out ") + dir_ + "/x.bag",
-        std::string("--out ") + dir_ + "/x.txt", std::string("--rate 100 --out ") + dir_ + "/x.bag", std::string("--bogus 1")}) {
+        std::string("--out ") + dir_ + "/x.txt", std::string("--rate 100 --out ") + dir_ + "/x.bag",
+        std::string("--bogus 1")}) {
     EXPECT_NE(run(arguments, dir_ + "/bad.out", dir_ + "/bad.err"), 0) << arguments;
     const std::string err = readFile(dir_ + "/bad.err");
     EXPECT_EQ(err.rfind("simulate: ", 0), 0u) << err;

@@ -47,7 +47,8 @@ std::vector<cv::Point2d> opencvProject(const sim::Still& still, const std::vecto
 
 double bilinear(const cv::Mat& image, cv::Point2d p) {
   cv::Mat patch;
-  cv::getRectSubPix(image, cv::Size(1, 1), cv::Point2f(static_cast<float>(p.x), static_cast<float>(p.y)), patch, CV_32F);
+  const cv::Point2f centre(static_cast<float>(p.x), static_cast<float>(p.y));
+  cv::getRectSubPix(image, cv::Size(1, 1), centre, patch, CV_32F);
   return patch.at<float>(0, 0);
 }
 
@@ -120,7 +121,9 @@ TEST(SimStill, SolidCellIsDarkAndPaperIsWhite) {
   EXPECT_GT(paper_a, 170);
   EXPECT_GT(paper_b, 170);
   // The solid cell is uniform; a code cell is not.
-  const auto centre = [&](int cell) { return cv::Point2d(still.truth.cell_centres[cell][0], still.truth.cell_centres[cell][1]); };
+  const auto centre = [&](int cell) {
+    return cv::Point2d(still.truth.cell_centres[cell][0], still.truth.cell_centres[cell][1]);
+  };
   cv::Mat mean, sd;
   const cv::Rect solid_box(cv::Point(centre(0)) - cv::Point(5, 5), cv::Size(11, 11));
   cv::meanStdDev(still.image(solid_box), mean, sd);
@@ -177,7 +180,8 @@ TEST(SimStill, BlurIsTheNodeCentreTravel) {
   const sim::Still sharp = sim::renderStill(plainRequest(1.3, 50, 0));
   const auto sharpness = [](const sim::Still& s) {
     cv::Mat laplacian;
-    const cv::Rect roi(cv::Point(s.truth.cell_centres[4][0], s.truth.cell_centres[4][1]) - cv::Point(60, 60), cv::Size(121, 121));
+    const cv::Point middle(s.truth.cell_centres[4][0], s.truth.cell_centres[4][1]);
+    const cv::Rect roi(middle - cv::Point(60, 60), cv::Size(121, 121));
     cv::Laplacian(s.image(roi), laplacian, CV_64F);
     cv::Mat mean, sd;
     cv::meanStdDev(laplacian, mean, sd);
@@ -243,9 +247,8 @@ TEST(SimStill, SensorNoiseIsShotPlusReadNoiseThroughTheGain) {
   const double gain = sim::autoGain(c);
   const double electrons = request.floor.base_albedo * c.illuminance_lux * c.exposure_ms * c.electrons_per_lux_ms;
   const double expected_mean = electrons * gain / c.electrons_per_dn + c.black_level_dn;
-  const double expected_sd =
-      std::sqrt(std::pow(std::sqrt(electrons + c.read_noise_electrons * c.read_noise_electrons) * gain / c.electrons_per_dn, 2) +
-                1.0 / 12);
+  const double noise_electrons = std::sqrt(electrons + c.read_noise_electrons * c.read_noise_electrons);
+  const double expected_sd = std::sqrt(std::pow(noise_electrons * gain / c.electrons_per_dn, 2) + 1.0 / 12);
   EXPECT_NEAR(mean.at<double>(0), expected_mean, 0.02 * expected_mean);
   EXPECT_NEAR(sd.at<double>(0), expected_sd, 0.05 * expected_sd);
   EXPECT_GT(gain, 5.0);  // 160 lux: high gain
@@ -276,7 +279,8 @@ TEST(SimStill, SharpCloseCodeDecodesWithLibdmtx) {
   const std::vector<std::string> payloads = sim::decodeDataMatrix(still.image(roi).clone(), 2000, 3);
   ASSERT_FALSE(payloads.empty()) << "code_px " << still.truth.code_px;
   int correct = 0;
-  for (const std::string& p : payloads) correct += (p.size() == 6 && p.substr(0, 5) == "04711" && p[5] >= '1' && p[5] <= '8');
+  for (const std::string& p : payloads)
+    correct += (p.size() == 6 && p.substr(0, 5) == "04711" && p[5] >= '1' && p[5] <= '8') ? 1 : 0;
   EXPECT_GE(correct, 1);
 }
 

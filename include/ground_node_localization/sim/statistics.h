@@ -32,7 +32,9 @@ class RunStatistics {
   int framesWithNode() const { return frames_with_node_; }
   int framesDecoded() const { return frames_decoded_; }
   int misreads() const { return misreads_; }
-  double decodeFraction() const { return frames_with_node_ ? static_cast<double>(frames_decoded_) / frames_with_node_ : 0.0; }
+  double decodeFraction() const {
+    return frames_with_node_ ? static_cast<double>(frames_decoded_) / frames_with_node_ : 0.0;
+  }
   /// Median, min and max of the code sides / blurs of all whole-node views (0 when none).
   std::array<double, 3> codePx() const { return summary(code_px_); }
   std::array<double, 3> blurPx() const { return summary(blur_px_); }

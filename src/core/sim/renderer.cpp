@@ -23,9 +23,9 @@ constexpr double kStickerMarginM = 0.004; // floor margin around a sticker in it
 constexpr double kWhiteAlbedo = 0.84;
 constexpr double kInkAlbedo = 0.07;
 constexpr std::size_t kStickerCacheSize = 48;
-constexpr int kMapStep = 8;
+constexpr int kMapStep = 8;                // pixels between exactly computed remap coordinates
 constexpr double kStickerPrefilter = 0.7;  // sticker area-average size, in tile texels
-constexpr double kRadianceScale = 230.0;  // 8-bit tile value of radiance 1               // pixels between exactly computed remap coordinates
+constexpr double kRadianceScale = 230.0;   // 8-bit tile value of radiance 1
 
 inline std::uint32_t hash32(std::int64_t ix, std::int64_t iy, std::uint32_t key) {
   std::uint64_t h = static_cast<std::uint64_t>(ix) * 0x9E3779B185EBCA87ULL ^
@@ -116,13 +116,15 @@ Renderer::Renderer(std::shared_ptr<const Warehouse> warehouse, const CameraIntri
   coarse_ray_y_.create(coarse_h, coarse_w, CV_32F);
   for (int j = 0; j < coarse_h; ++j) {
     for (int i = 0; i < coarse_w; ++i) {
-      const cv::Vec3d ray = optics.ray({kMapStep * (i - 1) + 0.5 * kMapStep - 0.5, kMapStep * (j - 1) + 0.5 * kMapStep - 0.5});
+      const cv::Vec3d ray =
+          optics.ray({kMapStep * (i - 1) + 0.5 * kMapStep - 0.5, kMapStep * (j - 1) + 0.5 * kMapStep - 0.5});
       coarse_ray_x_.at<float>(j, i) = static_cast<float>(ray[0]);
       coarse_ray_y_.at<float>(j, i) = static_cast<float>(ray[1]);
     }
   }
   vignette_.create(optics.height, optics.width, CV_32F);
-  const double corner2 = 0.25 * (static_cast<double>(optics.width) * optics.width + static_cast<double>(optics.height) * optics.height);
+  const double corner2 =
+      0.25 * (static_cast<double>(optics.width) * optics.width + static_cast<double>(optics.height) * optics.height);
   for (int v = 0; v < optics.height; ++v) {
     float* vg = vignette_.ptr<float>(v);
     for (int u = 0; u < optics.width; ++u)
@@ -160,7 +162,8 @@ const Renderer::StickerMaster& Renderer::stickerMaster(long long id) const {
     // Dirt: a smooth low-frequency darkening of the paper, worse at the edges.
     cv::Mat dirt(12, 12, CV_32F);
     for (int r = 0; r < 12; ++r)
-      for (int c = 0; c < 12; ++c) dirt.at<float>(r, c) = 0.5f * (1 + latticeValue(c, r, static_cast<std::uint32_t>(id)));
+      for (int c = 0; c < 12; ++c)
+        dirt.at<float>(r, c) = 0.5f * (1 + latticeValue(c, r, static_cast<std::uint32_t>(id)));
     cv::resize(dirt, dirt, sticker.size(), 0, 0, cv::INTER_CUBIC);
     cv::Mat paper = albedo(sticker);
     for (int r = 0; r < paper.rows; ++r) {
@@ -195,8 +198,8 @@ const Renderer::StickerMaster& Renderer::stickerMaster(long long id) const {
   master->levels.push_back(patch);
   while (master->levels.back().cols >= 16) {
     cv::Mat half;
-    cv::resize(master->levels.back(), half, cv::Size(master->levels.back().cols / 2, master->levels.back().rows / 2), 0, 0,
-               cv::INTER_AREA);
+    const cv::Mat& finer = master->levels.back();
+    cv::resize(finer, half, cv::Size(finer.cols / 2, finer.rows / 2), 0, 0, cv::INTER_AREA);
     master->levels.push_back(half);
   }
   if (sticker_cache_.size() >= kStickerCacheSize) sticker_cache_.erase(sticker_cache_.begin());
@@ -227,7 +230,9 @@ std::vector<NodeInView> Renderer::nodesInView(const ExposurePath& path) const {
 
   const NodeModel& model = warehouse_->model();
   const double hs = 0.5 * model.sticker_size, cs = 0.5 * model.cell_size;
-  const auto inside = [&](const cv::Vec2d& p) { return p[0] >= -0.5 && p[1] >= -0.5 && p[0] <= w + 0.5 && p[1] <= h + 0.5; };
+  const auto inside = [&](const cv::Vec2d& p) {
+    return p[0] >= -0.5 && p[1] >= -0.5 && p[0] <= w + 0.5 && p[1] <= h + 0.5;
+  };
   for (const GroundNode* n : warehouse_->trueMap().withinRadius(centre[0], centre[1], radius)) {
     const Pose node_in_map = nodePose(*n);
     const Pose node_in_camera = map_in_camera * node_in_map;
@@ -281,7 +286,8 @@ std::vector<NodeInView> Renderer::nodesInView(const ExposurePath& path) const {
     view.camera_in_node = node_in_map.inverse() * mid;
     out.push_back(view);
   }
-  std::sort(out.begin(), out.end(), [](const NodeInView& a, const NodeInView& b) { return a.distance_m < b.distance_m; });
+  std::sort(out.begin(), out.end(),
+            [](const NodeInView& a, const NodeInView& b) { return a.distance_m < b.distance_m; });
   return out;
 }
 
@@ -384,7 +390,8 @@ void Renderer::paintFloor(Tile* tile) const {
         const double scales[] = {1.6, 0.4, 0.1, 0.025, 0.008};
         const float amps[] = {0.05f, 0.04f, 0.035f, 0.03f, 0.035f};
         for (int o = 0; o < 5; ++o)
-          a += amps[o] * detailWeight(static_cast<float>(scales[o]), fc) * valueNoise(x / scales[o], y / scales[o], key + o);
+          a += amps[o] * detailWeight(static_cast<float>(scales[o]), fc) *
+               valueNoise(x / scales[o], y / scales[o], key + o);
       }
       if (st.stains) {
         // Broad damp patches and smaller oil spots with ragged edges.
@@ -535,7 +542,8 @@ void Renderer::paintFloor(Tile* tile) const {
           if (ex * ex + ey * ey > reach * reach) continue;
           const double distance = std::sqrt(ex * ex + ey * ey);
           const float cover = std::min(1.0f, std::max(0.0f, static_cast<float>((hw - distance) / fp[a] + 0.5)));
-          const float paint = static_cast<float>(line.albedo) * (0.6f + 0.4f * al[a] / static_cast<float>(st.base_albedo));
+          const float wear = 0.6f + 0.4f * al[a] / static_cast<float>(st.base_albedo);  // dirt shows through
+          const float paint = static_cast<float>(line.albedo) * wear;
           al[a] += cover * (paint - al[a]);
         }
       }
@@ -649,9 +657,8 @@ RenderedFrame Renderer::render(const ExposurePath& path, const ImagingConditions
       travel = std::max(travel, length);
     }
   }
-  const int sub_count = travel < 0.3 ? 1
-                                     : std::min(std::max(1, conditions.max_sub_exposures),
-                                                1 + static_cast<int>(std::ceil(travel / conditions.sub_exposure_step_px)));
+  const int wanted_subs = 1 + static_cast<int>(std::ceil(travel / conditions.sub_exposure_step_px));
+  const int sub_count = travel < 0.3 ? 1 : std::min(std::max(1, conditions.max_sub_exposures), wanted_subs);
   frame.sub_exposures = sub_count;
   std::vector<Pose> poses;
   for (int k = 0; k < sub_count; ++k) poses.push_back(sub_count == 1 ? mid : path((k + 0.5) / sub_count));
@@ -714,8 +721,10 @@ RenderedFrame Renderer::render(const ExposurePath& path, const ImagingConditions
       wx[i] = static_cast<float>(x - tile.origin_x);
       wy[i] = static_cast<float>(y - tile.origin_y);
       fp[i] = static_cast<float>(f);
-      tile.x_min = std::min(tile.x_min, static_cast<double>(wx[i])), tile.x_max = std::max(tile.x_max, static_cast<double>(wx[i]));
-      tile.y_min = std::min(tile.y_min, static_cast<double>(wy[i])), tile.y_max = std::max(tile.y_max, static_cast<double>(wy[i]));
+      tile.x_min = std::min(tile.x_min, static_cast<double>(wx[i]));
+      tile.x_max = std::max(tile.x_max, static_cast<double>(wx[i]));
+      tile.y_min = std::min(tile.y_min, static_cast<double>(wy[i]));
+      tile.y_max = std::max(tile.y_max, static_cast<double>(wy[i]));
     }
   }
   const cv::Size tile_size(tile.width, tile.height);
@@ -749,10 +758,10 @@ RenderedFrame Renderer::render(const ExposurePath& path, const ImagingConditions
         const double w = g(2, 0) * rx[i] + g(2, 1) * ry[i] + g(2, 2);
         const bool hits = down < -1e-6 && std::abs(w) > 1e-12;
         // Clamped so that the fixed-point maps (shorts) never overflow; off-tile means border.
-        mx[i] = hits ? static_cast<float>(std::max(-1e4, std::min(3e4, (g(0, 0) * rx[i] + g(0, 1) * ry[i] + g(0, 2)) / w)))
-                     : -1e4f;
-        my[i] = hits ? static_cast<float>(std::max(-1e4, std::min(3e4, (g(1, 0) * rx[i] + g(1, 1) * ry[i] + g(1, 2)) / w)))
-                     : -1e4f;
+        const double tx = (g(0, 0) * rx[i] + g(0, 1) * ry[i] + g(0, 2)) / w;
+        const double ty = (g(1, 0) * rx[i] + g(1, 1) * ry[i] + g(1, 2)) / w;
+        mx[i] = hits ? static_cast<float>(std::max(-1e4, std::min(3e4, tx))) : -1e4f;
+        my[i] = hits ? static_cast<float>(std::max(-1e4, std::min(3e4, ty))) : -1e4f;
       }
     }
     fixedPointMaps(coarse_x, coarse_y, width, height, &fixed_xy, &fixed_fraction);

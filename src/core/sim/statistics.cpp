@@ -27,7 +27,9 @@ DecodeOutcome decodeNodeRegion(const cv::Mat& image, const NodeInView& view, con
   for (const std::string& payload : decodeDataMatrix(region, timeout_ms, 2)) {
     const bool well_formed = static_cast<int>(payload.size()) == model.id_digits + 1 &&
                              std::all_of(payload.begin(), payload.end(), [](char c) { return c >= '0' && c <= '9'; });
-    if (well_formed && payload.compare(0, model.id_digits, prefix) == 0 && payload.back() >= '1' && payload.back() <= '8')
+    const bool ours = well_formed && payload.compare(0, model.id_digits, prefix) == 0 &&
+                      payload.back() >= '1' && payload.back() <= '8';
+    if (ours)
       outcome.decoded = true;
     else if (well_formed)
       outcome.misread = true;

@@ -37,7 +37,9 @@ const char* activityName(Activity activity) {
   return "?";
 }
 
-std::vector<std::string> scenarioNames() { return {"slow", "fast", "backward", "crouch", "standing", "lowlight", "mixed"}; }
+std::vector<std::string> scenarioNames() {
+  return {"slow", "fast", "backward", "crouch", "standing", "lowlight", "mixed"};
+}
 
 Scenario scenarioByName(const std::string& name) {
   Scenario s;
@@ -219,7 +221,8 @@ Walk::Walk(const Warehouse& warehouse, const Scenario& scenario, const WalkOptio
     cv::Vec2d to_next = route[next] - cv::Vec2d(x, y);
     double distance = cv::norm(to_next);
     const cv::Vec2d after = route[next + 1] - route[next];
-    const double corner = std::abs(std::remainder(std::atan2(after[1], after[0]) - std::atan2(to_next[1], to_next[0]), 2 * M_PI));
+    const double corner =
+        std::abs(std::remainder(std::atan2(after[1], after[0]) - std::atan2(to_next[1], to_next[0]), 2 * M_PI));
     if (corner > 0.5 && distance < 1.5) target_speed = std::min(target_speed, 0.5 + 0.5 * distance);
     speed = approach(speed, target_speed, (target_speed > speed ? 1.2 : 1.8) * dt);
     double step = speed * dt;
@@ -245,7 +248,8 @@ Walk::Walk(const Warehouse& warehouse, const Scenario& scenario, const WalkOptio
       heading_rate = std::abs(span.turn_rad) / std::max(0.5, span.duration_s - 0.5);
       if (span_left < 0.5) heading_rate = 0;
     }
-    heading += std::max(-heading_rate * dt, std::min(heading_rate * dt, std::remainder(target_heading - heading, 2 * M_PI)));
+    const double heading_error = std::remainder(target_heading - heading, 2 * M_PI);
+    heading += std::max(-heading_rate * dt, std::min(heading_rate * dt, heading_error));
     // Crouch once stopped; stand up during the last second.
     const bool crouched = span.kind == Activity::kCrouch && speed < 0.1 && span_left > 1.0;
     height = approach(height, crouched ? options.crouch_height_m : options.standing_height_m, 0.45 * dt);
@@ -280,8 +284,9 @@ Pose Walk::vestInMap(double t_s) const {
   const double gait = lerp(a.gait, b.gait), phase = lerp(a.phase, b.phase);
   double wobble[4] = {0, 0, 0, 0};
   // Crouched people fidget (reach, shift, look around): part of the walking jolts.
-  const double crouched = std::min(1.0, std::max(0.0, (options_.standing_height_m - lerp(a.height, b.height)) /
-                                                          (options_.standing_height_m - options_.crouch_height_m + 1e-9)));
+  const double crouch_depth = options_.standing_height_m - options_.crouch_height_m + 1e-9;
+  const double below_standing = options_.standing_height_m - lerp(a.height, b.height);
+  const double crouched = std::min(1.0, std::max(0.0, below_standing / crouch_depth));
   const double moving = std::max(std::min(1.0, gait), 0.6 * crouched);
   for (int channel = 0; channel < 4; ++channel) {
     for (const Wobble& w : wobble_[channel])

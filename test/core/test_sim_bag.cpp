@@ -17,6 +17,8 @@
 #include <vector>
 
 #include <geometry_msgs/PoseStamped.h>
+#include <opencv2/imgcodecs.hpp>
+#include <yaml-cpp/yaml.h>
 #include <nav_msgs/Odometry.h>
 #include <rosbag/bag.h>
 #include <rosbag/view.h>
@@ -244,4 +246,52 @@ TEST_F(SimBag, BadArgumentsExitNonZeroWithOneLine) {
   }
   EXPECT_EQ(run("--help", dir_ + "/help.out", dir_ + "/help.err"), 0);
   EXPECT_NE(readFile(dir_ + "/help.out").find("--scenario"), std::string::npos);
+}
+
+TEST_F(SimBag, StillsWithCameraYamlNodesAndTruth) {
+  const std::string stills = dir_ + "/stills";
+  ASSERT_EQ(run("--scenario fast --seed 9 --stills " + stills + " --count 5 --width 320 --height 256 --focal 600 --quiet",
+                dir_ + "/s.out", dir_ + "/s.err"),
+            0)
+      << readFile(dir_ + "/s.err");
+  // camera.yaml in the ROS calibration format: the calibration, off the true optics.
+  const YAML::Node camera = YAML::LoadFile(stills + "/camera.yaml");
+  EXPECT_EQ(camera["image_width"].as<int>(), 320);
+  EXPECT_EQ(camera["image_height"].as<int>(), 256);
+  EXPECT_EQ(camera["distortion_model"].as<std::string>(), "plumb_bob");
+  EXPECT_EQ(camera["camera_matrix"]["data"].size(), 9u);
+  EXPECT_EQ(camera["distortion_coefficients"]["data"].size(), 5u);
+  EXPECT_EQ(camera["rectification_matrix"]["rows"].as<int>(), 3);
+  EXPECT_EQ(camera["projection_matrix"]["data"].size(), 12u);
+  EXPECT_FALSE(camera["camera_name"].as<std::string>().empty());
+  const double fx = camera["camera_matrix"]["data"][0].as<double>();
+  EXPECT_NEAR(std::abs(fx / 600.0 - 1), 0.003, 1e-9);
+  const auto nodes = ground_node_localization::NodeMap::loadFile(stills + "/nodes.yaml");
+  // truth.json (JSON is YAML): one entry per image, every fifth without a node.
+  const YAML::Node truth = YAML::LoadFile(stills + "/truth.json");
+  ASSERT_EQ(truth.size(), 5u);
+  for (std::size_t i = 0; i < truth.size(); ++i) {
+    const YAML::Node& entry = truth[i];
+    const cv::Mat image = cv::imread(stills + "/" + entry["image"].as<std::string>(), cv::IMREAD_UNCHANGED);
+    ASSERT_FALSE(image.empty());
+    EXPECT_EQ(image.type(), CV_8UC1);
+    EXPECT_EQ(image.cols, 320);
+    EXPECT_TRUE(entry["camera_in_map"]["qw"].IsDefined());
+    if (i == 4) {
+      EXPECT_TRUE(entry["node_id"].IsNull());
+      EXPECT_EQ(entry["nodes_partly_in_view"].as<int>(), 0);
+      continue;
+    }
+    ASSERT_FALSE(entry["node_id"].IsNull()) << "image " << i;
+    EXPECT_NE(nodes.find(entry["node_id"].as<long long>()), nullptr);
+    const int rotation = entry["rotation"].as<int>();
+    EXPECT_GE(rotation, 0);
+    EXPECT_LE(rotation, 3);
+    EXPECT_GT(entry["code_px"].as<double>(), 1.0);
+    EXPECT_GE(entry["blur_px"].as<double>(), 0.0);
+    EXPECT_EQ(entry["points"].size(), 9u);
+    // The camera is above the floor in both frames, at the same height.
+    EXPECT_NEAR(entry["camera_in_node"]["z"].as<double>(), entry["camera_in_map"]["z"].as<double>(), 1e-6);
+    EXPECT_GT(entry["camera_in_node"]["z"].as<double>(), 0.5);
+  }
 }

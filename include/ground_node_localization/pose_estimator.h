@@ -53,6 +53,9 @@ struct PoseEstimatorParams {
                                      ///< its own darkness); false: darkness centroid only (pulled ~0.1 module
                                      ///< towards the finder L under blur)
   double refine_window = 0.8;        ///< [0.3, 1.0] sub-pixel refinement window, fraction of the cell pitch
+  // --- identification
+  int min_codes_to_identify = 2;     ///< [1, 8] agreeing, well-placed codes needed to take the node id from them
+                                     ///< (2: a single misread can never identify; fewer codes still orient)
   // --- orientation
   double corner_std_ratio = 0.6;     ///< [0, 1] corner orientation when the lowest corner std-dev is below
                                      ///< this fraction of the second lowest

@@ -213,6 +213,8 @@ std::string PoseEstimatorParams::validate() const {
   check(code_size_hypotheses >= 1 && code_size_hypotheses <= 7, "code_size_hypotheses", code_size_hypotheses,
         "in [1, 7]");
   check(refine_window >= 0.3 && refine_window <= 1.0, "refine_window", refine_window, "in [0.3, 1]");
+  check(min_codes_to_identify >= 1 && min_codes_to_identify <= 8, "min_codes_to_identify", min_codes_to_identify,
+        "in [1, 8]");
   check(corner_std_ratio >= 0 && corner_std_ratio <= 1, "corner_std_ratio", corner_std_ratio, "in [0, 1]");
   check(corner_window >= 0.2 && corner_window <= 1, "corner_window", corner_window, "in [0.2, 1]");
   check(flip_error_ratio >= 1 && flip_error_ratio <= 100, "flip_error_ratio", flip_error_ratio, "in [1, 100]");
@@ -696,6 +698,10 @@ PoseResult PoseEstimator::estimate(const cv::Mat& image, const NodeRoi& roi, con
   for (const auto& code : code_list)
     if (code.accepted) result.accepted_codes.push_back(code);
     else result.refused_codes.push_back(code);
+  // A payload is evidence, not proof: libdmtx misreads small symbols into other well-formed ids,
+  // which a dense map mostly contains. The id needs min_codes_to_identify agreeing codes; fewer
+  // still orient the grid (a misread does not turn the finder L), the id then stays unknown.
+  if (node_id >= 0 && static_cast<int>(result.accepted_codes.size()) < params_.min_codes_to_identify) node_id = -1;
 
   // Corner standard deviations (raw image, grid-aligned windows inside the cells).
   const int corner_cells[4] = {0, 2, 6, 8};  // lattice order

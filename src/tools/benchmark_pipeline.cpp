@@ -161,7 +161,7 @@ int main(int argc, char** argv) {
   const double rate_hz = 15.0, exposure_s = 0.003;
   Timing with_node, without_node, paper_with, paper_without;
   int sharp_whole = 0, fixes_on_sharp = 0, corner_oriented = 0, corner_right = 0, code_oriented = 0, code_right = 0;
-  int misidentified = 0;
+  int misidentified = 0, identified = 0;
   std::vector<double> position_errors, nees;
   double s = 0;  // arc length along the walk
   const GroundNode start = aisle_nodes.empty() ? warehouse->trueMap().nodes().front() : aisle_nodes[aisle_nodes.size() / 2];
@@ -206,6 +206,7 @@ int main(int argc, char** argv) {
     if (!r.fix) continue;
     ++fixes_on_sharp;
     if (r.pose.node_id >= 0 && r.pose.node_id != truth.id) ++misidentified;
+    if (r.pose.node_id >= 0) ++identified;
     // Nearest candidate for the position (the rotation is scored separately).
     const Pose& chosen = r.pose.camera_in_node[0];
     const cv::Vec3d true_position = truth.camera_in_node.t;
@@ -254,7 +255,7 @@ int main(int argc, char** argv) {
               position_errors.empty() ? NAN : 100 * *std::max_element(position_errors.begin(), position_errors.end()));
   std::printf("  orientation from the corner mark: right %d / %d (%.1f %%); from codes: right %d / %d\n", corner_right,
               corner_oriented, corner_oriented ? 100.0 * corner_right / corner_oriented : 0.0, code_right, code_oriented);
-  std::printf("  wrong node ids reported: %d\n", misidentified);
+  std::printf("  identified by codes: %d; wrong node ids reported: %d\n", identified, misidentified);
   double mean_nees = 0;
   for (double v : nees) mean_nees += v;
   if (!nees.empty()) mean_nees /= nees.size();

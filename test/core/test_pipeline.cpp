@@ -169,10 +169,14 @@ TEST(Pipeline, OrientationFromCodeAndFromCornerMark) {
     if (!codes.acceptedPayloads().empty()) {
       ++by_code;
       EXPECT_EQ(with_codes.oriented_by, OrientationSource::kCode);
-      EXPECT_EQ(with_codes.node_id, kNodeId);
-      EXPECT_EQ(with_codes.identified_by, IdentificationSource::kDecoded);
       EXPECT_LT(maxPointError(with_codes, still.truth), 1.5);
-      EXPECT_EQ(with_codes.camera_in_map.size(), 4u);
+      if (with_codes.accepted_codes.size() >= 2) {  // min_codes_to_identify
+        EXPECT_EQ(with_codes.node_id, kNodeId);
+        EXPECT_EQ(with_codes.identified_by, IdentificationSource::kDecoded);
+        EXPECT_EQ(with_codes.camera_in_map.size(), 4u);
+      } else {
+        EXPECT_EQ(with_codes.node_id, -1) << "one code alone identified the node";
+      }
     }
     // Without codes: the corner mark.
     const PoseResult without = estimator.estimate(still.image, roi, camera, nullptr, &grid);
@@ -241,6 +245,13 @@ TEST(Pipeline, CraftedMisreadsAreRefused) {
   } else {
     EXPECT_EQ(r.node_id, -1) << "one genuine against one misread: neither may identify the node";
   }
+  // (a') The other node's payload alone, in the right cell: it passes every check a single code
+  // can pass, so it orients but never identifies.
+  r = run({other_node});
+  ASSERT_TRUE(r.fix);
+  EXPECT_EQ(r.node_id, -1);
+  EXPECT_EQ(r.identified_by, IdentificationSource::kNone);
+  EXPECT_TRUE(r.camera_in_map.empty());
   // (b) The other node's payload alone: disagreement is impossible, but its cell must fit its
   // position; give it a cell digit that does not match where it sits.
   DecodedCode wrong_cell = genuine;

@@ -61,6 +61,8 @@ const char* kUsage =
     "  --focal PX                 true focal length [2400]\n"
     "  --lux L --exposure-ms MS --gain G   override the scenario's light (gain <= 0: auto)\n"
     "  --warehouse-length M --warehouse-width M --node-spacing M   [24 18 1.2]\n"
+    "  --no-rack-shadows          racks cast no shadows (and ceiling lights are even)\n"
+    "  --no-racks                 an open floor: no rack blocks, lane lines or shadows\n"
     "  --survey-error-m M         per-axis std of surveyed node positions [0.002]\n"
     "  --survey-error-deg D       std of surveyed node headings [0.2]\n"
     "  --calib-focal-error R      |fx_cal/fx - 1| of camera_info [0.003]\n"
@@ -90,6 +92,7 @@ struct Options {
   double mount_error_m = 0.005, mount_error_rad = 0.3 * kDeg;
   sim::OdometryOptions odometry;
   bool decode_stats = true;
+  sim::FloorStyle floor;
   bool quiet = false;
 };
 
@@ -122,6 +125,8 @@ Options parse(int argc, char** argv) {
     if (flag == "--exact") { exact = true; continue; }
     if (flag == "--no-decode-stats") { o.decode_stats = false; continue; }
     if (flag == "--quiet") { o.quiet = true; continue; }
+    if (flag == "--no-rack-shadows") { o.floor.shadows = false; continue; }
+    if (flag == "--no-racks") { o.warehouse.racks = false; continue; }
     if (i + 1 >= argc) throw UsageError("missing value after " + flag);
     const std::string value = argv[++i];
     const auto number = [&]() { return parseNumber(flag, value); };
@@ -529,7 +534,7 @@ int main(int argc, char** argv) {
     run.warehouse = std::make_shared<sim::Warehouse>(o.warehouse, NodeModel(), o.seed);
     run.optics = sim::CameraIntrinsics::referenceDevice(o.width, o.height, o.focal_px);
     run.calibrated = sim::perturbCalibration(run.optics, o.calibration, o.seed);
-    run.renderer = std::make_unique<sim::Renderer>(run.warehouse, run.optics);
+    run.renderer = std::make_unique<sim::Renderer>(run.warehouse, run.optics, o.floor);
     if (!o.out.empty()) runBag(run);
     else runStills(run);
   } catch (const std::exception& e) {

@@ -111,6 +111,7 @@ class Renderer {
 
   // Not thread-safe: one Renderer per thread.
   mutable std::map<long long, std::shared_ptr<StickerMaster>> sticker_cache_;
+  mutable std::uint64_t sticker_clock_ = 0;
 };
 
 /// Gain that brings white paper (albedo 0.85) under `conditions` to about 190 DN.

@@ -99,6 +99,7 @@ struct Renderer::StickerMaster {
   // CV_32FC2 (albedo, coverage), level k at kMasterTexelM * 2^k per texel (area averages).
   std::vector<cv::Mat> levels;
   double half_extent_m; // from the sticker centre to the patch edge
+  std::uint64_t last_used = 0;
 };
 
 double autoGain(const ImagingConditions& c) {
@@ -134,7 +135,10 @@ Renderer::Renderer(std::shared_ptr<const Warehouse> warehouse, const CameraIntri
 
 const Renderer::StickerMaster& Renderer::stickerMaster(long long id) const {
   auto found = sticker_cache_.find(id);
-  if (found != sticker_cache_.end()) return *found->second;
+  if (found != sticker_cache_.end()) {
+    found->second->last_used = ++sticker_clock_;
+    return *found->second;
+  }
   const NodeModel& model = warehouse_->model();
   auto master = std::make_shared<StickerMaster>();
   master->half_extent_m = 0.5 * model.sticker_size + kStickerMarginM;
@@ -202,7 +206,13 @@ const Renderer::StickerMaster& Renderer::stickerMaster(long long id) const {
     cv::resize(finer, half, cv::Size(finer.cols / 2, finer.rows / 2), 0, 0, cv::INTER_AREA);
     master->levels.push_back(half);
   }
-  if (sticker_cache_.size() >= kStickerCacheSize) sticker_cache_.erase(sticker_cache_.begin());
+  if (sticker_cache_.size() >= kStickerCacheSize) {  // evict the least recently used
+    auto oldest = sticker_cache_.begin();
+    for (auto it = sticker_cache_.begin(); it != sticker_cache_.end(); ++it)
+      if (it->second->last_used < oldest->second->last_used) oldest = it;
+    sticker_cache_.erase(oldest);
+  }
+  master->last_used = ++sticker_clock_;
   sticker_cache_[id] = master;
   return *master;
 }

@@ -26,6 +26,14 @@
 namespace ground_node_localization {
 
 class CodeReaderNodelet : public nodelet::Nodelet {
+ public:
+  // Inputs and timers stop first, so that no callback runs while the members go away.
+  ~CodeReaderNodelet() override {
+    diagnostics_timer_.stop();
+    image_sub_.unsubscribe();
+    region_sub_.unsubscribe();
+  }
+
  private:
   using Config = CodeReaderConfig;
 

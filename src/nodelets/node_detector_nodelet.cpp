@@ -31,6 +31,15 @@
 namespace ground_node_localization {
 
 class NodeDetectorNodelet : public nodelet::Nodelet {
+ public:
+  // Inputs and timers stop first, so that no callback runs while the members go away.
+  ~NodeDetectorNodelet() override {
+    diagnostics_timer_.stop();
+    std::lock_guard<std::mutex> lock(connect_mutex_);
+    image_sub_.shutdown();
+    info_sub_.shutdown();
+  }
+
  private:
   using Config = NodeDetectorConfig;
 

@@ -39,6 +39,15 @@
 namespace ground_node_localization {
 
 class PoseEstimatorNodelet : public nodelet::Nodelet {
+ public:
+  // Inputs and timers stop first, so that no callback runs while the members go away.
+  ~PoseEstimatorNodelet() override {
+    diagnostics_timer_.stop();
+    tf_timer_.stop();
+    image_sub_.unsubscribe();
+    codes_sub_.unsubscribe();
+  }
+
  private:
   using Config = PoseEstimatorConfig;
   enum class TfMode { kMapToOdom, kMapToBase, kNone };

@@ -94,6 +94,10 @@ target_link_libraries(detect_image ${PROJECT_NAME}_core)
 add_executable(benchmark_pipeline src/tools/benchmark_pipeline.cpp)
 target_link_libraries(benchmark_pipeline ${PROJECT_NAME}_sim ${PROJECT_NAME}_core)
 
+add_executable(benchmark_nodelets src/tools/benchmark_nodelets.cpp)
+add_dependencies(benchmark_nodelets ${PROJECT_NAME}_generate_messages_cpp)
+target_link_libraries(benchmark_nodelets ${catkin_LIBRARIES})
+
 install(TARGETS ${PROJECT_NAME}_core ${PROJECT_NAME}_nodelets
   ARCHIVE DESTINATION ${CATKIN_PACKAGE_LIB_DESTINATION}
   LIBRARY DESTINATION ${CATKIN_PACKAGE_LIB_DESTINATION}

@@ -208,7 +208,7 @@ CodeReadResult CodeReader::readWithGrid(const cv::Mat& image, const NodeGrid& gr
     const cv::Point2d centre(l[cell]);
     const double c0 = (side - 1) / 2.0;
     cv::Matx23d patch_to_image(ux.x, uy.x, centre.x - c0 * (ux.x + uy.x), ux.y, uy.y, centre.y - c0 * (ux.y + uy.y));
-    cv::warpAffine(image, patch_, patch_to_image, cv::Size(side, side), cv::INTER_LINEAR | cv::WARP_INVERSE_MAP,
+    cv::warpAffine(image, patch_, patch_to_image, cv::Size(side, side), cv::INTER_CUBIC | cv::WARP_INVERSE_MAP,
                    cv::BORDER_REPLICATE);
     request.time_budget_ms = remaining;
     bool timed_out = false;

@@ -77,6 +77,7 @@ add_library(${PROJECT_NAME}_nodelets
   src/nodelets/ros_conversions.cpp
   src/nodelets/stage_diagnostics.cpp
   src/nodelets/stage_params.cpp
+  src/nodelets/nodelet_startup.cpp
   src/nodelets/node_map_publisher.cpp
   src/nodelets/node_detector_nodelet.cpp
   src/nodelets/code_reader_nodelet.cpp

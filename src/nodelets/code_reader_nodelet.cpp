@@ -20,6 +20,7 @@
 #include "ground_node_localization/code_reader.h"
 #include "ground_node_localization/node_map.h"
 #include "ros_conversions.h"
+#include "nodelet_startup.h"
 #include "stage_params.h"
 #include "stage_diagnostics.h"
 
@@ -29,7 +30,7 @@ class CodeReaderNodelet : public nodelet::Nodelet {
  public:
   // Inputs and timers stop first, so that no callback runs while the members go away.
   ~CodeReaderNodelet() override {
-    diagnostics_timer_.stop();
+    diagnostics_.stop();
     image_sub_.unsubscribe();
     region_sub_.unsubscribe();
   }
@@ -61,41 +62,21 @@ class CodeReaderNodelet : public nodelet::Nodelet {
   ros::Publisher codes_pub_;
 
   long attempts_ = 0, successes_ = 0;  // frame path only
-  diagnostic_updater::Updater updater_;
   StageDiagnostics diagnostics_;
-  ros::WallTimer diagnostics_timer_;
 };
 
 void CodeReaderNodelet::onInit() {
   ros::NodeHandle& nh = getNodeHandle();
   ros::NodeHandle& pnh = getPrivateNodeHandle();
-  std::string map_path;
-  if (!pnh.getParam("node_map", map_path) || map_path.empty()) {
-    NODELET_FATAL("Parameter ~node_map is not set: give the node map YAML (node_map:=FILE)");
-    throw std::runtime_error("~node_map is not set");
-  }
-  try {
-    node_map_.reset(new NodeMap(NodeMap::loadFile(map_path)));
-  } catch (const NodeMapError& e) {
-    NODELET_FATAL("Node map does not validate: %s", e.what());
-    throw;
-  }
-  Config config = Config::__getDefault__();
-  config.__fromServer__(pnh);
+  node_map_.reset(new NodeMap(loadNodeMapParam(pnh, getName())));
+  const Config config = startupConfig<Config>(pnh, getName(), "cfg/CodeReader.cfg");
   pending_params_ = toParams(config);
   pending_enabled_ = config.enabled;
-  const std::string invalid = pending_params_.validate();
-  if (!invalid.empty()) {
-    NODELET_FATAL("Parameter of %s out of range: %s (see cfg/CodeReader.cfg)", getName().c_str(), invalid.c_str());
-    throw std::runtime_error("invalid parameter: " + invalid);
-  }
   reconfigure_server_.reset(new dynamic_reconfigure::Server<Config>(config_mutex_, pnh));
   reconfigure_server_->setCallback(
       boost::bind(&CodeReaderNodelet::onReconfigure, this, boost::placeholders::_1, boost::placeholders::_2));
 
-  updater_.setHardwareID("ground_node_localization");
-  diagnostics_.attach(&updater_, getName() + ": code reading");
-  diagnostics_timer_ = nh.createWallTimer(ros::WallDuration(1.0), [this](const ros::WallTimerEvent&) { updater_.update(); });
+  diagnostics_.start(nh, pnh, getName(), "code reading");
 
   sync_.reset(new message_filters::TimeSynchronizer<sensor_msgs::Image, NodeRegion>(10));
   sync_->connectInput(image_sub_, region_sub_);

@@ -25,6 +25,7 @@
 #include "ground_node_localization/node_detector.h"
 #include "ground_node_localization/node_map.h"
 #include "ros_conversions.h"
+#include "nodelet_startup.h"
 #include "stage_params.h"
 #include "stage_diagnostics.h"
 
@@ -34,7 +35,7 @@ class NodeDetectorNodelet : public nodelet::Nodelet {
  public:
   // Inputs and timers stop first, so that no callback runs while the members go away.
   ~NodeDetectorNodelet() override {
-    diagnostics_timer_.stop();
+    diagnostics_.stop();
     std::lock_guard<std::mutex> lock(connect_mutex_);
     image_sub_.shutdown();
     info_sub_.shutdown();
@@ -76,26 +77,14 @@ class NodeDetectorNodelet : public nodelet::Nodelet {
   ros::Publisher image_pub_;
 
   std::map<std::string, ros::WallTime> last_logged_;  // frame path only: per-kind error throttle
-  diagnostic_updater::Updater updater_;
   StageDiagnostics diagnostics_;
-  ros::WallTimer diagnostics_timer_;
 };
 
 void NodeDetectorNodelet::onInit() {
   ros::NodeHandle& nh = getNodeHandle();
   ros::NodeHandle& pnh = getPrivateNodeHandle();
 
-  std::string map_path;
-  if (!pnh.getParam("node_map", map_path) || map_path.empty()) {
-    NODELET_FATAL("Parameter ~node_map is not set: give the node map YAML (node_map:=FILE)");
-    throw std::runtime_error("~node_map is not set");
-  }
-  try {
-    model_ = NodeMap::loadFile(map_path).model();
-  } catch (const NodeMapError& e) {
-    NODELET_FATAL("Node map does not validate: %s", e.what());
-    throw;
-  }
+  model_ = loadNodeMapParam(pnh, getName()).model();
   std::string reference_path;
   pnh.param("reference_image", reference_path, std::string());
   if (!reference_path.empty()) {
@@ -107,22 +96,12 @@ void NodeDetectorNodelet::onInit() {
     }
   }
 
-  // Validate the start-up values before the reconfigure server clamps them silently.
-  Config config = Config::__getDefault__();
-  config.__fromServer__(pnh);
-  pending_params_ = toParams(config);
-  const std::string invalid = pending_params_.validate();
-  if (!invalid.empty()) {
-    NODELET_FATAL("Parameter of %s out of range: %s (see cfg/NodeDetector.cfg)", getName().c_str(), invalid.c_str());
-    throw std::runtime_error("invalid parameter: " + invalid);
-  }
+  pending_params_ = toParams(startupConfig<Config>(pnh, getName(), "cfg/NodeDetector.cfg"));
   reconfigure_server_.reset(new dynamic_reconfigure::Server<Config>(config_mutex_, pnh));
   reconfigure_server_->setCallback(
       boost::bind(&NodeDetectorNodelet::onReconfigure, this, boost::placeholders::_1, boost::placeholders::_2));
 
-  updater_.setHardwareID("ground_node_localization");
-  diagnostics_.attach(&updater_, getName() + ": node detection");
-  diagnostics_timer_ = nh.createWallTimer(ros::WallDuration(1.0), [this](const ros::WallTimerEvent&) { updater_.update(); });
+  diagnostics_.start(nh, pnh, getName(), "node detection");
 
   it_.reset(new image_transport::ImageTransport(nh));
   image_topic_ = nh.resolveName("camera/image_raw");

@@ -14,6 +14,7 @@
 #include <mutex>
 
 #include "ground_node_localization/node_map.h"
+#include "nodelet_startup.h"
 
 namespace ground_node_localization {
 
@@ -49,17 +50,8 @@ void NodeMapPublisherNodelet::onInit() {
   ros::NodeHandle& nh = getNodeHandle();
   ros::NodeHandle& pnh = getPrivateNodeHandle();
 
-  std::string path;
-  if (!pnh.getParam("node_map", path) || path.empty()) {
-    NODELET_FATAL("Parameter ~node_map is not set: give the path of the node map YAML (node_map:=FILE)");
-    throw std::runtime_error("~node_map is not set");
-  }
-  try {
-    map_ = NodeMap::loadFile(path);
-  } catch (const NodeMapError& e) {
-    NODELET_FATAL("Node map does not validate: %s", e.what());
-    throw;
-  }
+  map_ = loadNodeMapParam(pnh, getName());
+  const std::string path = pnh.param<std::string>("node_map", "");
   pnh.param("map_frame", frame_, std::string());
   if (frame_.empty()) frame_ = map_.frameId();
   pnh.param("label_radius", label_radius_m_, label_radius_m_);

@@ -33,6 +33,7 @@
 #include "ground_node_localization/pose_estimator.h"
 #include "ground_node_localization/wearer_pose.h"
 #include "ros_conversions.h"
+#include "nodelet_startup.h"
 #include "stage_params.h"
 #include "stage_diagnostics.h"
 
@@ -42,7 +43,7 @@ class PoseEstimatorNodelet : public nodelet::Nodelet {
  public:
   // Inputs and timers stop first, so that no callback runs while the members go away.
   ~PoseEstimatorNodelet() override {
-    diagnostics_timer_.stop();
+    diagnostics_.stop();
     tf_timer_.stop();
     image_sub_.unsubscribe();
     codes_sub_.unsubscribe();
@@ -103,25 +104,13 @@ class PoseEstimatorNodelet : public nodelet::Nodelet {
   ros::Publisher pose_pub_, candidates_pub_, detections_pub_, debug_pub_;
 
   long frames_with_node_ = 0, fixes_ = 0;  // frame path only
-  diagnostic_updater::Updater updater_;
   StageDiagnostics diagnostics_;
-  ros::WallTimer diagnostics_timer_;
 };
 
 void PoseEstimatorNodelet::onInit() {
   ros::NodeHandle& nh = getNodeHandle();
   ros::NodeHandle& pnh = getPrivateNodeHandle();
-  std::string map_path;
-  if (!pnh.getParam("node_map", map_path) || map_path.empty()) {
-    NODELET_FATAL("Parameter ~node_map is not set: give the node map YAML (node_map:=FILE)");
-    throw std::runtime_error("~node_map is not set");
-  }
-  try {
-    node_map_.reset(new NodeMap(NodeMap::loadFile(map_path)));
-  } catch (const NodeMapError& e) {
-    NODELET_FATAL("Node map does not validate: %s", e.what());
-    throw;
-  }
+  node_map_.reset(new NodeMap(loadNodeMapParam(pnh, getName())));
   pnh.param("map_frame", map_frame_, std::string());
   if (map_frame_.empty()) map_frame_ = node_map_->frameId();
   pnh.param("odom_frame", odom_frame_, std::string("odom"));
@@ -148,16 +137,10 @@ void PoseEstimatorNodelet::onInit() {
     throw std::runtime_error("frames must differ");
   }
 
-  Config config = Config::__getDefault__();
-  config.__fromServer__(pnh);
+  const Config config = startupConfig<Config>(pnh, getName(), "cfg/PoseEstimator.cfg");
   pending_params_ = toParams(config);
   pending_survey_.position_sigma_m = config.survey_position_sigma_m;
   pending_survey_.yaw_sigma_rad = config.survey_yaw_sigma_deg * M_PI / 180.0;
-  const std::string invalid = pending_params_.validate();
-  if (!invalid.empty()) {
-    NODELET_FATAL("Parameter of %s out of range: %s (see cfg/PoseEstimator.cfg)", getName().c_str(), invalid.c_str());
-    throw std::runtime_error("invalid parameter: " + invalid);
-  }
   reconfigure_server_.reset(new dynamic_reconfigure::Server<Config>(config_mutex_, pnh));
   reconfigure_server_->setCallback(
       boost::bind(&PoseEstimatorNodelet::onReconfigure, this, boost::placeholders::_1, boost::placeholders::_2));
@@ -165,9 +148,7 @@ void PoseEstimatorNodelet::onInit() {
   tf_buffer_.reset(new tf2_ros::Buffer(ros::Duration(30.0)));
   tf_listener_.reset(new tf2_ros::TransformListener(*tf_buffer_, nh));
 
-  updater_.setHardwareID("ground_node_localization");
-  diagnostics_.attach(&updater_, getName() + ": pose estimation");
-  diagnostics_timer_ = nh.createWallTimer(ros::WallDuration(1.0), [this](const ros::WallTimerEvent&) { updater_.update(); });
+  diagnostics_.start(nh, pnh, getName(), "pose estimation");
 
   pose_pub_ = nh.advertise<geometry_msgs::PoseWithCovarianceStamped>("ground_node/pose", 10);
   candidates_pub_ = nh.advertise<geometry_msgs::PoseArray>("ground_node/pose_candidates", 10);

@@ -6,8 +6,12 @@
 
 namespace ground_node_localization {
 
-void StageDiagnostics::attach(diagnostic_updater::Updater* updater, const std::string& task_name) {
-  updater->add(task_name, this, &StageDiagnostics::produce);
+void StageDiagnostics::start(ros::NodeHandle& nh, ros::NodeHandle& private_nh, const std::string& nodelet_name,
+                             const std::string& task) {
+  updater_.reset(new diagnostic_updater::Updater(nh, private_nh, nodelet_name));
+  updater_->setHardwareID("ground_node_localization");
+  updater_->add(nodelet_name + ": " + task, this, &StageDiagnostics::produce);
+  timer_ = nh.createWallTimer(ros::WallDuration(1.0), [this](const ros::WallTimerEvent&) { updater_->update(); });
 }
 
 void StageDiagnostics::frame(double ms) {

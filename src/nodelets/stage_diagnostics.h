@@ -7,6 +7,7 @@
 #include <ros/ros.h>
 
 #include <map>
+#include <memory>
 #include <mutex>
 #include <string>
 
@@ -14,8 +15,11 @@ namespace ground_node_localization {
 
 class StageDiagnostics {
  public:
-  /// Registers one status named `task_name` in `updater`.
-  void attach(diagnostic_updater::Updater* updater, const std::string& task_name);
+  /// Publishes one status named "<nodelet_name>: <task>" on /diagnostics, updated every second.
+  void start(ros::NodeHandle& nh, ros::NodeHandle& private_nh, const std::string& nodelet_name,
+             const std::string& task);
+  /// Stops the updates (before the owner's members go away).
+  void stop() { timer_.stop(); }
 
   /// A frame was processed (or refused) in `ms` milliseconds.
   void frame(double ms);
@@ -31,6 +35,8 @@ class StageDiagnostics {
  private:
   void produce(diagnostic_updater::DiagnosticStatusWrapper& status);
 
+  std::unique_ptr<diagnostic_updater::Updater> updater_;
+  ros::WallTimer timer_;
   std::mutex mutex_;
   long frames_ = 0;
   long frames_at_last_report_ = 0;

@@ -1,0 +1,19 @@
+#include "nodelet_startup.h"
+
+namespace ground_node_localization {
+
+NodeMap loadNodeMapParam(const ros::NodeHandle& private_nh, const std::string& nodelet_name) {
+  std::string path;
+  if (!private_nh.getParam("node_map", path) || path.empty()) {
+    ROS_FATAL("[%s] Parameter ~node_map is not set: give the node map YAML (node_map:=FILE)", nodelet_name.c_str());
+    throw std::runtime_error("~node_map is not set");
+  }
+  try {
+    return NodeMap::loadFile(path);
+  } catch (const NodeMapError& e) {
+    ROS_FATAL("[%s] Node map does not validate: %s", nodelet_name.c_str(), e.what());
+    throw;
+  }
+}
+
+}  // namespace ground_node_localization

@@ -1,0 +1,34 @@
+// Start-up steps every stage nodelet shares: the node map and the validated parameters. A node map
+// or a parameter that does not validate stops the nodelet (and, through required="true", the
+// launch) with the file, line and reason, or the parameter's name and value.
+#pragma once
+
+#include <ros/ros.h>
+
+#include <stdexcept>
+#include <string>
+
+#include "ground_node_localization/node_map.h"
+#include "stage_params.h"
+
+namespace ground_node_localization {
+
+/// Loads the node map named by ~node_map; logs FATAL with the loader's message and throws when it
+/// is missing or does not validate.
+NodeMap loadNodeMapParam(const ros::NodeHandle& private_nh, const std::string& nodelet_name);
+
+/// The .cfg defaults overridden by the parameter server (the params YAML), validated by the core
+/// before a reconfigure server could clamp them silently; logs FATAL and throws when out of range.
+template <class Config>
+Config startupConfig(const ros::NodeHandle& private_nh, const std::string& nodelet_name, const char* cfg_file) {
+  Config config = Config::__getDefault__();
+  config.__fromServer__(private_nh);
+  const std::string invalid = toParams(config).validate();
+  if (!invalid.empty()) {
+    ROS_FATAL("[%s] Parameter out of range: %s (see %s)", nodelet_name.c_str(), invalid.c_str(), cfg_file);
+    throw std::runtime_error("invalid parameter: " + invalid);
+  }
+  return config;
+}
+
+}  // namespace ground_node_localization

@@ -162,6 +162,8 @@ int main(int argc, char** argv) {
   Timing with_node, without_node, paper_with, paper_without;
   int sharp_whole = 0, fixes_on_sharp = 0, corner_oriented = 0, corner_right = 0, code_oriented = 0, code_right = 0;
   int misidentified = 0, identified = 0;
+  int corner_alone_claimed = 0, corner_alone_right = 0, corner_alone_ambiguous = 0;
+  PoseEstimator corner_estimator(surveyed.model(), &surveyed, PoseEstimatorParams());
   std::vector<double> position_errors, nees;
   double s = 0;  // arc length along the walk
   const GroundNode start = aisle_nodes.empty() ? warehouse->trueMap().nodes().front() : aisle_nodes[aisle_nodes.size() / 2];
@@ -224,6 +226,22 @@ int main(int argc, char** argv) {
       ++code_oriented;
       code_right += best_k == 0;
     }
+    // The corner mark alone (codes ignored), on every sharp fix: the >= 99 % goal's statistic.
+    {
+      const PoseResult corner_only = corner_estimator.estimate(frame.image, r.detection.roi, camera);
+      if (corner_only.fix && corner_only.oriented_by == OrientationSource::kCorner) {
+        ++corner_alone_claimed;
+        int k_best = 0;
+        double e_best = 1e9;
+        for (int k = 0; k < 4; ++k) {
+          const double e = cv::norm(corner_only.camera_in_node[k].translation - true_position);
+          if (e < e_best) e_best = e, k_best = k;
+        }
+        corner_alone_right += k_best == 0;
+      } else if (corner_only.fix) {
+        ++corner_alone_ambiguous;
+      }
+    }
     if (best_k == 0) {
       // NEES of the 6-dof pose: position, and the rotation error as a small angle in the node frame.
       cv::Matx33d true_r = truth.camera_in_node.R;
@@ -255,6 +273,9 @@ int main(int argc, char** argv) {
               position_errors.empty() ? NAN : 100 * *std::max_element(position_errors.begin(), position_errors.end()));
   std::printf("  orientation from the corner mark: right %d / %d (%.1f %%); from codes: right %d / %d\n", corner_right,
               corner_oriented, corner_oriented ? 100.0 * corner_right / corner_oriented : 0.0, code_right, code_oriented);
+  std::printf("  corner mark alone (codes ignored): right %d / %d claimed (%.1f %%), ambiguous %d\n",
+              corner_alone_right, corner_alone_claimed,
+              corner_alone_claimed ? 100.0 * corner_alone_right / corner_alone_claimed : 0.0, corner_alone_ambiguous);
   std::printf("  identified by codes: %d; wrong node ids reported: %d\n", identified, misidentified);
   double mean_nees = 0;
   for (double v : nees) mean_nees += v;

@@ -2,8 +2,11 @@
 //
 // One SPHERE_LIST holds every node and one LINE_LIST every heading, so rviz draws the whole map
 // in two draw calls; id labels are TEXT_VIEW_FACING markers only within label_radius of the
-// wearer (the latest ground_node/pose), re-sent when the wearer has moved. The topic is latched;
+// wearer (the latest ground_node/pose), re-sent when the wearer has moved; the node in view
+// (ground_node/detections) and the four candidates (ground_node/pose_candidates) follow each
+// frame, and vanish after a second without news. The topic is latched;
 // a subscriber that joins after a label update also gets the full map from the connect callback.
+#include <geometry_msgs/PoseArray.h>
 #include <geometry_msgs/PoseWithCovarianceStamped.h>
 #include <nodelet/nodelet.h>
 #include <pluginlib/class_list_macros.hpp>
@@ -13,6 +16,7 @@
 #include <cmath>
 #include <mutex>
 
+#include "ground_node_localization/NodeDetection.h"
 #include "ground_node_localization/node_map.h"
 #include "nodelet_startup.h"
 
@@ -22,6 +26,9 @@ class NodeMapPublisherNodelet : public nodelet::Nodelet {
  private:
   void onInit() override;
   void onPose(const geometry_msgs::PoseWithCovarianceStampedConstPtr& pose);
+  void onDetection(const NodeDetectionConstPtr& detection);
+  void onCandidates(const geometry_msgs::PoseArrayConstPtr& candidates);
+  void publishPartial(const visualization_msgs::MarkerArray& array);
   void onConnect(const ros::SingleSubscriberPublisher& subscriber);
 
   visualization_msgs::Marker baseMarker(const std::string& ns, int id, int type) const;
@@ -43,7 +50,7 @@ class NodeMapPublisherNodelet : public nodelet::Nodelet {
   bool latched_is_full_map_ = true;
 
   ros::Publisher markers_pub_;
-  ros::Subscriber pose_sub_;
+  ros::Subscriber pose_sub_, detection_sub_, candidates_sub_;
 };
 
 void NodeMapPublisherNodelet::onInit() {
@@ -86,6 +93,8 @@ void NodeMapPublisherNodelet::onInit() {
     markers_pub_.publish(all);
   }
   pose_sub_ = nh.subscribe("ground_node/pose", 1, &NodeMapPublisherNodelet::onPose, this);
+  detection_sub_ = nh.subscribe("ground_node/detections", 5, &NodeMapPublisherNodelet::onDetection, this);
+  candidates_sub_ = nh.subscribe("ground_node/pose_candidates", 5, &NodeMapPublisherNodelet::onCandidates, this);
   NODELET_INFO("Node map %s: %zu nodes in frame '%s', labels within %.1f m of the wearer", path.c_str(), map_.size(),
                frame_.c_str(), label_radius_m_);
 }
@@ -164,6 +173,60 @@ void NodeMapPublisherNodelet::onPose(const geometry_msgs::PoseWithCovarianceStam
   if (std::hypot(x - label_x_, y - label_y_) < 0.25 * label_radius_m_) return;
   markers_pub_.publish(relabel(x, y));
   latched_is_full_map_ = false;
+}
+
+void NodeMapPublisherNodelet::publishPartial(const visualization_msgs::MarkerArray& array) {
+  std::lock_guard<std::mutex> lock(mutex_);
+  markers_pub_.publish(array);
+  latched_is_full_map_ = false;
+}
+
+void NodeMapPublisherNodelet::onDetection(const NodeDetectionConstPtr& detection) {
+  visualization_msgs::MarkerArray array;
+  visualization_msgs::Marker m = baseMarker("node_in_view", 0, visualization_msgs::Marker::CUBE);
+  const GroundNode* node = detection->has_node && detection->node_id >= 0 ? map_.find(detection->node_id) : nullptr;
+  if (node) {
+    m.header.stamp = detection->header.stamp;
+    m.pose.position.x = node->x;
+    m.pose.position.y = node->y;
+    m.pose.position.z = map_.floorHeight() + 0.005;
+    m.pose.orientation.z = std::sin(0.5 * node->yaw);
+    m.pose.orientation.w = std::cos(0.5 * node->yaw);
+    m.scale.x = m.scale.y = 1.5 * map_.model().sticker_size;
+    m.scale.z = 0.01;
+    const bool decoded = detection->identified_by == NodeDetection::IDENTIFIED_DECODED;
+    m.color.r = decoded ? 0.1f : 1.0f;  // green: read; yellow: named otherwise
+    m.color.g = 0.9f;
+    m.color.b = 0.1f;
+    m.color.a = 0.8f;
+    m.lifetime = ros::Duration(1.0);
+  } else {
+    m.action = visualization_msgs::Marker::DELETE;
+  }
+  array.markers.push_back(m);
+  publishPartial(array);
+}
+
+void NodeMapPublisherNodelet::onCandidates(const geometry_msgs::PoseArrayConstPtr& candidates) {
+  visualization_msgs::MarkerArray array;
+  for (int i = 0; i < 4; ++i) {
+    visualization_msgs::Marker m = baseMarker("candidates", i, visualization_msgs::Marker::ARROW);
+    m.header = candidates->header;
+    if (i < static_cast<int>(candidates->poses.size())) {
+      m.pose = candidates->poses[i];
+      m.pose.position.z = map_.floorHeight() + 0.02;
+      m.scale.x = 0.4, m.scale.y = 0.04, m.scale.z = 0.04;  // arrow length, width, height: metres
+      m.color.r = i == 0 ? 0.1f : 1.0f;  // the chosen one green, the others orange
+      m.color.g = i == 0 ? 0.9f : 0.5f;
+      m.color.b = 0.1f;
+      m.color.a = i == 0 ? 1.0f : 0.6f;
+      m.lifetime = ros::Duration(1.0);
+    } else {
+      m.action = visualization_msgs::Marker::DELETE;
+    }
+    array.markers.push_back(m);
+  }
+  publishPartial(array);
 }
 
 void NodeMapPublisherNodelet::onConnect(const ros::SingleSubscriberPublisher& subscriber) {

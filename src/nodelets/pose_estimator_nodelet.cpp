@@ -149,6 +149,7 @@ void PoseEstimatorNodelet::onInit() {
   tf_listener_.reset(new tf2_ros::TransformListener(*tf_buffer_, nh));
 
   diagnostics_.start(nh, pnh, getName(), "pose estimation");
+  diagnostics_.set("age of the last absolute fix (s)", "never");
 
   pose_pub_ = nh.advertise<geometry_msgs::PoseWithCovarianceStamped>("ground_node/pose", 10);
   candidates_pub_ = nh.advertise<geometry_msgs::PoseArray>("ground_node/pose_candidates", 10);
@@ -358,6 +359,8 @@ void PoseEstimatorNodelet::onFrame(const sensor_msgs::ImageConstPtr& image, cons
   }
   pose_pub_.publish(out);
   ++fixes_;
+  diagnostics_.count("fix");
+  diagnostics_.markFix();
   diagnostics_.ok();
   finish("");
 }

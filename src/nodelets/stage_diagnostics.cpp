@@ -27,6 +27,18 @@ void StageDiagnostics::refuse(const std::string& kind, const std::string& messag
   error_ = message;
 }
 
+void StageDiagnostics::count(const std::string& event) {
+  std::lock_guard<std::mutex> lock(mutex_);
+  ++events_[event];
+}
+
+void StageDiagnostics::markFix() {
+  std::lock_guard<std::mutex> lock(mutex_);
+  reports_fix_age_ = true;
+  last_fix_ = ros::Time::now();  // sim time when a bag plays
+  values_.erase("age of the last absolute fix (s)");
+}
+
 void StageDiagnostics::ok() {
   std::lock_guard<std::mutex> lock(mutex_);
   error_.clear();
@@ -63,6 +75,11 @@ void StageDiagnostics::produce(diagnostic_updater::DiagnosticStatusWrapper& stat
     refused_total += r.second;
   }
   status.add("refused inputs", refused_total);
+  for (auto& e : events_) {
+    status.add(e.first + " rate (Hz)", e.second / window_s);
+    e.second = 0;
+  }
+  if (reports_fix_age_) status.add("age of the last absolute fix (s)", (ros::Time::now() - last_fix_).toSec());
   for (const auto& v : values_) status.add(v.first, v.second);
   frames_at_last_report_ = frames_;
   last_report_ = now;

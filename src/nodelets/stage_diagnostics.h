@@ -28,6 +28,10 @@ class StageDiagnostics {
   void refuse(const std::string& kind, const std::string& message);
   /// A good frame after refusals clears the error level (the counts stay).
   void ok();
+  /// Counts an event (e.g. "fix"); the status shows "<event> rate (Hz)" over the last report window.
+  void count(const std::string& event);
+  /// Marks the wall time of the latest absolute fix; the status shows its age ("never" before one).
+  void markFix();
   /// Adds a value shown with the status (e.g. "decode success ratio").
   void set(const std::string& key, const std::string& value);
   void setWarning(const std::string& message);
@@ -43,6 +47,9 @@ class StageDiagnostics {
   ros::WallTime last_report_ = ros::WallTime::now();
   double total_ms_ = 0.0, max_ms_ = 0.0;
   std::map<std::string, long> refused_;
+  std::map<std::string, long> events_;  // counted since the last report
+  bool reports_fix_age_ = false;
+  ros::Time last_fix_;
   std::map<std::string, std::string> values_;
   std::string error_, warning_;
 };

@@ -34,6 +34,7 @@ add_library(${PROJECT_NAME}_core
   src/core/node_map.cpp
   src/core/pose_covariance.cpp
   src/core/wearer_pose.cpp
+  src/core/odometry_fusion.cpp
   src/core/pipeline_types.cpp
   src/core/camera_model.cpp
   src/core/node_detector.cpp
@@ -125,6 +126,8 @@ if(CATKIN_ENABLE_TESTING)
   catkin_add_gtest(test_node_map test/core/test_node_map.cpp)
   target_link_libraries(test_node_map ${PROJECT_NAME}_core gtest_main)
 
+  catkin_add_gtest(test_odometry_fusion test/core/test_odometry_fusion.cpp)
+  target_link_libraries(test_odometry_fusion ${PROJECT_NAME}_core gtest_main)
   catkin_add_gtest(test_pose_covariance test/core/test_pose_covariance.cpp)
   target_link_libraries(test_pose_covariance ${PROJECT_NAME}_core gtest_main)
 

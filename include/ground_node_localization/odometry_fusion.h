@@ -1,0 +1,141 @@
+// Odometry fusion (the paper's "ALTERNATIVE IDENTIFICATION" and the end of "RESULTS"), ROS-free:
+// the drifting visual odometry carries the last absolute fix forward, so that a node that cannot
+// be read is named by back-projection, the right one of the four candidates is chosen, doubtful
+// fixes are recognised, and the wearer has a pose with an honest uncertainty between fixes.
+//
+// Model. Each accepted fix anchors the wearer's planar pose (x, y, yaw in the map) together with
+// the odometry's pose at the same stamp. Later, the odometry's motion since the anchor, composed
+// onto the anchor, predicts the pose. Its covariance is the anchor's, carried through the
+// composition, plus the odometry's drift: a heading random walk (variance q * dt, whose lever arm
+// is the distance moved since the anchor) and a scale error proportional to the path length. A
+// new fix is compared with the prediction (Mahalanobis distance, both covariances): consistent,
+// it is fused with it (a Kalman update of the planar pose) and becomes the new anchor; too far,
+// it is held back as doubtful, unless several held-back fixes agree with each other, which
+// means that the prediction, not the fixes, went wrong (the fusion then restarts from them).
+#pragma once
+
+#include <string>
+#include <vector>
+
+#include <opencv2/core.hpp>
+
+#include "ground_node_localization/node_map.h"
+#include "ground_node_localization/pipeline_types.h"
+
+namespace ground_node_localization {
+
+/// A planar pose: position in metres, heading (of the body's +x) in radians.
+struct Pose2D {
+  double x = 0.0;
+  double y = 0.0;
+  double yaw = 0.0;
+
+  static Pose2D fromPose(const Pose& pose);  ///< drops z, roll and pitch
+  /// this (parent <- a) composed with b (a <- child).
+  Pose2D compose(const Pose2D& b) const;
+  Pose2D inverse() const;
+};
+
+struct OdometryFusionParams {
+  double vo_scale_error = 0.02;              ///< [0, 0.5] odometry distance error, fraction of the path (1 sigma)
+  double vo_heading_rw_deg_per_sqrt_s = 0.3; ///< [0, 10] odometry heading random walk (1 sigma)
+  double max_fix_age_s = 20.0;               ///< [0, 3600] beyond: no identification by projection, no pose
+  double projection_max_distance_m = 0.4;    ///< [0.01, 5] a projected node centre farther than this from every
+                                             ///< map node names none
+  double ambiguity_margin_m = 0.3;           ///< [0, 5] ambiguous when the second nearest node is not this much
+                                             ///< farther than the nearest
+  double gate_mahalanobis = 4.0;             ///< [1, 100] a fix farther than this (in sigmas, 3 dof) from the
+                                             ///< prediction is doubtful
+  int recovery_fixes = 3;                    ///< [2, 50] doubtful fixes that agree with each other restart the fusion
+  double min_candidate_margin = 3.0;         ///< [0, 100] the chosen candidate must beat the next by this many
+                                             ///< sigmas to count as chosen by odometry
+  double max_position_sigma_m = 0.5;         ///< [0.01, 10] beyond this the pose is too uncertain to publish
+
+  std::string validate() const;
+};
+
+/// What odometry predicts for the wearer at one stamp.
+struct Prediction {
+  bool valid = false;        ///< an anchor exists and is younger than max_fix_age_s
+  Pose2D base_in_map;
+  cv::Matx33d covariance = cv::Matx33d::zeros();  ///< x, y, yaw
+  double fix_age_s = 0.0;    ///< time since the anchoring fix
+  double position_sigma_m() const;  ///< square root of the largest eigenvalue of the xy block
+};
+
+/// The four candidates scored against the prediction.
+struct CandidateChoice {
+  int chosen = -1;                   ///< index into the candidates, -1 without a prediction
+  double margin_sigmas = 0.0;        ///< Mahalanobis distance of the second best minus that of the best
+  std::vector<double> distances;     ///< Mahalanobis distance (sigmas) of each candidate
+  bool clear = false;                ///< margin_sigmas >= min_candidate_margin
+};
+
+/// A node named by back-projecting its centre with the predicted pose.
+struct Identification {
+  const GroundNode* node = nullptr;  ///< nullptr when none or ambiguous
+  bool ambiguous = false;
+  double distance_m = 0.0;           ///< floor distance from the projected centre to the node
+  double runner_up_m = 0.0;          ///< the same for the second nearest node
+  cv::Vec3d floor_point{0, 0, 0};    ///< the projected centre in the map
+  std::string reason;                ///< why none: "no_prediction", "fix_too_old", "ray_misses_floor", "too_far",
+                                     ///< "ambiguous"
+};
+
+enum class FixVerdict { kInitialised, kFused, kDoubtful, kRecovered };
+const char* verdictName(FixVerdict verdict);
+
+class OdometryFusion {
+ public:
+  explicit OdometryFusion(const OdometryFusionParams& params = OdometryFusionParams());
+
+  void reset();
+  bool initialised() const { return have_anchor_; }
+  /// A known start pose (rviz "2D Pose Estimate", a start node): anchors like an accepted fix.
+  void setPose(double stamp_s, const Pose2D& base_in_map, const cv::Matx33d& covariance, const Pose2D& base_in_odom);
+
+  /// The wearer's predicted pose at `stamp_s`, the odometry then reading `base_in_odom` and having
+  /// travelled `path_length_m` in total (a monotonic odometer: the scale error grows with it).
+  Prediction predict(double stamp_s, const Pose2D& base_in_odom, double path_length_m) const;
+
+  /// Names the node whose centre is seen along `ray_direction` (map frame) from `camera_origin`
+  /// (map frame; from the predicted pose and the mount), on the floor z = floor_height.
+  Identification identify(const cv::Vec3d& camera_origin, const cv::Vec3d& ray_direction, const NodeMap& map,
+                          const Prediction& prediction) const;
+
+  /// Scores candidate wearer poses (each with covariance `candidate_covariance`) against the prediction.
+  CandidateChoice choose(const std::vector<Pose2D>& candidates, const cv::Matx33d& candidate_covariance,
+                         const Prediction& prediction) const;
+
+  /// A fix: fuses it, anchors on it, or holds it back as doubtful (see the file comment).
+  FixVerdict addFix(double stamp_s, const Pose2D& base_in_map, const cv::Matx33d& covariance,
+                    const Pose2D& base_in_odom, double path_length_m);
+
+  /// map -> odom implied by the anchor (planar); identity before the first fix.
+  Pose2D mapToOdom() const;
+  double lastFixStamp() const { return anchor_stamp_; }
+  const OdometryFusionParams& params() const { return params_; }
+
+ private:
+  struct Held {
+    double stamp_s;
+    Pose2D base_in_map;
+    cv::Matx33d covariance;
+    Pose2D base_in_odom;
+    double path_length_m;
+  };
+  void anchor(double stamp_s, const Pose2D& base_in_map, const cv::Matx33d& covariance, const Pose2D& base_in_odom,
+              double path_length_m);
+  bool heldAgree() const;
+
+  OdometryFusionParams params_;
+  bool have_anchor_ = false;
+  double anchor_stamp_ = 0.0;
+  Pose2D anchor_base_in_map_;
+  cv::Matx33d anchor_covariance_ = cv::Matx33d::zeros();
+  Pose2D anchor_base_in_odom_;
+  double anchor_path_m_ = 0.0;
+  std::vector<Held> held_;  // doubtful fixes since the last accepted one
+};
+
+}  // namespace ground_node_localization

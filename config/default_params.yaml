@@ -13,6 +13,7 @@ node_detector:
   # --- matching
   max_match_distance: 56  # Hamming distance under which a frame keypoint is a node feature [1, 256]
   match_ratio: 0.0  # Lowe ratio on the two best reference matches (0 = off) [0.0, 1.0]
+  reference_squeeze: 0.6  # also match a copy of the reference squeezed to this fraction along one axis (oblique views); 0 = off [0.0, 0.95]
   # --- clustering
   max_clusters: 3  # K-means clusters (the paper: 3) [1, 3]
   kmeans_attempts: 3  # K-means restarts (seeded per frame: deterministic) [1, 10]
@@ -22,6 +23,9 @@ node_detector:
   min_node_distance_m: 0.5  # nearest camera-to-node distance searched, metres [0.1, 10.0]
   max_node_distance_m: 2.5  # farthest camera-to-node distance searched, metres [0.1, 20.0]
   roi_margin: 1.8  # ROI side = this times the sticker side estimated from the cluster [1.0, 4.0]
+  # --- blurred_fallback
+  bright_square_fallback: true  # when ORB finds too little in a blurred frame, look for the bright sticker itself
+  bright_square_min_contrast: 0.15  # (inner - ring) / (inner + ring) mean brightness the bright square needs [0.0, 1.0]
   # --- blur_gate
   blur_alpha: 0.63  # sharp when var(Laplacian) > alpha * mean intensity (README: Blur gate) [0.0, 100.0]
   blur_gaussian_sigma_px: 0.8  # Gaussian before the Laplacian, pixels (0 = none) [0.0, 5.0]
@@ -50,13 +54,17 @@ pose_estimator:
   lattice_fallback: true  # lattice search when findCirclesGrid fails
   lattice_tolerance: 0.25  # a peak matches a lattice node within this fraction of the pitch [0.05, 0.5]
   code_size_hypotheses: 5  # code sizes tried between the ROI's bounds [1, 7]
+  refine_edges: true  # finish the sub-pixel refinement on the cells' edges (else darkness centroid)
   refine_window: 0.8  # sub-pixel refinement window, fraction of the cell pitch [0.3, 1.0]
+  # --- identification
+  min_codes_to_identify: 2  # agreeing, well-placed codes needed to take the node id from them (2: one misread never identifies) [1, 8]
   # --- orientation
   corner_std_ratio: 0.6  # corner orientation when the lowest corner std-dev is below this fraction of the second lowest [0.0, 1.0]
   corner_window: 0.6  # side of the sampled corner window, fraction of the cell size [0.2, 1.0]
   # --- pose
   flip_error_ratio: 1.5  # the IPPE solution with the lower RMS wins outright above this RMS ratio; else the floor-normal prior [1.0, 100.0]
   use_normal_prior: true  # resolve the planar flip with the mount's floor-normal prior
+  normal_prior_min_difference_rad: 0.0  # the floor-normal prior decides the flip only when one solution's normal is this much closer, radians [0.0, 1.5]
   max_rms_px: 2.5  # RMS reprojection error above which the fix is bad_geometry, pixels [0.1, 20.0]
   min_depth_m: 0.1  # a node nearer than this is bad_geometry, metres [0.0, 10.0]
   max_depth_m: 6.0  # a node farther than this is bad_geometry, metres [0.0, 100.0]

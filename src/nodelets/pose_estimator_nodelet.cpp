@@ -66,6 +66,8 @@ class PoseEstimatorNodelet : public nodelet::Nodelet {
   std::unique_ptr<NodeMap> node_map_;
   std::unique_ptr<PoseEstimator> estimator_;  // frame path only
   SurveyUncertainty survey_;                  // frame path only
+  bool have_mount_normal_ = false;            // frame path only
+  cv::Vec3d mount_normal_;                    // floor normal in the optical frame, from the mount
 
   std::mutex params_mutex_;
   PoseEstimatorParams pending_params_;
@@ -242,10 +244,22 @@ void PoseEstimatorNodelet::onTfTimer(const ros::TimerEvent&) {
 void PoseEstimatorNodelet::onFrame(const sensor_msgs::ImageConstPtr& image, const CodeReadingConstPtr& codes) {
   Stopwatch total;
   if (time_jump_.jumpedBack(image->header.stamp.toSec())) resetState("Image time jumped backwards");
+  // The flip prior expects the floor normal as the real mount sees it: from tf once it is there.
+  if (!have_mount_normal_) {
+    Pose camera_in_base;
+    std::string ignored;
+    if (lookup(base_frame_, image->header.frame_id, ros::Time(0), &camera_in_base, &ignored)) {
+      mount_normal_ = camera_in_base.rotation.t() * cv::Vec3d(0, 0, 1);  // base +z, standing, in the optical frame
+      have_mount_normal_ = true;
+      estimator_.reset();
+    }
+  }
   {
     std::lock_guard<std::mutex> lock(params_mutex_);
     if (params_changed_ || !estimator_) {
-      estimator_.reset(new PoseEstimator(node_map_->model(), node_map_.get(), pending_params_));
+      PoseEstimatorParams params = pending_params_;
+      if (have_mount_normal_) params.floor_normal_in_camera = mount_normal_;
+      estimator_.reset(new PoseEstimator(node_map_->model(), node_map_.get(), params));
       survey_ = pending_survey_;
       params_changed_ = false;
     }

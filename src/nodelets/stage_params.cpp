@@ -11,6 +11,9 @@ NodeDetectorParams toParams(const NodeDetectorConfig& c) {
   p.orb_scale_factor = c.orb_scale_factor;
   p.max_match_distance = c.max_match_distance;
   p.match_ratio = c.match_ratio;
+  p.reference_squeeze = c.reference_squeeze;
+  p.bright_square_fallback = c.bright_square_fallback;
+  p.bright_square_min_contrast = c.bright_square_min_contrast;
   p.max_clusters = c.max_clusters;
   p.kmeans_attempts = c.kmeans_attempts;
   p.cluster_merge_distance = c.cluster_merge_distance;
@@ -50,6 +53,9 @@ PoseEstimatorParams toParams(const PoseEstimatorConfig& c) {
   p.lattice_tolerance = c.lattice_tolerance;
   p.code_size_hypotheses = c.code_size_hypotheses;
   p.refine_window = c.refine_window;
+  p.refine_edges = c.refine_edges;
+  p.min_codes_to_identify = c.min_codes_to_identify;
+  p.normal_prior_min_difference_rad = c.normal_prior_min_difference_rad;
   p.corner_std_ratio = c.corner_std_ratio;
   p.corner_window = c.corner_window;
   p.flip_error_ratio = c.flip_error_ratio;

@@ -18,6 +18,9 @@ TEST(StageParams, NodeDetectorDefaultsAgree) {
   EXPECT_SAME_DEFAULT(orb_scale_factor);
   EXPECT_SAME_DEFAULT(max_match_distance);
   EXPECT_SAME_DEFAULT(match_ratio);
+  EXPECT_SAME_DEFAULT(reference_squeeze);
+  EXPECT_SAME_DEFAULT(bright_square_fallback);
+  EXPECT_SAME_DEFAULT(bright_square_min_contrast);
   EXPECT_SAME_DEFAULT(max_clusters);
   EXPECT_SAME_DEFAULT(kmeans_attempts);
   EXPECT_SAME_DEFAULT(cluster_merge_distance);
@@ -59,6 +62,9 @@ TEST(StageParams, PoseEstimatorDefaultsAgree) {
   EXPECT_SAME_DEFAULT(lattice_tolerance);
   EXPECT_SAME_DEFAULT(code_size_hypotheses);
   EXPECT_SAME_DEFAULT(refine_window);
+  EXPECT_SAME_DEFAULT(refine_edges);
+  EXPECT_SAME_DEFAULT(min_codes_to_identify);
+  EXPECT_SAME_DEFAULT(normal_prior_min_difference_rad);
   EXPECT_SAME_DEFAULT(corner_std_ratio);
   EXPECT_SAME_DEFAULT(corner_window);
   EXPECT_SAME_DEFAULT(flip_error_ratio);

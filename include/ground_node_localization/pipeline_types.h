@@ -67,6 +67,9 @@ struct NodeGrid {
   StageTimes times;                             ///< "grid"
 };
 
+/// Unit quaternion (x, y, z, w), w >= 0, of a rotation matrix (Shepperd's method: stable near 180 deg).
+cv::Vec4d quaternionFromRotation(const cv::Matx33d& rotation);
+
 /// Rigid transform of a child frame in a parent frame: p_parent = rotation * p_child + translation
 /// (translation in metres).
 struct Pose {

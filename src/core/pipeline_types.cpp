@@ -48,7 +48,7 @@ Pose Pose::operator*(const Pose& child) const {
   return out;
 }
 
-cv::Vec4d Pose::quaternionXyzw() const {
+cv::Vec4d quaternionFromRotation(const cv::Matx33d& rotation) {
   const cv::Matx33d& m = rotation;
   double qx, qy, qz, qw;
   const double trace = m(0, 0) + m(1, 1) + m(2, 2);
@@ -82,6 +82,8 @@ cv::Vec4d Pose::quaternionXyzw() const {
   if (q[3] < 0) q = -q;
   return q;
 }
+
+cv::Vec4d Pose::quaternionXyzw() const { return quaternionFromRotation(rotation); }
 
 double Pose::angleTo(const Pose& other) const {
   const cv::Matx33d delta = rotation.t() * other.rotation;

@@ -132,11 +132,7 @@ void NodeDetectorNodelet::connectCb() {
 
 void NodeDetectorNodelet::onReconfigure(Config& config, uint32_t) {
   const NodeDetectorParams params = toParams(config);
-  const std::string invalid = params.validate();
-  if (!invalid.empty()) {
-    NODELET_ERROR("Reconfigure refused: %s; keeping the previous parameters", invalid.c_str());
-    return;
-  }
+  if (!acceptReconfigure(params, getName())) return;
   std::lock_guard<std::mutex> lock(params_mutex_);
   pending_params_ = params;
   params_changed_ = true;

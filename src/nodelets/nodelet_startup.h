@@ -31,4 +31,14 @@ Config startupConfig(const ros::NodeHandle& private_nh, const std::string& nodel
   return config;
 }
 
+/// A reconfigure request checked by the core: false, with an error naming the bad value, when it is
+/// out of range (the previous parameters stay in force).
+template <class Params>
+bool acceptReconfigure(const Params& params, const std::string& nodelet_name) {
+  const std::string invalid = params.validate();
+  if (invalid.empty()) return true;
+  ROS_ERROR("[%s] Reconfigure refused: %s; keeping the previous parameters", nodelet_name.c_str(), invalid.c_str());
+  return false;
+}
+
 }  // namespace ground_node_localization

@@ -173,11 +173,7 @@ void PoseEstimatorNodelet::onInit() {
 
 void PoseEstimatorNodelet::onReconfigure(Config& config, uint32_t) {
   const PoseEstimatorParams params = toParams(config);
-  const std::string invalid = params.validate();
-  if (!invalid.empty()) {
-    NODELET_ERROR("Reconfigure refused: %s; keeping the previous parameters", invalid.c_str());
-    return;
-  }
+  if (!acceptReconfigure(params, getName())) return;
   std::lock_guard<std::mutex> lock(params_mutex_);
   pending_params_ = params;
   pending_survey_.position_sigma_m = config.survey_position_sigma_m;

@@ -1,5 +1,7 @@
 #include "ground_node_localization/sim/geometry.h"
 
+#include "ground_node_localization/pipeline_types.h"
+
 #include <cmath>
 #include <random>
 
@@ -21,37 +23,8 @@ Pose Pose::operator*(const Pose& other) const {
 }
 
 std::array<double, 4> Pose::quaternion() const {
-  const cv::Matx33d& m = R;
-  double qw, qx, qy, qz;
-  const double trace = m(0, 0) + m(1, 1) + m(2, 2);
-  if (trace > 0) {
-    const double s = 0.5 / std::sqrt(trace + 1.0);
-    qw = 0.25 / s;
-    qx = (m(2, 1) - m(1, 2)) * s;
-    qy = (m(0, 2) - m(2, 0)) * s;
-    qz = (m(1, 0) - m(0, 1)) * s;
-  } else if (m(0, 0) > m(1, 1) && m(0, 0) > m(2, 2)) {
-    const double s = 2.0 * std::sqrt(1.0 + m(0, 0) - m(1, 1) - m(2, 2));
-    qw = (m(2, 1) - m(1, 2)) / s;
-    qx = 0.25 * s;
-    qy = (m(0, 1) + m(1, 0)) / s;
-    qz = (m(0, 2) + m(2, 0)) / s;
-  } else if (m(1, 1) > m(2, 2)) {
-    const double s = 2.0 * std::sqrt(1.0 + m(1, 1) - m(0, 0) - m(2, 2));
-    qw = (m(0, 2) - m(2, 0)) / s;
-    qx = (m(0, 1) + m(1, 0)) / s;
-    qy = 0.25 * s;
-    qz = (m(1, 2) + m(2, 1)) / s;
-  } else {
-    const double s = 2.0 * std::sqrt(1.0 + m(2, 2) - m(0, 0) - m(1, 1));
-    qw = (m(1, 0) - m(0, 1)) / s;
-    qx = (m(0, 2) + m(2, 0)) / s;
-    qy = (m(1, 2) + m(2, 1)) / s;
-    qz = 0.25 * s;
-  }
-  const double norm = std::sqrt(qw * qw + qx * qx + qy * qy + qz * qz);
-  const double sign = qw < 0 ? -1.0 : 1.0;
-  return {sign * qx / norm, sign * qy / norm, sign * qz / norm, sign * qw / norm};
+  const cv::Vec4d q = quaternionFromRotation(R);
+  return {q[0], q[1], q[2], q[3]};
 }
 
 Pose Pose::fromQuaternion(const cv::Vec3d& t, double x, double y, double z, double w) {

@@ -34,6 +34,7 @@ code_reader:
   enabled: true  # decode at all (off: every frame is passed on undecoded)
   time_budget_ms: 10.0  # hard limit of the DataMatrix search per frame, ms [1.0, 1000.0]
   max_codes: 2  # stop after this many symbols [1, 8]
+  decode_without_grid: false  # search the whole region for codes when no grid was found
   decode_blurred: false  # decode even when the blur gate says not sharp (the paper: no)
   upscale_below_module_px: 3.0  # enlarge the ROI x2 when a module is expected smaller than this, pixels (0 = never) [0.0, 20.0]
   edge_tolerance: 0.35  # symbol edge search range: expected code side -/+ this fraction [0.0, 1.0]
@@ -41,8 +42,6 @@ code_reader:
   square_deviation_deg: 40  # libdmtx: largest deviation from a right angle, degrees [0, 89]
   grid_module_px: 4.0  # pixels per module of the cell patches decoded once the grid is known [2.0, 12.0]
   edge_threshold: 10  # libdmtx edge threshold [1, 100]
-
-pose_estimator:
   # --- grid
   work_code_px: 12.0  # the ROI is resized so that a code spans this many pixels [5.0, 40.0]
   opening_iterations: 3  # morphological opening iterations (3 x 3 kernel; the paper: 3) [0, 10]
@@ -56,6 +55,8 @@ pose_estimator:
   code_size_hypotheses: 5  # code sizes tried between the ROI's bounds [1, 7]
   refine_edges: true  # finish the sub-pixel refinement on the cells' edges (else darkness centroid)
   refine_window: 0.8  # sub-pixel refinement window, fraction of the cell pitch [0.3, 1.0]
+
+pose_estimator:
   # --- identification
   min_codes_to_identify: 2  # agreeing, well-placed codes needed to take the node id from them (2: one misread never identifies) [1, 8]
   # --- orientation

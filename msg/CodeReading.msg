@@ -1,8 +1,17 @@
 # CodeReader's result for one frame (ground_node/codes), internal to the pipeline. One per frame,
-# also when decoding was skipped. Carries the region it read so that PoseEstimator pairs only
-# this message with the image.
+# also when decoding was skipped. Carries the region it read and the 3 x 3 grid it found (the
+# codes are decoded cell by cell on it), so that PoseEstimator pairs only this message with the
+# image and does not look for the grid again.
 std_msgs/Header header                 # the image's stamp and optical frame
 NodeRegion region
+bool grid_found                        # the 3 x 3 cell pattern was found in the region
+string grid_reason                     # why not (no_grid, node_at_border, ...)
+string grid_detail
+float32[18] grid_lattice_px            # u0 v0 .. u8 v8: cell centres in lattice order (raw pixels, one of the
+                                       # node's four turns; PoseEstimator fixes the orientation)
+float32 grid_code_px                   # code side that found it, raw pixels
+bool grid_by_find_circles_grid         # false: the lattice fallback found it
+float32[] grid_peaks_px                # u v pairs: correlation peaks (annotation)
 bool attempted                         # false: skipped (see skipped_because)
 string skipped_because                 # blurred, no_roi, disabled
 bool timed_out                         # the time budget ended the search

@@ -1,6 +1,8 @@
-// CodeReader: region of interest -> DataMatrix payloads, validated against the node map.
+// CodeReader: region of interest -> the 3 x 3 grid and the DataMatrix payloads, validated.
 //
-// Thin over the core's CodeReader. Pairs ground_node/image with ground_node/region by exact stamp
+// Thin over the core's PoseEstimator::findGrid and CodeReader: the codes are decoded cell by cell
+// on the grid (far more reliable on 15 mm codes than a search of the whole region), and the grid
+// goes on to PoseEstimator in the same message. Pairs ground_node/image with ground_node/region by exact stamp
 // (both come from NodeDetector in the same manager: the image is the same pointer) and publishes
 // one CodeReading per frame on ground_node/codes, also when it skipped decoding (no region,
 // blurred frame, disabled), so that PoseEstimator never waits.
@@ -12,12 +14,14 @@
 #include <ros/ros.h>
 
 #include <boost/thread/recursive_mutex.hpp>
+#include <algorithm>
 #include <memory>
 #include <mutex>
 
 #include "ground_node_localization/CodeReaderConfig.h"
 #include "ground_node_localization/CodeReading.h"
 #include "ground_node_localization/code_reader.h"
+#include "ground_node_localization/pose_estimator.h"
 #include "ground_node_localization/node_map.h"
 #include "ros_conversions.h"
 #include "nodelet_startup.h"
@@ -44,11 +48,16 @@ class CodeReaderNodelet : public nodelet::Nodelet {
   void onReconfigure(Config& config, uint32_t level);
 
   std::unique_ptr<NodeMap> node_map_;
-  std::unique_ptr<CodeReader> reader_;  // frame path only
+  std::unique_ptr<CodeReader> reader_;         // frame path only
+  std::unique_ptr<PoseEstimator> grid_finder_;  // frame path only: its findGrid()
+  CameraModelCache camera_cache_;               // frame path only
+  bool decode_without_grid_ = false;            // frame path only
 
   std::mutex params_mutex_;  // guards the pending values below
   CodeReaderParams pending_params_;
+  PoseEstimatorParams pending_grid_params_;
   bool pending_enabled_ = true;
+  bool pending_decode_without_grid_ = false;
   bool params_changed_ = true;
   bool enabled_ = true;  // frame path only
   boost::recursive_mutex config_mutex_;
@@ -71,7 +80,14 @@ void CodeReaderNodelet::onInit() {
   node_map_.reset(new NodeMap(loadNodeMapParam(pnh, getName())));
   const Config config = startupConfig<Config>(pnh, getName(), "cfg/CodeReader.cfg");
   pending_params_ = toParams(config);
+  pending_grid_params_ = gridParams(config);
   pending_enabled_ = config.enabled;
+  pending_decode_without_grid_ = config.decode_without_grid;
+  const std::string grid_invalid = pending_grid_params_.validate();
+  if (!grid_invalid.empty()) {
+    NODELET_FATAL("Parameter out of range: %s (see cfg/CodeReader.cfg)", grid_invalid.c_str());
+    throw std::runtime_error("invalid parameter: " + grid_invalid);
+  }
   reconfigure_server_.reset(new dynamic_reconfigure::Server<Config>(config_mutex_, pnh));
   reconfigure_server_->setCallback(
       boost::bind(&CodeReaderNodelet::onReconfigure, this, boost::placeholders::_1, boost::placeholders::_2));
@@ -102,10 +118,13 @@ void CodeReaderNodelet::connectCb() {
 
 void CodeReaderNodelet::onReconfigure(Config& config, uint32_t) {
   const CodeReaderParams params = toParams(config);
-  if (!acceptReconfigure(params, getName())) return;
+  const PoseEstimatorParams grid_params = gridParams(config);
+  if (!acceptReconfigure(params, getName()) || !acceptReconfigure(grid_params, getName())) return;
   std::lock_guard<std::mutex> lock(params_mutex_);
   pending_params_ = params;
+  pending_grid_params_ = grid_params;
   pending_enabled_ = config.enabled;
+  pending_decode_without_grid_ = config.decode_without_grid;
   params_changed_ = true;
 }
 
@@ -115,36 +134,49 @@ void CodeReaderNodelet::onFrame(const sensor_msgs::ImageConstPtr& image, const N
     std::lock_guard<std::mutex> lock(params_mutex_);
     if (params_changed_ || !reader_) {
       reader_.reset(new CodeReader(node_map_->model(), node_map_.get(), pending_params_));
+      grid_finder_.reset(new PoseEstimator(node_map_->model(), node_map_.get(), pending_grid_params_));
       enabled_ = pending_enabled_;
+      decode_without_grid_ = pending_decode_without_grid_;
       params_changed_ = false;
     }
   }
   CodeReadingPtr out(new CodeReading);
   out->header = region->header;
   out->region = *region;
+  out->attempted = false;
+  std::string error;
+  const CameraModel* camera = region->found ? camera_cache_.update(region->camera_info, &error) : nullptr;
   if (!region->found) {
-    out->attempted = false;
     out->skipped_because = "no_roi";
-  } else if (!enabled_) {
-    out->attempted = false;
-    out->skipped_because = "disabled";
+  } else if (!camera) {
+    out->skipped_because = "bad_calibration";  // NodeDetector refuses such frames; kept for safety
   } else if (image->encoding != sensor_msgs::image_encodings::MONO8) {
-    // NodeDetector only passes on mono8 for frames it found a region in: anything else is a bug.
+    // NodeDetector passes on mono8 for every frame it found a region in: anything else is a bug.
     const std::string message = "ground_node/image is " + image->encoding + ", expected mono8 from NodeDetector";
     NODELET_ERROR_THROTTLE(5.0, "%s", message.c_str());
     diagnostics_.refuse("unexpected_encoding", message);
-    out->attempted = false;
     out->skipped_because = "bad_image";
   } else {
     cv_bridge::CvImageConstPtr holder = cv_bridge::toCvShare(image);  // no copy
-    const CodeReadResult result = reader_->read(holder->image, roiFromMsg(*region));
-    fillCodeReadingMsg(result, out.get());
     out->image_address = reinterpret_cast<uint64_t>(holder->image.data);
-    if (result.attempted) {
-      ++attempts_;
-      if (result.node_id >= 0) ++successes_;
-      diagnostics_.set("decode success ratio",
-                       std::to_string(attempts_ ? static_cast<double>(successes_) / attempts_ : 0.0));
+    const NodeRoi roi = roiFromMsg(*region);
+    // The grid first: the codes are then decoded cell by cell, and PoseEstimator reuses it.
+    const NodeGrid grid = grid_finder_->findGrid(holder->image, roi, *camera);
+    fillGridMsg(grid, out.get());
+    if (!enabled_) {
+      out->skipped_because = "disabled";
+    } else if (!grid.found && !decode_without_grid_) {
+      out->skipped_because = "no_grid";  // a payload could not be checked against its cell anyway
+    } else {
+      const CodeReadResult result = reader_->read(holder->image, roi, grid.found ? &grid : nullptr);
+      fillCodeReadingMsg(result, out.get());
+      if (result.attempted) {
+        ++attempts_;
+        if (result.node_id >= 0 || std::any_of(result.codes.begin(), result.codes.end(),
+                                               [](const DecodedCode& c) { return c.accepted; }))
+          ++successes_;
+        diagnostics_.set("decode success ratio", std::to_string(static_cast<double>(successes_) / attempts_));
+      }
     }
     diagnostics_.ok();
   }

@@ -295,7 +295,8 @@ void PoseEstimatorNodelet::onFrame(const sensor_msgs::ImageConstPtr& image, cons
   }
   cv_bridge::CvImageConstPtr holder = cv_bridge::toCvShare(image);  // no copy
   const CodeReadResult code_result = codesFromMsg(*codes);
-  const PoseResult pose = estimator_->estimate(holder->image, roiFromMsg(codes->region), *camera, &code_result);
+  const NodeGrid grid = gridFromMsg(*codes);  // CodeReader found it
+  const PoseResult pose = estimator_->estimate(holder->image, roiFromMsg(codes->region), *camera, &code_result, &grid);
   appendTimes(pose.times, &detection->stage_names, &detection->stage_ms);
   detection->payloads.clear();
   detection->rejected_payloads.clear();

@@ -168,6 +168,38 @@ void fillCodeReadingMsg(const CodeReadResult& result, CodeReading* msg) {
   appendTimes(result.times, &msg->stage_names, &msg->stage_ms);
 }
 
+void fillGridMsg(const NodeGrid& grid, CodeReading* msg) {
+  msg->grid_found = grid.found;
+  msg->grid_reason = reasonName(grid.reason);
+  msg->grid_detail = grid.detail;
+  for (int k = 0; k < 9; ++k) {
+    msg->grid_lattice_px[2 * k] = grid.lattice_px[k].x;
+    msg->grid_lattice_px[2 * k + 1] = grid.lattice_px[k].y;
+  }
+  msg->grid_code_px = static_cast<float>(grid.code_px);
+  msg->grid_by_find_circles_grid = grid.by_find_circles_grid;
+  for (const cv::Point2f& p : grid.peaks_px) {
+    msg->grid_peaks_px.push_back(p.x);
+    msg->grid_peaks_px.push_back(p.y);
+  }
+  appendTimes(grid.times, &msg->stage_names, &msg->stage_ms);
+}
+
+NodeGrid gridFromMsg(const CodeReading& msg) {
+  NodeGrid grid;
+  grid.found = msg.grid_found;
+  grid.reason = msg.grid_found ? FailureReason::kNone
+                               : (msg.grid_reason == "node_at_border" ? FailureReason::kNodeAtBorder
+                                                                      : FailureReason::kNoGrid);
+  grid.detail = msg.grid_detail;
+  for (int k = 0; k < 9; ++k) grid.lattice_px[k] = {msg.grid_lattice_px[2 * k], msg.grid_lattice_px[2 * k + 1]};
+  grid.code_px = msg.grid_code_px;
+  grid.by_find_circles_grid = msg.grid_by_find_circles_grid;
+  for (std::size_t i = 0; i + 1 < msg.grid_peaks_px.size(); i += 2)
+    grid.peaks_px.emplace_back(msg.grid_peaks_px[i], msg.grid_peaks_px[i + 1]);
+  return grid;
+}
+
 CodeReadResult codesFromMsg(const CodeReading& msg) {
   CodeReadResult result;
   result.attempted = msg.attempted;

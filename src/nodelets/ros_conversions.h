@@ -59,6 +59,8 @@ class TimeJumpDetector {
 void fillRegionMsg(const NodeDetectorResult& result, NodeRegion* msg);
 NodeRoi roiFromMsg(const NodeRegion& msg);
 void fillCodeReadingMsg(const CodeReadResult& result, CodeReading* msg);
+void fillGridMsg(const NodeGrid& grid, CodeReading* msg);
+NodeGrid gridFromMsg(const CodeReading& msg);
 CodeReadResult codesFromMsg(const CodeReading& msg);
 void appendTimes(const StageTimes& times, std::vector<std::string>* names, std::vector<float>* ms);
 

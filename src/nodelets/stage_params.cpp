@@ -42,18 +42,6 @@ CodeReaderParams toParams(const CodeReaderConfig& c) {
 
 PoseEstimatorParams toParams(const PoseEstimatorConfig& c) {
   PoseEstimatorParams p;
-  p.work_code_px = c.work_code_px;
-  p.opening_iterations = c.opening_iterations;
-  p.kernel_aspect = c.kernel_aspect;
-  p.kernel_ring_ratio = c.kernel_ring_ratio;
-  p.peak_threshold = c.peak_threshold;
-  p.max_peaks = c.max_peaks;
-  p.use_find_circles_grid = c.use_find_circles_grid;
-  p.lattice_fallback = c.lattice_fallback;
-  p.lattice_tolerance = c.lattice_tolerance;
-  p.code_size_hypotheses = c.code_size_hypotheses;
-  p.refine_window = c.refine_window;
-  p.refine_edges = c.refine_edges;
   p.min_codes_to_identify = c.min_codes_to_identify;
   p.normal_prior_min_difference_rad = c.normal_prior_min_difference_rad;
   p.corner_std_ratio = c.corner_std_ratio;
@@ -66,6 +54,23 @@ PoseEstimatorParams toParams(const PoseEstimatorConfig& c) {
   p.min_pixel_sigma_px = c.min_pixel_sigma_px;
   p.focal_length_sigma = c.focal_length_sigma;
   p.principal_point_sigma_px = c.principal_point_sigma_px;
+  return p;
+}
+
+PoseEstimatorParams gridParams(const CodeReaderConfig& c) {
+  PoseEstimatorParams p;
+  p.work_code_px = c.work_code_px;
+  p.opening_iterations = c.opening_iterations;
+  p.kernel_aspect = c.kernel_aspect;
+  p.kernel_ring_ratio = c.kernel_ring_ratio;
+  p.peak_threshold = c.peak_threshold;
+  p.max_peaks = c.max_peaks;
+  p.use_find_circles_grid = c.use_find_circles_grid;
+  p.lattice_fallback = c.lattice_fallback;
+  p.lattice_tolerance = c.lattice_tolerance;
+  p.code_size_hypotheses = c.code_size_hypotheses;
+  p.refine_window = c.refine_window;
+  p.refine_edges = c.refine_edges;
   return p;
 }
 

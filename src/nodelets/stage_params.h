@@ -13,6 +13,9 @@ namespace ground_node_localization {
 
 NodeDetectorParams toParams(const NodeDetectorConfig& config);
 CodeReaderParams toParams(const CodeReaderConfig& config);
+/// The orientation, pose and output fields; the grid fields keep their defaults (CodeReader finds the grid).
 PoseEstimatorParams toParams(const PoseEstimatorConfig& config);
+/// The grid fields of PoseEstimatorParams, which CodeReader's config holds; the rest keep their defaults.
+PoseEstimatorParams gridParams(const CodeReaderConfig& config);
 
 }  // namespace ground_node_localization

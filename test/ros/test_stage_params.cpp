@@ -51,18 +51,6 @@ TEST(StageParams, CodeReaderDefaultsAgree) {
 TEST(StageParams, PoseEstimatorDefaultsAgree) {
   const PoseEstimatorParams from_cfg = toParams(PoseEstimatorConfig::__getDefault__());
   const PoseEstimatorParams core;
-  EXPECT_SAME_DEFAULT(work_code_px);
-  EXPECT_SAME_DEFAULT(opening_iterations);
-  EXPECT_SAME_DEFAULT(kernel_aspect);
-  EXPECT_SAME_DEFAULT(kernel_ring_ratio);
-  EXPECT_SAME_DEFAULT(peak_threshold);
-  EXPECT_SAME_DEFAULT(max_peaks);
-  EXPECT_SAME_DEFAULT(use_find_circles_grid);
-  EXPECT_SAME_DEFAULT(lattice_fallback);
-  EXPECT_SAME_DEFAULT(lattice_tolerance);
-  EXPECT_SAME_DEFAULT(code_size_hypotheses);
-  EXPECT_SAME_DEFAULT(refine_window);
-  EXPECT_SAME_DEFAULT(refine_edges);
   EXPECT_SAME_DEFAULT(min_codes_to_identify);
   EXPECT_SAME_DEFAULT(normal_prior_min_difference_rad);
   EXPECT_SAME_DEFAULT(corner_std_ratio);
@@ -78,6 +66,24 @@ TEST(StageParams, PoseEstimatorDefaultsAgree) {
   EXPECT_EQ(from_cfg.validate(), "");
 }
 
+TEST(StageParams, GridDefaultsAgree) {  // CodeReader's config holds PoseEstimator's grid thresholds
+  const PoseEstimatorParams from_cfg = gridParams(CodeReaderConfig::__getDefault__());
+  const PoseEstimatorParams core;
+  EXPECT_SAME_DEFAULT(work_code_px);
+  EXPECT_SAME_DEFAULT(opening_iterations);
+  EXPECT_SAME_DEFAULT(kernel_aspect);
+  EXPECT_SAME_DEFAULT(kernel_ring_ratio);
+  EXPECT_SAME_DEFAULT(peak_threshold);
+  EXPECT_SAME_DEFAULT(max_peaks);
+  EXPECT_SAME_DEFAULT(use_find_circles_grid);
+  EXPECT_SAME_DEFAULT(lattice_fallback);
+  EXPECT_SAME_DEFAULT(lattice_tolerance);
+  EXPECT_SAME_DEFAULT(code_size_hypotheses);
+  EXPECT_SAME_DEFAULT(refine_window);
+  EXPECT_SAME_DEFAULT(refine_edges);
+  EXPECT_EQ(from_cfg.validate(), "");
+}
+
 // Every value the reconfigure GUI offers at the ends of its sliders is one the core accepts
 // (cross-field rules such as min <= max distance aside, which validate() reports by name).
 TEST(StageParams, CfgRangesAreAccepted) {
@@ -88,10 +94,13 @@ TEST(StageParams, CfgRangesAreAccepted) {
   EXPECT_EQ(toParams(hi).validate(), "");
   EXPECT_EQ(toParams(CodeReaderConfig::__getMin__()).validate(), "");
   EXPECT_EQ(toParams(CodeReaderConfig::__getMax__()).validate(), "");
+  CodeReaderConfig glo = CodeReaderConfig::__getMin__();
+  glo.lattice_fallback = true;  // one grid finder must stay on
+  EXPECT_EQ(gridParams(glo).validate(), "");
+  EXPECT_EQ(gridParams(CodeReaderConfig::__getMax__()).validate(), "");
   PoseEstimatorConfig plo = PoseEstimatorConfig::__getMin__(), phi = PoseEstimatorConfig::__getMax__();
   plo.max_depth_m = phi.max_depth_m;
   phi.min_depth_m = plo.min_depth_m;
-  plo.lattice_fallback = true;  // one grid finder must stay on
   EXPECT_EQ(toParams(plo).validate(), "");
   EXPECT_EQ(toParams(phi).validate(), "");
 }

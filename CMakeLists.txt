@@ -170,6 +170,8 @@ if(CATKIN_ENABLE_TESTING)
     ARGS bag:=${TEST_BAG_DIR}/standing.bag node_map:=${TEST_BAG_DIR}/standing_nodes.yaml)
   add_rostest(test/fix_rate_bag.test DEPENDENCIES test_bags
     ARGS bag:=${TEST_BAG_DIR}/standing.bag node_map:=${TEST_BAG_DIR}/standing_nodes.yaml)
+  add_rostest(test/missing_mount_bag.test DEPENDENCIES test_bags
+    ARGS bag:=${TEST_BAG_DIR}/standing.bag node_map:=${TEST_BAG_DIR}/standing_nodes.yaml)
   # Zero-copy: a probe nodelet (test only) in the pipeline's manager compares image buffer addresses.
   add_library(${PROJECT_NAME}_test_nodelets EXCLUDE_FROM_ALL test/ros/image_address_probe.cpp)
   add_dependencies(${PROJECT_NAME}_test_nodelets ${PROJECT_NAME}_generate_messages_cpp)

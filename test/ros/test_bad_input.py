@@ -98,6 +98,13 @@ class BadInput(unittest.TestCase):
         with self.cond:
             self.assertTrue(self.cond.wait_for(found, 15.0), "no ERROR diagnostics with %s and '%s'" % (key, text))
 
+    def test_0_missing_camera_info(self):
+        """Images but never a camera_info: a reason per frame, then an ERROR that says what to start."""
+        for _ in range(30):  # about 3 s: past the 2 s grace for a camera_info trailing the first image
+            for d in self.send(image(None), None, count=1):
+                self.assertEqual(d.reason, "bad_calibration")
+        self.wait_for_status("refused: no_camera_info", "No camera_info received")
+
     def test_1_unsupported_encoding(self):
         for d in self.send(image(None, encoding="32FC1", bytes_per_pixel=4), camera_info(None)):
             self.assertFalse(d.has_node)

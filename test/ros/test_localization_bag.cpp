@@ -13,6 +13,8 @@
 #include <rosbag/view.h>
 #include <nav_msgs/Odometry.h>
 #include <sensor_msgs/Image.h>
+#include <tf2_ros/buffer.h>
+#include <tf2_ros/transform_listener.h>
 
 #include <cmath>
 #include <map>
@@ -34,7 +36,7 @@ double angleDiff(double a, double b) { return std::remainder(a - b, 2.0 * M_PI);
 // Everything the test reads from the bag file and receives from the pipeline.
 class BagRun {
  public:
-  BagRun() : pnh_("~") {
+  BagRun() : pnh_("~"), tf_buffer_(ros::Duration(120.0)), tf_listener_(tf_buffer_) {
     const std::string bag_path = pnh_.param<std::string>("bag", "");
     rosbag::Bag bag(bag_path, rosbag::bagmode::Read);
     for (const rosbag::MessageInstance& m : rosbag::View(bag, rosbag::TopicQuery(std::string("/ground_truth/pose")))) {
@@ -97,6 +99,8 @@ class BagRun {
   std::vector<geometry_msgs::PoseWithCovarianceStampedConstPtr> poses_;
   std::vector<ground_node_localization::NodeDetectionConstPtr> detections_;
   ros::Subscriber pose_sub_, detection_sub_, odom_sub_, truth_sub_;
+  tf2_ros::Buffer tf_buffer_;
+  tf2_ros::TransformListener tf_listener_;
 };
 
 }  // namespace
@@ -137,6 +141,33 @@ TEST(LocalizationBag, PoseMatchesGroundTruth) {
     worst_yaw = std::max(worst_yaw, yaw_error);
     sum_position += position_error;
   }
+  // tf map -> vest (the correction map -> odom from the fixes, then the odometry) at every image
+  // stamp after the first fix: it exists, and it is as close to the truth as the fixes allow.
+  const double max_tf_error_m = pnh.param("max_tf_error_m", 0.05);
+  int tf_ok = 0, tf_frames = 0;
+  double tf_worst = 0.0;
+  if (!run.poses_.empty()) {
+    for (const ros::Time& stamp : run.image_stamps_) {
+      if (stamp < run.poses_.front()->header.stamp + ros::Duration(0.5)) continue;
+      ++tf_frames;
+      geometry_msgs::TransformStamped t;
+      try {
+        t = run.tf_buffer_.lookupTransform("map", "vest", stamp);
+      } catch (const tf2::TransformException&) {
+        continue;
+      }
+      ++tf_ok;
+      const auto truth = run.truth_.find(stamp.toNSec());
+      if (truth == run.truth_.end()) continue;
+      const double e = std::hypot(t.transform.translation.x - truth->second.position.x,
+                                  t.transform.translation.y - truth->second.position.y);
+      tf_worst = std::max(tf_worst, e);
+      EXPECT_LE(e, max_tf_error_m) << "tf map -> vest at " << stamp;
+    }
+    EXPECT_GE(tf_ok, 0.95 * tf_frames) << "tf map -> vest missing at image stamps";
+  }
+  std::printf("[ measured ] tf map -> vest at %d of %d image stamps after the first fix, worst error %.4f m\n", tf_ok,
+              tf_frames, tf_worst);
   std::printf("[ measured ] %zu images, %zu detections, %zu fixes; position error mean %.4f m, max %.4f m; "
               "yaw error max %.3f deg\n",
               run.image_stamps_.size(), run.detections_.size(), run.poses_.size(),

@@ -1,8 +1,10 @@
 // Test nodelet: proves zero-copy inside the manager. Loaded into the pipeline's manager, it
 // records the pixel buffer address of every camera image it receives and compares it with the
 // addresses NodeDetector and CodeReader report for the same stamp (NodeRegion.image_address,
-// CodeReading.image_address). With mono8 input all three must be the same buffer: no stage
-// copied or serialized the image. Publishes a latched verdict on zero_copy_result.
+// CodeReading.image_address) and with the buffer of ground_node/image, the message CodeReader and
+// PoseEstimator receive (in one process every subscriber of a topic gets the same message). With
+// mono8 input all must be the same buffer: no stage copied or serialized the image. Publishes a
+// latched verdict on zero_copy_result.
 #include <nodelet/nodelet.h>
 #include <pluginlib/class_list_macros.hpp>
 #include <ros/ros.h>
@@ -26,11 +28,16 @@ class ImageAddressProbe : public nodelet::Nodelet {
     result_pub_ = nh.advertise<std_msgs::String>("zero_copy_result", 1, true);
     image_sub_ = nh.subscribe("camera/image_raw", 10, &ImageAddressProbe::onImage, this);
     region_sub_ = nh.subscribe("ground_node/region", 10, &ImageAddressProbe::onRegion, this);
+    forwarded_sub_ = nh.subscribe("ground_node/image", 10, &ImageAddressProbe::onForwarded, this);
     codes_sub_ = nh.subscribe("ground_node/codes", 10, &ImageAddressProbe::onCodes, this);
   }
   void onImage(const sensor_msgs::ImageConstPtr& image) {
     std::lock_guard<std::mutex> lock(mutex_);
     camera_[image->header.stamp.toNSec()] = reinterpret_cast<uint64_t>(image->data.data());
+  }
+  void onForwarded(const sensor_msgs::ImageConstPtr& image) {
+    std::lock_guard<std::mutex> lock(mutex_);
+    forwarded_[image->header.stamp.toNSec()] = reinterpret_cast<uint64_t>(image->data.data());
   }
   void onRegion(const NodeRegionConstPtr& region) {
     std::lock_guard<std::mutex> lock(mutex_);
@@ -40,13 +47,13 @@ class ImageAddressProbe : public nodelet::Nodelet {
     std::lock_guard<std::mutex> lock(mutex_);
     if (codes->image_address == 0 || done_) return;  // skipped frames read no pixels
     const uint64_t stamp = codes->header.stamp.toNSec();
-    const auto cam = camera_.find(stamp), reg = region_.find(stamp);
-    if (cam == camera_.end() || reg == region_.end()) return;
+    const auto cam = camera_.find(stamp), reg = region_.find(stamp), fwd = forwarded_.find(stamp);
+    if (cam == camera_.end() || reg == region_.end() || fwd == forwarded_.end()) return;
     ++compared_;
-    if (cam->second != reg->second || cam->second != codes->image_address) {
+    if (cam->second != reg->second || cam->second != codes->image_address || cam->second != fwd->second) {
       std::ostringstream why;
       why << "copy at stamp " << stamp << ": camera 0x" << std::hex << cam->second << ", NodeDetector 0x"
-          << reg->second << ", CodeReader 0x" << codes->image_address;
+          << reg->second << ", ground_node/image 0x" << fwd->second << ", CodeReader 0x" << codes->image_address;
       failure_ = why.str();
     }
     if (compared_ >= frames_needed_ || !failure_.empty()) {
@@ -61,9 +68,9 @@ class ImageAddressProbe : public nodelet::Nodelet {
   int frames_needed_ = 20, compared_ = 0;
   bool done_ = false;
   std::string failure_;
-  std::map<uint64_t, uint64_t> camera_, region_;
+  std::map<uint64_t, uint64_t> camera_, region_, forwarded_;
   ros::Publisher result_pub_;
-  ros::Subscriber image_sub_, region_sub_, codes_sub_;
+  ros::Subscriber image_sub_, region_sub_, forwarded_sub_, codes_sub_;
 };
 
 }  // namespace ground_node_localization

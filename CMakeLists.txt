@@ -131,6 +131,10 @@ if(CATKIN_ENABLE_TESTING)
   catkin_add_gtest(test_pose_covariance test/core/test_pose_covariance.cpp)
   target_link_libraries(test_pose_covariance ${PROJECT_NAME}_core gtest_main)
 
+  catkin_add_gtest(test_ros_conversions test/ros/test_ros_conversions.cpp src/nodelets/ros_conversions.cpp)
+  add_dependencies(test_ros_conversions ${PROJECT_NAME}_generate_messages_cpp)
+  target_link_libraries(test_ros_conversions ${PROJECT_NAME}_core ${catkin_LIBRARIES} gtest_main)
+
   # The .cfg files agree with the core's parameter structs.
   catkin_add_gtest(test_stage_params test/ros/test_stage_params.cpp src/nodelets/stage_params.cpp)
   add_dependencies(test_stage_params ${PROJECT_NAME}_gencfg)

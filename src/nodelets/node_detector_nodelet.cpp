@@ -66,6 +66,7 @@ class NodeDetectorNodelet : public nodelet::Nodelet {
   sensor_msgs::CameraInfoConstPtr latest_info_;
   CameraModelCache camera_cache_;  // frame path only
   TimeJumpDetector time_jump_;
+  int mono16_bits_ = 8;  // frame path only: bit depth a mono16 stream uses (grows, never shrinks)
 
   std::mutex connect_mutex_;
   std::shared_ptr<image_transport::ImageTransport> it_;
@@ -198,7 +199,7 @@ void NodeDetectorNodelet::onImage(const sensor_msgs::ImageConstPtr& image) {
   }
   cv_bridge::CvImageConstPtr holder;
   cv::Mat mono8;
-  error = toMono8(image, &holder, &mono8);
+  error = toMono8(image, &holder, &mono8, &mono16_bits_);
   if (!error.empty()) {
     publishRefused(image, "bad_image", "unsupported_encoding", error + " (topic " + image_topic_ + ")",
                    total.elapsedMs());

@@ -2,6 +2,7 @@
 
 #include <sensor_msgs/image_encodings.h>
 
+#include <algorithm>
 #include <cmath>
 #include <opencv2/imgproc.hpp>
 
@@ -14,7 +15,8 @@ bool isSupportedEncoding(const std::string& encoding) {
          encoding == enc::RGBA8 || encoding == enc::MONO16;
 }
 
-std::string toMono8(const sensor_msgs::ImageConstPtr& image, cv_bridge::CvImageConstPtr* holder, cv::Mat* mono8) {
+std::string toMono8(const sensor_msgs::ImageConstPtr& image, cv_bridge::CvImageConstPtr* holder, cv::Mat* mono8,
+                    int* mono16_bits) {
   if (!isSupportedEncoding(image->encoding))
     return "unsupported image encoding '" + image->encoding +
            "': publish mono8 (preferred), bgr8, rgb8, bgra8, rgba8 or mono16";
@@ -32,7 +34,15 @@ std::string toMono8(const sensor_msgs::ImageConstPtr& image, cv_bridge::CvImageC
   if (image->encoding == enc::MONO8) {
     *mono8 = view;
   } else if (image->encoding == enc::MONO16) {
-    view.convertTo(*mono8, CV_8U, 1.0 / 256.0);
+    // 10- and 12-bit sensors publish mono16 with the high bits empty: scale by the bit depth the
+    // stream uses (the largest value seen so far, rounded up to whole bits; it only grows, so the
+    // brightness does not jump between frames).
+    double max_value = 0.0;
+    cv::minMaxLoc(view, nullptr, &max_value);
+    int bits = mono16_bits ? std::max(8, *mono16_bits) : 16;
+    while (bits < 16 && max_value >= static_cast<double>(1 << bits)) ++bits;
+    if (mono16_bits) *mono16_bits = bits;
+    view.convertTo(*mono8, CV_8U, 255.0 / ((1 << bits) - 1));
   } else if (image->encoding == enc::BGR8) {
     cv::cvtColor(view, *mono8, cv::COLOR_BGR2GRAY);
   } else if (image->encoding == enc::RGB8) {

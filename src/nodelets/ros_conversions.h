@@ -24,9 +24,12 @@ namespace ground_node_localization {
 bool isSupportedEncoding(const std::string& encoding);
 
 /// An 8-bit grey view of `image`: the message's own buffer for mono8 (no copy, `holder` keeps it
-/// alive), a converted copy for bgr8, rgb8, bgra8, rgba8 and mono16 (scaled by 1/256). Empty
+/// alive), a converted copy for bgr8, rgb8, bgra8, rgba8 and mono16 (scaled to the bit depth the
+/// stream uses, tracked in *mono16_bits: a 12-bit sensor's 0..4095 becomes 0..255; null: 16 bits).
+/// Empty
 /// string on success, else what is wrong and what to do about it.
-std::string toMono8(const sensor_msgs::ImageConstPtr& image, cv_bridge::CvImageConstPtr* holder, cv::Mat* mono8);
+std::string toMono8(const sensor_msgs::ImageConstPtr& image, cv_bridge::CvImageConstPtr* holder, cv::Mat* mono8,
+                    int* mono16_bits = nullptr);
 
 CameraCalibration calibrationFromCameraInfo(const sensor_msgs::CameraInfo& info);
 

@@ -28,17 +28,6 @@ namespace sim = ground_node_localization::sim;
 
 namespace {
 
-CameraCalibration calibrationOf(const sim::CameraIntrinsics& c) {
-  CameraCalibration k;
-  k.width = c.width;
-  k.height = c.height;
-  k.distortion_model = "plumb_bob";
-  k.D.assign(c.distortion.begin(), c.distortion.end());
-  k.K = {c.fx, 0, c.cx, 0, c.fy, c.cy, 0, 0, 1};
-  k.P = {c.fx, 0, c.cx, 0, 0, c.fy, c.cy, 0, 0, 0, 1, 0};
-  return k;
-}
-
 double percentile(std::vector<double> v, double q) {
   if (v.empty()) return NAN;
   std::sort(v.begin(), v.end());
@@ -88,7 +77,7 @@ int calibrateBlur(const NodeModel& model, int count, std::uint64_t seed) {
     const sim::Still still = sim::renderStill(request);
     const NodeMap map("map", 0.0, model, {request.node_in_map});
     NodeDetector detector(model, params);
-    const NodeDetectorResult r = detector.detect(still.image, CameraModel(calibrationOf(still.calibrated)));
+    const NodeDetectorResult r = detector.detect(still.image, CameraModel(sim::toCalibration(still.calibrated)));
     if (!r.found || !still.truth.whole) continue;
     const double truth_modules = still.truth.blur_px / (still.truth.code_px / model.code_modules);
     samples.push_back({truth_modules, r.roi.focus_measure / std::max(1.0f, r.roi.mean_intensity)});
@@ -149,7 +138,7 @@ int main(int argc, char** argv) {
   const NodeMap surveyed = warehouse->surveyedMap();
   const sim::CameraIntrinsics optics = sim::CameraIntrinsics::referenceDevice();
   const sim::CameraIntrinsics calibrated = sim::perturbCalibration(optics, sim::CalibrationError(), seed);
-  const CameraModel camera(calibrationOf(calibrated));
+  const CameraModel camera(sim::toCalibration(calibrated));
   sim::Renderer renderer(warehouse, optics);
   Pipeline ours(surveyed, camera, PipelineParams());
   std::unique_ptr<Pipeline> paper;

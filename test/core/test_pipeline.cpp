@@ -22,15 +22,7 @@ namespace {
 constexpr double kDeg = M_PI / 180.0;
 constexpr long long kNodeId = 12345;
 
-CameraModel cameraOf(const sim::CameraIntrinsics& c) {
-  CameraCalibration k;
-  k.width = c.width;
-  k.height = c.height;
-  k.distortion_model = "plumb_bob";
-  k.D.assign(c.distortion.begin(), c.distortion.end());
-  k.K = {c.fx, 0, c.cx, 0, c.fy, c.cy, 0, 0, 1};
-  return CameraModel(k);
-}
+CameraModel cameraOf(const sim::CameraIntrinsics& c) { return CameraModel(sim::toCalibration(c)); }
 
 NodeMap mapWith(const sim::StillRequest& request) {
   // The rendered node plus two others, so that ids of other nodes are "in the map".

@@ -11,6 +11,8 @@
 
 #include <opencv2/core.hpp>
 
+#include "ground_node_localization/camera_model.h"
+
 namespace ground_node_localization {
 namespace sim {
 
@@ -62,6 +64,9 @@ struct CameraIntrinsics {
   /// Unit-z ray (x, y, 1) through the raw pixel.
   cv::Vec3d ray(const cv::Vec2d& pixel) const;
 };
+
+/// The same intrinsics as camera_info data (plumb_bob), the pipeline's input.
+CameraCalibration toCalibration(const CameraIntrinsics& intrinsics);
 
 /// How far a "calibrated" camera_info is from the true optics. Each amount is exact in size and
 /// random in sign/direction (drawn from a seed), so that tests can check it.

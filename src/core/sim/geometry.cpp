@@ -8,6 +8,17 @@
 namespace ground_node_localization {
 namespace sim {
 
+CameraCalibration toCalibration(const CameraIntrinsics& c) {
+  CameraCalibration k;
+  k.width = c.width;
+  k.height = c.height;
+  k.distortion_model = "plumb_bob";
+  k.D.assign(c.distortion.begin(), c.distortion.end());
+  k.K = {c.fx, 0, c.cx, 0, c.fy, c.cy, 0, 0, 1};
+  k.P = {c.fx, 0, c.cx, 0, 0, c.fy, c.cy, 0, 0, 0, 1, 0};
+  return k;
+}
+
 Pose Pose::inverse() const {
   Pose inv;
   inv.R = R.t();

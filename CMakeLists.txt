@@ -45,6 +45,21 @@ add_library(${PROJECT_NAME}_core
 target_include_directories(${PROJECT_NAME}_core PUBLIC include ${OpenCV_INCLUDE_DIRS})
 target_link_libraries(${PROJECT_NAME}_core PUBLIC ${OpenCV_LIBS} yaml-cpp PkgConfig::DMTX)
 
+# --- zxing-cpp DataMatrix decoder in the core (optional; benchmark_peers compares it with libdmtx) ---
+option(GROUND_NODE_LOCALIZATION_WITH_ZXING "Build the zxing-cpp decoder (zxing_decoder.h) into the core" ON)
+target_sources(${PROJECT_NAME}_core PRIVATE src/core/zxing_decoder.cpp)
+if(GROUND_NODE_LOCALIZATION_WITH_ZXING)
+  find_package(ZXing QUIET)
+endif()
+if(GROUND_NODE_LOCALIZATION_WITH_ZXING AND ZXing_FOUND)
+  message(STATUS "zxing-cpp ${ZXing_VERSION} found: ZXingCodeDecoder is built")
+  target_link_libraries(${PROJECT_NAME}_core PRIVATE ZXing::ZXing)
+  target_compile_definitions(${PROJECT_NAME}_core PUBLIC GROUND_NODE_LOCALIZATION_HAVE_ZXING=1)
+else()
+  message(STATUS "zxing-cpp not used (libzxing-dev missing or GROUND_NODE_LOCALIZATION_WITH_ZXING=OFF): zxingAvailable() is false")
+endif()
+# --- end zxing-cpp --------------------------------------------------------------------------------
+
 # --- Simulator: ROS-free renderer of warehouse walks (src/core/sim/) ------------------------------
 add_library(${PROJECT_NAME}_sim
   src/core/sim/geometry.cpp
@@ -95,6 +110,10 @@ add_executable(detect_image src/tools/detect_image.cpp)
 target_link_libraries(detect_image ${PROJECT_NAME}_core)
 add_executable(benchmark_pipeline src/tools/benchmark_pipeline.cpp)
 target_link_libraries(benchmark_pipeline ${PROJECT_NAME}_sim ${PROJECT_NAME}_core)
+# --- benchmark_peers: ratios against peers on the same frames (libdmtx whole frame, zxing-cpp, paper literal) ---
+add_executable(benchmark_peers src/tools/benchmark_peers.cpp)
+target_link_libraries(benchmark_peers ${PROJECT_NAME}_sim ${PROJECT_NAME}_core PkgConfig::DMTX)
+# --- end benchmark_peers ------------------------------------------------------------------------------
 
 add_executable(benchmark_nodelets src/tools/benchmark_nodelets.cpp)
 add_dependencies(benchmark_nodelets ${PROJECT_NAME}_generate_messages_cpp)

@@ -75,3 +75,21 @@ pose_estimator:
   # --- output
   survey_position_sigma_m: 0.002  # how well node positions are surveyed (covariance), metres [0.0, 0.5]
   survey_yaw_sigma_deg: 0.2  # how well node headings are surveyed (covariance), degrees [0.0, 10.0]
+  # --- fusion
+  max_fix_age: 20.0  # seconds after the last absolute fix beyond which no node is named by projection and keep_out empties [0.0, 3600.0]
+  projection_max_distance: 0.4  # a back-projected node centre farther than this from every map node names none, metres [0.01, 5.0]
+  ambiguity_margin: 0.3  # projection is ambiguous (reported, not guessed) unless the second nearest node is this much farther, metres [0.0, 5.0]
+  max_position_sigma: 0.5  # position standard deviation beyond which keep_out is empty and diagnostics say ERROR, metres [0.01, 10.0]
+  keep_out_radius: 0.6  # keep_out radius around the wearer before the 2 sigma margin, metres [0.0, 10.0]
+  speed_bound: 2.0  # without odometry, the keep_out sigma grows by this many metres per second since the fix [0.0, 10.0]
+  vo_scale_error: 0.02  # odometry distance error, fraction of the path (1 sigma) [0.0, 0.5]
+  vo_heading_rw_deg: 0.3  # odometry heading random walk, degrees per sqrt(s) (1 sigma) [0.0, 10.0]
+  gate_mahalanobis: 4.0  # a fix farther than this (sigmas, x y yaw) from the odometry prediction is held back as doubtful [1.0, 100.0]
+  recovery_fixes: 3  # doubtful fixes that agree with each other restart the fusion [2, 50]
+  recovery_nodes: 2  # ... and they must come from this many different nodes [1, 10]
+  min_candidate_margin: 3.0  # the prediction chooses a candidate only when it beats the next by this many sigmas [0.0, 100.0]
+  low_margin_policy: 0  # what a fix whose candidate margin is too small does: 0 = hold_back (no pose); 1 = inflate (publish the best candidate with a covariance spanning the others) [0, 1]
+  odometry_overrides_orientation: true  # a clear odometry prediction beats a corner orientation (a decoded code's orientation is never overridden)
+  disagreement_policy: 0  # what a decoded id the odometry prediction contradicts does: 0 = trust_odometry (use the node the projection names; count a misread); 1 = refuse (no pose from that frame); 2 = trust_decoded (use the decoded node (the fusion gate may hold it back)) [0, 2]
+  disagreement_distance: 0.4  # a decoded node this far from the back-projected node centre disagrees with the odometry, metres [0.01, 5.0]
+  odometry_timeout: 0.2  # a frame waits at most this long (after its stamp) for odometry at its stamp, then goes on without, seconds [0.0, 5.0]

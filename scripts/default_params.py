@@ -18,6 +18,8 @@ class _Recorder:
         self.params = params
 
     def add(self, name, paramtype, level, description, default=None, min=None, max=None, edit_method=""):
+        if edit_method:
+            description = "%s: %s" % (description, edit_method)
         self.params.append((name, paramtype, description, default, min, max))
 
     def add_group(self, name, **kwargs):
@@ -26,6 +28,12 @@ class _Recorder:
 
     def generate(self, *args):
         return 0
+
+    def const(self, name, paramtype, value, description):
+        return "%s = %s (%s)" % (value, name, description)
+
+    def enum(self, constants, description):
+        return "; ".join(constants)
 
 
 def read_cfg(path):

@@ -47,6 +47,8 @@ struct OdometryFusionParams {
   double gate_mahalanobis = 4.0;             ///< [1, 100] a fix farther than this (in sigmas, 3 dof) from the
                                              ///< prediction is doubtful
   int recovery_fixes = 3;                    ///< [2, 50] doubtful fixes that agree with each other restart the fusion
+  int recovery_nodes = 2;                    ///< [1, 10] ... and they must be of this many different nodes (one
+                                             ///< planted sticker seen many times never restarts it)
   double min_candidate_margin = 3.0;         ///< [0, 100] the chosen candidate must beat the next by this many
                                              ///< sigmas to count as chosen by odometry
   double max_position_sigma_m = 0.5;         ///< [0.01, 10] beyond this the pose is too uncertain to publish
@@ -92,7 +94,8 @@ class OdometryFusion {
   void reset();
   bool initialised() const { return have_anchor_; }
   /// A known start pose (rviz "2D Pose Estimate", a start node): anchors like an accepted fix.
-  void setPose(double stamp_s, const Pose2D& base_in_map, const cv::Matx33d& covariance, const Pose2D& base_in_odom);
+  void setPose(double stamp_s, const Pose2D& base_in_map, const cv::Matx33d& covariance, const Pose2D& base_in_odom,
+               double path_length_m = 0.0);
 
   /// The wearer's predicted pose at `stamp_s`, the odometry then reading `base_in_odom` and having
   /// travelled `path_length_m` in total (a monotonic odometer: the scale error grows with it).
@@ -108,13 +111,15 @@ class OdometryFusion {
                          const Prediction& prediction) const;
 
   /// A fix: fuses it, anchors on it, or holds it back as doubtful (see the file comment).
+  /// `node_id`: the node of the fix (-1: unknown, counts as a node of its own).
   FixVerdict addFix(double stamp_s, const Pose2D& base_in_map, const cv::Matx33d& covariance,
-                    const Pose2D& base_in_odom, double path_length_m);
+                    const Pose2D& base_in_odom, double path_length_m, long long node_id = -1);
 
   /// map -> odom implied by the anchor (planar); identity before the first fix.
   Pose2D mapToOdom() const;
   double lastFixStamp() const { return anchor_stamp_; }
   const OdometryFusionParams& params() const { return params_; }
+  void setParams(const OdometryFusionParams& params) { params_ = params; }
 
  private:
   struct Held {
@@ -123,6 +128,7 @@ class OdometryFusion {
     cv::Matx33d covariance;
     Pose2D base_in_odom;
     double path_length_m;
+    long long node_id;
   };
   void anchor(double stamp_s, const Pose2D& base_in_map, const cv::Matx33d& covariance, const Pose2D& base_in_odom,
               double path_length_m);

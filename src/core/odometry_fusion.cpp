@@ -87,6 +87,7 @@ std::string OdometryFusionParams::validate() const {
   check("ambiguity_margin_m", ambiguity_margin_m, 0, 5);
   check("gate_mahalanobis", gate_mahalanobis, 1, 100);
   check("recovery_fixes", recovery_fixes, 2, 50);
+  check("recovery_nodes", recovery_nodes, 1, 10);
   check("min_candidate_margin", min_candidate_margin, 0, 100);
   check("max_position_sigma_m", max_position_sigma_m, 0.01, 10);
   return why.str();
@@ -111,8 +112,8 @@ void OdometryFusion::anchor(double stamp_s, const Pose2D& base_in_map, const cv:
 }
 
 void OdometryFusion::setPose(double stamp_s, const Pose2D& base_in_map, const cv::Matx33d& covariance,
-                             const Pose2D& base_in_odom) {
-  anchor(stamp_s, base_in_map, covariance, base_in_odom, 0.0);
+                             const Pose2D& base_in_odom, double path_length_m) {
+  anchor(stamp_s, base_in_map, covariance, base_in_odom, path_length_m);
 }
 
 Prediction OdometryFusion::predict(double stamp_s, const Pose2D& base_in_odom, double path_length_m) const {
@@ -188,6 +189,13 @@ bool OdometryFusion::heldAgree() const {
   const int n = params_.recovery_fixes;
   if (static_cast<int>(held_.size()) < n) return false;
   const Held& last = held_.back();
+  std::vector<long long> nodes;
+  int unknown_nodes = 0;
+  for (std::size_t i = held_.size() - n; i < held_.size(); ++i) {
+    if (held_[i].node_id < 0) ++unknown_nodes;
+    else if (std::find(nodes.begin(), nodes.end(), held_[i].node_id) == nodes.end()) nodes.push_back(held_[i].node_id);
+  }
+  if (static_cast<int>(nodes.size()) + unknown_nodes < params_.recovery_nodes) return false;
   for (std::size_t i = held_.size() - n; i + 1 < held_.size(); ++i) {
     const Held& h = held_[i];
     const Prediction carried = propagate(h.stamp_s, h.base_in_map, h.covariance, h.base_in_odom, h.path_length_m,
@@ -200,7 +208,7 @@ bool OdometryFusion::heldAgree() const {
 }
 
 FixVerdict OdometryFusion::addFix(double stamp_s, const Pose2D& base_in_map, const cv::Matx33d& covariance,
-                                  const Pose2D& base_in_odom, double path_length_m) {
+                                  const Pose2D& base_in_odom, double path_length_m, long long node_id) {
   const Prediction prediction = predict(stamp_s, base_in_odom, path_length_m);
   if (!prediction.valid) {  // no anchor, or one too old to judge by
     anchor(stamp_s, base_in_map, covariance, base_in_odom, path_length_m);
@@ -220,7 +228,7 @@ FixVerdict OdometryFusion::addFix(double stamp_s, const Pose2D& base_in_map, con
     anchor(stamp_s, fused, fused_cov, base_in_odom, path_length_m);
     return FixVerdict::kFused;
   }
-  held_.push_back({stamp_s, base_in_map, covariance, base_in_odom, path_length_m});
+  held_.push_back({stamp_s, base_in_map, covariance, base_in_odom, path_length_m, node_id});
   if (heldAgree()) {
     anchor(stamp_s, base_in_map, covariance, base_in_odom, path_length_m);
     return FixVerdict::kRecovered;

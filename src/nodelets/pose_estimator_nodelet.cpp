@@ -1,15 +1,20 @@
-// PoseEstimator: grid, orientation, the four candidates and the wearer's pose; the package's outputs.
+// PoseEstimator: grid, orientation, the four candidates, the odometry fusion and the wearer's pose;
+// the package's outputs.
 //
-// Thin over the core's PoseEstimator and wearerPoseInMap(). Pairs ground_node/image with
-// ground_node/codes by exact stamp and publishes for every frame a NodeDetection; at a fix with a
-// known node the four candidates (ground_node/pose_candidates) and, when the orientation is known,
-// ground_node/pose and tf. It broadcasts tf, so it never subscribes lazily.
+// Thin over the core's PoseEstimator (vision) and Localizer (fusion). Pairs ground_node/image with
+// ground_node/codes by exact stamp; the vision result then waits in a queue, in stamp order, until
+// the odometry (tf odom -> base) at the image stamp has arrived: visual odometry usually lags the
+// image by up to one period. The queue is served when tf changes (the tf listener's thread), when
+// a frame comes and by the tf timer, which also ends a frame's wait after `odometry_timeout`. Each
+// frame then gives one NodeDetection; with a known node the four candidates, chosen first; with a
+// chosen, accepted candidate ground_node/pose (and, in map_to_base mode, tf map -> base).
 //
-// tf_mode: map_to_base broadcasts map -> base at each fix (refused while odom -> base exists: two
-// parents); map_to_odom broadcasts the correction map -> odom implied by the latest fix, re-sent at
-// tf_rate stamped ahead by transform_tolerance (amcl style); none broadcasts nothing.
+// The tf timer (tf_rate) broadcasts the fusion's map -> odom stamped ahead by transform_tolerance
+// (amcl style; map_to_odom mode) and publishes ground_node/keep_out. It never subscribes lazily:
+// it broadcasts tf, which nobody "subscribes" to.
 #include <cv_bridge/cv_bridge.h>
 #include <dynamic_reconfigure/server.h>
+#include <geometry_msgs/PolygonStamped.h>
 #include <geometry_msgs/PoseArray.h>
 #include <geometry_msgs/PoseWithCovarianceStamped.h>
 #include <message_filters/subscriber.h>
@@ -22,6 +27,7 @@
 #include <tf2_ros/transform_listener.h>
 
 #include <boost/thread/recursive_mutex.hpp>
+#include <cmath>
 #include <deque>
 #include <memory>
 #include <mutex>
@@ -29,49 +35,66 @@
 #include "ground_node_localization/CodeReading.h"
 #include "ground_node_localization/NodeDetection.h"
 #include "ground_node_localization/PoseEstimatorConfig.h"
+#include "ground_node_localization/localizer.h"
 #include "ground_node_localization/pipeline.h"
 #include "ground_node_localization/pose_estimator.h"
 #include "ground_node_localization/wearer_pose.h"
-#include "ros_conversions.h"
 #include "nodelet_startup.h"
-#include "stage_params.h"
+#include "ros_conversions.h"
 #include "stage_diagnostics.h"
+#include "stage_params.h"
 
 namespace ground_node_localization {
 
 class PoseEstimatorNodelet : public nodelet::Nodelet {
  public:
-  // Inputs and timers stop first, so that no callback runs while the members go away.
+  // Inputs, tf callbacks and timers stop first, so that no callback runs while the members go away.
   ~PoseEstimatorNodelet() override {
     diagnostics_.stop();
     tf_timer_.stop();
     image_sub_.unsubscribe();
     codes_sub_.unsubscribe();
+    initial_pose_sub_.shutdown();
+    if (tf_buffer_) tf_buffer_->_removeTransformsChangedListener(tf_changed_);
   }
 
  private:
   using Config = PoseEstimatorConfig;
   enum class TfMode { kMapToOdom, kMapToBase, kNone };
 
+  // A frame whose vision part is done, waiting for the odometry at its stamp.
+  struct Job {
+    NodeDetectionPtr detection;
+    PoseResult pose;
+    bool localize = false;        // a vision fix: goes through the Localizer
+    Pose camera_in_base;
+    Stopwatch since_vision;       // time spent waiting counts into pose_total
+    double vision_ms = 0.0;
+  };
+
   void onInit() override;
   void onFrame(const sensor_msgs::ImageConstPtr& image, const CodeReadingConstPtr& codes);
   void onReconfigure(Config& config, uint32_t level);
   void onTfTimer(const ros::TimerEvent&);
+  void onInitialPose(const geometry_msgs::PoseWithCovarianceStampedConstPtr& msg);
+  void serveJobs();
+  void finishJob(Job& job, bool have_odometry, const Pose& base_in_odom);
+  void publishKeepOut();
   void resetState(const std::string& why);
   bool lookup(const std::string& target, const std::string& source, const ros::Time& stamp, Pose* pose,
-              std::string* error);
+              std::string* error, ros::Time* found_stamp = nullptr);
   void publishDebugImage(const sensor_msgs::ImageConstPtr& image, const cv::Mat& mono8, const CodeReading& codes,
                          const PoseResult& pose);
 
   std::unique_ptr<NodeMap> node_map_;
   std::unique_ptr<PoseEstimator> estimator_;  // frame path only
-  SurveyUncertainty survey_;                  // frame path only
   bool have_mount_normal_ = false;            // frame path only
   cv::Vec3d mount_normal_;                    // floor normal in the optical frame, from the mount
 
   std::mutex params_mutex_;
   PoseEstimatorParams pending_params_;
-  SurveyUncertainty pending_survey_;
+  LocalizerParams pending_localizer_params_;
+  double pending_odometry_timeout_s_ = 0.2;
   bool params_changed_ = true;
   boost::recursive_mutex config_mutex_;
   std::unique_ptr<dynamic_reconfigure::Server<Config>> reconfigure_server_;
@@ -85,27 +108,24 @@ class PoseEstimatorNodelet : public nodelet::Nodelet {
   TimeJumpDetector time_jump_;     // frame path only
   std::unique_ptr<tf2_ros::Buffer> tf_buffer_;
   std::unique_ptr<tf2_ros::TransformListener> tf_listener_;
+  boost::signals2::connection tf_changed_;
   tf2_ros::TransformBroadcaster tf_broadcaster_;
 
-  // map -> odom, shared with the tf timer. A fix becomes a correction once odometry at its stamp
-  // has arrived (it usually lags the image by up to one odometry period): the timer retries.
-  struct PendingFix {
-    ros::Time stamp;
-    Pose base_in_map;
-  };
-  std::mutex correction_mutex_;
-  bool have_correction_ = false;
-  Pose map_to_odom_;
-  ros::Time last_fix_stamp_;
-  std::deque<PendingFix> pending_fixes_;
+  // The fusion state and the frames waiting for odometry; jobs_mutex_ before state_mutex_.
+  std::mutex jobs_mutex_;
+  std::deque<Job> jobs_;
+  double odometry_timeout_s_ = 0.2;  // under jobs_mutex_
+  std::mutex state_mutex_;
+  std::unique_ptr<Localizer> localizer_;
   ros::Timer tf_timer_;
 
   message_filters::Subscriber<sensor_msgs::Image> image_sub_;
   message_filters::Subscriber<CodeReading> codes_sub_;
   std::unique_ptr<message_filters::TimeSynchronizer<sensor_msgs::Image, CodeReading>> sync_;
-  ros::Publisher pose_pub_, candidates_pub_, detections_pub_, debug_pub_;
+  ros::Subscriber initial_pose_sub_;
+  ros::Publisher pose_pub_, candidates_pub_, detections_pub_, debug_pub_, keep_out_pub_;
 
-  long frames_with_node_ = 0, fixes_ = 0;  // frame path only
+  long frames_with_node_ = 0, fixes_ = 0;  // under jobs_mutex_
   StageDiagnostics diagnostics_;
 };
 
@@ -141,8 +161,24 @@ void PoseEstimatorNodelet::onInit() {
 
   const Config config = startupConfig<Config>(pnh, getName(), "cfg/PoseEstimator.cfg");
   pending_params_ = toParams(config);
-  pending_survey_.position_sigma_m = config.survey_position_sigma_m;
-  pending_survey_.yaw_sigma_rad = config.survey_yaw_sigma_deg * M_PI / 180.0;
+  LocalizerParams localizer_params = localizerParams(config);
+  // A known start: "the first node seen is this one", optionally with the wearer's heading then.
+  int start_node = -1;
+  double start_yaw_deg = std::nan("");
+  pnh.param("start_node", start_node, start_node);
+  pnh.param("start_yaw_deg", start_yaw_deg, start_yaw_deg);
+  if (start_node >= 0) {
+    if (!node_map_->find(start_node)) {
+      NODELET_FATAL("Parameter ~start_node = %d: no such node in the node map", start_node);
+      throw std::runtime_error("unknown ~start_node");
+    }
+    localizer_params.start_node_id = start_node;
+    localizer_params.start_yaw_known = std::isfinite(start_yaw_deg);
+    if (localizer_params.start_yaw_known) localizer_params.start_yaw_rad = start_yaw_deg * M_PI / 180.0;
+  }
+  pending_localizer_params_ = localizer_params;
+  odometry_timeout_s_ = pending_odometry_timeout_s_ = config.odometry_timeout;
+  localizer_.reset(new Localizer(*node_map_, localizer_params));
   reconfigure_server_.reset(new dynamic_reconfigure::Server<Config>(config_mutex_, pnh));
   reconfigure_server_->setCallback(
       boost::bind(&PoseEstimatorNodelet::onReconfigure, this, boost::placeholders::_1, boost::placeholders::_2));
@@ -157,43 +193,62 @@ void PoseEstimatorNodelet::onInit() {
   candidates_pub_ = nh.advertise<geometry_msgs::PoseArray>("ground_node/pose_candidates", 10);
   detections_pub_ = nh.advertise<NodeDetection>("ground_node/detections", 10);
   debug_pub_ = nh.advertise<sensor_msgs::Image>("ground_node/debug_image", 2);
-  if (tf_mode_ == TfMode::kMapToOdom)
-    tf_timer_ = nh.createTimer(ros::Duration(1.0 / tf_rate_hz_), &PoseEstimatorNodelet::onTfTimer, this);
+  keep_out_pub_ = nh.advertise<geometry_msgs::PolygonStamped>("ground_node/keep_out", 5);
+  tf_timer_ = nh.createTimer(ros::Duration(1.0 / tf_rate_hz_), &PoseEstimatorNodelet::onTfTimer, this);
+  initial_pose_sub_ = nh.subscribe("initialpose", 2, &PoseEstimatorNodelet::onInitialPose, this);
+  // Frames waiting for odometry are served as soon as tf has it (called without tf's lock held).
+  tf_changed_ = tf_buffer_->_addTransformsChangedListener(boost::bind(&PoseEstimatorNodelet::serveJobs, this));
 
-  // Never lazy: this stage broadcasts tf, which nobody "subscribes" to.
   sync_.reset(new message_filters::TimeSynchronizer<sensor_msgs::Image, CodeReading>(10));
   sync_->connectInput(image_sub_, codes_sub_);
   sync_->registerCallback(
       boost::bind(&PoseEstimatorNodelet::onFrame, this, boost::placeholders::_1, boost::placeholders::_2));
   image_sub_.subscribe(nh, "ground_node/image", 5);
   codes_sub_.subscribe(nh, "ground_node/codes", 5);
-  NODELET_INFO("PoseEstimator: %zu nodes, frames %s / %s / %s, tf_mode %s", node_map_->size(), map_frame_.c_str(),
-               odom_frame_.c_str(), base_frame_.c_str(), mode.c_str());
+  NODELET_INFO("PoseEstimator: %zu nodes, frames %s / %s / %s, tf_mode %s%s", node_map_->size(), map_frame_.c_str(),
+               odom_frame_.c_str(), base_frame_.c_str(), mode.c_str(),
+               start_node >= 0 ? (", start node " + std::to_string(start_node)).c_str() : "");
 }
 
 void PoseEstimatorNodelet::onReconfigure(Config& config, uint32_t) {
   const PoseEstimatorParams params = toParams(config);
   if (!acceptReconfigure(params, getName())) return;
+  LocalizerParams localizer_params = localizerParams(config);
   std::lock_guard<std::mutex> lock(params_mutex_);
+  localizer_params.start_node_id = pending_localizer_params_.start_node_id;
+  localizer_params.start_yaw_known = pending_localizer_params_.start_yaw_known;
+  localizer_params.start_yaw_rad = pending_localizer_params_.start_yaw_rad;
+  const std::string error = localizer_params.validate();
+  if (!error.empty()) {
+    NODELET_ERROR("%s: reconfigure refused: %s", getName().c_str(), error.c_str());
+    return;
+  }
   pending_params_ = params;
-  pending_survey_.position_sigma_m = config.survey_position_sigma_m;
-  pending_survey_.yaw_sigma_rad = config.survey_yaw_sigma_deg * M_PI / 180.0;
+  pending_localizer_params_ = localizer_params;
+  pending_odometry_timeout_s_ = config.odometry_timeout;
   params_changed_ = true;
 }
 
 void PoseEstimatorNodelet::resetState(const std::string& why) {
-  NODELET_WARN("%s: state reset (tf buffer cleared, no correction until the next fix)", why.c_str());
+  NODELET_WARN("%s: state reset (tf buffer cleared, fusion restarted: no pose until the next fix)", why.c_str());
   tf_buffer_->clear();
-  std::lock_guard<std::mutex> lock(correction_mutex_);
-  have_correction_ = false;
-  pending_fixes_.clear();
+  std::lock_guard<std::mutex> jobs_lock(jobs_mutex_);
+  for (Job& job : jobs_) {
+    job.detection->reason = "time_jumped_back";
+    job.detection->has_node = false;
+    detections_pub_.publish(job.detection);
+  }
+  jobs_.clear();
+  std::lock_guard<std::mutex> lock(state_mutex_);
+  localizer_->reset();
 }
 
 bool PoseEstimatorNodelet::lookup(const std::string& target, const std::string& source, const ros::Time& stamp,
-                                  Pose* pose, std::string* error) {
+                                  Pose* pose, std::string* error, ros::Time* found_stamp) {
   try {
     const geometry_msgs::TransformStamped t = tf_buffer_->lookupTransform(target, source, stamp);
     *pose = fromTransformMsg(t.transform);
+    if (found_stamp) *found_stamp = t.header.stamp;
     return true;
   } catch (const tf2::TransformException& e) {
     *error = e.what();
@@ -201,35 +256,60 @@ bool PoseEstimatorNodelet::lookup(const std::string& target, const std::string& 
   }
 }
 
-void PoseEstimatorNodelet::onTfTimer(const ros::TimerEvent&) {
-  geometry_msgs::TransformStamped t;
-  {
-    std::lock_guard<std::mutex> lock(correction_mutex_);
-    while (!pending_fixes_.empty()) {
-      const PendingFix& fix = pending_fixes_.front();
-      Pose base_in_odom;
-      std::string error;
-      if (lookup(odom_frame_, base_frame_, fix.stamp, &base_in_odom, &error)) {
-        map_to_odom_ = fix.base_in_map * base_in_odom.inverse();
-        have_correction_ = true;
-        last_fix_stamp_ = fix.stamp;
-      } else if ((ros::Time::now() - fix.stamp).toSec() < 1.0) {
-        break;  // odometry for this stamp may still come
-      } else {
-        const std::string message = "No odometry " + odom_frame_ + " -> " + base_frame_ + " at the fix (" + error +
-                                    "): is the visual odometry running? (tf_mode:=map_to_base without it)";
-        NODELET_ERROR_THROTTLE(5.0, "%s", message.c_str());
-        diagnostics_.refuse("missing_odometry", message);
-      }
-      pending_fixes_.pop_front();
-    }
-    if (!have_correction_) return;
-    const geometry_msgs::Pose p = toPoseMsg(map_to_odom_);
-    t.transform.translation.x = p.position.x;
-    t.transform.translation.y = p.position.y;
-    t.transform.translation.z = p.position.z;
-    t.transform.rotation = p.orientation;
+void PoseEstimatorNodelet::onInitialPose(const geometry_msgs::PoseWithCovarianceStampedConstPtr& msg) {
+  const std::string frame = msg->header.frame_id.empty() ? map_frame_ : msg->header.frame_id;
+  if (frame != map_frame_) {
+    NODELET_ERROR_THROTTLE(5.0, "initialpose in frame '%s' ignored: give it in '%s'", frame.c_str(), map_frame_.c_str());
+    diagnostics_.refuse("initialpose_frame", "initialpose not in " + map_frame_);
+    return;
   }
+  const Pose base_in_map = fromPoseMsg(msg->pose.pose);
+  const auto& c = msg->pose.covariance;
+  const int idx[3] = {0, 1, 5};
+  cv::Matx33d covariance;
+  for (int r = 0; r < 3; ++r)
+    for (int k = 0; k < 3; ++k) covariance(r, k) = c[6 * idx[r] + idx[k]];
+  // rviz sends 0.25 m^2 and (pi/12)^2: honest for a click. A zero covariance would be overconfident.
+  for (int i = 0; i < 3; ++i)
+    if (!(covariance(i, i) > 0)) covariance(i, i) = i < 2 ? 0.25 : std::pow(M_PI / 12, 2);
+  Pose base_in_odom;
+  std::string error;
+  ros::Time odom_stamp;
+  const bool have_odometry =
+      tf_mode_ == TfMode::kMapToOdom && lookup(odom_frame_, base_frame_, ros::Time(0), &base_in_odom, &error, &odom_stamp);
+  if (!have_odometry) {
+    NODELET_WARN("initialpose needs odometry (%s -> %s) to carry it forward; ignored", odom_frame_.c_str(),
+                 base_frame_.c_str());
+    return;
+  }
+  std::lock_guard<std::mutex> lock(state_mutex_);
+  localizer_->setInitialPose(odom_stamp.toSec(), Pose2D::fromPose(base_in_map), covariance, base_in_odom);
+  NODELET_INFO("initialpose: wearer at (%.2f, %.2f) m, heading %.1f deg in %s", base_in_map.translation[0],
+               base_in_map.translation[1], Pose2D::fromPose(base_in_map).yaw * 180 / M_PI, map_frame_.c_str());
+}
+
+void PoseEstimatorNodelet::onTfTimer(const ros::TimerEvent&) {
+  serveJobs();  // ends the waits that timed out
+  Pose base_in_odom;
+  std::string error;
+  ros::Time odom_stamp;
+  if (lookup(odom_frame_, base_frame_, ros::Time(0), &base_in_odom, &error, &odom_stamp)) {
+    std::lock_guard<std::mutex> lock(state_mutex_);
+    localizer_->observeOdometry(odom_stamp.toSec(), base_in_odom);
+  }
+  publishKeepOut();
+  if (tf_mode_ != TfMode::kMapToOdom) return;
+  Pose map_to_odom;
+  {
+    std::lock_guard<std::mutex> lock(state_mutex_);
+    if (!localizer_->mapToOdom(&map_to_odom)) return;
+  }
+  const geometry_msgs::Pose p = toPoseMsg(map_to_odom);
+  geometry_msgs::TransformStamped t;
+  t.transform.translation.x = p.position.x;
+  t.transform.translation.y = p.position.y;
+  t.transform.translation.z = p.position.z;
+  t.transform.rotation = p.orientation;
   // amcl style: stamped ahead so that tf never sees a repeated stamp and lookups at "now" succeed.
   t.header.stamp = ros::Time::now() + ros::Duration(transform_tolerance_s_);
   t.header.frame_id = map_frame_;
@@ -237,18 +317,50 @@ void PoseEstimatorNodelet::onTfTimer(const ros::TimerEvent&) {
   tf_broadcaster_.sendTransform(t);
 }
 
+void PoseEstimatorNodelet::publishKeepOut() {
+  geometry_msgs::PolygonStamped msg;
+  msg.header.frame_id = map_frame_;
+  Pose base_in_odom;
+  std::string error;
+  ros::Time odom_stamp;
+  const bool have_odometry = tf_mode_ == TfMode::kMapToOdom &&
+                             lookup(odom_frame_, base_frame_, ros::Time(0), &base_in_odom, &error, &odom_stamp);
+  // With odometry the zone is where the odometry last saw the wearer; without, the last fix grown
+  // by the speed bound until now.
+  msg.header.stamp = have_odometry ? odom_stamp : ros::Time::now();
+  KeepOut zone;
+  {
+    std::lock_guard<std::mutex> lock(state_mutex_);
+    zone = localizer_->keepOut(msg.header.stamp.toSec(), have_odometry, base_in_odom);
+  }
+  for (const cv::Point2d& p : zone.polygon) {
+    geometry_msgs::Point32 point;
+    point.x = static_cast<float>(p.x);
+    point.y = static_cast<float>(p.y);
+    point.z = static_cast<float>(node_map_->floorHeight());
+    msg.polygon.points.push_back(point);
+  }
+  keep_out_pub_.publish(msg);
+  char sigma[32];
+  std::snprintf(sigma, sizeof(sigma), "%.3f", zone.sigma_m);
+  diagnostics_.set("position sigma (m)", sigma);
+  diagnostics_.set("keep_out", zone.valid ? "valid" : "empty: " + zone.reason);
+  // interface.md: an empty zone is an ERROR, so that nobody mistakes "no zone" for "no wearer".
+  diagnostics_.setStandingError(zone.valid ? "" : "keep_out empty: " + zone.reason + " (position sigma " + sigma +
+                                                      " m); the planner gets no zone for this wearer");
+}
+
 void PoseEstimatorNodelet::onFrame(const sensor_msgs::ImageConstPtr& image, const CodeReadingConstPtr& codes) {
   Stopwatch total;
   if (time_jump_.jumpedBack(image->header.stamp.toSec())) resetState("Image time jumped backwards");
   // The flip prior expects the floor normal as the real mount sees it: from tf once it is there.
-  if (!have_mount_normal_) {
-    Pose camera_in_base;
-    std::string ignored;
-    if (lookup(base_frame_, image->header.frame_id, ros::Time(0), &camera_in_base, &ignored)) {
-      mount_normal_ = camera_in_base.rotation.t() * cv::Vec3d(0, 0, 1);  // base +z, standing, in the optical frame
-      have_mount_normal_ = true;
-      estimator_.reset();
-    }
+  Pose camera_in_base;
+  std::string mount_error;
+  const bool have_mount = lookup(base_frame_, image->header.frame_id, ros::Time(0), &camera_in_base, &mount_error);
+  if (have_mount && !have_mount_normal_) {
+    mount_normal_ = camera_in_base.rotation.t() * cv::Vec3d(0, 0, 1);  // base +z, standing, in the optical frame
+    have_mount_normal_ = true;
+    estimator_.reset();
   }
   {
     std::lock_guard<std::mutex> lock(params_mutex_);
@@ -256,95 +368,171 @@ void PoseEstimatorNodelet::onFrame(const sensor_msgs::ImageConstPtr& image, cons
       PoseEstimatorParams params = pending_params_;
       if (have_mount_normal_) params.floor_normal_in_camera = mount_normal_;
       estimator_.reset(new PoseEstimator(node_map_->model(), node_map_.get(), params));
-      survey_ = pending_survey_;
+      if (params_changed_) {
+        std::lock_guard<std::mutex> jobs_lock(jobs_mutex_);
+        odometry_timeout_s_ = pending_odometry_timeout_s_;
+        std::lock_guard<std::mutex> state_lock(state_mutex_);
+        localizer_->setParams(pending_localizer_params_);
+      }
       params_changed_ = false;
     }
   }
-  NodeDetectionPtr detection(new NodeDetection);
-  detection->header = image->header;
-  detection->node_id = -1;
-  detection->focus_measure = codes->region.focus_measure;
-  detection->sharp = codes->region.sharp;
-  detection->stage_names = codes->region.stage_names;
-  detection->stage_ms = codes->region.stage_ms;
-  detection->stage_names.insert(detection->stage_names.end(), codes->stage_names.begin(), codes->stage_names.end());
-  detection->stage_ms.insert(detection->stage_ms.end(), codes->stage_ms.begin(), codes->stage_ms.end());
-  for (const Code& c : codes->codes) (c.accepted ? detection->payloads : detection->rejected_payloads).push_back(c.payload);
+  Job job;
+  job.detection.reset(new NodeDetection);
+  NodeDetection& detection = *job.detection;
+  detection.header = image->header;
+  detection.node_id = -1;
+  detection.focus_measure = codes->region.focus_measure;
+  detection.sharp = codes->region.sharp;
+  detection.stage_names = codes->region.stage_names;
+  detection.stage_ms = codes->region.stage_ms;
+  detection.stage_names.insert(detection.stage_names.end(), codes->stage_names.begin(), codes->stage_names.end());
+  detection.stage_ms.insert(detection.stage_ms.end(), codes->stage_ms.begin(), codes->stage_ms.end());
+  for (const Code& c : codes->codes) (c.accepted ? detection.payloads : detection.rejected_payloads).push_back(c.payload);
 
-  auto finish = [&](const std::string& reason) {
-    detection->has_node = reason.empty();
-    detection->reason = reason;
-    detection->stage_names.push_back("pose_total");
-    detection->stage_ms.push_back(static_cast<float>(total.elapsedMs()));
-    detections_pub_.publish(detection);
-    diagnostics_.frame(total.elapsedMs());
-    diagnostics_.set("fixes", std::to_string(fixes_));
-    diagnostics_.set("frames with a node", std::to_string(frames_with_node_));
+  // Every frame goes through the queue, so that detections leave in stamp order.
+  auto enqueue = [&](const std::string& reason) {
+    detection.has_node = job.localize;
+    detection.reason = reason;
+    job.vision_ms = total.elapsedMs();
+    job.since_vision = Stopwatch();
+    {
+      std::lock_guard<std::mutex> lock(jobs_mutex_);
+      jobs_.push_back(std::move(job));
+    }
+    serveJobs();
   };
 
   if (!codes->region.found) {
     if (debug_pub_.getNumSubscribers() > 0 && image->encoding == sensor_msgs::image_encodings::MONO8)
       publishDebugImage(image, cv_bridge::toCvShare(image)->image, *codes, PoseResult());
-    return finish(codes->region.reason.empty() ? "no_node" : codes->region.reason);
+    return enqueue(codes->region.reason.empty() ? "no_node" : codes->region.reason);
   }
   std::string error;
   const CameraModel* camera = camera_cache_.update(codes->region.camera_info, &error);
   if (!camera) {
     diagnostics_.refuse("bad_camera_info", error);
-    return finish("bad_calibration");
+    return enqueue("bad_calibration");
   }
   cv_bridge::CvImageConstPtr holder = cv_bridge::toCvShare(image);  // no copy
   const CodeReadResult code_result = codesFromMsg(*codes);
   const NodeGrid grid = gridFromMsg(*codes);  // CodeReader found it
-  const PoseResult pose = estimator_->estimate(holder->image, roiFromMsg(codes->region), *camera, &code_result, &grid);
-  appendTimes(pose.times, &detection->stage_names, &detection->stage_ms);
-  detection->payloads.clear();
-  detection->rejected_payloads.clear();
-  for (const DecodedCode& c : pose.accepted_codes) detection->payloads.push_back(c.payload);
-  for (const DecodedCode& c : pose.refused_codes) detection->rejected_payloads.push_back(c.payload);
+  job.pose = estimator_->estimate(holder->image, roiFromMsg(codes->region), *camera, &code_result, &grid);
+  const PoseResult& pose = job.pose;
+  appendTimes(pose.times, &detection.stage_names, &detection.stage_ms);
+  detection.payloads.clear();
+  detection.rejected_payloads.clear();
+  for (const DecodedCode& c : pose.accepted_codes) detection.payloads.push_back(c.payload);
+  for (const DecodedCode& c : pose.refused_codes) detection.rejected_payloads.push_back(c.payload);
   if (debug_pub_.getNumSubscribers() > 0) publishDebugImage(image, holder->image, *codes, pose);
-  if (!pose.fix) return finish(pose.reason == FailureReason::kNone ? "no_fix" : reasonName(pose.reason));
+  if (!pose.fix) return enqueue(pose.reason == FailureReason::kNone ? "no_fix" : reasonName(pose.reason));
 
-  ++frames_with_node_;
   for (const cv::Point2f& p : pose.image_points) {
     geometry_msgs::Point point;
     point.x = p.x, point.y = p.y, point.z = 0.0;
-    detection->image_points.push_back(point);
+    detection.image_points.push_back(point);
   }
-  detection->reprojection_error_px = pose.reprojection_error_px;
-  detection->candidate_margin = pose.candidate_margin;
-  detection->oriented_by = static_cast<uint8_t>(pose.oriented_by);  // same numbering as NodeDetection
-  detection->node_id = pose.node_id;
-  detection->identified_by =
+  detection.reprojection_error_px = pose.reprojection_error_px;
+  detection.candidate_margin = pose.candidate_margin;
+  detection.oriented_by = static_cast<uint8_t>(pose.oriented_by);  // same numbering as NodeDetection
+  detection.node_id = pose.node_id;
+  detection.identified_by =
       pose.identified_by == IdentificationSource::kDecoded ? NodeDetection::IDENTIFIED_DECODED : NodeDetection::IDENTIFIED_NONE;
-  const GroundNode* node = pose.node_id >= 0 ? node_map_->find(pose.node_id) : nullptr;
-  if (!node) return finish("");  // a fix against an unknown node: candidates in the node frame only
-
-  Pose camera_in_base;
-  if (!lookup(base_frame_, image->header.frame_id, ros::Time(0), &camera_in_base, &error)) {
-    const std::string message = "No mount transform " + base_frame_ + " -> " + image->header.frame_id + " (" + error +
-                                "): publish the calibrated camera mount on /tf_static";
+  if (!have_mount) {
+    const std::string message = "No mount transform " + base_frame_ + " -> " + image->header.frame_id + " (" +
+                                mount_error + "): publish the calibrated camera mount on /tf_static";
     NODELET_ERROR_THROTTLE(5.0, "%s", message.c_str());
     diagnostics_.refuse("missing_mount_transform", message);
-    return finish("no_mount_transform");
+    job.localize = false;
+    detection.has_node = true;
+    return enqueue("no_mount_transform");
   }
-  const WearerPose wearer =
-      wearerPoseInMap(pose.camera_in_node, pose.covariance, *node, node_map_->floorHeight(), camera_in_base, survey_);
+  job.localize = true;
+  job.camera_in_base = camera_in_base;
+  enqueue("");
+}
 
-  geometry_msgs::PoseArray candidates;
-  candidates.header.stamp = image->header.stamp;
-  candidates.header.frame_id = map_frame_;
-  for (const Pose& p : wearer.base_in_map) candidates.poses.push_back(toPoseMsg(p));
-  candidates_pub_.publish(candidates);
+void PoseEstimatorNodelet::serveJobs() {
+  std::lock_guard<std::mutex> lock(jobs_mutex_);
+  while (!jobs_.empty()) {
+    Job& job = jobs_.front();
+    const ros::Time stamp = job.detection->header.stamp;
+    bool have_odometry = false;
+    Pose base_in_odom;
+    if (job.localize && tf_mode_ == TfMode::kMapToOdom) {
+      std::string error;
+      have_odometry = lookup(odom_frame_, base_frame_, stamp, &base_in_odom, &error);
+      if (!have_odometry) {
+        Pose latest;
+        ros::Time latest_stamp;
+        std::string ignored;
+        const bool odometry_runs = lookup(odom_frame_, base_frame_, ros::Time(0), &latest, &ignored, &latest_stamp);
+        if (odometry_runs && latest_stamp < stamp && (ros::Time::now() - stamp).toSec() < odometry_timeout_s_)
+          return;  // the odometry at this stamp is still to come
+        const std::string message = "No odometry " + odom_frame_ + " -> " + base_frame_ + " at the image stamp (" +
+                                    error + "): is the visual odometry running? (tf_mode:=map_to_base without it)";
+        NODELET_ERROR_THROTTLE(5.0, "%s", message.c_str());
+        diagnostics_.refuse("missing_odometry", message);
+      }
+    }
+    finishJob(job, have_odometry, base_in_odom);
+    jobs_.pop_front();
+  }
+}
 
-  // Four poses fit a node whose orientation is unknown: no pose until odometry picks one.
-  if (pose.oriented_by == OrientationSource::kAmbiguous) return finish("");
+// Called with jobs_mutex_ held.
+void PoseEstimatorNodelet::finishJob(Job& job, bool have_odometry, const Pose& base_in_odom) {
+  NodeDetection& detection = *job.detection;
+  auto publish = [&]() {
+    detection.stage_names.push_back("pose_total");
+    detection.stage_ms.push_back(static_cast<float>(job.vision_ms));
+    detection.stage_names.push_back("odometry_wait");
+    detection.stage_ms.push_back(static_cast<float>(job.since_vision.elapsedMs()));
+    detections_pub_.publish(job.detection);
+    diagnostics_.frame(job.vision_ms);
+    diagnostics_.set("fixes", std::to_string(fixes_));
+    diagnostics_.set("frames with a node", std::to_string(frames_with_node_));
+  };
+  if (!job.localize) return publish();
+  ++frames_with_node_;
+  const ros::Time stamp = detection.header.stamp;
+  LocalizerResult result;
+  {
+    std::lock_guard<std::mutex> lock(state_mutex_);
+    result = localizer_->process({stamp.toSec(), &job.pose, job.camera_in_base, have_odometry, base_in_odom});
+  }
+  detection.node_id = result.node_id;
+  detection.identified_by = static_cast<uint8_t>(result.identified_by);  // same numbering as NodeDetection
+  if (!result.candidates.empty() || result.reason.empty())
+    detection.oriented_by = static_cast<uint8_t>(result.oriented_by);
+  detection.candidate_margin = static_cast<float>(result.candidate_margin);
+  detection.projection_error_m = static_cast<float>(result.projection_error_m);
+  detection.reason = result.reason;
+  if (result.disagreement) {
+    diagnostics_.total("decoded ids contradicted by odometry");
+    diagnostics_.setWarning("a decoded id disagreed with the odometry prediction (misread or planted sticker?)");
+  }
+  if (result.orientation_conflict) diagnostics_.total("orientations contradicted by odometry");
+  if (result.fused && result.verdict == FixVerdict::kDoubtful) diagnostics_.total("fixes held back as doubtful");
+  if (result.fused && result.verdict == FixVerdict::kRecovered) diagnostics_.total("fusion restarts");
+  if (result.identified_by == NodeSource::kProjected) diagnostics_.count("identified by projection");
+  if (!result.identification_detail.empty()) diagnostics_.set("last projection failure", result.identification_detail);
+
+  if (!result.candidates.empty()) {
+    geometry_msgs::PoseArray candidates;
+    candidates.header.stamp = stamp;
+    candidates.header.frame_id = map_frame_;
+    for (const Pose& p : result.candidates) candidates.poses.push_back(toPoseMsg(p));
+    candidates_pub_.publish(candidates);
+  }
+  if (!result.reason.empty()) return publish();
 
   geometry_msgs::PoseWithCovarianceStamped out;
-  out.header = candidates.header;
-  out.pose.pose = candidates.poses[0];
+  out.header.stamp = stamp;
+  out.header.frame_id = map_frame_;
+  out.pose.pose = toPoseMsg(result.base_in_map);
   for (int r = 0; r < 6; ++r)
-    for (int c = 0; c < 6; ++c) out.pose.covariance[6 * r + c] = wearer.covariance(r, c);
+    for (int c = 0; c < 6; ++c) out.pose.covariance[6 * r + c] = result.covariance(r, c);
 
   if (tf_mode_ == TfMode::kMapToBase) {
     if (tf_buffer_->canTransform(odom_frame_, base_frame_, ros::Time(0))) {
@@ -363,17 +551,13 @@ void PoseEstimatorNodelet::onFrame(const sensor_msgs::ImageConstPtr& image, cons
       t.transform.rotation = out.pose.pose.orientation;
       tf_broadcaster_.sendTransform(t);
     }
-  } else if (tf_mode_ == TfMode::kMapToOdom) {
-    std::lock_guard<std::mutex> lock(correction_mutex_);
-    pending_fixes_.push_back({image->header.stamp, wearer.base_in_map[0]});
-    if (pending_fixes_.size() > 30) pending_fixes_.pop_front();
   }
   pose_pub_.publish(out);
   ++fixes_;
   diagnostics_.count("fix");
   diagnostics_.markFix();
   diagnostics_.ok();
-  finish("");
+  publish();
 }
 
 void PoseEstimatorNodelet::publishDebugImage(const sensor_msgs::ImageConstPtr& image, const cv::Mat& mono8,

@@ -54,6 +54,16 @@ void StageDiagnostics::setWarning(const std::string& message) {
   warning_ = message;
 }
 
+void StageDiagnostics::setStandingError(const std::string& message) {
+  std::lock_guard<std::mutex> lock(mutex_);
+  standing_error_ = message;
+}
+
+void StageDiagnostics::total(const std::string& name, long n) {
+  std::lock_guard<std::mutex> lock(mutex_);
+  totals_[name] += n;
+}
+
 void StageDiagnostics::produce(diagnostic_updater::DiagnosticStatusWrapper& status) {
   std::lock_guard<std::mutex> lock(mutex_);
   const ros::WallTime now = ros::WallTime::now();
@@ -61,6 +71,7 @@ void StageDiagnostics::produce(diagnostic_updater::DiagnosticStatusWrapper& stat
   const double rate_hz = (frames_ - frames_at_last_report_) / window_s;
   const long window_frames = frames_ - frames_at_last_report_;
   if (!error_.empty()) status.summary(diagnostic_msgs::DiagnosticStatus::ERROR, error_);
+  else if (!standing_error_.empty()) status.summary(diagnostic_msgs::DiagnosticStatus::ERROR, standing_error_);
   else if (frames_ == 0) status.summary(diagnostic_msgs::DiagnosticStatus::WARN, "no input yet");
   else if (window_frames == 0) status.summary(diagnostic_msgs::DiagnosticStatus::WARN, "no input since the last report");
   else if (!warning_.empty()) status.summary(diagnostic_msgs::DiagnosticStatus::WARN, warning_);
@@ -80,6 +91,7 @@ void StageDiagnostics::produce(diagnostic_updater::DiagnosticStatusWrapper& stat
     e.second = 0;
   }
   if (reports_fix_age_) status.add("age of the last absolute fix (s)", (ros::Time::now() - last_fix_).toSec());
+  for (const auto& t : totals_) status.add(t.first, t.second);
   for (const auto& v : values_) status.add(v.first, v.second);
   frames_at_last_report_ = frames_;
   last_report_ = now;

@@ -35,6 +35,11 @@ class StageDiagnostics {
   /// Adds a value shown with the status (e.g. "decode success ratio").
   void set(const std::string& key, const std::string& value);
   void setWarning(const std::string& message);
+  /// A standing condition (not a refused input, so ok() does not clear it): while set, the status is
+  /// ERROR with this message (e.g. "keep_out empty: ..."); an empty message clears it.
+  void setStandingError(const std::string& message);
+  /// Adds `n` to a counter shown as "<name>" (totals since start, e.g. misreads held back).
+  void total(const std::string& name, long n = 1);
 
  private:
   void produce(diagnostic_updater::DiagnosticStatusWrapper& status);
@@ -51,7 +56,8 @@ class StageDiagnostics {
   bool reports_fix_age_ = false;
   ros::Time last_fix_;
   std::map<std::string, std::string> values_;
-  std::string error_, warning_;
+  std::map<std::string, long> totals_;
+  std::string error_, warning_, standing_error_;
 };
 
 }  // namespace ground_node_localization

@@ -57,6 +57,29 @@ PoseEstimatorParams toParams(const PoseEstimatorConfig& c) {
   return p;
 }
 
+LocalizerParams localizerParams(const PoseEstimatorConfig& c) {
+  LocalizerParams p;
+  p.fusion.max_fix_age_s = c.max_fix_age;
+  p.fusion.projection_max_distance_m = c.projection_max_distance;
+  p.fusion.ambiguity_margin_m = c.ambiguity_margin;
+  p.fusion.max_position_sigma_m = c.max_position_sigma;
+  p.fusion.vo_scale_error = c.vo_scale_error;
+  p.fusion.vo_heading_rw_deg_per_sqrt_s = c.vo_heading_rw_deg;
+  p.fusion.gate_mahalanobis = c.gate_mahalanobis;
+  p.fusion.recovery_fixes = c.recovery_fixes;
+  p.fusion.recovery_nodes = c.recovery_nodes;
+  p.fusion.min_candidate_margin = c.min_candidate_margin;
+  p.keep_out_radius_m = c.keep_out_radius;
+  p.speed_bound_m_s = c.speed_bound;
+  p.low_margin_policy = static_cast<LowMarginPolicy>(c.low_margin_policy);
+  p.odometry_overrides_orientation = c.odometry_overrides_orientation;
+  p.disagreement_policy = static_cast<DisagreementPolicy>(c.disagreement_policy);
+  p.disagreement_distance_m = c.disagreement_distance;
+  p.survey.position_sigma_m = c.survey_position_sigma_m;
+  p.survey.yaw_sigma_rad = c.survey_yaw_sigma_deg * M_PI / 180.0;
+  return p;
+}
+
 PoseEstimatorParams gridParams(const CodeReaderConfig& c) {
   PoseEstimatorParams p;
   p.work_code_px = c.work_code_px;

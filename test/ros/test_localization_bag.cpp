@@ -121,7 +121,8 @@ TEST(LocalizationBag, PoseMatchesGroundTruth) {
   EXPECT_GE(detection_fraction, min_detection_fraction)
       << run.detections_.size() << " NodeDetection messages for " << run.image_stamps_.size() << " images";
   for (const auto& d : run.detections_) {
-    EXPECT_EQ(d->has_node, d->reason.empty()) << "reason '" << d->reason << "'";
+    // No node: a reason says why; a node but no pose (unknown, unoriented, held back): a reason too.
+    if (!d->has_node) EXPECT_FALSE(d->reason.empty());
     EXPECT_EQ(d->stage_names.size(), d->stage_ms.size());
   }
   EXPECT_GE(static_cast<int>(run.poses_.size()), min_fixes);
@@ -204,10 +205,10 @@ TEST(LocalizationBag, ReconfigureStopsAndRestoresFixes) {
     const ros::Time t = d->header.stamp;
     if (t > raised + ros::Duration(settle_s) && t < lowered) {
       ++blocked;
-      if (d->has_node) ++fixes_while_raised;
+      if (d->reason.empty()) ++fixes_while_raised;
       else EXPECT_EQ(d->reason, "too_few_features");
     }
-    if (t > lowered + ros::Duration(settle_s) && d->has_node) ++fixes_after;
+    if (t > lowered + ros::Duration(settle_s) && d->reason.empty()) ++fixes_after;
   }
   std::printf("[ measured ] frames while raised: %d (fixes %d); fixes after lowering: %d\n", blocked,
               fixes_while_raised, fixes_after);

@@ -66,6 +66,32 @@ TEST(StageParams, PoseEstimatorDefaultsAgree) {
   EXPECT_EQ(from_cfg.validate(), "");
 }
 
+TEST(StageParams, LocalizerDefaultsAgree) {
+  const LocalizerParams from_cfg = localizerParams(PoseEstimatorConfig::__getDefault__());
+  const LocalizerParams core;
+  EXPECT_SAME_DEFAULT(fusion.max_fix_age_s);
+  EXPECT_SAME_DEFAULT(fusion.projection_max_distance_m);
+  EXPECT_SAME_DEFAULT(fusion.ambiguity_margin_m);
+  EXPECT_SAME_DEFAULT(fusion.max_position_sigma_m);
+  EXPECT_SAME_DEFAULT(fusion.vo_scale_error);
+  EXPECT_SAME_DEFAULT(fusion.vo_heading_rw_deg_per_sqrt_s);
+  EXPECT_SAME_DEFAULT(fusion.gate_mahalanobis);
+  EXPECT_SAME_DEFAULT(fusion.recovery_fixes);
+  EXPECT_SAME_DEFAULT(fusion.recovery_nodes);
+  EXPECT_SAME_DEFAULT(fusion.min_candidate_margin);
+  EXPECT_SAME_DEFAULT(keep_out_radius_m);
+  EXPECT_SAME_DEFAULT(speed_bound_m_s);
+  EXPECT_SAME_DEFAULT(low_margin_policy);
+  EXPECT_SAME_DEFAULT(odometry_overrides_orientation);
+  EXPECT_SAME_DEFAULT(disagreement_policy);
+  EXPECT_SAME_DEFAULT(disagreement_distance_m);
+  EXPECT_NEAR(from_cfg.survey.position_sigma_m, core.survey.position_sigma_m, 1e-12);
+  EXPECT_NEAR(from_cfg.survey.yaw_sigma_rad, core.survey.yaw_sigma_rad, 1e-12);
+  EXPECT_EQ(from_cfg.validate(), "");
+  EXPECT_EQ(localizerParams(PoseEstimatorConfig::__getMin__()).validate(), "");
+  EXPECT_EQ(localizerParams(PoseEstimatorConfig::__getMax__()).validate(), "");
+}
+
 TEST(StageParams, GridDefaultsAgree) {  // CodeReader's config holds PoseEstimator's grid thresholds
   const PoseEstimatorParams from_cfg = gridParams(CodeReaderConfig::__getDefault__());
   const PoseEstimatorParams core;

@@ -1,0 +1,413 @@
+#include "ground_node_localization/localizer.h"
+
+#include <algorithm>
+#include <cmath>
+#include <sstream>
+#include <stdexcept>
+
+namespace ground_node_localization {
+
+namespace {
+
+double wrapAngle(double a) { return std::remainder(a, 2.0 * M_PI); }
+
+Pose2D planar(const Pose& pose) { return Pose2D::fromPose(pose); }
+
+// x, y, yaw block of a ROS-order 6 x 6 covariance.
+cv::Matx33d planarBlock(const cv::Matx66d& c) {
+  const int idx[3] = {0, 1, 5};
+  cv::Matx33d out;
+  for (int r = 0; r < 3; ++r)
+    for (int k = 0; k < 3; ++k) out(r, k) = c(idx[r], idx[k]);
+  return out;
+}
+
+// The pose's rotation without its heading: roll and pitch as the odometry (gravity) sees them.
+cv::Matx33d tiltOf(const Pose& pose) {
+  const double yaw = std::atan2(pose.rotation(1, 0), pose.rotation(0, 0));
+  return Pose::rotationZ(-yaw).rotation * pose.rotation;
+}
+
+// The candidates of `vision` in the map with candidate `first` first, and its covariance.
+WearerPose wearerWithFirst(const PoseResult& vision, int first, const GroundNode& node, double floor_height,
+                           const Pose& camera_in_base, const SurveyUncertainty& survey) {
+  const std::size_t n = vision.camera_in_node.size();
+  std::vector<Pose> reordered;
+  for (std::size_t k = 0; k < n; ++k) reordered.push_back(vision.camera_in_node[(first + k) % n]);
+  // Candidate k is candidate 0 turned about the node's z axis: its covariance (node frame) turns alike.
+  const cv::Matx33d turn = reordered[0].rotation * vision.camera_in_node[0].rotation.t();
+  cv::Matx66d rotate = cv::Matx66d::zeros();
+  for (int r = 0; r < 3; ++r)
+    for (int c = 0; c < 3; ++c) rotate(r, c) = rotate(r + 3, c + 3) = turn(r, c);
+  const cv::Matx66d covariance = rotate * vision.covariance * rotate.t();
+  return wearerPoseInMap(reordered, covariance, node, floor_height, camera_in_base, survey);
+}
+
+}  // namespace
+
+std::string LocalizerParams::validate() const {
+  const std::string fusion_error = fusion.validate();
+  if (!fusion_error.empty()) return fusion_error;
+  std::ostringstream why;
+  auto check = [&](const char* name, double value, double lo, double hi) {
+    if (why.tellp() == 0 && !(value >= lo && value <= hi))
+      why << name << " = " << value << ": must be in [" << lo << ", " << hi << "]";
+  };
+  check("disagreement_distance_m", disagreement_distance_m, 0.01, 5);
+  check("keep_out_radius_m", keep_out_radius_m, 0, 10);
+  check("keep_out_vertices", keep_out_vertices, 3, 360);
+  check("speed_bound_m_s", speed_bound_m_s, 0, 10);
+  check("height_filter_gain", height_filter_gain, 0, 1);
+  check("survey position sigma", survey.position_sigma_m, 0, 0.5);
+  check("survey yaw sigma", survey.yaw_sigma_rad, 0, 0.2);
+  if (why.tellp() == 0 && !std::isfinite(start_yaw_rad)) why << "start_yaw_rad = " << start_yaw_rad << ": not finite";
+  return why.str();
+}
+
+void Odometer::add(double stamp_s, const Pose2D& base_in_odom) {
+  if (!samples_.empty()) {
+    const Sample& last = samples_.back();
+    if (stamp_s <= last.stamp_s) return;
+    total_m_ += std::hypot(base_in_odom.x - last.pose.x, base_in_odom.y - last.pose.y);
+  }
+  samples_.push_back({stamp_s, base_in_odom, total_m_});
+  while (samples_.size() > 2 && samples_.front().stamp_s < stamp_s - 120.0) samples_.pop_front();
+}
+
+double Odometer::at(double stamp_s, const Pose2D& base_in_odom) const {
+  if (samples_.empty()) return 0.0;
+  // The latest sample not after stamp_s, then the straight step from it.
+  auto it = std::upper_bound(samples_.begin(), samples_.end(), stamp_s,
+                             [](double t, const Sample& s) { return t < s.stamp_s; });
+  if (it == samples_.begin()) {
+    const Sample& first = samples_.front();
+    return std::max(0.0, first.path_m - std::hypot(base_in_odom.x - first.pose.x, base_in_odom.y - first.pose.y));
+  }
+  const Sample& s = *(it - 1);
+  return s.path_m + std::hypot(base_in_odom.x - s.pose.x, base_in_odom.y - s.pose.y);
+}
+
+Localizer::Localizer(const NodeMap& map, const LocalizerParams& params)
+    : map_(map), params_(params), fusion_(params.fusion), challenger_(params.fusion) {
+  const std::string error = params.validate();
+  if (!error.empty()) throw std::invalid_argument(error);
+}
+
+void Localizer::setParams(const LocalizerParams& params) {
+  const std::string error = params.validate();
+  if (!error.empty()) throw std::invalid_argument(error);
+  params_ = params;
+  fusion_.setParams(params.fusion);
+  challenger_.setParams(params.fusion);
+}
+
+void Localizer::reset() {
+  fusion_.reset();
+  challenger_.reset();
+  challenger_nodes_.clear();
+  odometer_.reset();
+  have_height_offset_ = false;
+  height_offset_m_ = 0.0;
+  have_pose_without_odometry_ = false;
+  last_fix_stamp_s_ = -1.0;
+}
+
+void Localizer::observeOdometry(double stamp_s, const Pose& base_in_odom) { odometer_.add(stamp_s, planar(base_in_odom)); }
+
+void Localizer::setInitialPose(double stamp_s, const Pose2D& base_in_map, const cv::Matx33d& covariance,
+                               const Pose& base_in_odom) {
+  observeOdometry(stamp_s, base_in_odom);
+  const Pose2D odom = planar(base_in_odom);
+  fusion_.setPose(stamp_s, base_in_map, covariance, odom, odometer_.at(stamp_s, odom));
+  challenger_.reset();
+  challenger_nodes_.clear();
+}
+
+Prediction Localizer::predict(double stamp_s, const Pose& base_in_odom) const {
+  const Pose2D odom = planar(base_in_odom);
+  return fusion_.predict(stamp_s, odom, odometer_.at(stamp_s, odom));
+}
+
+bool Localizer::mapToOdom(Pose* map_to_odom) const {
+  if (!fusion_.initialised()) return false;
+  const Pose2D c = fusion_.mapToOdom();
+  *map_to_odom = Pose::rotationZ(c.yaw);
+  map_to_odom->translation = {c.x, c.y, height_offset_m_};
+  return true;
+}
+
+KeepOut Localizer::circle(double x, double y, double sigma) const {
+  KeepOut out;
+  out.valid = true;
+  out.centre_x = x;
+  out.centre_y = y;
+  out.sigma_m = sigma;
+  out.radius_m = params_.keep_out_radius_m + 2.0 * sigma;
+  for (int i = 0; i < params_.keep_out_vertices; ++i) {
+    const double a = 2.0 * M_PI * i / params_.keep_out_vertices;
+    out.polygon.emplace_back(x + out.radius_m * std::cos(a), y + out.radius_m * std::sin(a));
+  }
+  return out;
+}
+
+KeepOut Localizer::keepOut(double stamp_s, bool have_odometry, const Pose& base_in_odom) const {
+  KeepOut none;
+  double x = 0, y = 0, sigma = 0, age = 0;
+  if (fusion_.initialised() && have_odometry) {
+    const Prediction p = predict(stamp_s, base_in_odom);
+    x = p.base_in_map.x, y = p.base_in_map.y, sigma = p.position_sigma_m(), age = p.fix_age_s;
+  } else if (have_pose_without_odometry_) {
+    age = stamp_s - last_fix_stamp_s_;
+    x = last_pose_without_odometry_.x, y = last_pose_without_odometry_.y;
+    sigma = last_sigma_without_odometry_ + params_.speed_bound_m_s * std::max(0.0, age);
+  } else {
+    none.reason = "no_absolute_pose";
+    return none;
+  }
+  if (age > params_.fusion.max_fix_age_s) {
+    none.reason = "fix_too_old";
+  } else if (!(sigma <= params_.fusion.max_position_sigma_m)) {
+    none.reason = "too_uncertain";
+  } else {
+    return circle(x, y, sigma);
+  }
+  none.sigma_m = sigma;
+  return none;
+}
+
+LocalizerResult Localizer::process(const LocalizerFrame& frame) {
+  LocalizerResult out;
+  const PoseResult& vision = *frame.vision;
+  if (!vision.fix || vision.camera_in_node.size() != 4) {
+    out.reason = "no_fix";
+    return out;
+  }
+  const double floor_height = map_.floorHeight();
+  const Pose2D odom = planar(frame.base_in_odom);
+  double path_m = 0.0;
+  Prediction prediction;
+  if (frame.have_odometry) {
+    odometer_.add(frame.stamp_s, odom);
+    path_m = odometer_.at(frame.stamp_s, odom);
+    prediction = fusion_.predict(frame.stamp_s, odom, path_m);
+  }
+
+  // --- 2. the node
+  Identification projected;
+  bool projection_tried = false;
+  if (prediction.valid) {
+    // The camera as the prediction has it: heading from the fusion, tilt from the odometry (gravity),
+    // height above the floor from this frame's PnP (the same for all four candidates).
+    Pose base = Pose::rotationZ(prediction.base_in_map.yaw);
+    base.rotation = base.rotation * tiltOf(frame.base_in_odom);
+    base.translation = {prediction.base_in_map.x, prediction.base_in_map.y, 0.0};
+    const Pose camera = base * frame.camera_in_base;
+    const Pose& camera_in_node = vision.camera_in_node[0];
+    const cv::Vec3d node_in_camera = -(camera_in_node.rotation.t() * camera_in_node.translation);
+    cv::Vec3d origin = camera.translation;
+    origin[2] = floor_height + camera_in_node.translation[2];
+    projected = fusion_.identify(origin, camera.rotation * node_in_camera, map_, prediction);
+    projection_tried = true;
+    out.identification_detail = projected.reason;
+  } else {
+    out.identification_detail = fusion_.initialised() ? "fix_too_old" : "no_prediction";
+    if (!frame.have_odometry) out.identification_detail = "no_odometry";
+  }
+
+  const GroundNode* node = nullptr;
+  const GroundNode* decoded = vision.node_id >= 0 ? map_.find(vision.node_id) : nullptr;
+  long long single_code_id = -1;  // one accepted code: not enough to name a node alone
+  if (!decoded && !vision.accepted_codes.empty()) single_code_id = vision.accepted_codes.front().node_id;
+  const bool projection_usable = projection_tried && projected.reason != "too_uncertain" &&
+                                 projected.reason != "ray_misses_floor";
+  if (decoded) {
+    const double apart = std::hypot(decoded->x - projected.floor_point[0], decoded->y - projected.floor_point[1]);
+    if (projection_usable && apart > params_.disagreement_distance_m) {
+      out.disagreement = true;
+      switch (params_.disagreement_policy) {
+        case DisagreementPolicy::kTrustOdometry:
+          node = projected.node;
+          break;
+        case DisagreementPolicy::kRefuse:
+          break;
+        case DisagreementPolicy::kTrustDecoded:
+          node = decoded;
+          break;
+      }
+      if (node == decoded) {
+        out.identified_by = NodeSource::kDecoded;
+      } else if (node) {
+        out.identified_by = NodeSource::kProjected;
+        out.projection_error_m = projected.distance_m;
+      }
+    } else {
+      node = decoded;
+      out.identified_by = NodeSource::kDecoded;
+    }
+  } else if (projected.node) {
+    node = projected.node;
+    // One code confirmed by the projection names the node as decoded; one that contradicts it is a misread.
+    if (single_code_id >= 0 && single_code_id == node->id) {
+      out.identified_by = NodeSource::kDecoded;
+    } else {
+      out.identified_by = NodeSource::kProjected;
+      out.projection_error_m = projected.distance_m;
+      out.disagreement = single_code_id >= 0;
+    }
+  } else if (!fusion_.initialised() && !have_pose_without_odometry_ && params_.start_node_id >= 0) {
+    node = map_.find(params_.start_node_id);
+    if (node) {
+      out.identified_by = NodeSource::kProjected;
+      out.projection_error_m = -1.0;
+    }
+  }
+
+  // A decoded node the main estimate contradicts (position, orientation or the fusion's gate) feeds
+  // the challenger, which tests the other explanation: that the main estimate is wrong. Decoded
+  // fixes of two different nodes agreeing with each other win; the main fusion restarts from them.
+  bool challenger_won = false;
+  auto challenge = [&]() {
+    if (!decoded || vision.oriented_by == OrientationSource::kAmbiguous || !frame.have_odometry) return;
+    const WearerPose w = wearerWithFirst(vision, 0, *decoded, floor_height, frame.camera_in_base, params_.survey);
+    const Pose2D fix = planar(w.base_in_map[0]);
+    const cv::Matx33d cov = planarBlock(w.covariance);
+    if (challenger_.addFix(frame.stamp_s, fix, cov, odom, path_m, decoded->id) == FixVerdict::kFused) {
+      if (std::find(challenger_nodes_.begin(), challenger_nodes_.end(), decoded->id) == challenger_nodes_.end())
+        challenger_nodes_.push_back(decoded->id);
+    } else {  // the first, or one that disagrees with the challenger too: it starts over from this one
+      challenger_.reset();
+      challenger_.addFix(frame.stamp_s, fix, cov, odom, path_m, decoded->id);
+      challenger_nodes_.assign(1, decoded->id);
+    }
+    if (static_cast<int>(challenger_nodes_.size()) >= std::max(2, params_.fusion.recovery_nodes)) {
+      fusion_ = challenger_;
+      challenger_.reset();
+      challenger_nodes_.clear();
+      challenger_won = true;
+      node = decoded;
+      out.identified_by = NodeSource::kDecoded;
+      out.projection_error_m = 0.0;
+      out.reason.clear();
+    }
+  };
+  if (out.disagreement) challenge();
+
+  if (!node) {
+    out.reason = out.disagreement ? "decoded_disagrees_with_odometry" : "node_unknown";
+    return out;
+  }
+  out.node_id = node->id;
+
+  // --- 3. the candidate
+  const WearerPose as_seen = wearerWithFirst(vision, 0, *node, floor_height, frame.camera_in_base, params_.survey);
+  std::vector<Pose2D> candidates;
+  for (const Pose& p : as_seen.base_in_map) candidates.push_back(planar(p));
+  const bool image_oriented = vision.oriented_by != OrientationSource::kAmbiguous;
+  const ChoiceSource image_choice = static_cast<ChoiceSource>(static_cast<int>(vision.oriented_by));
+  int chosen = -1;
+  bool inflate = false;
+  CandidateChoice choice;
+  if (prediction.valid) choice = fusion_.choose(candidates, planarBlock(as_seen.covariance), prediction);
+  if (challenger_won) {
+    chosen = 0;
+    out.oriented_by = image_choice;
+  } else if (choice.chosen >= 0) {
+    out.candidate_margin = choice.margin_sigmas;
+    if (choice.clear) {
+      if (image_oriented && choice.chosen != 0) {
+        out.orientation_conflict = true;
+        // A decoded finder L is not wrong by 90 degrees; a clear prediction that says so is.
+        if (vision.oriented_by == OrientationSource::kCode || !params_.odometry_overrides_orientation) {
+          out.reason = "orientation_disagrees_with_odometry";
+          challenge();
+          if (challenger_won) chosen = 0, out.oriented_by = image_choice;
+        } else {
+          chosen = choice.chosen;
+          out.oriented_by = ChoiceSource::kOdometry;
+        }
+      } else {
+        chosen = choice.chosen;
+        out.oriented_by = image_oriented ? image_choice : ChoiceSource::kOdometry;
+      }
+    } else if (image_oriented) {
+      chosen = 0;
+      out.oriented_by = image_choice;
+    } else if (params_.low_margin_policy == LowMarginPolicy::kInflate) {
+      chosen = choice.chosen;
+      out.oriented_by = ChoiceSource::kOdometry;
+      inflate = true;
+    } else {
+      out.reason = "candidate_margin_low";
+    }
+  } else {
+    out.candidate_margin = vision.candidate_margin;
+    if (image_oriented) {
+      chosen = 0;
+      out.oriented_by = image_choice;
+    } else if (out.projection_error_m < 0 && params_.start_yaw_known) {
+      for (int k = 0; k < 4; ++k)
+        if (std::fabs(wrapAngle(candidates[k].yaw - params_.start_yaw_rad)) < M_PI / 4) chosen = k;
+      if (chosen >= 0) out.oriented_by = ChoiceSource::kOdometry;
+    }
+    if (chosen < 0) out.reason = "orientation_ambiguous";
+  }
+  // The candidates go out even without a choice (the node is known), chosen first when there is one.
+  const WearerPose wearer = chosen > 0 ? wearerWithFirst(vision, chosen, *node, floor_height, frame.camera_in_base,
+                                                         params_.survey)
+                                       : as_seen;
+  out.candidates = wearer.base_in_map;
+  if (chosen < 0) return out;
+  out.base_in_map = wearer.base_in_map[0];
+  out.covariance = wearer.covariance;
+  if (inflate) {
+    // The mixture's spread: each alternative weighted by its likelihood against the prediction.
+    const double best = choice.distances[chosen];
+    for (int k = 0; k < 4; ++k) {
+      if (k == chosen) continue;
+      const double w = std::exp(-0.5 * (choice.distances[k] * choice.distances[k] - best * best));
+      const double d[6] = {candidates[k].x - candidates[chosen].x, candidates[k].y - candidates[chosen].y, 0, 0, 0,
+                           wrapAngle(candidates[k].yaw - candidates[chosen].yaw)};
+      for (int r = 0; r < 6; ++r)
+        for (int c = 0; c < 6; ++c) out.covariance(r, c) += w * d[r] * d[c];
+    }
+  }
+
+  // --- 4. fusion
+  if (frame.have_odometry) {
+    if (challenger_won) {
+      out.verdict = FixVerdict::kRecovered;
+    } else {
+      out.verdict = fusion_.addFix(frame.stamp_s, planar(out.base_in_map), planarBlock(out.covariance), odom, path_m,
+                                   node->id);
+    }
+    out.fused = true;
+    if (out.verdict == FixVerdict::kDoubtful && out.identified_by == NodeSource::kDecoded) {
+      challenge();
+      if (challenger_won) out.verdict = FixVerdict::kRecovered;
+    }
+    if (out.verdict == FixVerdict::kDoubtful) {
+      out.reason = "doubtful_fix";
+      return out;
+    }
+    if (out.identified_by == NodeSource::kDecoded) {  // a decoded node the main estimate accepts
+      challenger_.reset();
+      challenger_nodes_.clear();
+    }
+    const double offset = out.base_in_map.translation[2] - frame.base_in_odom.translation[2];
+    if (!have_height_offset_ || out.verdict == FixVerdict::kInitialised || out.verdict == FixVerdict::kRecovered) {
+      height_offset_m_ = offset;
+      have_height_offset_ = true;
+    } else {
+      height_offset_m_ += params_.height_filter_gain * (offset - height_offset_m_);
+    }
+  } else {
+    have_pose_without_odometry_ = true;
+    last_pose_without_odometry_ = planar(out.base_in_map);
+    const cv::Matx33d c = planarBlock(out.covariance);
+    last_sigma_without_odometry_ = std::sqrt(std::max(c(0, 0), c(1, 1)));
+  }
+  last_fix_stamp_s_ = frame.stamp_s;
+  return out;
+}
+
+}  // namespace ground_node_localization

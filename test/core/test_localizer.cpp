@@ -1,0 +1,443 @@
+// Localizer on synthetic walks: a wearer walks over a grid of nodes, the down camera sees the node
+// behind them, the vision gives noisy camera-in-node poses (mostly unread, orientation unknown), the
+// odometry drifts as ground-node.md says (2 % scale, 0.3 deg/sqrt(s)). The Localizer must name the
+// nodes by projection, choose the right candidate, never publish a wrong pose, shrug off a planted
+// sticker, recover from a wrong start and keep an honest keep-out zone.
+#include <gtest/gtest.h>
+
+#include <cmath>
+#include <random>
+
+#include "ground_node_localization/localizer.h"
+
+using namespace ground_node_localization;
+
+namespace {
+
+constexpr double kDeg = M_PI / 180.0;
+
+double wrap(double a) { return std::remainder(a, 2.0 * M_PI); }
+
+Pose poseXyzYaw(double x, double y, double z, double yaw) {
+  Pose p = Pose::rotationZ(yaw);
+  p.translation = {x, y, z};
+  return p;
+}
+
+// Camera on the lower back, 0.1 m behind the vest origin, looking backwards 50 degrees below horizontal.
+Pose mount() {
+  const double c = std::cos(50 * kDeg), s = std::sin(50 * kDeg);
+  Pose p;
+  p.rotation = cv::Matx33d(0, s, -c,  //
+                           1, 0, 0,   //
+                           0, -c, -s);
+  p.translation = {-0.1, 0.0, 0.0};
+  return p;
+}
+
+NodeMap gridMap(unsigned seed) {
+  std::mt19937 rng(seed);
+  std::uniform_real_distribution<double> yaw(-M_PI, M_PI);
+  std::vector<GroundNode> nodes;
+  for (int i = 0; i < 30; ++i)
+    for (int j = 0; j < 20; ++j) nodes.push_back({1000 + 20 * i + j, 1.2 * i, 1.2 * j, yaw(rng)});
+  return NodeMap("map", 0.0, NodeModel(), nodes);
+}
+
+struct Frame {
+  double t = 0;
+  Pose base_in_map, base_in_odom;
+  const GroundNode* node = nullptr;  // the node in view (truth)
+  Pose camera_in_node;               // truth
+};
+
+// A walk over the grid with turns; the odometry drifts by +-2 % scale and a heading random walk.
+std::vector<Frame> walk(const NodeMap& map, unsigned seed, double duration_s, double speed_m_s = 1.2) {
+  std::mt19937 rng(seed);
+  std::normal_distribution<double> n01;
+  const double dt = 1.0 / 15.0, q = 0.3 * kDeg;
+  const double scale = (seed % 2 ? 1.02 : 0.98);
+  double x = 6.0, y = 6.0, yaw = 0.2 + 0.1 * seed, ox = 0.0, oy = 0.0, oyaw = 0.0;
+  std::vector<Frame> out;
+  const Pose camera_in_base = mount();
+  for (double t = 0; t <= duration_s; t += dt) {
+    Frame f;
+    f.t = t;
+    const double bob = 0.02 * std::sin(2 * M_PI * 1.8 * t);
+    f.base_in_map = poseXyzYaw(x, y, 1.0 + bob, yaw);
+    f.base_in_odom = poseXyzYaw(ox, oy, 1.0 + bob, oyaw);
+    const Pose camera = f.base_in_map * camera_in_base;
+    const cv::Vec3d axis = camera.rotation * cv::Vec3d(0, 0, 1);
+    const double k = -camera.translation[2] / axis[2];
+    const cv::Vec3d floor = camera.translation + k * axis;
+    const auto nearest = map.kNearest(floor[0], floor[1], 1);
+    if (!nearest.empty() && nearest[0].second < 0.35) {
+      f.node = nearest[0].first;
+      f.camera_in_node = nodeInMap(*f.node, 0.0).inverse() * camera;
+    }
+    out.push_back(f);
+    // Stay inside the grid: turn back towards its middle when near an edge.
+    const double turn = 0.5 * std::sin(0.25 * t + seed) +
+                        ((x < 4 || x > 30 || y < 4 || y > 19) ? 1.2 * wrap(std::atan2(11.4 - y, 17.4 - x) - yaw) : 0);
+    const double step = speed_m_s * dt, dyaw = turn * dt;
+    x += step * std::cos(yaw), y += step * std::sin(yaw), yaw = wrap(yaw + dyaw);
+    ox += scale * step * std::cos(oyaw), oy += scale * step * std::sin(oyaw);
+    oyaw = wrap(oyaw + dyaw + q * std::sqrt(dt) * n01(rng));
+  }
+  return out;
+}
+
+// What the vision pipeline would give: the pose measured with ~1 cm / 0.3 deg of noise, its four
+// turns, the orientation known only when `oriented` (else candidate 0 is a random turn).
+PoseResult vision(const Frame& f, std::mt19937& rng, bool oriented, long long decoded_id) {
+  std::normal_distribution<double> n01;
+  PoseResult r;
+  r.fix = true;
+  Pose measured = f.camera_in_node;
+  measured.translation += cv::Vec3d(0.01 * n01(rng), 0.01 * n01(rng), 0.01 * n01(rng));
+  measured = Pose::rotationZ(0.3 * kDeg * n01(rng)) * measured;
+  const int first = oriented ? 0 : static_cast<int>(rng() % 4);
+  for (int k = 0; k < 4; ++k) r.camera_in_node.push_back(Pose::rotationZ((first + k) * M_PI / 2) * measured);
+  r.covariance = cv::Matx66d::zeros();
+  for (int i = 0; i < 3; ++i) r.covariance(i, i) = 0.01 * 0.01, r.covariance(i + 3, i + 3) = std::pow(0.3 * kDeg, 2);
+  r.oriented_by = oriented ? OrientationSource::kCode : OrientationSource::kAmbiguous;
+  r.node_id = decoded_id;
+  r.identified_by = decoded_id >= 0 ? IdentificationSource::kDecoded : IdentificationSource::kNone;
+  return r;
+}
+
+struct Score {
+  int frames_with_node = 0, poses = 0, wrong = 0, projected = 0, projected_right = 0, chosen = 0, chosen_right = 0;
+  double worst_m = 0, nees_sum = 0;
+  int nees_n = 0;
+};
+
+void score(const Frame& f, const LocalizerResult& r, Score* s) {
+  if (r.identified_by == NodeSource::kProjected && r.projection_error_m >= 0) {
+    ++s->projected;
+    s->projected_right += r.node_id == f.node->id;
+  }
+  if (!r.candidates.empty() && r.node_id == f.node->id && r.oriented_by == ChoiceSource::kOdometry) {
+    ++s->chosen;
+    s->chosen_right += std::fabs(wrap(Pose2D::fromPose(r.candidates[0]).yaw - Pose2D::fromPose(f.base_in_map).yaw)) <
+                       45 * kDeg;
+  }
+  if (!r.reason.empty()) return;
+  ++s->poses;
+  const double dx = r.base_in_map.translation[0] - f.base_in_map.translation[0];
+  const double dy = r.base_in_map.translation[1] - f.base_in_map.translation[1];
+  const double dyaw = wrap(Pose2D::fromPose(r.base_in_map).yaw - Pose2D::fromPose(f.base_in_map).yaw);
+  const double e = std::hypot(dx, dy);
+  s->worst_m = std::max(s->worst_m, e);
+  if (e > 0.15 || std::fabs(dyaw) > 10 * kDeg) ++s->wrong;
+  const cv::Matx22d c(r.covariance(0, 0), r.covariance(0, 1), r.covariance(1, 0), r.covariance(1, 1));
+  const cv::Vec2d d(dx, dy);
+  s->nees_sum += (d.t() * c.inv() * d)(0) / 2.0;
+  ++s->nees_n;
+}
+
+}  // namespace
+
+TEST(Odometer, CountsPathNotDisplacement) {
+  Odometer odometer;
+  odometer.add(0.0, {0, 0, 0});
+  odometer.add(1.0, {1, 0, 0});
+  odometer.add(2.0, {0, 0, 0});  // back where it started: 2 m travelled
+  EXPECT_NEAR(odometer.at(2.0, {0, 0, 0}), 2.0, 1e-9);
+  EXPECT_NEAR(odometer.at(2.5, {0.5, 0, 0}), 2.5, 1e-9);
+  EXPECT_NEAR(odometer.at(0.5, {0.5, 0, 0}), 0.5, 1e-9);
+  odometer.add(1.5, {9, 9, 0});  // older than the latest: ignored
+  EXPECT_NEAR(odometer.at(2.0, {0, 0, 0}), 2.0, 1e-9);
+}
+
+// The goal figures of issue 6 on synthetic walks: one decoded node at the start, then 5 % of the
+// frames decoded; the rest named by projection and oriented by the prediction.
+TEST(Localizer, NamesNodesAndChoosesCandidatesByOdometry) {
+  const NodeMap map = gridMap(3);
+  Score s;
+  for (unsigned seed = 1; seed <= 8; ++seed) {
+    Localizer localizer(map, LocalizerParams());
+    std::mt19937 rng(seed);
+    bool started = false;
+    for (const Frame& f : walk(map, seed, 60.0)) {
+      if (!f.node) continue;
+      ++s.frames_with_node;
+      const bool decoded = !started || rng() % 20 == 0;
+      const PoseResult v = vision(f, rng, decoded, decoded ? f.node->id : -1);
+      const LocalizerResult r = localizer.process({f.t, &v, mount(), true, f.base_in_odom});
+      started = started || r.reason.empty();
+      score(f, r, &s);
+    }
+  }
+  ASSERT_GT(s.frames_with_node, 1000);
+  EXPECT_EQ(s.wrong, 0);
+  EXPECT_GE(s.projected_right, 0.995 * s.projected) << s.projected_right << " / " << s.projected;
+  EXPECT_GE(s.chosen_right, 0.99 * s.chosen) << s.chosen_right << " / " << s.chosen;
+  EXPECT_GE(s.poses, 0.95 * s.frames_with_node) << s.poses << " poses, " << s.frames_with_node << " frames";
+  EXPECT_LT(s.worst_m, 0.05);
+  const double nees = s.nees_sum / s.nees_n;
+  EXPECT_GT(nees, 0.3);
+  EXPECT_LT(nees, 2.0);
+  std::printf("frames %d, poses %d, projected right %d / %d, chosen right %d / %d, worst %.1f mm, NEES/2 %.2f\n",
+              s.frames_with_node, s.poses, s.projected_right, s.projected, s.chosen_right, s.chosen, 1000 * s.worst_m,
+              nees);
+}
+
+// A sticker that carries another node's valid id (5 m or more away) is read on several frames: the
+// pose follows the projection, the decoded id counts as a disagreement, and nothing jumps.
+TEST(Localizer, PlantedMisreadDoesNotMovePose) {
+  const NodeMap map = gridMap(4);
+  Localizer localizer(map, LocalizerParams());
+  std::mt19937 rng(11);
+  Score s;
+  int planted_frames = 0, disagreements = 0;
+  long long planted_node = -1;
+  bool started = false;
+  for (const Frame& f : walk(map, 2, 40.0)) {
+    if (!f.node) continue;
+    // Every node seen from 10 s to 14 s carries a wrong id.
+    if (f.t > 10 && f.t < 14 && planted_node != f.node->id) planted_node = f.node->id;
+    const bool planted = f.node->id == planted_node;
+    long long shown = -1;
+    if (!started) shown = f.node->id;
+    if (planted) shown = f.node->id + 20 * 6 + 3;  // 7.2 m and 3.6 m away in the grid
+    const PoseResult v = vision(f, rng, shown >= 0, shown);
+    const LocalizerResult r = localizer.process({f.t, &v, mount(), true, f.base_in_odom});
+    started = started || r.reason.empty();
+    planted_frames += planted;
+    disagreements += r.disagreement;
+    if (planted && r.reason.empty()) EXPECT_EQ(r.node_id, f.node->id);
+    score(f, r, &s);
+  }
+  ASSERT_GT(planted_frames, 10);
+  EXPECT_EQ(disagreements, planted_frames);
+  EXPECT_EQ(s.wrong, 0);
+  EXPECT_LT(s.worst_m, 0.05);
+}
+
+// The same, with `refuse`: the planted frames give no pose at all.
+TEST(Localizer, RefusePolicyGivesNoPoseOnDisagreement) {
+  const NodeMap map = gridMap(4);
+  LocalizerParams params;
+  params.disagreement_policy = DisagreementPolicy::kRefuse;
+  Localizer localizer(map, params);
+  std::mt19937 rng(12);
+  int refused = 0;
+  bool started = false;
+  for (const Frame& f : walk(map, 2, 20.0)) {
+    if (!f.node) continue;
+    const bool planted = started && f.t > 8 && f.t < 10;
+    const long long shown = !started ? f.node->id : planted ? f.node->id + 20 * 6 + 3 : -1;
+    const PoseResult v = vision(f, rng, shown >= 0, shown);
+    const LocalizerResult r = localizer.process({f.t, &v, mount(), true, f.base_in_odom});
+    started = started || r.reason.empty();
+    if (planted) {
+      EXPECT_EQ(r.reason, "decoded_disagrees_with_odometry");
+      ++refused;
+    }
+  }
+  EXPECT_GT(refused, 0);
+}
+
+// The walk starts on a planted sticker (nothing to contradict it yet): the estimate is wrong until
+// decoded fixes of two other, real nodes agree with each other; then it restarts from them.
+TEST(Localizer, DecodedNodesOfTwoOthersRecoverFromAWrongStart) {
+  const NodeMap map = gridMap(5);
+  Localizer localizer(map, LocalizerParams());
+  std::mt19937 rng(13);
+  std::vector<long long> real_decoded;
+  double recovered_at = -1;
+  int wrong_after = 0;
+  bool started = false;
+  for (const Frame& f : walk(map, 3, 40.0)) {
+    if (!f.node) continue;
+    long long shown = -1;
+    if (!started) shown = f.node->id + 20 * 6 + 3;  // the planted first node
+    else if (f.t > 5 && rng() % 4 == 0) shown = f.node->id;
+    const PoseResult v = vision(f, rng, shown >= 0, shown);
+    const LocalizerResult r = localizer.process({f.t, &v, mount(), true, f.base_in_odom});
+    started = started || r.reason.empty();
+    if (recovered_at < 0 && r.verdict == FixVerdict::kRecovered) recovered_at = f.t;
+    if (getenv("DEBUG_LOCALIZER"))
+      std::printf("t %.2f node %lld shown %lld -> %s id %lld by %d dis %d verdict %s detail %s\n", f.t, f.node->id, shown,
+                  r.reason.c_str(), r.node_id, int(r.identified_by), int(r.disagreement), verdictName(r.verdict),
+                  r.identification_detail.c_str());
+    if (recovered_at >= 0 && r.reason.empty()) {
+      Score s;
+      score(f, r, &s);
+      wrong_after += s.wrong;
+    }
+  }
+  ASSERT_GE(recovered_at, 0.0) << "never recovered";
+  EXPECT_LT(recovered_at, 15.0);
+  EXPECT_EQ(wrong_after, 0);
+}
+
+// keep_out: radius + 2 sigma around the predicted position, sigma growing with the drift; empty
+// once sigma exceeds max_position_sigma or the fix is older than max_fix_age.
+TEST(Localizer, KeepOutGrowsThenEmpties) {
+  const NodeMap map = gridMap(6);
+  LocalizerParams params;
+  params.fusion.max_position_sigma_m = 0.3;
+  params.fusion.max_fix_age_s = 60.0;
+  Localizer localizer(map, params);
+  std::mt19937 rng(14);
+  const std::vector<Frame> frames = walk(map, 4, 120.0);
+  EXPECT_EQ(localizer.keepOut(0.0, true, frames[0].base_in_odom).reason, "no_absolute_pose");
+  double fix_t = -1;
+  for (const Frame& f : frames) {
+    if (!f.node) continue;
+    const PoseResult v = vision(f, rng, true, f.node->id);
+    if (localizer.process({f.t, &v, mount(), true, f.base_in_odom}).reason.empty()) {
+      fix_t = f.t;
+      break;
+    }
+  }
+  ASSERT_GE(fix_t, 0.0);
+  double first_sigma = -1, previous_sigma = 0;
+  bool emptied = false;
+  for (const Frame& f : frames) {
+    if (f.t <= fix_t) continue;
+    const KeepOut k = localizer.keepOut(f.t, true, f.base_in_odom);
+    if (!k.valid) {
+      EXPECT_EQ(k.reason, "too_uncertain");
+      EXPECT_GT(k.sigma_m, 0.3);
+      EXPECT_TRUE(k.polygon.empty());
+      emptied = true;
+      break;
+    }
+    if (first_sigma < 0) first_sigma = k.sigma_m;
+    EXPECT_NEAR(k.radius_m, 0.6 + 2 * k.sigma_m, 1e-9);
+    ASSERT_EQ(k.polygon.size(), 24u);
+    // The truth lies inside the zone (the zone is 2 sigma plus the radius wide).
+    EXPECT_LT(std::hypot(k.centre_x - f.base_in_map.translation[0], k.centre_y - f.base_in_map.translation[1]),
+              k.radius_m);
+    previous_sigma = k.sigma_m;
+  }
+  EXPECT_TRUE(emptied);
+  EXPECT_GT(previous_sigma, 10 * first_sigma);  // it grew with the drift (not monotonically: the heading's
+                                                // lever arm shrinks when the wearer turns back)
+  // Age alone empties it too.
+  LocalizerParams young = params;
+  young.fusion.max_fix_age_s = 1.0;
+  localizer.setParams(young);
+  EXPECT_EQ(localizer.keepOut(fix_t + 2.0, true, frames[0].base_in_odom).reason, "fix_too_old");
+}
+
+// Without odometry: decoded, oriented nodes give poses; unread or unoriented ones none; the keep-out
+// sigma grows at the speed bound.
+TEST(Localizer, WorksWithoutOdometry) {
+  const NodeMap map = gridMap(7);
+  Localizer localizer(map, LocalizerParams());
+  std::mt19937 rng(15);
+  int poses = 0, refused = 0;
+  double last_fix = -1;
+  for (const Frame& f : walk(map, 5, 40.0)) {
+    if (!f.node) continue;
+    const bool decoded = rng() % 3 == 0;
+    const bool oriented = rng() % 2 == 0;
+    const PoseResult v = vision(f, rng, oriented, decoded ? f.node->id : -1);
+    const LocalizerResult r = localizer.process({f.t, &v, mount(), false, Pose()});
+    if (decoded && oriented) {
+      ASSERT_EQ(r.reason, "") << "at " << f.t;
+      Score s;
+      score(f, r, &s);
+      EXPECT_EQ(s.wrong, 0);
+      ++poses;
+      last_fix = f.t;
+    } else {
+      EXPECT_NE(r.reason, "");
+      ++refused;
+    }
+  }
+  EXPECT_GT(poses, 10);
+  EXPECT_GT(refused, 10);
+  const KeepOut at_fix = localizer.keepOut(last_fix, false, Pose());
+  const KeepOut k = localizer.keepOut(last_fix + 0.1, false, Pose());
+  ASSERT_TRUE(k.valid);
+  EXPECT_GT(at_fix.sigma_m, 0.005);
+  EXPECT_NEAR(k.sigma_m - at_fix.sigma_m, 2.0 * 0.1, 1e-9);  // the default speed bound, 2 m/s
+  EXPECT_EQ(localizer.keepOut(last_fix + 1.0, false, Pose()).reason, "too_uncertain");
+}
+
+// A start node (and heading) names the first unread node and chooses its candidate.
+TEST(Localizer, StartNodeAndHeading) {
+  const NodeMap map = gridMap(8);
+  const std::vector<Frame> frames = walk(map, 6, 10.0);
+  std::size_t first = 0;
+  while (!frames[first].node) ++first;
+  const Frame& f = frames[first];
+  LocalizerParams params;
+  params.start_node_id = f.node->id;
+  std::mt19937 rng(16);
+  const PoseResult v = vision(f, rng, false, -1);
+  {
+    Localizer localizer(map, params);
+    const LocalizerResult r = localizer.process({f.t, &v, mount(), true, f.base_in_odom});
+    EXPECT_EQ(r.reason, "orientation_ambiguous");
+    EXPECT_EQ(r.node_id, f.node->id);
+    EXPECT_EQ(r.candidates.size(), 4u);
+  }
+  params.start_yaw_known = true;
+  params.start_yaw_rad = Pose2D::fromPose(f.base_in_map).yaw + 20 * kDeg;  // a rough heading is enough
+  Localizer localizer(map, params);
+  const LocalizerResult r = localizer.process({f.t, &v, mount(), true, f.base_in_odom});
+  ASSERT_EQ(r.reason, "");
+  Score s;
+  score(f, r, &s);
+  EXPECT_EQ(s.wrong, 0);
+  EXPECT_EQ(r.projection_error_m, -1.0);
+}
+
+// An initial pose (rviz "2D Pose Estimate") lets the first unread node be named by projection.
+TEST(Localizer, InitialPoseStartsProjection) {
+  const NodeMap map = gridMap(9);
+  const std::vector<Frame> frames = walk(map, 7, 10.0);
+  Localizer localizer(map, LocalizerParams());
+  const Pose2D start = Pose2D::fromPose(frames[0].base_in_map);
+  localizer.setInitialPose(0.0, {start.x + 0.03, start.y - 0.02, start.yaw + 2 * kDeg},
+                           cv::Matx33d(0.05 * 0.05, 0, 0, 0, 0.05 * 0.05, 0, 0, 0, std::pow(3 * kDeg, 2)),
+                           frames[0].base_in_odom);
+  std::mt19937 rng(17);
+  int named = 0;
+  for (const Frame& f : frames) {
+    if (!f.node) continue;
+    const PoseResult v = vision(f, rng, false, -1);
+    const LocalizerResult r = localizer.process({f.t, &v, mount(), true, f.base_in_odom});
+    if (r.reason.empty()) {
+      EXPECT_EQ(r.node_id, f.node->id);
+      EXPECT_EQ(r.identified_by, NodeSource::kProjected);
+      ++named;
+    }
+  }
+  EXPECT_GT(named, 20);
+}
+
+// With the inflate policy a prediction too vague to choose still gives a pose, with a covariance
+// that spans the alternatives; with hold_back it gives none.
+TEST(Localizer, LowMarginPolicies) {
+  const NodeMap map = gridMap(10);
+  const std::vector<Frame> frames = walk(map, 8, 10.0);
+  std::size_t i = 0;
+  while (!frames[i].node) ++i;
+  const Frame& f = frames[i];
+  const Pose2D truth = Pose2D::fromPose(f.base_in_map);
+  // A vague prior (0.6 m, 60 degrees): the candidates, 1.3 m apart, are not clearly told apart. The
+  // node is decoded (the projection is too uncertain to name it), its orientation not.
+  const cv::Matx33d vague(0.6 * 0.6, 0, 0, 0, 0.6 * 0.6, 0, 0, 0, std::pow(60 * kDeg, 2));
+  std::mt19937 rng(18);
+  const PoseResult v = vision(f, rng, false, f.node->id);
+  LocalizerParams params;
+  {
+    Localizer localizer(map, params);
+    localizer.setInitialPose(f.t, truth, vague, f.base_in_odom);
+    EXPECT_EQ(localizer.process({f.t, &v, mount(), true, f.base_in_odom}).reason, "candidate_margin_low");
+  }
+  params.low_margin_policy = LowMarginPolicy::kInflate;
+  Localizer localizer(map, params);
+  localizer.setInitialPose(f.t, truth, vague, f.base_in_odom);
+  const LocalizerResult r = localizer.process({f.t, &v, mount(), true, f.base_in_odom});
+  ASSERT_EQ(r.reason, "");
+  EXPECT_EQ(r.oriented_by, ChoiceSource::kOdometry);
+  EXPECT_GT(r.covariance(5, 5), std::pow(5 * kDeg, 2));
+}

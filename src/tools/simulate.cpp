@@ -3,6 +3,7 @@
 // ROS-free simulator library (src/core/sim/).
 #include <malloc.h>
 
+#include <algorithm>
 #include <chrono>
 #include <cmath>
 #include <ctime>
@@ -72,6 +73,14 @@ const char* kUsage =
     "  --vo-scale-error R         |VO distance / true distance - 1| [0.02]\n"
     "  --vo-heading-rw-deg D      VO heading random walk, deg/sqrt(s) [0.3]\n"
     "  --exact                    every error amount above 0 (unit tests)\n"
+    "  --plant-misreads K         K real stickers print, in all 8 codes, the well-formed id of another\n"
+    "                             node of the map at least 5 m away, while the node map lists them\n"
+    "                             under their true id and place (wrong but valid reads). Bag mode:\n"
+    "                             K nodes the camera sees whole, spread over the walk, none seen\n"
+    "                             whole in its first 3 s; listed in FILE_planted.csv (true_id,shown_id).\n"
+    "                             Stills mode: the nodes of K stills, spread over them; listed in\n"
+    "                             DIR/planted.csv and as \"shown_id\" in their truth.json entries.\n"
+    "                             _truth.csv and truth.json keep the true ids. Chosen from the seed [0]\n"
     "  --no-decode-stats          skip the libdmtx pass of the statistics\n"
     "  --quiet                    no progress line\n"
     "  --help\n";
@@ -94,6 +103,7 @@ struct Options {
   bool decode_stats = true;
   sim::FloorStyle floor;
   bool quiet = false;
+  int plant_misreads = 0;
 };
 
 struct UsageError : std::runtime_error {
@@ -174,6 +184,11 @@ Options parse(int argc, char** argv) {
     else if (flag == "--mount-error-deg") o.mount_error_rad = non_negative() * kDeg;
     else if (flag == "--vo-scale-error") o.odometry.scale_error = non_negative();
     else if (flag == "--vo-heading-rw-deg") o.odometry.heading_random_walk = non_negative() * kDeg;
+    else if (flag == "--plant-misreads") {
+      const double v = non_negative();
+      if (v != std::floor(v) || v > 10000) throw UsageError("--plant-misreads must be a whole number, not " + value);
+      o.plant_misreads = static_cast<int>(v);
+    }
     else throw UsageError("unknown option " + flag + " (see --help)");
   }
   if (exact) {
@@ -281,6 +296,15 @@ class Progress {
   std::chrono::steady_clock::time_point start_, last_;
 };
 
+void writePlantedCsv(const std::string& path, const std::map<long long, long long>& shown_by_true,
+                     const std::vector<long long>& order) {
+  std::ofstream out(path);
+  if (!out) throw std::runtime_error("cannot write " + path);
+  out << "true_id,shown_id\n";
+  for (long long id : order) out << id << "," << shown_by_true.at(id) << "\n";
+  if (!out) throw std::runtime_error("cannot write " + path);
+}
+
 struct RunContext {
   Options options;
   sim::Scenario scenario;
@@ -337,8 +361,27 @@ void runBag(RunContext& run) {
   const sim::Pose mount_true = walk_options.mount;
   const sim::Pose mount_published = sim::perturbPose(mount_true, o.mount_error_m, o.mount_error_rad, o.seed);
   const std::vector<sim::OdometrySample> odometry = sim::simulateOdometry(walk, o.odometry, o.seed);
+  const double exposure_s = run.scenario.conditions.exposure_ms * 1e-3;
+  const int frames = static_cast<int>(std::floor((o.duration_s - exposure_s) * o.rate_hz)) + 1;
 
   const std::string base = baseName(o.out);
+  if (o.plant_misreads > 0) {
+    // Chosen from the truth of the frames to come (no pixels), planted before the first render.
+    std::vector<double> starts;
+    for (int k = 0; k < frames; ++k) starts.push_back(k / o.rate_hz);
+    sim::PlantOptions plant;
+    plant.count = o.plant_misreads;
+    const std::vector<sim::PlantedMisread> planted =
+        sim::choosePlantedMisreads(*run.renderer, walk, starts, exposure_s, plant, o.seed);
+    std::vector<long long> order;
+    for (const sim::PlantedMisread& m : planted) {
+      run.warehouse->plantMisread(m.true_id, m.shown_id);
+      order.push_back(m.true_id);
+      std::printf("planted misread: node %lld shows id %lld (first whole at %.2f s, whole in %d frames)\n", m.true_id,
+                  m.shown_id, m.first_whole_s, m.whole_frames);
+    }
+    writePlantedCsv(base + "_planted.csv", run.warehouse->plantedMisreads(), order);
+  }
   run.warehouse->surveyedMap().saveFile(base + "_nodes.yaml");
   std::ofstream csv(base + "_truth.csv");
   if (!csv) throw std::runtime_error("cannot write " + base + "_truth.csv");
@@ -391,8 +434,6 @@ void runBag(RunContext& run) {
     bag.write("/vo/odom", stamp, vo);
     writeTruth(s.t_s);
   };
-  const double exposure_s = run.scenario.conditions.exposure_ms * 1e-3;
-  const int frames = static_cast<int>(std::floor((o.duration_s - exposure_s) * o.rate_hz)) + 1;
   std::size_t next_odometry = 0;
   Progress progress(o.quiet, frames);
   const sensor_msgs::CameraInfo info_template = cameraInfoMsg(run.calibrated);
@@ -447,8 +488,14 @@ void runStills(RunContext& run) {
   const double exposure_s = run.scenario.conditions.exposure_ms * 1e-3;
   std::ofstream json(o.stills_dir + "/truth.json");
   if (!json) throw std::runtime_error("cannot write " + o.stills_dir + "/truth.json");
-  json << "[\n";
-  Progress progress(o.quiet, o.count);
+  // First every view (the random draws in the order they always had), then the planted
+  // misreads among the nodes of those views, then the pixels.
+  struct View {
+    sim::ExposurePath path;
+    sim::Pose camera;
+    const ground_node_localization::GroundNode* target = nullptr;
+  };
+  std::vector<View> views;
   for (int i = 0; i < o.count; ++i) {
     // One in five views shows no node; the others a whole node from the device's envelope:
     // camera 0.55..1.1 m high, 25..60 deg below horizontal, the node anywhere in the image.
@@ -480,8 +527,36 @@ void runStills(RunContext& run) {
     const double direction = 2 * M_PI * u(rng);
     const cv::Vec3d velocity = speed * u(rng) * cv::Vec3d(std::cos(direction), std::sin(direction), 0);
     const cv::Vec3d spin((2 * u(rng) - 1) * 0.4, (2 * u(rng) - 1) * 0.4, (2 * u(rng) - 1) * 0.3);
-    const sim::ExposurePath path = sim::constantVelocityPath(camera, velocity, spin, exposure_s);
-    const sim::RenderedFrame frame = renderCounted(run, path, sim::mixSeed(o.seed, 0x5e1f, i));
+    views.push_back({sim::constantVelocityPath(camera, velocity, spin, exposure_s), camera, target});
+  }
+  if (o.plant_misreads > 0) {
+    std::vector<long long> targets;  // distinct nodes of the views, in view order
+    for (const View& v : views)
+      if (v.target && std::find(targets.begin(), targets.end(), v.target->id) == targets.end())
+        targets.push_back(v.target->id);
+    const std::size_t n = targets.size(), k = static_cast<std::size_t>(o.plant_misreads);
+    if (n < k)
+      throw std::runtime_error("cannot plant " + std::to_string(k) + " misreads: the stills show only " +
+                               std::to_string(n) + " distinct nodes");
+    std::mt19937_64 pick(sim::mixSeed(o.seed, 0x9a1e7ed));
+    std::vector<long long> order, excluded;
+    for (std::size_t g = 0; g < k; ++g) order.push_back(targets[g * n / k + pick() % ((g + 1) * n / k - g * n / k)]);
+    excluded = order;
+    for (std::size_t g = 0; g < k; ++g) {
+      const long long shown = sim::distantNodeId(run.warehouse->trueMap(), order[g], 5.0, excluded,
+                                                 sim::mixSeed(o.seed, 0x5e0e1d, g));
+      run.warehouse->plantMisread(order[g], shown);
+      excluded.push_back(shown);
+      std::printf("planted misread: node %lld shows id %lld\n", order[g], shown);
+    }
+    writePlantedCsv(o.stills_dir + "/planted.csv", run.warehouse->plantedMisreads(), order);
+  }
+  json << "[\n";
+  Progress progress(o.quiet, o.count);
+  for (int i = 0; i < o.count; ++i) {
+    const sim::Pose& camera = views[i].camera;
+    const ground_node_localization::GroundNode* target = views[i].target;
+    const sim::RenderedFrame frame = renderCounted(run, views[i].path, sim::mixSeed(o.seed, 0x5e1f, i));
     char name[64];
     std::snprintf(name, sizeof(name), "still_%04d.png", i);
     if (!cv::imwrite(o.stills_dir + "/" + name, frame.image))
@@ -493,7 +568,9 @@ void runStills(RunContext& run) {
     if (!view && !whole.empty()) view = &whole.front();
     json << "  {\"image\": \"" << name << "\", \"camera_in_map\": " << jsonPose(camera);
     if (view) {
-      json << ", \"node_id\": " << view->id << ", \"camera_in_node\": " << jsonPose(view->camera_in_node)
+      json << ", \"node_id\": " << view->id;
+      if (view->shown_id != view->id) json << ", \"shown_id\": " << view->shown_id;  // a planted misread
+      json << ", \"camera_in_node\": " << jsonPose(view->camera_in_node)
            << ", \"rotation\": " << view->rotation << ", \"code_px\": " << view->code_px
            << ", \"blur_px\": " << view->blur_px << ", \"points\": [";
       for (int c = 0; c < 9; ++c)

@@ -18,6 +18,7 @@
 
 #include <geometry_msgs/PoseStamped.h>
 #include <opencv2/imgcodecs.hpp>
+#include <opencv2/imgproc.hpp>
 #include <yaml-cpp/yaml.h>
 #include <nav_msgs/Odometry.h>
 #include <rosbag/bag.h>
@@ -27,6 +28,8 @@
 #include <tf2_msgs/TFMessage.h>
 
 #include "ground_node_localization/node_map.h"
+#include "ground_node_localization/sim/datamatrix.h"
+#include "ground_node_localization/sim/statistics.h"
 #include "ground_node_localization/sim/walker.h"
 
 namespace sim = ground_node_localization::sim;
@@ -294,4 +297,120 @@ TEST_F(SimBag, StillsWithCameraYamlNodesAndTruth) {
     EXPECT_NEAR(entry["camera_in_node"]["z"].as<double>(), entry["camera_in_map"]["z"].as<double>(), 1e-6);
     EXPECT_GT(entry["camera_in_node"]["z"].as<double>(), 0.5);
   }
+}
+
+// --plant-misreads: a real sticker whose codes carry the well-formed id of another node of the
+// map. libdmtx reads that other id on a sharp frame; _planted.csv lists it; _truth.csv and the
+// node map keep the true id; the same seed gives the same bytes; without the option no csv.
+TEST_F(SimBag, PlantedMisreadDecodesAsAnotherNodesIdAndIsListed) {
+  ASSERT_EQ(exit_a_, 0);
+  std::ifstream none(dir_ + "/a_planted.csv");
+  EXPECT_FALSE(none.good()) << "no planted csv without --plant-misreads";
+  // 640 x 512 at the reference focal length: the reference device's code sizes, a quarter of its pixels.
+  const std::uint64_t seed = 1;
+  const double duration = 6, rate = 15;
+  const std::string common = "--scenario slow --seed 1 --duration 6 --width 640 --height 512 --focal 2400 --quiet "
+                             "--no-decode-stats --plant-misreads 1";
+  ASSERT_EQ(run(common + " --out " + dir_ + "/p.bag", dir_ + "/p.out", dir_ + "/p.err"), 0)
+      << readFile(dir_ + "/p.err");
+  ASSERT_EQ(run(common + " --out " + dir_ + "/q.bag", dir_ + "/q.out", dir_ + "/q.err"), 0);
+  EXPECT_TRUE(readFile(dir_ + "/p.bag") == readFile(dir_ + "/q.bag")) << "planted bags differ";
+  EXPECT_EQ(readFile(dir_ + "/p_planted.csv"), readFile(dir_ + "/q_planted.csv"));
+
+  std::ifstream planted(dir_ + "/p_planted.csv");
+  std::string line;
+  ASSERT_TRUE(std::getline(planted, line));
+  EXPECT_EQ(line, "true_id,shown_id");
+  long long true_id = -1, shown_id = -1;
+  ASSERT_TRUE(std::getline(planted, line));
+  ASSERT_EQ(std::sscanf(line.c_str(), "%lld,%lld", &true_id, &shown_id), 2) << line;
+  EXPECT_FALSE(std::getline(planted, line)) << "one row per planted node";
+  // Both are nodes of the (unchanged, true-id) map, at least 5 m apart.
+  sim::WarehouseOptions warehouse_options;
+  auto warehouse = std::make_shared<sim::Warehouse>(warehouse_options, ground_node_localization::NodeModel(), seed);
+  const auto surveyed = ground_node_localization::NodeMap::loadFile(dir_ + "/p_nodes.yaml");
+  EXPECT_EQ(surveyed.size(), warehouse->trueMap().size());
+  const auto* true_node = warehouse->trueMap().find(true_id);
+  const auto* shown_node = warehouse->trueMap().find(shown_id);
+  ASSERT_NE(true_node, nullptr);
+  ASSERT_NE(shown_node, nullptr);
+  EXPECT_NE(surveyed.find(true_id), nullptr);
+  EXPECT_GE(std::hypot(true_node->x - shown_node->x, true_node->y - shown_node->y), 5.0);
+
+  // _truth.csv has the true id, seen whole only after the first 3 s; the sharpest such frame.
+  std::ifstream csv(dir_ + "/p_truth.csv");
+  ASSERT_TRUE(std::getline(csv, line));
+  long long sharpest_ns = -1;
+  double sharpest_blur = 1e9;
+  int rows = 0;
+  while (std::getline(csv, line)) {
+    long long stamp, id;
+    int rotation;
+    double code, blur;
+    ASSERT_EQ(std::sscanf(line.c_str(), "%lld,%lld,%d,%lf,%lf", &stamp, &id, &rotation, &code, &blur), 5) << line;
+    if (id != true_id) continue;
+    ++rows;
+    EXPECT_GE(stamp - 1700000000LL * 1000000000LL, 3000000000LL) << line;
+    if (blur < sharpest_blur) sharpest_blur = blur, sharpest_ns = stamp;
+  }
+  ASSERT_GT(rows, 0) << "the planted node is never seen whole";
+  EXPECT_LT(sharpest_blur, 4.0);  // walking slowly: about 3 px of travel in the 4 ms exposure
+
+  // The sharpest frame, read back from the bag; the node's true view, recomputed from the walk.
+  cv::Mat image;
+  rosbag::Bag bag(dir_ + "/p.bag");
+  for (const rosbag::MessageInstance& m : rosbag::View(bag, rosbag::TopicQuery(std::string("/camera/image_raw")))) {
+    if (static_cast<long long>(m.getTime().toNSec()) != sharpest_ns) continue;
+    const auto msg = m.instantiate<sensor_msgs::Image>();
+    image = cv::Mat(msg->height, msg->width, CV_8UC1, const_cast<std::uint8_t*>(msg->data.data()), msg->step).clone();
+  }
+  bag.close();
+  ASSERT_FALSE(image.empty());
+  warehouse->plantMisread(true_id, shown_id);
+  const sim::Scenario scenario = sim::scenarioByName("slow");
+  sim::WalkOptions walk_options;
+  walk_options.duration_s = duration;
+  const sim::Walk walk(*warehouse, scenario, walk_options, seed);
+  const sim::Renderer renderer(warehouse, sim::CameraIntrinsics::referenceDevice(640, 512, 2400));
+  const double exposure_s = scenario.conditions.exposure_ms * 1e-3;
+  const double mid = (sharpest_ns - 1700000000LL * 1000000000LL) * 1e-9;
+  const long long frame = std::llround((mid - 0.5 * exposure_s) * rate);
+  const double start = frame / rate;
+  const sim::ExposurePath path = [&](double f) { return walk.cameraInMap(start + f * exposure_s); };
+  const sim::NodeInView* view = nullptr;
+  const std::vector<sim::NodeInView> in_view = renderer.nodesInView(path);
+  for (const sim::NodeInView& n : in_view)
+    if (n.id == true_id) view = &n;
+  ASSERT_NE(view, nullptr);
+  EXPECT_TRUE(view->whole);
+  EXPECT_EQ(view->shown_id, shown_id);
+
+  // libdmtx on the sticker's region (as the statistics pass does): the shown id, never the true one.
+  const auto model = warehouse->model();
+  double u0 = 1e30, v0 = 1e30, u1 = -1e30, v1 = -1e30;
+  for (const cv::Vec2d& c : view->sticker_corners)
+    u0 = std::min(u0, c[0]), v0 = std::min(v0, c[1]), u1 = std::max(u1, c[0]), v1 = std::max(v1, c[1]);
+  const double margin = 0.15 * std::max(u1 - u0, v1 - v0) + 4;
+  const cv::Rect roi = cv::Rect(cv::Point(static_cast<int>(u0 - margin), static_cast<int>(v0 - margin)),
+                                cv::Point(static_cast<int>(u1 + margin), static_cast<int>(v1 + margin))) &
+                       cv::Rect(0, 0, image.cols, image.rows);
+  cv::Mat region = image(roi).clone();
+  cv::resize(region, region, cv::Size(), 2.0, 2.0, cv::INTER_CUBIC);
+  const std::string shown_prefix = model.payload(shown_id, 1).substr(0, model.id_digits);
+  const std::string true_prefix = model.payload(true_id, 1).substr(0, model.id_digits);
+  int shown_reads = 0;
+  for (const std::string& payload : sim::decodeDataMatrix(region, 2000, 8)) {
+    if (payload.size() != static_cast<std::size_t>(model.id_digits + 1)) continue;  // a garbled read
+    EXPECT_NE(payload.substr(0, model.id_digits), true_prefix) << payload;
+    if (payload.substr(0, model.id_digits) == shown_prefix) {
+      ++shown_reads;
+      EXPECT_GE(payload.back(), '1');
+      EXPECT_LE(payload.back(), '8');
+    }
+  }
+  EXPECT_GE(shown_reads, 1) << "libdmtx reads no code of the planted node at blur " << sharpest_blur << " px";
+  // The statistics' decoder calls it what it is: a well-formed payload of another node.
+  const sim::DecodeOutcome outcome = sim::decodeNodeRegion(image, *view, model, 1000);
+  EXPECT_TRUE(outcome.misread);
+  EXPECT_FALSE(outcome.decoded);
 }

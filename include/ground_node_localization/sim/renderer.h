@@ -58,7 +58,8 @@ struct FloorStyle {
 
 /// A node as the true camera sees it in one frame.
 struct NodeInView {
-  long long id = 0;
+  long long id = 0;                          ///< the node's true id (the map's)
+  long long shown_id = 0;                    ///< id printed in its codes: `id` but at a planted misread
   std::array<cv::Vec2d, 4> sticker_corners;  ///< raw pixels, node frame (-,-) (+,-) (+,+) (-,+)
   std::array<cv::Vec2d, 9> cell_centres;     ///< raw pixels, cell order 0..8
   cv::Vec2d centre;                          ///< raw pixel of the node origin

@@ -104,5 +104,36 @@ struct OdometrySample {
 std::vector<OdometrySample> simulateOdometry(const Walk& walk, const OdometryOptions& options, std::uint64_t seed,
                                              double* scale_factor = nullptr);
 
+/// A planted misread chosen along a walk (simulate --plant-misreads; Warehouse::plantMisread).
+struct PlantedMisread {
+  long long true_id = 0;     ///< the node (its place and its id in the map)
+  long long shown_id = 0;    ///< the id printed in all its codes: another node of the map
+  double first_whole_s = 0;  ///< mid-exposure time of the first frame that shows it whole
+  int whole_frames = 0;      ///< frames that show it whole
+};
+
+struct PlantOptions {
+  int count = 0;               ///< nodes to plant
+  double skip_first_s = 3.0;   ///< a node seen whole before this (the start node) is never planted
+  double min_distance_m = 5.0; ///< from the planted node to the node whose id it shows
+  int min_whole_frames = 2;    ///< preferred; relaxed to 1 when too few nodes qualify
+};
+
+/// Chooses `options.count` nodes that the camera sees whole in the frames of `walk` (exposures
+/// starting at `frame_starts`, `exposure_s` long), none seen whole before `skip_first_s`,
+/// spread over the walk (one from the middle half of each of `count` consecutive groups of the
+/// candidates in the order they first come into view), each showing the id of a node at least `min_distance_m`
+/// away that is neither planted nor shown elsewhere. Deterministic from the seed; sorted by
+/// `first_whole_s`. Throws std::runtime_error when fewer nodes qualify. Plants nothing: the
+/// caller passes each to Warehouse::plantMisread before rendering.
+std::vector<PlantedMisread> choosePlantedMisreads(const Renderer& renderer, const Walk& walk,
+                                                  const std::vector<double>& frame_starts, double exposure_s,
+                                                  const PlantOptions& options, std::uint64_t seed);
+
+/// The id of a node of `map` at least `min_distance_m` from node `true_id` and not in
+/// `excluded`, drawn from `seed`; throws std::runtime_error when there is none.
+long long distantNodeId(const NodeMap& map, long long true_id, double min_distance_m,
+                        const std::vector<long long>& excluded, std::uint64_t seed);
+
 }  // namespace sim
 }  // namespace ground_node_localization

@@ -4,6 +4,7 @@
 
 #include <cmath>
 #include <cstdint>
+#include <map>
 #include <vector>
 
 #include "ground_node_localization/node_map.h"
@@ -67,6 +68,19 @@ class Warehouse {
   /// Nodes whose grid point lies on an aisle centre line (where a walk can start).
   std::vector<GroundNode> aisleNodes() const;
 
+  /// Planted misread: the real sticker of node `true_id` (at its true place, listed in the map
+  /// under `true_id`) is printed with the id `shown_id` of another node of the map in all its
+  /// codes (well-formed payloads, correct cell indices). Throws std::invalid_argument when an
+  /// id is not in the map, the two are equal or `true_id` is planted already.
+  void plantMisread(long long true_id, long long shown_id);
+  /// The id printed on the sticker of node `id`: `id` unless a misread is planted there.
+  long long printedId(long long id) const {
+    const auto found = planted_.find(id);
+    return found == planted_.end() ? id : found->second;
+  }
+  /// true id -> shown id of every planted misread.
+  const std::map<long long, long long>& plantedMisreads() const { return planted_; }
+
  private:
   WarehouseOptions options_;
   NodeModel model_;
@@ -76,6 +90,7 @@ class Warehouse {
   std::vector<PaintedLine> lines_;
   std::vector<double> aisle_xs_, aisle_ys_;
   std::vector<long long> aisle_node_ids_;
+  std::map<long long, long long> planted_;
 };
 
 }  // namespace sim

@@ -99,6 +99,7 @@ struct Renderer::StickerMaster {
   // CV_32FC2 (albedo, coverage), level k at kMasterTexelM * 2^k per texel (area averages).
   std::vector<cv::Mat> levels;
   double half_extent_m; // from the sticker centre to the patch edge
+  long long printed_id = 0;  ///< the id in its codes (Warehouse::printedId)
   std::uint64_t last_used = 0;
 };
 
@@ -134,13 +135,16 @@ Renderer::Renderer(std::shared_ptr<const Warehouse> warehouse, const CameraIntri
 }
 
 const Renderer::StickerMaster& Renderer::stickerMaster(long long id) const {
+  const long long printed_id = warehouse_->printedId(id);
   auto found = sticker_cache_.find(id);
-  if (found != sticker_cache_.end()) {
+  if (found != sticker_cache_.end() && found->second->printed_id == printed_id) {
     found->second->last_used = ++sticker_clock_;
     return *found->second;
   }
+  if (found != sticker_cache_.end()) sticker_cache_.erase(found);  // a misread planted since
   const NodeModel& model = warehouse_->model();
   auto master = std::make_shared<StickerMaster>();
+  master->printed_id = printed_id;
   master->half_extent_m = 0.5 * model.sticker_size + kStickerMarginM;
   const int size = static_cast<int>(std::lround(2 * master->half_extent_m / kMasterTexelM));
   const auto toTexel = [&](double metres) { return static_cast<int>(std::lround(metres / kMasterTexelM)); };
@@ -187,7 +191,7 @@ const Renderer::StickerMaster& Renderer::stickerMaster(long long id) const {
       albedo(rectFromNode(centre[0] - cs, centre[1] - cs, centre[0] + cs, centre[1] + cs)).setTo(ink);
       continue;
     }
-    const std::vector<std::uint8_t> dark = encodeDataMatrix(model.payload(id, cell), model.code_modules);
+    const std::vector<std::uint8_t> dark = encodeDataMatrix(model.payload(printed_id, cell), model.code_modules);
     for (int r = 0; r < model.code_modules; ++r) {
       for (int c = 0; c < model.code_modules; ++c) {
         if (!dark[r * model.code_modules + c]) continue;
@@ -251,6 +255,7 @@ std::vector<NodeInView> Renderer::nodesInView(const ExposurePath& path) const {
     };
     NodeInView view;
     view.id = n->id;
+    view.shown_id = warehouse_->printedId(n->id);
     const double corners[4][2] = {{-hs, -hs}, {hs, -hs}, {hs, hs}, {-hs, hs}};
     bool in_front = true, any_inside = false, all_inside = true;
     for (int k = 0; k < 4; ++k) {

@@ -2,8 +2,11 @@
 
 #include <algorithm>
 #include <cmath>
+#include <cstdio>
+#include <map>
 #include <random>
 #include <stdexcept>
+#include <string>
 
 namespace ground_node_localization {
 namespace sim {
@@ -357,6 +360,81 @@ std::vector<OdometrySample> simulateOdometry(const Walk& walk, const OdometryOpt
     previous_truth = truth;
   }
   return out;
+}
+
+long long distantNodeId(const NodeMap& map, long long true_id, double min_distance_m,
+                        const std::vector<long long>& excluded, std::uint64_t seed) {
+  const GroundNode* node = map.find(true_id);
+  if (node == nullptr) throw std::runtime_error("node " + std::to_string(true_id) + " is not in the map");
+  std::vector<long long> far;
+  for (const GroundNode& n : map.nodes())
+    if (n.id != true_id && std::hypot(n.x - node->x, n.y - node->y) >= min_distance_m &&
+        std::find(excluded.begin(), excluded.end(), n.id) == excluded.end())
+      far.push_back(n.id);
+  if (far.empty()) {
+    char message[160];
+    std::snprintf(message, sizeof(message), "no node of the map is %.1f m or more from node %lld", min_distance_m,
+                  true_id);
+    throw std::runtime_error(message);
+  }
+  std::mt19937_64 rng(seed);
+  return far[rng() % far.size()];
+}
+
+std::vector<PlantedMisread> choosePlantedMisreads(const Renderer& renderer, const Walk& walk,
+                                                  const std::vector<double>& frame_starts, double exposure_s,
+                                                  const PlantOptions& options, std::uint64_t seed) {
+  std::vector<PlantedMisread> chosen;
+  if (options.count <= 0) return chosen;
+  // Every node seen whole, with the time of its first whole view and how often.
+  std::map<long long, PlantedMisread> seen;
+  for (double start : frame_starts) {
+    const double mid = start + 0.5 * exposure_s;
+    const ExposurePath path = [&](double f) { return walk.cameraInMap(start + f * exposure_s); };
+    for (const NodeInView& view : renderer.nodesInView(path)) {
+      if (!view.whole) continue;
+      auto inserted = seen.emplace(view.id, PlantedMisread());
+      PlantedMisread& m = inserted.first->second;
+      if (inserted.second) m.true_id = view.id, m.first_whole_s = mid;
+      ++m.whole_frames;
+    }
+  }
+  std::vector<PlantedMisread> candidates;
+  for (int min_frames = std::max(1, options.min_whole_frames); min_frames >= 1; --min_frames) {
+    candidates.clear();
+    for (const auto& entry : seen)
+      if (entry.second.first_whole_s >= options.skip_first_s && entry.second.whole_frames >= min_frames)
+        candidates.push_back(entry.second);
+    if (static_cast<int>(candidates.size()) >= options.count) break;
+  }
+  if (static_cast<int>(candidates.size()) < options.count)
+  {
+    char message[200];
+    std::snprintf(message, sizeof(message),
+                  "cannot plant %d misreads: the camera sees only %zu nodes whole after the first %.1f s of the walk",
+                  options.count, candidates.size(), options.skip_first_s);
+    throw std::runtime_error(message);
+  }
+  std::sort(candidates.begin(), candidates.end(), [](const PlantedMisread& a, const PlantedMisread& b) {
+    return a.first_whole_s != b.first_whole_s ? a.first_whole_s < b.first_whole_s : a.true_id < b.true_id;
+  });
+  // One from the middle half of each of `count` consecutive groups: spread over the walk, and
+  // the last one not at its very end (the walk goes on after each misread).
+  std::mt19937_64 rng(mixSeed(seed, 0x9a1e7ed));
+  const std::size_t n = candidates.size(), k = static_cast<std::size_t>(options.count);
+  for (std::size_t i = 0; i < k; ++i) {
+    const std::size_t group_lo = i * n / k, group_hi = (i + 1) * n / k, quarter = (group_hi - group_lo) / 4;
+    const std::size_t lo = group_lo + quarter, hi = std::max(lo + 1, group_hi - quarter);
+    chosen.push_back(candidates[lo + rng() % (hi - lo)]);
+  }
+  std::vector<long long> excluded;  // no planted node is shown, no id is shown twice
+  for (const PlantedMisread& m : chosen) excluded.push_back(m.true_id);
+  for (std::size_t i = 0; i < chosen.size(); ++i) {
+    chosen[i].shown_id = distantNodeId(renderer.warehouse().trueMap(), chosen[i].true_id, options.min_distance_m,
+                                       excluded, mixSeed(seed, 0x5e0e1d, i));
+    excluded.push_back(chosen[i].shown_id);
+  }
+  return chosen;
 }
 
 }  // namespace sim

@@ -4,6 +4,7 @@
 #include <cmath>
 #include <random>
 #include <stdexcept>
+#include <string>
 #include <unordered_set>
 
 #include "ground_node_localization/sim/geometry.h"
@@ -109,6 +110,15 @@ double Warehouse::illumination(double x, double y) const {
     if (distance < 1.2) shade = std::min(shade, 1.0 - 0.5 * std::exp(-distance / 0.3));
   }
   return light * shade;
+}
+
+void Warehouse::plantMisread(long long true_id, long long shown_id) {
+  if (true_map_.find(true_id) == nullptr || true_map_.find(shown_id) == nullptr)
+    throw std::invalid_argument("plantMisread: node " + std::to_string(true_map_.find(true_id) ? shown_id : true_id) +
+                                " is not in the map");
+  if (true_id == shown_id) throw std::invalid_argument("plantMisread: node " + std::to_string(true_id) + " shows its own id");
+  if (!planted_.emplace(true_id, shown_id).second)
+    throw std::invalid_argument("plantMisread: node " + std::to_string(true_id) + " is planted already");
 }
 
 std::vector<GroundNode> Warehouse::aisleNodes() const {

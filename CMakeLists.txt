@@ -205,3 +205,21 @@ if(CATKIN_ENABLE_TESTING)
   add_rostest(test/reconfigure_bag.test DEPENDENCIES test_localization_bag
     ARGS bag:=${TEST_BAG_DIR}/standing.bag node_map:=${TEST_BAG_DIR}/standing_nodes.yaml)
 endif()
+
+# --- localize_bag and evaluate (issue 7): the nodelets over a bag in one process; scored reports ---
+add_executable(localize_bag src/tools/localize_bag.cpp)
+add_dependencies(localize_bag ${PROJECT_NAME}_generate_messages_cpp ${PROJECT_NAME}_nodelets)
+target_compile_definitions(localize_bag PRIVATE GNL_SOURCE_DIR="${CMAKE_CURRENT_SOURCE_DIR}")
+target_link_libraries(localize_bag ${PROJECT_NAME}_core ${catkin_LIBRARIES} yaml-cpp)
+install(TARGETS localize_bag RUNTIME DESTINATION ${CATKIN_PACKAGE_BIN_DESTINATION})
+catkin_install_python(PROGRAMS scripts/evaluate DESTINATION ${CATKIN_PACKAGE_BIN_DESTINATION})
+if(CATKIN_ENABLE_TESTING)
+  # rostest: localize_bag under rostest's master on the standing test bag, checked against the truth.
+  add_rostest(test/localize_bag.test DEPENDENCIES localize_bag test_bags
+    ARGS bag:=${TEST_BAG_DIR}/standing.bag node_map:=${TEST_BAG_DIR}/standing_nodes.yaml)
+  # The same checks without rostest: localize_bag starts its own private rosmaster.
+  catkin_run_tests_target(localize_bag standalone localize_bag_standalone.xml
+    COMMAND "/usr/bin/python3 ${CMAKE_CURRENT_SOURCE_DIR}/test/ros/test_localize_bag.py --bag ${TEST_BAG_DIR}/standing.bag --node-map ${TEST_BAG_DIR}/standing_nodes.yaml --localize-bag $<TARGET_FILE:localize_bag> --private-master --gtest_output=xml:${CATKIN_TEST_RESULTS_DIR}/${PROJECT_NAME}/localize_bag_standalone.xml"
+    DEPENDENCIES localize_bag test_bags)
+endif()
+# --- end localize_bag and evaluate ----------------------------------------------------------------

@@ -1,0 +1,712 @@
+// localize_bag: the production nodelets over a bag, as fast as the machine allows, into an output bag.
+//
+//   localize_bag --node-map NODES.yaml --out OUT.bag [--params YAML] [--tf-mode MODE] [options] IN.bag
+//
+// Runs NodeDetector, CodeReader and PoseEstimator (nodelet_plugins.xml) in this process with
+// nodelet::Loader and plays the bag into them through in-process publishers (the nodelets get the
+// ConstPtr; nothing is serialized). Flow control makes the result that of live playback with
+// nothing dropped: sim time (/use_sim_time, /clock published from bag time), messages in bag
+// order, and for each image k: every non-image message (tf, /vo/odom, ...) with bag time up to
+// stamp_k + lookahead is published first (the clock following each one, then set to that point),
+// then the image with its camera_info (same stamp), then this waits for the frame's NodeDetection
+// before the next image. PoseEstimator finishes a frame once odometry at or after the image stamp
+// has arrived or sim time has passed the stamp by its odometry_timeout; the lookahead (default
+// odometry_timeout + 0.1 s, at least 0.3 s) covers both.
+//
+// Writes the output topics of interface.md (ground_node/pose, pose_candidates, detections,
+// keep_out, the pipeline's /tf, /diagnostics) and copies of the input /tf, /tf_static and
+// /ground_truth/pose, so that the output bag alone can be evaluated. Needs a ROS master: when none
+// is reachable (or with --private-master) it starts `rosmaster --core -p <free port>` and stops it
+// at exit.
+#include <arpa/inet.h>
+#include <fcntl.h>
+#include <netdb.h>
+#include <netinet/in.h>
+#include <poll.h>
+#include <signal.h>
+#include <sys/socket.h>
+#include <sys/stat.h>
+#include <sys/wait.h>
+#include <unistd.h>
+
+#include <diagnostic_msgs/DiagnosticArray.h>
+#include <geometry_msgs/PolygonStamped.h>
+#include <geometry_msgs/PoseArray.h>
+#include <geometry_msgs/PoseWithCovarianceStamped.h>
+#include <nav_msgs/Odometry.h>
+#include <nodelet/loader.h>
+#include <ros/package.h>
+#include <ros/ros.h>
+#include <rosbag/bag.h>
+#include <rosbag/view.h>
+#include <rosgraph_msgs/Clock.h>
+#include <sensor_msgs/CameraInfo.h>
+#include <sensor_msgs/Image.h>
+#include <tf2_msgs/TFMessage.h>
+#include <xmlrpcpp/XmlRpcClient.h>
+#include <yaml-cpp/yaml.h>
+
+#include <algorithm>
+#include <atomic>
+#include <chrono>
+#include <condition_variable>
+#include <cstdio>
+#include <cstdlib>
+#include <cstring>
+#include <fstream>
+#include <map>
+#include <mutex>
+#include <set>
+#include <string>
+#include <thread>
+#include <tuple>
+#include <vector>
+
+#include "ground_node_localization/NodeDetection.h"
+#include "ground_node_localization/node_map.h"
+
+namespace {
+
+const char* kUsage =
+    "usage: localize_bag --node-map NODES.yaml --out OUT.bag [options] IN.bag\n"
+    "\n"
+    "Runs the package's nodelets (NodeDetector, CodeReader, PoseEstimator) in this process over IN.bag\n"
+    "as fast as the machine allows, with the flow control of live playback (nothing dropped), and\n"
+    "writes the pipeline's outputs plus the input /tf, /tf_static and /ground_truth/pose to OUT.bag.\n"
+    "\n"
+    "options:\n"
+    "  --node-map FILE     the node map YAML (required)\n"
+    "  --out FILE          the output bag (required; overwritten)\n"
+    "  --params FILE       parameters keyed by nodelet name, as localization.launch's params:=FILE\n"
+    "                      (loaded over the package's config/default_params.yaml)\n"
+    "  --tf-mode MODE      map_to_odom (default), map_to_base or none\n"
+    "  --camera NAME       camera namespace in the bag: /NAME/image_raw, /NAME/camera_info [camera]\n"
+    "  --lookahead S       non-image messages published up to image stamp + S before waiting for the\n"
+    "                      frame [max(0.3, pose_estimator odometry_timeout + 0.1)]\n"
+    "  --frame-timeout S   wall seconds to wait for a frame's NodeDetection before the clock is\n"
+    "                      stepped to free it [10]\n"
+    "  --clock-step S      largest step of /clock, sim seconds (0: jump to each message's time) [0.01]\n"
+    "  --private-master    always start a private rosmaster (default: only when none is reachable)\n"
+    "  --quiet             only the summary line\n"
+    "  -h, --help          this text\n"
+    "\n"
+    "Exit status: 0 done (frames without a NodeDetection are reported in the summary), 1 unreadable\n"
+    "input or a stage that does not load, 2 bad arguments.\n";
+
+std::atomic<bool> g_stop{false};
+void onSignal(int) { g_stop = true; }
+
+[[noreturn]] void fail(int code, const std::string& reason) {
+  std::fprintf(stderr, "localize_bag: %s\n", reason.c_str());
+  std::exit(code);
+}
+
+bool readable(const std::string& path) {
+  std::ifstream f(path);
+  return f.good();
+}
+
+// ---- ROS master --------------------------------------------------------------------------------
+
+bool parseMasterUri(const std::string& uri, std::string* host, int* port) {
+  std::string rest = uri;
+  const std::string scheme = "http://";
+  if (rest.compare(0, scheme.size(), scheme) == 0) rest = rest.substr(scheme.size());
+  const std::size_t slash = rest.find('/');
+  if (slash != std::string::npos) rest = rest.substr(0, slash);
+  const std::size_t colon = rest.rfind(':');
+  if (colon == std::string::npos) return false;
+  *host = rest.substr(0, colon);
+  *port = std::atoi(rest.substr(colon + 1).c_str());
+  return !host->empty() && *port > 0 && *port < 65536;
+}
+
+// A TCP connection within timeout_s, then the master's getPid over XML-RPC.
+bool masterReachable(const std::string& uri, double timeout_s) {
+  std::string host;
+  int port = 0;
+  if (!parseMasterUri(uri, &host, &port)) return false;
+  addrinfo hints{}, *res = nullptr;
+  hints.ai_family = AF_INET;
+  hints.ai_socktype = SOCK_STREAM;
+  if (getaddrinfo(host.c_str(), std::to_string(port).c_str(), &hints, &res) != 0 || !res) return false;
+  const int fd = socket(AF_INET, SOCK_STREAM, 0);
+  bool connected = false;
+  if (fd >= 0) {
+    fcntl(fd, F_SETFL, O_NONBLOCK);
+    if (connect(fd, res->ai_addr, res->ai_addrlen) == 0) {
+      connected = true;
+    } else if (errno == EINPROGRESS) {
+      pollfd p{fd, POLLOUT, 0};
+      if (poll(&p, 1, static_cast<int>(timeout_s * 1000)) == 1) {
+        int err = 0;
+        socklen_t len = sizeof(err);
+        getsockopt(fd, SOL_SOCKET, SO_ERROR, &err, &len);
+        connected = err == 0;
+      }
+    }
+    close(fd);
+  }
+  freeaddrinfo(res);
+  if (!connected) return false;
+  XmlRpc::XmlRpcClient client(host.c_str(), port, "/");
+  XmlRpc::XmlRpcValue args, result;
+  args[0] = std::string("/localize_bag_probe");
+  const bool ok = client.execute("getPid", args, result) && !client.isFault();
+  client.close();
+  return ok;
+}
+
+int freePort() {
+  const int fd = socket(AF_INET, SOCK_STREAM, 0);
+  if (fd < 0) return -1;
+  sockaddr_in addr{};
+  addr.sin_family = AF_INET;
+  addr.sin_addr.s_addr = htonl(INADDR_LOOPBACK);
+  addr.sin_port = 0;
+  socklen_t len = sizeof(addr);
+  int port = -1;
+  if (bind(fd, reinterpret_cast<sockaddr*>(&addr), sizeof(addr)) == 0 &&
+      getsockname(fd, reinterpret_cast<sockaddr*>(&addr), &len) == 0)
+    port = ntohs(addr.sin_port);
+  close(fd);
+  return port;
+}
+
+pid_t g_master_pid = -1;
+
+void stopPrivateMaster() {
+  if (g_master_pid <= 0) return;
+  kill(g_master_pid, SIGINT);
+  for (int i = 0; i < 100; ++i) {  // 5 s
+    if (waitpid(g_master_pid, nullptr, WNOHANG) == g_master_pid) {
+      g_master_pid = -1;
+      return;
+    }
+    usleep(50000);
+  }
+  kill(g_master_pid, SIGKILL);
+  waitpid(g_master_pid, nullptr, 0);
+  g_master_pid = -1;
+}
+
+// Starts `rosmaster --core -p PORT` on a free port; sets ROS_MASTER_URI for this process.
+std::string startPrivateMaster() {
+  for (int attempt = 0; attempt < 3; ++attempt) {
+    const int port = freePort();
+    if (port <= 0) fail(1, "cannot find a free TCP port for a private rosmaster");
+    const std::string uri = "http://localhost:" + std::to_string(port) + "/";
+    const pid_t pid = fork();
+    if (pid < 0) fail(1, std::string("cannot fork a private rosmaster: ") + std::strerror(errno));
+    if (pid == 0) {
+      const int null_fd = open("/dev/null", O_RDWR);
+      if (null_fd >= 0) {
+        dup2(null_fd, 0), dup2(null_fd, 1), dup2(null_fd, 2);
+      }
+      setenv("ROS_MASTER_URI", uri.c_str(), 1);
+      const std::string port_s = std::to_string(port);
+      execlp("rosmaster", "rosmaster", "--core", "-p", port_s.c_str(), static_cast<char*>(nullptr));
+      _exit(127);
+    }
+    g_master_pid = pid;
+    for (int i = 0; i < 300; ++i) {  // 15 s
+      int status = 0;
+      if (waitpid(pid, &status, WNOHANG) == pid) {
+        g_master_pid = -1;
+        if (WIFEXITED(status) && WEXITSTATUS(status) == 127)
+          fail(1, "no ROS master is reachable and rosmaster cannot be started (is ros-core installed, /usr/bin on PATH?)");
+        break;  // port taken meanwhile: try another
+      }
+      if (masterReachable(uri, 0.2)) {
+        setenv("ROS_MASTER_URI", uri.c_str(), 1);
+        return uri;
+      }
+      usleep(50000);
+    }
+    stopPrivateMaster();
+  }
+  fail(1, "a private rosmaster did not come up within 15 s");
+}
+
+// ---- parameters --------------------------------------------------------------------------------
+
+XmlRpc::XmlRpcValue toXmlRpc(const YAML::Node& node) {
+  XmlRpc::XmlRpcValue v;
+  if (node.IsMap()) {
+    for (const auto& kv : node) v[kv.first.as<std::string>()] = toXmlRpc(kv.second);
+    if (node.size() == 0) v.begin();  // an empty struct
+  } else if (node.IsSequence()) {
+    v.setSize(static_cast<int>(node.size()));
+    for (std::size_t i = 0; i < node.size(); ++i) v[static_cast<int>(i)] = toXmlRpc(node[i]);
+  } else if (node.IsScalar()) {
+    const std::string s = node.Scalar();
+    bool b;
+    int i;
+    double d;
+    if (node.Tag() == "!") v = s;  // quoted: a string
+    else if (YAML::convert<bool>::decode(node, b) && s != "0" && s != "1") v = b;
+    else if (YAML::convert<int>::decode(node, i)) v = i;
+    else if (YAML::convert<double>::decode(node, d)) v = d;
+    else v = s;
+  }
+  return v;
+}
+
+// Loads a params file (top level keyed by nodelet name) into namespace ns.
+void loadParams(const std::string& path, const std::string& ns) {
+  YAML::Node root;
+  try {
+    root = YAML::LoadFile(path);
+  } catch (const std::exception& e) {
+    fail(2, "--params " + path + " does not parse as YAML: " + e.what());
+  }
+  if (root.IsNull()) return;
+  if (!root.IsMap()) fail(2, "--params " + path + ": the top level must be a map keyed by nodelet name");
+  for (const auto& kv : root) {
+    const std::string key = kv.first.as<std::string>();
+    ros::param::set(ros::names::append(ns, key), toXmlRpc(kv.second));
+  }
+}
+
+std::string defaultParamsFile() {
+  const std::string share = ros::package::getPath("ground_node_localization");
+  if (!share.empty() && readable(share + "/config/default_params.yaml")) return share + "/config/default_params.yaml";
+#ifdef GNL_SOURCE_DIR
+  if (readable(std::string(GNL_SOURCE_DIR) + "/config/default_params.yaml"))
+    return std::string(GNL_SOURCE_DIR) + "/config/default_params.yaml";
+#endif
+  return "";
+}
+
+// ---- recording ---------------------------------------------------------------------------------
+
+using TfKey = std::tuple<std::string, std::string, uint64_t>;
+
+class Recorder {
+ public:
+  Recorder(rosbag::Bag* bag) : bag_(bag) {}
+
+  template <class M>
+  void write(const std::string& topic, const ros::Time& t, const M& msg) {
+    std::lock_guard<std::mutex> lock(bag_mutex_);
+    bag_->write(topic, t.isZero() ? ros::TIME_MIN : t, msg);
+  }
+
+  // Input tf published to the pipeline: its /tf subscription sees it too and must not record it again.
+  void markInputTf(const tf2_msgs::TFMessage& msg) {
+    std::lock_guard<std::mutex> lock(tf_mutex_);
+    for (const auto& t : msg.transforms)
+      input_tf_.insert(TfKey(t.header.frame_id, t.child_frame_id, t.header.stamp.toNSec()));
+  }
+
+  void onTf(const tf2_msgs::TFMessageConstPtr& msg) {
+    tf2_msgs::TFMessage out;
+    {
+      std::lock_guard<std::mutex> lock(tf_mutex_);
+      for (const auto& t : msg->transforms) {
+        const TfKey key(t.header.frame_id, t.child_frame_id, t.header.stamp.toNSec());
+        // Recorded once: a transform re-sent with the same stamp is what tf itself ignores.
+        if (!input_tf_.count(key) && output_tf_.insert(key).second) out.transforms.push_back(t);
+      }
+    }
+    if (out.transforms.empty()) return;
+    ++tf_out_;
+    touch();
+    write(tf_topic_, ros::Time::now(), out);
+  }
+
+  void onDetection(const ground_node_localization::NodeDetectionConstPtr& d) {
+    write(detections_topic_, ros::Time::now(), *d);
+    {
+      std::lock_guard<std::mutex> lock(detection_mutex_);
+      detected_.insert(d->header.stamp.toNSec());
+      ++detections_;
+      if (d->has_node) ++with_node_;
+      if (d->identified_by == ground_node_localization::NodeDetection::IDENTIFIED_DECODED) ++decoded_;
+      if (d->identified_by == ground_node_localization::NodeDetection::IDENTIFIED_PROJECTED) ++projected_;
+    }
+    touch();
+    detection_cv_.notify_all();
+  }
+
+  template <class M>
+  boost::function<void(const boost::shared_ptr<const M>&)> writer(const std::string& topic, std::atomic<long>* count) {
+    return [this, topic, count](const boost::shared_ptr<const M>& m) {
+      write(topic, ros::Time::now(), *m);
+      if (count) ++*count;
+      touch();
+    };
+  }
+
+  // Waits in short slices, so that a signal (g_stop) ends the wait soon.
+  bool waitForDetection(const ros::Time& stamp, double timeout_s) {
+    const auto deadline = std::chrono::steady_clock::now() + std::chrono::duration<double>(timeout_s);
+    std::unique_lock<std::mutex> lock(detection_mutex_);
+    while (!detected_.count(stamp.toNSec()) && !g_stop && std::chrono::steady_clock::now() < deadline)
+      detection_cv_.wait_for(lock, std::chrono::milliseconds(100));
+    return detected_.count(stamp.toNSec()) > 0;
+  }
+
+  void touch() { last_output_wall_ = ros::WallTime::now().toSec(); }
+  double lastOutputWall() const { return last_output_wall_; }
+
+  std::string tf_topic_, detections_topic_;
+  std::atomic<long> poses_{0}, candidates_{0}, keep_out_{0}, diagnostics_{0}, tf_out_{0};
+  long detections_ = 0, with_node_ = 0, decoded_ = 0, projected_ = 0;
+  std::mutex detection_mutex_;
+
+ private:
+  rosbag::Bag* bag_;
+  std::mutex bag_mutex_;
+  std::mutex tf_mutex_;
+  std::set<TfKey> input_tf_, output_tf_;
+  std::condition_variable detection_cv_;
+  std::set<uint64_t> detected_;
+  std::atomic<double> last_output_wall_{0.0};
+};
+
+// ---- sim clock ---------------------------------------------------------------------------------
+
+// /clock from bag time, in steps of at most max_step (rosbag play --clock publishes at 100 Hz), at
+// least min_wall apart: the nodelets' sim-time timers (the tf re-broadcast at tf_rate) then see
+// time advance as in live playback instead of in jumps (a jump of several periods makes roscpp fire
+// a timer twice at one time: a repeated tf stamp).
+class SimClock {
+ public:
+  SimClock(ros::Publisher* pub, double max_step_s, double min_wall_s)
+      : pub_(pub), max_step_(max_step_s), min_wall_(min_wall_s) {}
+  // Advances /clock to t (never backwards) and waits until this process's time has taken it.
+  void set(const ros::Time& t) {
+    while (current_ < t && !g_stop) {
+      ros::Time next = t;
+      if (!current_.isZero() && max_step_ > 0 && (t - current_).toSec() > max_step_)
+        next = current_ + ros::Duration(max_step_);
+      const double since = (ros::WallTime::now() - last_wall_).toSec();
+      if (since < min_wall_) std::this_thread::sleep_for(std::chrono::duration<double>(min_wall_ - since));
+      publish(next);
+    }
+  }
+  ros::Time now() const { return current_; }
+
+ private:
+  void publish(const ros::Time& t) {
+    current_ = t;
+    rosgraph_msgs::Clock c;
+    c.clock = t;
+    pub_->publish(c);
+    last_wall_ = ros::WallTime::now();
+    const ros::WallTime deadline = last_wall_ + ros::WallDuration(2.0);
+    while (ros::Time::now() < t && ros::WallTime::now() < deadline)
+      std::this_thread::sleep_for(std::chrono::microseconds(20));
+  }
+  ros::Publisher* pub_;
+  double max_step_, min_wall_;
+  ros::Time current_;
+  ros::WallTime last_wall_;
+};
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  std::string node_map_path, out_path, in_path, params_path, tf_mode = "map_to_odom", camera = "camera";
+  double lookahead_s = -1.0, frame_timeout_s = 10.0, clock_step_s = 0.01;
+  bool private_master = false, quiet = false;
+  for (int i = 1; i < argc; ++i) {
+    const std::string a = argv[i];
+    auto value = [&](const char* name) -> std::string {
+      if (i + 1 >= argc) fail(2, std::string(name) + " needs a value (see --help)");
+      return argv[++i];
+    };
+    auto number = [&](const char* name) -> double {
+      const std::string v = value(name);
+      char* end = nullptr;
+      const double d = std::strtod(v.c_str(), &end);
+      if (v.empty() || *end != 0 || !(d >= 0) || d > 1e6) fail(2, std::string(name) + " '" + v + "' is not a number >= 0");
+      return d;
+    };
+    if (a == "-h" || a == "--help") {
+      std::fputs(kUsage, stdout);
+      return 0;
+    } else if (a == "--node-map") node_map_path = value("--node-map");
+    else if (a == "--out") out_path = value("--out");
+    else if (a == "--params") params_path = value("--params");
+    else if (a == "--tf-mode") tf_mode = value("--tf-mode");
+    else if (a == "--camera") camera = value("--camera");
+    else if (a == "--lookahead") lookahead_s = number("--lookahead");
+    else if (a == "--frame-timeout") frame_timeout_s = number("--frame-timeout");
+    else if (a == "--clock-step") clock_step_s = number("--clock-step");
+    else if (a == "--private-master") private_master = true;
+    else if (a == "--quiet") quiet = true;
+    else if (a.rfind("__", 0) == 0 || a.find(":=") != std::string::npos) continue;  // ROS remapping
+    else if (!a.empty() && a[0] == '-') fail(2, "unknown option '" + a + "' (see --help)");
+    else if (in_path.empty()) in_path = a;
+    else fail(2, "one input bag only ('" + in_path + "' and '" + a + "' given)");
+  }
+  if (node_map_path.empty()) fail(2, "--node-map NODES.yaml is required (see --help)");
+  if (out_path.empty()) fail(2, "--out OUT.bag is required (see --help)");
+  if (in_path.empty()) fail(2, "no input bag given (see --help)");
+  if (tf_mode != "map_to_odom" && tf_mode != "map_to_base" && tf_mode != "none")
+    fail(2, "--tf-mode '" + tf_mode + "': must be map_to_odom, map_to_base or none");
+  if (!params_path.empty() && !readable(params_path)) fail(1, "cannot read --params " + params_path);
+  if (!readable(node_map_path)) fail(1, "cannot read the node map " + node_map_path);
+  try {
+    ground_node_localization::NodeMap::loadFile(node_map_path);
+  } catch (const std::exception& e) {
+    fail(1, std::string("node map does not validate: ") + e.what());
+  }
+  {
+    struct stat a{}, b{};
+    if (stat(in_path.c_str(), &a) == 0 && stat(out_path.c_str(), &b) == 0 && a.st_ino == b.st_ino && a.st_dev == b.st_dev)
+      fail(2, "--out is the input bag");
+  }
+
+  const std::string image_topic = "/" + camera + "/image_raw";
+  const std::string info_topic = "/" + camera + "/camera_info";
+  rosbag::Bag in;
+  std::map<uint64_t, sensor_msgs::CameraInfoConstPtr> infos;
+  std::size_t image_count = 0;
+  ros::Time bag_begin, bag_end;
+  std::set<std::string> skipped_topics;
+  try {
+    in.open(in_path, rosbag::bagmode::Read);
+    rosbag::View all(in);
+    if (all.size() == 0) fail(1, "input bag " + in_path + " holds no messages");
+    bag_begin = all.getBeginTime();
+    bag_end = all.getEndTime();
+    for (const rosbag::ConnectionInfo* c : all.getConnections()) {
+      if (c->topic == image_topic && c->datatype != "sensor_msgs/Image")
+        fail(1, image_topic + " in " + in_path + " is " + c->datatype + ", not sensor_msgs/Image");
+    }
+    rosbag::View images(in, rosbag::TopicQuery(image_topic));
+    image_count = images.size();
+    if (image_count == 0) fail(1, "input bag " + in_path + " has no " + image_topic + " (see --camera)");
+    for (const rosbag::MessageInstance& m : rosbag::View(in, rosbag::TopicQuery(info_topic))) {
+      const sensor_msgs::CameraInfoConstPtr info = m.instantiate<sensor_msgs::CameraInfo>();
+      if (info) infos[info->header.stamp.toNSec()] = info;
+    }
+  } catch (const rosbag::BagException& e) {
+    fail(1, "cannot read input bag " + in_path + ": " + e.what());
+  }
+  rosbag::Bag out;
+  try {
+    out.open(out_path, rosbag::bagmode::Write);
+  } catch (const rosbag::BagException& e) {
+    fail(1, "cannot write " + out_path + ": " + e.what());
+  }
+
+  // ---- master and ROS ----
+  signal(SIGINT, onSignal);
+  signal(SIGTERM, onSignal);
+  std::atexit(stopPrivateMaster);  // also on fail()
+  const char* env_uri = std::getenv("ROS_MASTER_URI");
+  const std::string master_uri = env_uri && *env_uri ? env_uri : "http://localhost:11311/";
+  if (private_master || !masterReachable(master_uri, 1.0)) {
+    const std::string uri = startPrivateMaster();
+    if (!quiet) std::printf("localize_bag: started a private rosmaster at %s\n", uri.c_str());
+  }
+  ros::init(argc, argv, "localize_bag", ros::init_options::AnonymousName | ros::init_options::NoSigintHandler);
+  if (!ros::master::check()) fail(1, "the ROS master at " + ros::master::getURI() + " does not answer");
+  // Sim time before the first node handle: ros::Time takes it at start-up.
+  ros::param::set("/use_sim_time", true);
+  const std::string ns = ros::this_node::getNamespace();
+  const std::string defaults = defaultParamsFile();
+  if (!defaults.empty()) loadParams(defaults, ns);
+  if (!params_path.empty()) loadParams(params_path, ns);
+  const std::string detector_name = ros::names::append(ns, "node_detector");
+  const std::string reader_name = ros::names::append(ns, "code_reader");
+  const std::string estimator_name = ros::names::append(ns, "pose_estimator");
+  for (const std::string& stage : {detector_name, reader_name, estimator_name})
+    ros::param::set(stage + "/node_map", node_map_path);
+  ros::param::set(estimator_name + "/tf_mode", tf_mode);
+  double odometry_timeout_s = 0.2;
+  ros::param::get(estimator_name + "/odometry_timeout", odometry_timeout_s);
+  if (lookahead_s < 0) lookahead_s = std::max(0.3, odometry_timeout_s + 0.1);
+
+  ros::NodeHandle nh;
+  // The global queue: this process's /clock subscription (ros::Time) and the recording subscribers.
+  // The nodelets' own queues run on nodelet::Loader's worker threads.
+  ros::AsyncSpinner spinner(2);
+  spinner.start();
+  ros::Publisher clock_pub = nh.advertise<rosgraph_msgs::Clock>("/clock", 10);
+  SimClock clock(&clock_pub, clock_step_s, 0.0005);
+  clock.set(bag_begin);  // the nodelets' timers start from bag time
+
+  Recorder recorder(&out);
+  recorder.tf_topic_ = "/tf";
+  recorder.detections_topic_ = nh.resolveName("ground_node/detections");
+  const std::string pose_topic = nh.resolveName("ground_node/pose");
+  const std::string candidates_topic = nh.resolveName("ground_node/pose_candidates");
+  const std::string keep_out_topic = nh.resolveName("ground_node/keep_out");
+  std::vector<ros::Subscriber> subs;
+  subs.push_back(nh.subscribe<ground_node_localization::NodeDetection>(
+      "ground_node/detections", 10000, &Recorder::onDetection, &recorder));
+  subs.push_back(nh.subscribe<geometry_msgs::PoseWithCovarianceStamped>(
+      "ground_node/pose", 10000, recorder.writer<geometry_msgs::PoseWithCovarianceStamped>(pose_topic, &recorder.poses_)));
+  subs.push_back(nh.subscribe<geometry_msgs::PoseArray>(
+      "ground_node/pose_candidates", 10000, recorder.writer<geometry_msgs::PoseArray>(candidates_topic, &recorder.candidates_)));
+  subs.push_back(nh.subscribe<geometry_msgs::PolygonStamped>(
+      "ground_node/keep_out", 10000, recorder.writer<geometry_msgs::PolygonStamped>(keep_out_topic, &recorder.keep_out_)));
+  subs.push_back(nh.subscribe<diagnostic_msgs::DiagnosticArray>(
+      "/diagnostics", 10000, recorder.writer<diagnostic_msgs::DiagnosticArray>("/diagnostics", &recorder.diagnostics_)));
+  subs.push_back(nh.subscribe<tf2_msgs::TFMessage>("/tf", 10000, &Recorder::onTf, &recorder));
+
+  ros::Publisher image_pub = nh.advertise<sensor_msgs::Image>("camera/image_raw", 5);
+  ros::Publisher info_pub = nh.advertise<sensor_msgs::CameraInfo>("camera/camera_info", 5);
+  ros::Publisher tf_pub = nh.advertise<tf2_msgs::TFMessage>("/tf", 100);
+  ros::Publisher tf_static_pub = nh.advertise<tf2_msgs::TFMessage>("/tf_static", 10, true);
+  ros::Publisher odom_pub = nh.advertise<nav_msgs::Odometry>("vo/odom", 100);
+  ros::Publisher initialpose_pub = nh.advertise<geometry_msgs::PoseWithCovarianceStamped>("initialpose", 10);
+
+  // ---- the nodelets, in this process ----
+  int exit_code = 0;
+  {
+    nodelet::Loader loader(false);  // its own worker threads run the nodelets' callback queues
+    const nodelet::M_string remap;
+    const nodelet::V_string my_argv;
+    for (const auto& stage : std::vector<std::pair<std::string, std::string>>{
+             {detector_name, "ground_node_localization/NodeDetector"},
+             {reader_name, "ground_node_localization/CodeReader"},
+             {estimator_name, "ground_node_localization/PoseEstimator"}}) {
+      if (!loader.load(stage.first, stage.second, remap, my_argv)) {
+        std::fprintf(stderr, "localize_bag: cannot load %s as %s (see the error above; is the package's devel space "
+                             "sourced?)\n", stage.second.c_str(), stage.first.c_str());
+        loader.clear();
+        spinner.stop();
+        ros::shutdown();
+        return 1;
+      }
+    }
+    // NodeDetector subscribes to the camera once CodeReader listens (lazy): wait for that.
+    const ros::WallTime connect_deadline = ros::WallTime::now() + ros::WallDuration(20.0);
+    while (!g_stop && ros::WallTime::now() < connect_deadline &&
+           (image_pub.getNumSubscribers() == 0 || info_pub.getNumSubscribers() == 0 || subs[0].getNumPublishers() == 0))
+      ros::WallDuration(0.01).sleep();
+    if (image_pub.getNumSubscribers() == 0) {
+      std::fprintf(stderr, "localize_bag: NodeDetector never subscribed to %s\n", nh.resolveName("camera/image_raw").c_str());
+      exit_code = 1;
+    }
+    ros::WallDuration(0.2).sleep();
+
+    const ros::WallTime wall_start = ros::WallTime::now();
+    rosbag::View images(in, rosbag::TopicQuery(image_topic));
+    std::vector<std::string> other_topics;
+    {
+      rosbag::View all(in);
+      std::set<std::string> topics;
+      for (const rosbag::ConnectionInfo* c : all.getConnections())
+        if (c->topic != image_topic && c->topic != info_topic) topics.insert(c->topic);
+      other_topics.assign(topics.begin(), topics.end());
+    }
+    rosbag::View others(in, rosbag::TopicQuery(other_topics));
+    rosbag::View::iterator other_it = others.begin();
+    long frames = 0, missing = 0, freed_by_clock = 0, without_info = 0;
+
+    // Publishes every non-image message with bag time <= until, the clock following each.
+    auto advanceOthers = [&](const ros::Time& until) {
+      for (; other_it != others.end() && !g_stop; ++other_it) {
+        const rosbag::MessageInstance& m = *other_it;
+        if (m.getTime() > until) break;
+        clock.set(m.getTime());
+        const std::string& topic = m.getTopic();
+        if (topic == "/tf" || topic == "/tf_static") {
+          const tf2_msgs::TFMessageConstPtr tf = m.instantiate<tf2_msgs::TFMessage>();
+          if (!tf) continue;
+          recorder.write(topic, m.getTime(), *tf);  // the copy for evaluation
+          if (topic == "/tf") {
+            recorder.markInputTf(*tf);
+            tf_pub.publish(tf);
+          } else {
+            tf_static_pub.publish(tf);
+          }
+        } else if (topic == "/ground_truth/pose") {
+          recorder.write(topic, m.getTime(), m);  // copied, never shown to the pipeline
+        } else if (m.getDataType() == "nav_msgs/Odometry") {
+          if (const nav_msgs::OdometryConstPtr o = m.instantiate<nav_msgs::Odometry>()) odom_pub.publish(o);
+        } else if (topic == "/initialpose" || topic == nh.resolveName("initialpose")) {
+          if (const auto p = m.instantiate<geometry_msgs::PoseWithCovarianceStamped>()) initialpose_pub.publish(p);
+        } else if (skipped_topics.insert(topic).second && !quiet) {
+          std::printf("localize_bag: %s (%s) is not an input of the pipeline: not played\n", topic.c_str(),
+                      m.getDataType().c_str());
+        }
+      }
+    };
+
+    for (const rosbag::MessageInstance& m : images) {
+      if (g_stop || exit_code) break;
+      const sensor_msgs::ImageConstPtr image = m.instantiate<sensor_msgs::Image>();
+      if (!image) continue;
+      const ros::Time stamp = image->header.stamp;
+      const ros::Time horizon = std::max(stamp, m.getTime()) + ros::Duration(lookahead_s);
+      advanceOthers(horizon);
+      clock.set(horizon);
+      const auto info = infos.find(stamp.toNSec());
+      if (info != infos.end()) info_pub.publish(info->second);
+      else ++without_info;
+      image_pub.publish(image);
+      ++frames;
+      if (!recorder.waitForDetection(stamp, frame_timeout_s) && !g_stop) {
+        // Something waits on sim time: step the clock to free the frame.
+        bool freed = false;
+        for (int step = 0; step < 40 && !freed && !g_stop; ++step) {
+          clock.set(clock.now() + ros::Duration(0.05));
+          freed = recorder.waitForDetection(stamp, 0.25);
+        }
+        if (freed) {
+          ++freed_by_clock;
+          std::fprintf(stderr, "localize_bag: frame %ld (stamp %.3f) finished only after the clock was stepped to %.3f\n",
+                       frames, stamp.toSec(), clock.now().toSec());
+        } else {
+          ++missing;
+          std::fprintf(stderr, "localize_bag: frame %ld (stamp %.3f): no NodeDetection after %.0f s and 2 s of sim "
+                               "time; continuing\n", frames, stamp.toSec(), frame_timeout_s);
+        }
+      }
+      if (!quiet && frames % 100 == 0) {
+        const double wall = (ros::WallTime::now() - wall_start).toSec();
+        std::printf("localize_bag: %ld / %zu frames, %.1f frames/s\n", frames, image_count, frames / std::max(wall, 1e-9));
+        std::fflush(stdout);
+      }
+    }
+    // The rest of the bag, then a second of sim time for the last corrections (tf timer), then drain.
+    if (!g_stop) {
+      advanceOthers(ros::TIME_MAX);
+      const ros::Time end = std::max(clock.now(), bag_end) + ros::Duration(1.0);
+      while (clock.now() < end && !g_stop) {
+        clock.set(clock.now() + ros::Duration(1.0 / 30.0));
+        ros::WallDuration(0.002).sleep();
+      }
+    }
+    const ros::WallTime drain_deadline = ros::WallTime::now() + ros::WallDuration(5.0);
+    while (ros::WallTime::now() < drain_deadline && ros::WallTime::now().toSec() - recorder.lastOutputWall() < 0.3)
+      ros::WallDuration(0.05).sleep();
+    const double wall = (ros::WallTime::now() - wall_start).toSec();
+    loader.clear();
+    for (ros::Subscriber& s : subs) s.shutdown();
+
+    long detections, with_node, decoded, projected;
+    {
+      std::lock_guard<std::mutex> lock(recorder.detection_mutex_);
+      detections = recorder.detections_, with_node = recorder.with_node_, decoded = recorder.decoded_,
+      projected = recorder.projected_;
+    }
+    std::printf("localize_bag: %s -> %s: frames %ld, detections %ld (with a node %ld, decoded %ld, projected %ld), "
+                "poses %ld, candidates %ld, keep_out %ld, tf %ld, missing detections %ld%s, wall %.1f s, %.2f frames/s\n",
+                in_path.c_str(), out_path.c_str(), frames, detections, with_node, decoded, projected,
+                static_cast<long>(recorder.poses_), static_cast<long>(recorder.candidates_),
+                static_cast<long>(recorder.keep_out_), static_cast<long>(recorder.tf_out_), missing,
+                freed_by_clock ? (", " + std::to_string(freed_by_clock) + " freed by stepping the clock").c_str() : "",
+                wall, frames / std::max(wall, 1e-9));
+    if (without_info && !quiet)
+      std::printf("localize_bag: %ld images had no camera_info of the same stamp\n", without_info);
+    if (g_stop) {
+      std::fprintf(stderr, "localize_bag: interrupted; %s holds what was done\n", out_path.c_str());
+      exit_code = exit_code ? exit_code : 130;
+    }
+  }
+  spinner.stop();
+  ros::shutdown();
+  out.close();
+  in.close();
+  stopPrivateMaster();
+  return exit_code;
+}

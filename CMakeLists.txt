@@ -35,6 +35,7 @@ add_library(${PROJECT_NAME}_core
   src/core/pose_covariance.cpp
   src/core/wearer_pose.cpp
   src/core/odometry_fusion.cpp
+  src/core/localizer.cpp
   src/core/pipeline_types.cpp
   src/core/camera_model.cpp
   src/core/node_detector.cpp
@@ -147,6 +148,8 @@ if(CATKIN_ENABLE_TESTING)
 
   catkin_add_gtest(test_odometry_fusion test/core/test_odometry_fusion.cpp)
   target_link_libraries(test_odometry_fusion ${PROJECT_NAME}_core gtest_main)
+  catkin_add_gtest(test_localizer test/core/test_localizer.cpp)
+  target_link_libraries(test_localizer ${PROJECT_NAME}_core gtest_main)
   catkin_add_gtest(test_pose_covariance test/core/test_pose_covariance.cpp)
   target_link_libraries(test_pose_covariance ${PROJECT_NAME}_core gtest_main)
 
@@ -181,6 +184,11 @@ if(CATKIN_ENABLE_TESTING)
     set(TEST_BAGS ${TEST_BAGS} ${TEST_BAG_DIR}/${name}.bag PARENT_SCOPE)
   endfunction()
   add_test_bag(standing standing 3 12)
+  # Walks whose codes mostly cannot be read, with the spec's odometry drift (issue 6).
+  add_test_bag(fast fast 3 20)
+  add_test_bag(lowlight lowlight 4 20)
+  add_test_bag(mixed mixed 5 30)
+  add_test_bag(slow_planted slow 5 40 --plant-misreads 2)
   add_custom_target(test_bags DEPENDS ${TEST_BAGS})
   add_dependencies(tests test_bags)
 
@@ -204,6 +212,20 @@ if(CATKIN_ENABLE_TESTING)
     ARGS bag:=${TEST_BAG_DIR}/standing.bag node_map:=${TEST_BAG_DIR}/standing_nodes.yaml)
   add_rostest(test/reconfigure_bag.test DEPENDENCIES test_localization_bag
     ARGS bag:=${TEST_BAG_DIR}/standing.bag node_map:=${TEST_BAG_DIR}/standing_nodes.yaml)
+  # Odometry fusion on drifting walks; the fix-rate goals of issue 6 per scenario.
+  foreach(run fast:0.75 lowlight:0.75 mixed:0.5 slow_planted:0.95)
+    string(REPLACE ":" ";" parts ${run})
+    list(GET parts 0 scenario)
+    list(GET parts 1 fix_fraction)
+    set(planted "")
+    if(scenario STREQUAL "slow_planted")
+      set(planted planted:=true)
+    endif()
+    add_rostest(test/fusion_bag.test DEPENDENCIES test_localization_bag test_bags
+      ARGS dir:=${TEST_BAG_DIR} scenario:=${scenario} min_fix_fraction:=${fix_fraction} ${planted})
+  endforeach()
+  add_rostest(test/keep_out_bag.test DEPENDENCIES test_localization_bag test_bags
+    ARGS bag:=${TEST_BAG_DIR}/fast.bag node_map:=${TEST_BAG_DIR}/fast_nodes.yaml)
 endif()
 
 # --- localize_bag and evaluate (issue 7): the nodelets over a bag in one process; scored reports ---

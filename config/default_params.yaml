@@ -75,6 +75,8 @@ pose_estimator:
   # --- output
   survey_position_sigma_m: 0.002  # how well node positions are surveyed (covariance), metres [0.0, 0.5]
   survey_yaw_sigma_deg: 0.2  # how well node headings are surveyed (covariance), degrees [0.0, 10.0]
+  mount_position_sigma_m: 0.005  # how well the camera mount's position is calibrated (covariance), metres [0.0, 0.5]
+  mount_rotation_sigma_deg: 0.3  # how well the camera mount's rotation is calibrated (covariance), degrees [0.0, 10.0]
   # --- fusion
   max_fix_age: 20.0  # seconds after the last absolute fix beyond which no node is named by projection and keep_out empties [0.0, 3600.0]
   projection_max_distance: 0.4  # a back-projected node centre farther than this from every map node names none, metres [0.01, 5.0]
@@ -82,6 +84,7 @@ pose_estimator:
   max_position_sigma: 0.5  # position standard deviation beyond which keep_out is empty and diagnostics say ERROR, metres [0.01, 10.0]
   keep_out_radius: 0.6  # keep_out radius around the wearer before the 2 sigma margin, metres [0.0, 10.0]
   speed_bound: 2.0  # without odometry, the keep_out sigma grows by this many metres per second since the fix [0.0, 10.0]
+  max_fix_sigma: 0.015  # a fix whose position sigma exceeds this is fused (weighted) but not published on ground_node/pose, metres [0.001, 1.0]
   vo_scale_error: 0.02  # odometry distance error, fraction of the path (1 sigma) [0.0, 0.5]
   vo_heading_rw_deg: 0.3  # odometry heading random walk, degrees per sqrt(s) (1 sigma) [0.0, 10.0]
   gate_mahalanobis: 4.0  # a fix farther than this (sigmas, x y yaw) from the odometry prediction is held back as doubtful [1.0, 100.0]

@@ -12,6 +12,8 @@
   <arg name="tf_mode" default="map_to_odom"/>      <!-- map_to_odom | map_to_base | none -->
   <arg name="tf_rate" default="30.0"/>             <!-- Hz, map -> odom re-broadcast (map_to_odom) -->
   <arg name="transform_tolerance" default="0.1"/>  <!-- s, map -> odom stamped ahead by this (amcl style) -->
+  <arg name="start_node" default="-1"/>            <!-- >= 0: the first unread node seen before any fix is this one -->
+  <arg name="start_yaw_deg" default="nan"/>        <!-- with start_node: the wearer's heading then (map frame), degrees -->
   <arg name="params" default="$(find ground_node_localization)/config/default_params.yaml"/>
   <arg name="markers" default="true"/>             <!-- the node map on ground_node/markers -->
   <arg name="respawn" default="false"/>            <!-- true: reload the nodelets when the manager restarts (bond) -->
@@ -47,6 +49,8 @@
     <arg name="tf_mode" value="$(arg tf_mode)"/>
     <arg name="tf_rate" value="$(arg tf_rate)"/>
     <arg name="transform_tolerance" value="$(arg transform_tolerance)"/>
+    <arg name="start_node" value="$(arg start_node)"/>
+    <arg name="start_yaw_deg" value="$(arg start_yaw_deg)"/>
     <arg name="respawn" value="$(arg respawn)"/>
   </include>
   <include if="$(arg markers)" file="$(find ground_node_localization)/launch/include/node_map_publisher.launch">

@@ -9,7 +9,8 @@
 //     start node while nothing else is known;
 //  3. chooses one of the four candidates: by the prediction when it is clear, else by the code or
 //     corner orientation; a small margin is held back or inflates the covariance (`low_margin_policy`);
-//  4. fuses the chosen candidate with the prediction (doubtful fixes are held back);
+//  4. fuses the chosen candidate with the prediction (doubtful fixes are held back); the fused pose
+//     is what gets published;
 //  5. keeps map -> odom (planar correction plus the height offset) and the keep-out zone.
 // Without odometry (have_odometry false) decoded and oriented nodes still give fixes.
 #pragma once
@@ -43,9 +44,13 @@ enum class LowMarginPolicy {
 struct LocalizerParams {
   OdometryFusionParams fusion;
   SurveyUncertainty survey;
+  MountUncertainty mount;
   DisagreementPolicy disagreement_policy = DisagreementPolicy::kTrustOdometry;
   double disagreement_distance_m = 0.4;  ///< [0.01, 5] a decoded node this far from the projected centre disagrees
   LowMarginPolicy low_margin_policy = LowMarginPolicy::kHoldBack;
+  double max_fix_sigma_m = 0.015;        ///< [0.001, 1] a fix whose position sigma (largest, xy) is larger still
+                                         ///< goes into the fusion, weighted, but is not published on its own
+                                         ///< (except an inflated one: low_margin_policy)
   bool odometry_overrides_orientation = true;  ///< [bool] a clear prediction beats a corner orientation
   double keep_out_radius_m = 0.6;        ///< [0, 10] keep-out radius around the wearer before the 2 sigma margin
   int keep_out_vertices = 24;            ///< [3, 360] vertices of the keep-out circle
@@ -79,8 +84,9 @@ struct LocalizerResult {
   double projection_error_m = 0.0;     ///< PROJECTED: floor distance of the projected centre to the node; -1 start node
   double candidate_margin = 0.0;       ///< odometry: sigmas between best and second; image only: PoseResult's margin
   std::vector<Pose> candidates;        ///< base in map, chosen first; empty while the node is unknown
-  Pose base_in_map;                    ///< the chosen candidate
+  Pose base_in_map;                    ///< the chosen candidate, fused with the prediction (with odometry)
   cv::Matx66d covariance = cv::Matx66d::zeros();  ///< of base_in_map, ROS order
+  double fix_sigma_m = 0.0;            ///< position sigma of the fix (largest principal axis, xy)
   bool fused = false;                  ///< went into the fusion
   FixVerdict verdict = FixVerdict::kInitialised;
   bool disagreement = false;           ///< a decoded id contradicted the prediction

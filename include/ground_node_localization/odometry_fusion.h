@@ -9,7 +9,8 @@
 // composition, plus the odometry's drift: a heading random walk (variance q * dt, whose lever arm
 // is the distance moved since the anchor) and a scale error proportional to the path length. A
 // new fix is compared with the prediction (Mahalanobis distance, both covariances): consistent,
-// it is fused with it (a Kalman update of the planar pose) and becomes the new anchor; too far,
+// it is fused with it (covariance intersection: the errors of successive fixes are correlated)
+// and becomes the new anchor; too far,
 // it is held back as doubtful, unless several held-back fixes agree with each other, which
 // means that the prediction, not the fixes, went wrong (the fusion then restarts from them).
 #pragma once
@@ -118,6 +119,9 @@ class OdometryFusion {
   /// map -> odom implied by the anchor (planar); identity before the first fix.
   Pose2D mapToOdom() const;
   double lastFixStamp() const { return anchor_stamp_; }
+  /// The anchor: the fused pose at the latest accepted fix (or start pose) and its covariance.
+  const Pose2D& anchorPose() const { return anchor_base_in_map_; }
+  const cv::Matx33d& anchorCovariance() const { return anchor_covariance_; }
   const OdometryFusionParams& params() const { return params_; }
   void setParams(const OdometryFusionParams& params) { params_ = params; }
 

@@ -32,4 +32,16 @@ WearerPose wearerPoseInMap(const std::vector<Pose>& camera_in_node, const cv::Ma
                            const GroundNode& node, double floor_height, const Pose& camera_in_base,
                            const SurveyUncertainty& survey);
 
+/// How well the mount (base -> camera) is calibrated (ground-node.md: about 5 mm and 0.3 degrees).
+struct MountUncertainty {
+  double position_sigma_m = 0.005;
+  double rotation_sigma_rad = 0.3 * M_PI / 180.0;
+};
+
+/// Adds the mount's calibration uncertainty to `covariance`, the covariance (ROS order, map frame)
+/// of base_in_map = camera_in_map * camera_in_base^-1: a mount error moves the wearer by its
+/// translation and by its rotation times the lever arm from the camera to the base.
+void addMountUncertainty(const Pose& camera_in_map, const Pose& camera_in_base, const MountUncertainty& mount,
+                         cv::Matx66d* covariance);
+
 }  // namespace ground_node_localization

@@ -30,7 +30,8 @@ cv::Matx33d tiltOf(const Pose& pose) {
 
 // The candidates of `vision` in the map with candidate `first` first, and its covariance.
 WearerPose wearerWithFirst(const PoseResult& vision, int first, const GroundNode& node, double floor_height,
-                           const Pose& camera_in_base, const SurveyUncertainty& survey) {
+                           const Pose& camera_in_base, const SurveyUncertainty& survey,
+                           const MountUncertainty& mount) {
   const std::size_t n = vision.camera_in_node.size();
   std::vector<Pose> reordered;
   for (std::size_t k = 0; k < n; ++k) reordered.push_back(vision.camera_in_node[(first + k) % n]);
@@ -40,7 +41,15 @@ WearerPose wearerWithFirst(const PoseResult& vision, int first, const GroundNode
   for (int r = 0; r < 3; ++r)
     for (int c = 0; c < 3; ++c) rotate(r, c) = rotate(r + 3, c + 3) = turn(r, c);
   const cv::Matx66d covariance = rotate * vision.covariance * rotate.t();
-  return wearerPoseInMap(reordered, covariance, node, floor_height, camera_in_base, survey);
+  WearerPose out = wearerPoseInMap(reordered, covariance, node, floor_height, camera_in_base, survey);
+  addMountUncertainty(nodeInMap(node, floor_height) * reordered[0], camera_in_base, mount, &out.covariance);
+  return out;
+}
+
+// Position standard deviation of a fix: the largest of its xy covariance's principal axes.
+double fixSigma(const cv::Matx66d& c) {
+  const double a = c(0, 0), b = c(0, 1), d = c(1, 1);
+  return std::sqrt(std::max(0.0, 0.5 * (a + d) + std::sqrt(0.25 * (a - d) * (a - d) + b * b)));
 }
 
 }  // namespace
@@ -55,11 +64,14 @@ std::string LocalizerParams::validate() const {
   };
   check("disagreement_distance_m", disagreement_distance_m, 0.01, 5);
   check("keep_out_radius_m", keep_out_radius_m, 0, 10);
+  check("max_fix_sigma_m", max_fix_sigma_m, 0.001, 1);
   check("keep_out_vertices", keep_out_vertices, 3, 360);
   check("speed_bound_m_s", speed_bound_m_s, 0, 10);
   check("height_filter_gain", height_filter_gain, 0, 1);
   check("survey position sigma", survey.position_sigma_m, 0, 0.5);
   check("survey yaw sigma", survey.yaw_sigma_rad, 0, 0.2);
+  check("mount position sigma", mount.position_sigma_m, 0, 0.5);
+  check("mount rotation sigma", mount.rotation_sigma_rad, 0, 0.2);
   if (why.tellp() == 0 && !std::isfinite(start_yaw_rad)) why << "start_yaw_rad = " << start_yaw_rad << ": not finite";
   return why.str();
 }
@@ -268,7 +280,7 @@ LocalizerResult Localizer::process(const LocalizerFrame& frame) {
   bool challenger_won = false;
   auto challenge = [&]() {
     if (!decoded || vision.oriented_by == OrientationSource::kAmbiguous || !frame.have_odometry) return;
-    const WearerPose w = wearerWithFirst(vision, 0, *decoded, floor_height, frame.camera_in_base, params_.survey);
+    const WearerPose w = wearerWithFirst(vision, 0, *decoded, floor_height, frame.camera_in_base, params_.survey, params_.mount);
     const Pose2D fix = planar(w.base_in_map[0]);
     const cv::Matx33d cov = planarBlock(w.covariance);
     if (challenger_.addFix(frame.stamp_s, fix, cov, odom, path_m, decoded->id) == FixVerdict::kFused) {
@@ -299,7 +311,7 @@ LocalizerResult Localizer::process(const LocalizerFrame& frame) {
   out.node_id = node->id;
 
   // --- 3. the candidate
-  const WearerPose as_seen = wearerWithFirst(vision, 0, *node, floor_height, frame.camera_in_base, params_.survey);
+  const WearerPose as_seen = wearerWithFirst(vision, 0, *node, floor_height, frame.camera_in_base, params_.survey, params_.mount);
   std::vector<Pose2D> candidates;
   for (const Pose& p : as_seen.base_in_map) candidates.push_back(planar(p));
   const bool image_oriented = vision.oriented_by != OrientationSource::kAmbiguous;
@@ -353,7 +365,7 @@ LocalizerResult Localizer::process(const LocalizerFrame& frame) {
   }
   // The candidates go out even without a choice (the node is known), chosen first when there is one.
   const WearerPose wearer = chosen > 0 ? wearerWithFirst(vision, chosen, *node, floor_height, frame.camera_in_base,
-                                                         params_.survey)
+                                                         params_.survey, params_.mount)
                                        : as_seen;
   out.candidates = wearer.base_in_map;
   if (chosen < 0) return out;
@@ -373,6 +385,7 @@ LocalizerResult Localizer::process(const LocalizerFrame& frame) {
   }
 
   // --- 4. fusion
+  out.fix_sigma_m = fixSigma(out.covariance);
   if (frame.have_odometry) {
     if (challenger_won) {
       out.verdict = FixVerdict::kRecovered;
@@ -389,24 +402,33 @@ LocalizerResult Localizer::process(const LocalizerFrame& frame) {
       out.reason = "doubtful_fix";
       return out;
     }
+    // An inflated fix is published on purpose, its covariance showing the doubt (low_margin_policy).
+    if (out.fix_sigma_m > params_.max_fix_sigma_m && !inflate) out.reason = "fix_imprecise";
     if (out.identified_by == NodeSource::kDecoded) {  // a decoded node the main estimate accepts
       challenger_.reset();
       challenger_nodes_.clear();
     }
-    const double offset = out.base_in_map.translation[2] - frame.base_in_odom.translation[2];
-    if (!have_height_offset_ || out.verdict == FixVerdict::kInitialised || out.verdict == FixVerdict::kRecovered) {
-      height_offset_m_ = offset;
-      have_height_offset_ = true;
-    } else {
-      height_offset_m_ += params_.height_filter_gain * (offset - height_offset_m_);
-    }
+    // The published pose is the fix fused with the prediction (x, y, heading; height and tilt from
+    // the fix): steadier than the fix alone. Its covariance stays the fix's own: the Kalman
+    // update treats successive fixes as independent, but their calibration, mount and survey
+    // errors recur, so the fused covariance would claim too much (NEES 5 to 10 on the simulator's
+    // walks); the fix's covariance bounds the fused pose's error honestly.
+    const Pose2D fused = fusion_.anchorPose();
+    const cv::Matx33d tilt = tiltOf(out.base_in_map);
+    out.base_in_map.rotation = Pose::rotationZ(fused.yaw).rotation * tilt;
+    out.base_in_map.translation[0] = fused.x;
+    out.base_in_map.translation[1] = fused.y;
   } else {
+    if (out.fix_sigma_m > params_.max_fix_sigma_m && !inflate) {
+      out.reason = "fix_imprecise";
+      return out;
+    }
     have_pose_without_odometry_ = true;
     last_pose_without_odometry_ = planar(out.base_in_map);
     const cv::Matx33d c = planarBlock(out.covariance);
     last_sigma_without_odometry_ = std::sqrt(std::max(c(0, 0), c(1, 1)));
   }
-  last_fix_stamp_s_ = frame.stamp_s;
+  if (out.reason.empty()) last_fix_stamp_s_ = frame.stamp_s;
   return out;
 }
 

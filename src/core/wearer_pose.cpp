@@ -38,4 +38,28 @@ WearerPose wearerPoseInMap(const std::vector<Pose>& camera_in_node, const cv::Ma
   return out;
 }
 
+void addMountUncertainty(const Pose& camera_in_map, const Pose& camera_in_base, const MountUncertainty& mount,
+                         cv::Matx66d* covariance) {
+  // The true mount is camera_in_base * exp(d), d = (dt, dtheta) in the camera frame. To first order
+  // the base moves by R_c (t_bc x dtheta - dt) and turns by -R_c dtheta (map frame), where t_bc is
+  // the base origin in the camera frame and R_c the camera's rotation in the map.
+  const cv::Matx33d& rc = camera_in_map.rotation;
+  const cv::Vec3d q = camera_in_base.inverse().translation;
+  const cv::Matx33d skew(0, -q[2], q[1], q[2], 0, -q[0], -q[1], q[0], 0);
+  const cv::Matx33d dp_dtheta = rc * skew;
+  cv::Matx66d j = cv::Matx66d::zeros();
+  for (int r = 0; r < 3; ++r)
+    for (int c = 0; c < 3; ++c) {
+      j(r, c) = -rc(r, c);
+      j(r, c + 3) = dp_dtheta(r, c);
+      j(r + 3, c + 3) = -rc(r, c);
+    }
+  cv::Matx66d m = cv::Matx66d::zeros();
+  for (int i = 0; i < 3; ++i) {
+    m(i, i) = mount.position_sigma_m * mount.position_sigma_m;
+    m(i + 3, i + 3) = mount.rotation_sigma_rad * mount.rotation_sigma_rad;
+  }
+  *covariance += j * m * j.t();
+}
+
 }  // namespace ground_node_localization

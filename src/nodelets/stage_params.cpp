@@ -70,6 +70,7 @@ LocalizerParams localizerParams(const PoseEstimatorConfig& c) {
   p.fusion.recovery_nodes = c.recovery_nodes;
   p.fusion.min_candidate_margin = c.min_candidate_margin;
   p.keep_out_radius_m = c.keep_out_radius;
+  p.max_fix_sigma_m = c.max_fix_sigma;
   p.speed_bound_m_s = c.speed_bound;
   p.low_margin_policy = static_cast<LowMarginPolicy>(c.low_margin_policy);
   p.odometry_overrides_orientation = c.odometry_overrides_orientation;
@@ -77,6 +78,8 @@ LocalizerParams localizerParams(const PoseEstimatorConfig& c) {
   p.disagreement_distance_m = c.disagreement_distance;
   p.survey.position_sigma_m = c.survey_position_sigma_m;
   p.survey.yaw_sigma_rad = c.survey_yaw_sigma_deg * M_PI / 180.0;
+  p.mount.position_sigma_m = c.mount_position_sigma_m;
+  p.mount.rotation_sigma_rad = c.mount_rotation_sigma_deg * M_PI / 180.0;
   return p;
 }
 

@@ -441,3 +441,40 @@ TEST(Localizer, LowMarginPolicies) {
   EXPECT_EQ(r.oriented_by, ChoiceSource::kOdometry);
   EXPECT_GT(r.covariance(5, 5), std::pow(5 * kDeg, 2));
 }
+
+// The mount term of the covariance matches Monte Carlo: random mount errors of the stated size
+// move the wearer's pose with the spread addMountUncertainty predicts.
+TEST(WearerPose, MountUncertaintyMatchesMonteCarlo) {
+  const Pose camera_in_base = mount();
+  const Pose camera_in_map = poseXyzYaw(3.0, 2.0, 0.0, 0.7) * Pose::rotationZ(0.0) * [] {
+    Pose tilted = mount();
+    tilted.translation = {0.0, 0.0, 1.0};
+    return tilted;
+  }();
+  MountUncertainty m;
+  m.position_sigma_m = 0.005;
+  m.rotation_sigma_rad = 0.5 * kDeg;
+  cv::Matx66d analytic = cv::Matx66d::zeros();
+  addMountUncertainty(camera_in_map, camera_in_base, m, &analytic);
+  std::mt19937 rng(21);
+  std::normal_distribution<double> n01;
+  const Pose nominal = camera_in_map * camera_in_base.inverse();
+  const int n = 20000;
+  cv::Matx<double, 3, 3> sample = cv::Matx33d::zeros();  // x, y, yaw
+  for (int i = 0; i < n; ++i) {
+    const cv::Vec3d dt(m.position_sigma_m * n01(rng), m.position_sigma_m * n01(rng), m.position_sigma_m * n01(rng));
+    const cv::Vec3d dr(m.rotation_sigma_rad * n01(rng), m.rotation_sigma_rad * n01(rng),
+                       m.rotation_sigma_rad * n01(rng));
+    const Pose delta = Pose::fromRvecTvec(dr, dt);
+    const Pose perturbed = camera_in_map * (camera_in_base * delta).inverse();
+    const cv::Vec3d d(perturbed.translation[0] - nominal.translation[0],
+                      perturbed.translation[1] - nominal.translation[1],
+                      wrap(Pose2D::fromPose(perturbed).yaw - Pose2D::fromPose(nominal).yaw));
+    sample += d * d.t() * (1.0 / n);
+  }
+  const int idx[3] = {0, 1, 5};
+  for (int r = 0; r < 3; ++r) {
+    const double a = analytic(idx[r], idx[r]);
+    EXPECT_NEAR(sample(r, r), a, 0.05 * a) << "diagonal " << r;
+  }
+}

@@ -4,7 +4,10 @@
 // pipeline and this node listen; this node reads the ground truth and the image stamps from the
 // bag file itself, and waits until every image has its NodeDetection (the pipeline publishes one
 // per frame) or a wall-clock limit runs out, which fails the test. Tolerances are test params.
+#include <diagnostic_msgs/DiagnosticArray.h>
 #include <dynamic_reconfigure/client.h>
+#include <geometry_msgs/PolygonStamped.h>
+#include <geometry_msgs/PoseArray.h>
 #include <geometry_msgs/PoseStamped.h>
 #include <geometry_msgs/PoseWithCovarianceStamped.h>
 #include <gtest/gtest.h>
@@ -16,9 +19,14 @@
 #include <tf2_ros/buffer.h>
 #include <tf2_ros/transform_listener.h>
 
+#include <algorithm>
 #include <cmath>
+#include <fstream>
 #include <map>
+#include <numeric>
 #include <mutex>
+#include <set>
+#include <sstream>
 
 #include "ground_node_localization/NodeDetection.h"
 #include "ground_node_localization/NodeDetectorConfig.h"
@@ -47,7 +55,14 @@ class BagRun {
       const auto image = m.instantiate<sensor_msgs::Image>();
       if (image) image_stamps_.push_back(image->header.stamp);
     }
+    for (const rosbag::MessageInstance& m : rosbag::View(bag, rosbag::TopicQuery(std::string("/vo/odom")))) {
+      const auto odom = m.instantiate<nav_msgs::Odometry>();
+      if (odom) odometry_stamps_.push_back(odom->header.stamp);
+    }
     pose_sub_ = nh_.subscribe("ground_node/pose", 100, &BagRun::onPose, this);
+    candidates_sub_ = nh_.subscribe("ground_node/pose_candidates", 100, &BagRun::onCandidates, this);
+    keep_out_sub_ = nh_.subscribe("ground_node/keep_out", 100, &BagRun::onKeepOut, this);
+    diagnostics_sub_ = nh_.subscribe("/diagnostics", 100, &BagRun::onDiagnostics, this);
     detection_sub_ = nh_.subscribe("ground_node/detections", 100, &BagRun::onDetection, this);
     // rosbag play --wait-for-subscribers waits for a listener on every topic of the bag, these too.
     odom_sub_ = nh_.subscribe("/vo/odom", 10, &BagRun::ignoreOdometry, this);
@@ -87,6 +102,19 @@ class BagRun {
     std::lock_guard<std::mutex> lock(mutex_);
     poses_.push_back(msg);
   }
+  void onCandidates(const geometry_msgs::PoseArrayConstPtr& msg) {
+    std::lock_guard<std::mutex> lock(mutex_);
+    candidates_[msg->header.stamp.toNSec()] = msg;
+  }
+  void onKeepOut(const geometry_msgs::PolygonStampedConstPtr& msg) {
+    std::lock_guard<std::mutex> lock(mutex_);
+    keep_outs_.push_back(msg);
+  }
+  void onDiagnostics(const diagnostic_msgs::DiagnosticArrayConstPtr& msg) {
+    std::lock_guard<std::mutex> lock(mutex_);
+    for (const auto& status : msg->status)
+      if (status.name.find("pose estimation") != std::string::npos) pose_status_ = status;
+  }
   void onDetection(const ground_node_localization::NodeDetectionConstPtr& msg) {
     std::lock_guard<std::mutex> lock(mutex_);
     detections_.push_back(msg);
@@ -98,7 +126,11 @@ class BagRun {
   std::vector<ros::Time> image_stamps_;
   std::vector<geometry_msgs::PoseWithCovarianceStampedConstPtr> poses_;
   std::vector<ground_node_localization::NodeDetectionConstPtr> detections_;
-  ros::Subscriber pose_sub_, detection_sub_, odom_sub_, truth_sub_;
+  std::vector<ros::Time> odometry_stamps_;
+  std::map<uint64_t, geometry_msgs::PoseArrayConstPtr> candidates_;  // by stamp, ns
+  std::vector<geometry_msgs::PolygonStampedConstPtr> keep_outs_;
+  diagnostic_msgs::DiagnosticStatus pose_status_;
+  ros::Subscriber pose_sub_, detection_sub_, odom_sub_, truth_sub_, candidates_sub_, keep_out_sub_, diagnostics_sub_;
   tf2_ros::Buffer tf_buffer_;
   tf2_ros::TransformListener tf_listener_;
 };
@@ -215,6 +247,271 @@ TEST(LocalizationBag, ReconfigureStopsAndRestoresFixes) {
   EXPECT_GT(blocked, 5);
   EXPECT_EQ(fixes_while_raised, 0);
   EXPECT_GT(fixes_after, 3);
+}
+
+
+namespace {
+
+// <bag>_truth.csv: stamp_ns,node_id,rotation,code_px,blur_px per frame and node wholly in view.
+std::map<uint64_t, std::set<long long>> readTruthCsv(const std::string& path) {
+  std::map<uint64_t, std::set<long long>> out;
+  std::ifstream in(path);
+  std::string line;
+  std::getline(in, line);  // header
+  while (std::getline(in, line)) {
+    std::istringstream row(line);
+    std::string stamp, node;
+    if (std::getline(row, stamp, ',') && std::getline(row, node, ','))
+      out[std::stoull(stamp)].insert(std::stoll(node));
+  }
+  return out;
+}
+
+// <bag>_planted.csv: true_id,shown_id (stickers that carry another node's valid id).
+std::set<long long> readPlantedShownIds(const std::string& path) {
+  std::set<long long> out;
+  std::ifstream in(path);
+  std::string line;
+  std::getline(in, line);
+  while (std::getline(in, line)) {
+    const auto comma = line.find(',');
+    if (comma != std::string::npos) out.insert(std::stoll(line.substr(comma + 1)));
+  }
+  return out;
+}
+
+double percentile(std::vector<double> v, double q) {
+  if (v.empty()) return 0.0;
+  std::sort(v.begin(), v.end());
+  return v[std::min(v.size() - 1, static_cast<std::size_t>(q * (v.size() - 1) + 0.5))];
+}
+
+}  // namespace
+
+// The odometry fusion on a walk whose codes mostly cannot be read, with the odometry drift of
+// ground-node.md: the nodes named by projection are the right ones, the candidate chosen first is
+// the right one, no published pose is wrong, a planted sticker moves nothing, and tf map -> vest
+// exists at every image stamp with an error that grows no faster than the odometry's drift.
+TEST(LocalizationBag, FusionOnDriftingWalk) {
+  using ground_node_localization::NodeDetection;
+  BagRun run;
+  ros::NodeHandle pnh("~");
+  const auto truth_nodes = readTruthCsv(pnh.param<std::string>("truth_csv", ""));
+  ASSERT_FALSE(truth_nodes.empty()) << "no frames with a whole node in the truth csv";
+  const std::set<long long> planted = readPlantedShownIds(pnh.param<std::string>("planted_csv", ""));
+  run.waitForAllFrames(pnh.param("wall_limit_s", 180.0));
+
+  std::lock_guard<std::mutex> lock(run.mutex_);
+  EXPECT_GE(run.detections_.size(), 0.95 * run.image_stamps_.size());
+  // --- poses
+  const double wrong_position_m = pnh.param("wrong_position_m", 0.15), wrong_yaw_deg = pnh.param("wrong_yaw_deg", 10.0);
+  int wrong = 0;
+  std::vector<double> errors, nees;
+  std::map<uint64_t, double> pose_stamps;
+  geometry_msgs::PoseWithCovarianceStampedConstPtr worst_fix;
+  for (const auto& p : run.poses_) {
+    const auto truth = run.truth_.find(p->header.stamp.toNSec());
+    ASSERT_NE(truth, run.truth_.end());
+    const double dx = p->pose.pose.position.x - truth->second.position.x;
+    const double dy = p->pose.pose.position.y - truth->second.position.y;
+    const double e = std::hypot(dx, dy);
+    const double yaw_e =
+        std::fabs(angleDiff(yawOf(p->pose.pose.orientation), yawOf(truth->second.orientation))) * 180.0 / M_PI;
+    if (e > wrong_position_m || yaw_e > wrong_yaw_deg) {
+      ++wrong;
+      ADD_FAILURE() << "wrong fix at " << p->header.stamp << ": " << e << " m, " << yaw_e << " deg";
+    }
+    errors.push_back(e);
+    if (e >= *std::max_element(errors.begin(), errors.end())) worst_fix = p;
+    const auto& c = p->pose.covariance;
+    const double det = c[0] * c[7] - c[1] * c[6];
+    if (det > 0) nees.push_back((c[7] * dx * dx - 2 * c[1] * dx * dy + c[0] * dy * dy) / det / 2.0);
+    pose_stamps[p->header.stamp.toNSec()] = e;
+  }
+  const double nees_mean = nees.empty() ? 0 : std::accumulate(nees.begin(), nees.end(), 0.0) / nees.size();
+  // --- identification and candidates
+  int projected = 0, projected_right = 0, decoded = 0, decoded_right = 0, planted_accepted = 0;
+  int chosen = 0, chosen_right = 0, unverifiable = 0;
+  std::vector<double> projection_errors;
+  for (const auto& d : run.detections_) {
+    if (d->node_id < 0) continue;
+    const auto in_view = truth_nodes.find(d->header.stamp.toNSec());
+    if (d->identified_by == NodeDetection::IDENTIFIED_DECODED && planted.count(d->node_id)) ++planted_accepted;
+    if (in_view == truth_nodes.end()) {
+      ++unverifiable;  // no node wholly in view by the truth: nothing to compare with
+      continue;
+    }
+    const bool right = in_view->second.count(d->node_id) > 0;
+    if (d->identified_by == NodeDetection::IDENTIFIED_PROJECTED) {
+      ++projected;
+      projected_right += right;
+      if (!right) ADD_FAILURE() << "projection named node " << d->node_id << " at " << d->header.stamp;
+      projection_errors.push_back(d->projection_error_m);
+    } else if (d->identified_by == NodeDetection::IDENTIFIED_DECODED) {
+      ++decoded;
+      decoded_right += right;
+    }
+    const auto candidates = run.candidates_.find(d->header.stamp.toNSec());
+    const auto truth = run.truth_.find(d->header.stamp.toNSec());
+    if (d->oriented_by == NodeDetection::ORIENTED_ODOMETRY && d->reason.empty() && candidates != run.candidates_.end() &&
+        truth != run.truth_.end() && right) {
+      ++chosen;
+      const auto& first = candidates->second->poses.front();
+      chosen_right += std::fabs(angleDiff(yawOf(first.orientation), yawOf(truth->second.orientation))) < M_PI / 4 &&
+                      std::hypot(first.position.x - truth->second.position.x,
+                                 first.position.y - truth->second.position.y) < 0.5;
+    }
+  }
+  // --- fixes per frame with a whole node in view
+  int frames_with_node = 0, fixes_with_node = 0;
+  for (const auto& t : truth_nodes) {
+    ++frames_with_node;
+    fixes_with_node += pose_stamps.count(t.first) > 0;
+  }
+  // --- tf map -> vest at every image stamp after the first fix; its error against a drift bound.
+  int tf_frames = 0, tf_ok = 0, tf_over_bound = 0;
+  double tf_worst = 0.0, max_correction_step = 0.0;
+  ros::Time max_correction_stamp;
+  const double fix_tolerance_m = pnh.param("tf_fix_tolerance_m", 0.05);
+  const double scale_error = 0.02, heading_rw = 0.3 * M_PI / 180.0;
+  if (!run.poses_.empty()) {
+    ros::Time last_fix = run.poses_.front()->header.stamp;
+    double path_since_fix = 0.0;
+    const geometry_msgs::Pose* previous_truth = nullptr;
+    bool have_previous_correction = false;
+    geometry_msgs::Transform previous_correction;
+    for (const ros::Time& stamp : run.image_stamps_) {
+      const auto truth = run.truth_.find(stamp.toNSec());
+      if (truth == run.truth_.end()) continue;
+      if (previous_truth)
+        path_since_fix += std::hypot(truth->second.position.x - previous_truth->position.x,
+                                     truth->second.position.y - previous_truth->position.y);
+      previous_truth = &truth->second;
+      if (pose_stamps.count(stamp.toNSec())) {
+        last_fix = stamp;
+        path_since_fix = 0.0;
+      }
+      if (stamp < run.poses_.front()->header.stamp + ros::Duration(0.5)) continue;
+      ++tf_frames;
+      geometry_msgs::TransformStamped t, correction;
+      try {
+        t = run.tf_buffer_.lookupTransform("map", "vest", stamp);
+        correction = run.tf_buffer_.lookupTransform("map", "odom", stamp);
+      } catch (const tf2::TransformException&) {
+        continue;
+      }
+      ++tf_ok;
+      const double e = std::hypot(t.transform.translation.x - truth->second.position.x,
+                                  t.transform.translation.y - truth->second.position.y);
+      tf_worst = std::max(tf_worst, e);
+      // 3 sigma of the drift since the last fix: scale error along the path, heading random walk
+      // swinging the path; plus what a fix itself may be off.
+      const double age = (stamp - last_fix).toSec();
+      const double bound = fix_tolerance_m + 3.0 * (scale_error * path_since_fix +
+                                                   heading_rw * std::sqrt(std::max(age, 0.0)) * path_since_fix);
+      if (e > bound) {
+        ++tf_over_bound;
+        ADD_FAILURE() << "tf map -> vest " << e << " m off at " << stamp << " (bound " << bound << " m, "
+                      << path_since_fix << " m since the fix)";
+      }
+      if (have_previous_correction) {
+        const double step = std::hypot(correction.transform.translation.x - previous_correction.translation.x,
+                                       correction.transform.translation.y - previous_correction.translation.y);
+        if (step > max_correction_step) max_correction_stamp = stamp;
+        max_correction_step = std::max(max_correction_step, step);
+      }
+      previous_correction = correction.transform;
+      have_previous_correction = true;
+    }
+  }
+  // tf at odometry rate: map -> vest exists at (nearly) every odometry stamp after the first fix.
+  int odom_frames = 0, odom_ok = 0;
+  if (!run.poses_.empty()) {
+    for (const ros::Time& stamp : run.odometry_stamps_) {
+      if (stamp < run.poses_.front()->header.stamp + ros::Duration(0.5) ||
+          stamp > run.image_stamps_.back() - ros::Duration(0.5))
+        continue;
+      ++odom_frames;
+      odom_ok += run.tf_buffer_.canTransform("map", "vest", stamp);
+    }
+  }
+
+  std::printf("[ measured ] %d frames with a whole node, %zu poses, fixes on %d (%.1f %%), wrong %d; error median "
+              "%.4f p95 %.4f max %.4f m; NEES/2 mean %.2f (n %zu)\n",
+              frames_with_node, run.poses_.size(), fixes_with_node, 100.0 * fixes_with_node / frames_with_node, wrong,
+              percentile(errors, 0.5), percentile(errors, 0.95), percentile(errors, 1.0), nees_mean, nees.size());
+  if (worst_fix)
+    std::printf("[ measured ] worst fix at %.3f: sigma x %.4f y %.4f m\n", worst_fix->header.stamp.toSec(),
+                std::sqrt(worst_fix->pose.covariance[0]), std::sqrt(worst_fix->pose.covariance[7]));
+  std::printf("[ measured ] projected right %d / %d, decoded right %d / %d, unverifiable %d, planted accepted %d; "
+              "candidate right %d / %d; projection error median %.4f max %.4f m\n",
+              projected_right, projected, decoded_right, decoded, unverifiable, planted_accepted, chosen_right, chosen,
+              percentile(projection_errors, 0.5), percentile(projection_errors, 1.0));
+  std::printf("[ measured ] tf map -> vest at %d / %d image stamps (worst %.4f m, %d over the drift bound), at %d / "
+              "%d odometry stamps; largest map -> odom step between frames %.4f m (at %.3f)\n",
+              tf_ok, tf_frames, tf_worst, tf_over_bound, odom_ok, odom_frames, max_correction_step,
+              max_correction_stamp.toSec());
+
+  EXPECT_EQ(wrong, 0);
+  EXPECT_LE(percentile(errors, 1.0), pnh.param("max_position_error_m", 0.05));
+  EXPECT_GE(fixes_with_node, pnh.param("min_fix_fraction", 0.75) * frames_with_node);
+  EXPECT_GE(projected, pnh.param("min_projected", 20)) << "too few nodes named by projection to judge";
+  EXPECT_GE(projected_right, pnh.param("min_right_node_fraction", 0.995) * projected);
+  EXPECT_GE(chosen_right, pnh.param("min_right_candidate_fraction", 0.99) * chosen);
+  EXPECT_EQ(planted_accepted, 0) << "a planted sticker's id was taken as decoded";
+  EXPECT_LE(percentile(projection_errors, 0.5), pnh.param("max_projection_error_median_m", 0.05));
+  EXPECT_LE(percentile(projection_errors, 1.0), pnh.param("max_projection_error_m", 0.15));
+  EXPECT_GE(nees_mean, pnh.param("min_nees", 0.3));
+  EXPECT_LE(nees_mean, pnh.param("max_nees", 3.0));
+  EXPECT_GE(tf_ok, 0.98 * tf_frames);
+  EXPECT_GE(odom_ok, 0.98 * odom_frames);
+  EXPECT_LE(max_correction_step, pnh.param("max_correction_step_m", 0.05));
+}
+
+// While fixes come, keep_out is a circle that holds the wearer; once they stop (NodeDetector
+// reconfigured to find nothing), it empties after max_fix_age and diagnostics say ERROR.
+TEST(LocalizationBag, KeepOutEmptiesWhenFixesStop) {
+  BagRun run;
+  ros::NodeHandle pnh("~");
+  const double max_fix_age_s = pnh.param("max_fix_age_s", 3.0);
+  const ros::WallTime deadline = ros::WallTime::now() + ros::WallDuration(60.0);
+  while (run.fixCount() < 5 && ros::WallTime::now() < deadline) ros::WallDuration(0.05).sleep();
+  ASSERT_GE(run.fixCount(), 5u) << "no fixes: the bag does not suit this test";
+  ASSERT_TRUE(run.waitForSimTime(ros::Time::now() + ros::Duration(1.0), 30.0));
+  int inside = 0, circles = 0;
+  {
+    std::lock_guard<std::mutex> lock(run.mutex_);
+    for (const auto& k : run.keep_outs_) {
+      if (k->polygon.points.size() < 3) continue;
+      ++circles;
+      EXPECT_EQ(k->header.frame_id, "map");
+      // The truth nearest in time (truth comes at image stamps).
+      auto truth = run.truth_.lower_bound(k->header.stamp.toNSec());
+      if (truth == run.truth_.end()) continue;
+      double cx = 0, cy = 0;
+      for (const auto& p : k->polygon.points) cx += p.x, cy += p.y;
+      cx /= k->polygon.points.size(), cy /= k->polygon.points.size();
+      const double radius = std::hypot(k->polygon.points[0].x - cx, k->polygon.points[0].y - cy);
+      inside += std::hypot(truth->second.position.x - cx, truth->second.position.y - cy) < radius;
+    }
+  }
+  EXPECT_GT(circles, 10);
+  EXPECT_GE(inside, 0.99 * circles);
+
+  dynamic_reconfigure::Client<ground_node_localization::NodeDetectorConfig> client("node_detector");
+  ground_node_localization::NodeDetectorConfig config;
+  ASSERT_TRUE(client.getCurrentConfiguration(config, ros::Duration(5.0)));
+  config.min_cluster_features = 1000;
+  ASSERT_TRUE(client.setConfiguration(config));
+  const ros::Time stopped = ros::Time::now();
+  ASSERT_TRUE(run.waitForSimTime(stopped + ros::Duration(max_fix_age_s + 2.0), 60.0));
+  std::lock_guard<std::mutex> lock(run.mutex_);
+  ASSERT_FALSE(run.keep_outs_.empty());
+  EXPECT_TRUE(run.keep_outs_.back()->polygon.points.empty()) << "keep_out still a zone after the fixes stopped";
+  EXPECT_EQ(run.pose_status_.level, diagnostic_msgs::DiagnosticStatus::ERROR) << run.pose_status_.message;
+  EXPECT_NE(run.pose_status_.message.find("keep_out"), std::string::npos) << run.pose_status_.message;
+  std::printf("[ measured ] keep_out: %d circles, truth inside %d; after the fixes stopped: '%s'\n", circles, inside,
+              run.pose_status_.message.c_str());
 }
 
 int main(int argc, char** argv) {

@@ -80,6 +80,7 @@ TEST(StageParams, LocalizerDefaultsAgree) {
   EXPECT_SAME_DEFAULT(fusion.recovery_nodes);
   EXPECT_SAME_DEFAULT(fusion.min_candidate_margin);
   EXPECT_SAME_DEFAULT(keep_out_radius_m);
+  EXPECT_SAME_DEFAULT(max_fix_sigma_m);
   EXPECT_SAME_DEFAULT(speed_bound_m_s);
   EXPECT_SAME_DEFAULT(low_margin_policy);
   EXPECT_SAME_DEFAULT(odometry_overrides_orientation);
@@ -87,6 +88,8 @@ TEST(StageParams, LocalizerDefaultsAgree) {
   EXPECT_SAME_DEFAULT(disagreement_distance_m);
   EXPECT_NEAR(from_cfg.survey.position_sigma_m, core.survey.position_sigma_m, 1e-12);
   EXPECT_NEAR(from_cfg.survey.yaw_sigma_rad, core.survey.yaw_sigma_rad, 1e-12);
+  EXPECT_NEAR(from_cfg.mount.position_sigma_m, core.mount.position_sigma_m, 1e-12);
+  EXPECT_NEAR(from_cfg.mount.rotation_sigma_rad, core.mount.rotation_sigma_rad, 1e-12);
   EXPECT_EQ(from_cfg.validate(), "");
   EXPECT_EQ(localizerParams(PoseEstimatorConfig::__getMin__()).validate(), "");
   EXPECT_EQ(localizerParams(PoseEstimatorConfig::__getMax__()).validate(), "");

@@ -232,10 +232,20 @@ TEST(LocalizationBag, ReconfigureStopsAndRestoresFixes) {
   ASSERT_TRUE(run.waitForSimTime(lowered + ros::Duration(phase_s), 30.0));
 
   std::lock_guard<std::mutex> lock(run.mutex_);
+  // The change lands at NodeDetector between two frames, and frames leave the pipeline in order:
+  // from the first frame refused for too few features to the last one, no frame may give a fix.
+  ros::Time first_refused, last_refused;
+  for (const auto& d : run.detections_) {
+    if (d->reason != "too_few_features") continue;
+    if (first_refused.isZero()) first_refused = d->header.stamp;
+    last_refused = d->header.stamp;
+  }
+  ASSERT_FALSE(first_refused.isZero()) << "no frame refused after min_cluster_features was raised";
+  EXPECT_LT(first_refused, raised + ros::Duration(settle_s)) << "the change took effect late";
   int blocked = 0, fixes_while_raised = 0, fixes_after = 0;
   for (const auto& d : run.detections_) {
     const ros::Time t = d->header.stamp;
-    if (t > raised + ros::Duration(settle_s) && t < lowered) {
+    if (t >= first_refused && t <= last_refused) {
       ++blocked;
       if (d->reason.empty()) ++fixes_while_raised;
       else EXPECT_EQ(d->reason, "too_few_features");
@@ -498,16 +508,35 @@ TEST(LocalizationBag, KeepOutEmptiesWhenFixesStop) {
   EXPECT_GT(circles, 10);
   EXPECT_GE(inside, 0.99 * circles);
 
+  // No node found any more: too few features, and no bright-square fallback for blurred frames.
   dynamic_reconfigure::Client<ground_node_localization::NodeDetectorConfig> client("node_detector");
   ground_node_localization::NodeDetectorConfig config;
   ASSERT_TRUE(client.getCurrentConfiguration(config, ros::Duration(5.0)));
   config.min_cluster_features = 1000;
+  config.bright_square_fallback = false;
   ASSERT_TRUE(client.setConfiguration(config));
-  const ros::Time stopped = ros::Time::now();
-  ASSERT_TRUE(run.waitForSimTime(stopped + ros::Duration(max_fix_age_s + 2.0), 60.0));
+  // Once frames are refused, the last fix is known; keep_out must empty max_fix_age after it.
+  ros::Time last_fix;
+  const ros::WallTime refuse_deadline = ros::WallTime::now() + ros::WallDuration(30.0);
+  bool refused = false;
+  while (!refused && ros::WallTime::now() < refuse_deadline) {
+    ros::WallDuration(0.05).sleep();
+    std::lock_guard<std::mutex> lock(run.mutex_);
+    for (const auto& d : run.detections_) refused = refused || d->reason == "too_few_features";
+  }
+  ASSERT_TRUE(refused) << "NodeDetector never refused a frame after the change";
+  {
+    std::lock_guard<std::mutex> lock(run.mutex_);
+    last_fix = run.poses_.back()->header.stamp;
+  }
+  ASSERT_TRUE(run.waitForSimTime(last_fix + ros::Duration(max_fix_age_s + 1.0), 60.0));
   std::lock_guard<std::mutex> lock(run.mutex_);
+  EXPECT_EQ(run.poses_.back()->header.stamp, last_fix) << "fixes went on after NodeDetector refused frames";
   ASSERT_FALSE(run.keep_outs_.empty());
-  EXPECT_TRUE(run.keep_outs_.back()->polygon.points.empty()) << "keep_out still a zone after the fixes stopped";
+  const auto& latest = run.keep_outs_.back();
+  EXPECT_GT(latest->header.stamp, last_fix + ros::Duration(max_fix_age_s));
+  EXPECT_TRUE(latest->polygon.points.empty()) << "keep_out still a zone " << (latest->header.stamp - last_fix).toSec()
+                                              << " s after the last fix";
   EXPECT_EQ(run.pose_status_.level, diagnostic_msgs::DiagnosticStatus::ERROR) << run.pose_status_.message;
   EXPECT_NE(run.pose_status_.message.find("keep_out"), std::string::npos) << run.pose_status_.message;
   std::printf("[ measured ] keep_out: %d circles, truth inside %d; after the fixes stopped: '%s'\n", circles, inside,

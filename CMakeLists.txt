@@ -166,6 +166,8 @@ if(CATKIN_ENABLE_TESTING)
   target_link_libraries(test_camera_model ${PROJECT_NAME}_core gtest_main)
   catkin_add_gtest(test_pipeline test/core/test_pipeline.cpp TIMEOUT 240)
   target_link_libraries(test_pipeline ${PROJECT_NAME}_sim ${PROJECT_NAME}_core gtest_main)
+  catkin_add_gtest(test_code_reader_backends test/core/test_code_reader_backends.cpp TIMEOUT 240)
+  target_link_libraries(test_code_reader_backends ${PROJECT_NAME}_sim ${PROJECT_NAME}_core gtest_main)
 
   add_rostest(test/node_map.test)
   add_rostest(test/bad_node_map.test)

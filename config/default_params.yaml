@@ -40,8 +40,10 @@ code_reader:
   edge_tolerance: 0.35  # symbol edge search range: expected code side -/+ this fraction [0.0, 1.0]
   scan_gap_px: 2  # libdmtx scan gap, pixels of the searched image [1, 32]
   square_deviation_deg: 40  # libdmtx: largest deviation from a right angle, degrees [0, 89]
-  grid_module_px: 4.0  # pixels per module of the cell patches decoded once the grid is known [2.0, 12.0]
+  grid_module_px: 4.0  # pixels per module of the cell patches libdmtx decodes once the grid is known [2.0, 12.0]
   edge_threshold: 10  # libdmtx edge threshold [1, 100]
+  decoder_backend: 0  # DataMatrix decoder (the same payload checks for both; zxing refused at start-up in a build without it; scan_gap_px, square_deviation_deg, edge_threshold, grid_module_px are libdmtx's): 0 = libdmtx (libdmtx, under the time budget); 1 = zxing (zxing-cpp, only in a build with libzxing-dev) [0, 1]
+  zxing_module_px: 8.0  # pixels per module of the cell patches decoded with decoder_backend zxing [2.0, 16.0]
   # --- grid
   work_code_px: 12.0  # the ROI is resized so that a code spans this many pixels [5.0, 40.0]
   opening_iterations: 3  # morphological opening iterations (3 x 3 kernel; the paper: 3) [0, 10]

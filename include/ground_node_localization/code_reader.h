@@ -1,7 +1,8 @@
 // Stage 2 of the core pipeline: read the DataMatrix codes inside the region of interest and
 // validate their payloads.
 //
-// The decoder sits behind CodeDecoder (libdmtx now; a zxing-cpp backend could be added). The
+// The decoder sits behind CodeDecoder: libdmtx (the default) or zxing-cpp (zxing_decoder.h),
+// chosen by CodeReaderParams::decoder_backend (or passed to the constructor). The
 // libdmtx search runs under a hard time budget (the DmtxTime given to dmtxRegionFindNext),
 // narrowed to the node model's symbol size and to the code edge lengths the camera geometry
 // allows, on the ROI only (the image is wrapped, not copied). libdmtx addresses images y-up: with
@@ -68,7 +69,21 @@ class DmtxCodeDecoder : public CodeDecoder {
   std::vector<RawCode> decode(const cv::Mat& image_mono8, const DecodeRequest& request, bool* timed_out) override;
 };
 
+/// Which DataMatrix decoder CodeReader uses (CodeReaderParams::decoder_backend; the values are
+/// cfg/CodeReader.cfg's enum).
+enum class DecoderBackend : int {
+  kLibdmtx = 0,  ///< libdmtx under the time budget (the default)
+  kZxing = 1,    ///< zxing-cpp (only when built with it: zxingAvailable()); no time limit inside a call
+};
+const char* decoderBackendName(DecoderBackend backend);
+
 struct CodeReaderParams {
+  /// [libdmtx, zxing] decoder of the symbols. zxing: every payload check (format, cell, id in
+  /// the map, agreement, cell position and finder-L orientation in PoseEstimator) applies as for
+  /// libdmtx; the libdmtx-only fields (scan_gap_px, square_deviation_deg, edge_threshold, the
+  /// edge-length range) do not apply, the time budget is checked between cells only. validate()
+  /// refuses zxing when the core was built without zxing-cpp.
+  DecoderBackend decoder_backend = DecoderBackend::kLibdmtx;
   double time_budget_ms = 10.0;     ///< [1, 1000] hard limit of the symbol search per frame
   int max_codes = 2;                ///< [1, 8] stop after this many symbols
   bool decode_blurred = false;      ///< [bool] decode even when the blur gate says not sharp (paper: no)
@@ -78,7 +93,8 @@ struct CodeReaderParams {
   int scan_gap_px = 2;              ///< [1, 32] libdmtx scan gap, pixels of the searched image
   int square_deviation_deg = 40;    ///< [0, 89] libdmtx square deviation
   int edge_threshold = 10;          ///< [1, 100] libdmtx edge threshold
-  double grid_module_px = 4.0;      ///< [2, 12] pixels per module of the cell patches decoded with a grid
+  double grid_module_px = 4.0;      ///< [2, 12] pixels per module of the cell patches decoded with a grid (libdmtx)
+  double zxing_module_px = 8.0;     ///< [2, 16] the same for the zxing backend (benchmark_peers: 8 decodes most)
 
   std::string validate() const;
 };
@@ -109,13 +125,16 @@ struct CodeReadResult {
 class CodeReader {
  public:
   /// `node_map` may be null (then every well-formed id is accepted as far as the map goes; the
-  /// tools always pass one). It must outlive the reader. `decoder` null = libdmtx.
+  /// tools always pass one). It must outlive the reader. `decoder` null = the one
+  /// params.decoder_backend names (libdmtx by default); a given decoder is used as it is (the
+  /// patch size still follows params.decoder_backend).
   CodeReader(const NodeModel& model, const NodeMap* node_map, const CodeReaderParams& params,
              std::unique_ptr<CodeDecoder> decoder = nullptr);
 
   /// Reads the codes in roi.rect of `image` (mono8, any step; not copied). With a `grid` (from
-  /// PoseEstimator::findGrid) each cell is resampled upright at `grid_module_px` per module and
-  /// decoded on its own (faster and far more reliable on small codes); without, libdmtx searches
+  /// PoseEstimator::findGrid) each cell is resampled upright at `grid_module_px` per module
+  /// (`zxing_module_px` with the zxing backend) and
+  /// decoded on its own (faster and far more reliable on small codes); without, the decoder searches
   /// the whole ROI.
   CodeReadResult read(const cv::Mat& image, const NodeRoi& roi, const NodeGrid* grid = nullptr);
 
@@ -127,6 +146,7 @@ class CodeReader {
   static long long resolveAgreement(std::vector<DecodedCode>* codes);
 
   const CodeReaderParams& params() const { return params_; }
+  const char* decoderName() const { return decoder_->name(); }
 
  private:
   NodeModel model_;

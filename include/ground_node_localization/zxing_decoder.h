@@ -1,8 +1,8 @@
 // zxing-cpp DataMatrix decoding of one image (a code cell's crop or a region of interest),
-// ROS-free, as an alternative to libdmtx behind CodeDecoder (code_reader.h). Not wired into the
-// pipeline: CodeReader takes any CodeDecoder in its constructor, so a ZXingCodeDecoder can be
-// passed there once a `decoder_backend` parameter exists (benchmark_peers measures both backends
-// on the same crops).
+// ROS-free, as an alternative to libdmtx behind CodeDecoder (code_reader.h). CodeReader uses it
+// when CodeReaderParams::decoder_backend is zxing (cfg/CodeReader.cfg `decoder_backend`), on cell
+// patches of zxing_module_px pixels per module; benchmark_peers measures both backends on the
+// same crops and, with --decoder zxing, through the full pipeline.
 //
 // Compiled into the core library only when CMake finds zxing-cpp (Debian: libzxing-dev, CMake
 // package ZXing); then GROUND_NODE_LOCALIZATION_HAVE_ZXING is defined for every user of the core

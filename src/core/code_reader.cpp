@@ -9,7 +9,17 @@
 #include <dmtx.h>
 #include <opencv2/imgproc.hpp>
 
+#include "ground_node_localization/zxing_decoder.h"
+
 namespace ground_node_localization {
+
+const char* decoderBackendName(DecoderBackend backend) {
+  switch (backend) {
+    case DecoderBackend::kLibdmtx: return "libdmtx";
+    case DecoderBackend::kZxing: return "zxing";
+  }
+  return "unknown";
+}
 
 std::vector<RawCode> DmtxCodeDecoder::decode(const cv::Mat& image_mono8, const DecodeRequest& request,
                                              bool* timed_out) {
@@ -90,6 +100,12 @@ std::string CodeReaderParams::validate() const {
         "in [0, 89]");
   check(edge_threshold >= 1 && edge_threshold <= 100, "edge_threshold", edge_threshold, "in [1, 100]");
   check(grid_module_px >= 2 && grid_module_px <= 12, "grid_module_px", grid_module_px, "in [2, 12]");
+  check(zxing_module_px >= 2 && zxing_module_px <= 16, "zxing_module_px", zxing_module_px, "in [2, 16]");
+  const int backend = static_cast<int>(decoder_backend);
+  check(backend == 0 || backend == 1, "decoder_backend", backend, "0 (libdmtx) or 1 (zxing)");
+  if (why.tellp() == 0 && decoder_backend == DecoderBackend::kZxing && !zxingAvailable())
+    why << "decoder_backend = 1 (zxing): this build has no zxing-cpp (install libzxing-dev and rebuild with "
+           "GROUND_NODE_LOCALIZATION_WITH_ZXING=ON, or use decoder_backend = 0, libdmtx)";
   return why.str();
 }
 
@@ -112,7 +128,12 @@ CodeReader::CodeReader(const NodeModel& model, const NodeMap* node_map, const Co
     : model_(model), node_map_(node_map), params_(params), decoder_(std::move(decoder)) {
   const std::string error = params.validate();
   if (!error.empty()) throw std::invalid_argument("CodeReader: " + error);
-  if (!decoder_) decoder_ = std::make_unique<DmtxCodeDecoder>();
+  if (!decoder_) {
+    if (params_.decoder_backend == DecoderBackend::kZxing)
+      decoder_ = std::make_unique<ZXingCodeDecoder>();
+    else
+      decoder_ = std::make_unique<DmtxCodeDecoder>();
+  }
 }
 
 std::string CodeReader::checkPayload(const std::string& payload, const NodeModel& model, const NodeMap* node_map,
@@ -180,7 +201,8 @@ CodeReadResult CodeReader::readWithGrid(const cv::Mat& image, const NodeGrid& gr
   for (int r = 0; r < 3; ++r) x_axis += cv::Point2d(l[3 * r + 2] - l[3 * r]) * (0.5 / 3);
   for (int c = 0; c < 3; ++c) y_axis += cv::Point2d(l[c] - l[6 + c]) * (0.5 / 3);
   const double modules_per_pitch = model_.cell_pitch / model_.moduleSize();
-  const double m = params_.grid_module_px;
+  const double m =
+      params_.decoder_backend == DecoderBackend::kZxing ? params_.zxing_module_px : params_.grid_module_px;
   // Patch: the code and a quiet zone of 2 modules (the white gap to the next cell is wider).
   const int side = static_cast<int>(std::lround((model_.code_modules + 4) * m));
   DecodeRequest request;

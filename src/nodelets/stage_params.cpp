@@ -37,6 +37,8 @@ CodeReaderParams toParams(const CodeReaderConfig& c) {
   p.square_deviation_deg = c.square_deviation_deg;
   p.edge_threshold = c.edge_threshold;
   p.grid_module_px = c.grid_module_px;
+  p.decoder_backend = static_cast<DecoderBackend>(c.decoder_backend);
+  p.zxing_module_px = c.zxing_module_px;
   return p;
 }
 

@@ -12,6 +12,9 @@
 //     quiet zone, cubic), built here from the true cell centres instead of the found grid.
 //  3. ours against the paper's literal variant (PipelineParams::paperLiteral(): whole-frame
 //     undistortion, ORB on the full frame; the same Pipeline code path, other flags).
+//  4. with --decoder zxing: ours (libdmtx, the default) against ours with
+//     CodeReaderParams::decoder_backend = zxing (everything else default), the full pipeline on the
+//     same frames: decode, fix and identification rates, wrong payloads and ids, times.
 //
 // Frames: a simulated warehouse walk (sim::Walk, scenario and seed below) sampled every
 // 1 / sample_hz s, 1280 x 1024 raw frames, the perturbed calibration a user would have.
@@ -20,7 +23,8 @@
 // of that cell's true centre. A fix: the camera pose in the node frame (the chosen candidate)
 // within fix_tolerance of the truth.
 //
-//   benchmark_peers [--frames N] [--seed S] [--scenario NAME] [--dmtx-budget-ms MS] [--markdown FILE]
+//   benchmark_peers [--frames N] [--seed S] [--scenario NAME] [--dmtx-budget-ms MS] [--decoder zxing]
+//                   [--markdown FILE]
 #include <algorithm>
 #include <cerrno>
 #include <cmath>
@@ -54,13 +58,15 @@ constexpr double kFixToleranceM = 0.05;   // a pose within 5 cm of the truth is 
 constexpr double kLargePatchModulePx = 8;  // figure 2 (c)
 
 const char* kUsage =
-    "usage: benchmark_peers [--frames N] [--seed S] [--scenario NAME] [--dmtx-budget-ms MS] [--markdown FILE]";
+    "usage: benchmark_peers [--frames N] [--seed S] [--scenario NAME] [--dmtx-budget-ms MS] [--decoder zxing]\n"
+    "                       [--markdown FILE]";
 
 struct Options {
   int frames = 240;
   std::uint64_t seed = 7;
   std::string scenario = "mixed";
   double dmtx_budget_ms = 100.0;
+  bool zxing_pipeline = false;  // --decoder zxing: figure 4
   std::string markdown;
 };
 
@@ -88,6 +94,8 @@ Options parseArguments(int argc, char** argv) {
                   "  --seed S            warehouse, walk, calibration and noise seed (default %llu)\n"
                   "  --scenario NAME     walk scenario (default %s; %s)\n"
                   "  --dmtx-budget-ms B  libdmtx's wall budget on the whole frame (default %.0f)\n"
+                  "  --decoder zxing     also run the full pipeline with decoder_backend zxing (figure 4;\n"
+                  "                      libdmtx: the default, no figure 4)\n"
                   "  --markdown FILE     also write the table as Markdown\n",
                   kUsage, o.frames, static_cast<unsigned long long>(o.seed), o.scenario.c_str(),
                   [] {
@@ -117,6 +125,15 @@ Options parseArguments(int argc, char** argv) {
     } else if (arg == "--dmtx-budget-ms") {
       if (!parseInt(value, 1, 10000, &n)) badArgument("--dmtx-budget-ms must be an integer in [1, 10000], got '" + value + "'");
       o.dmtx_budget_ms = static_cast<double>(n);
+    } else if (arg == "--decoder") {
+      if (value == "zxing") {
+        if (!zxingAvailable()) badArgument("--decoder zxing: this build has no zxing-cpp (libzxing-dev)");
+        o.zxing_pipeline = true;
+      } else if (value == "libdmtx") {
+        o.zxing_pipeline = false;
+      } else {
+        badArgument("--decoder must be libdmtx or zxing, got '" + value + "'");
+      }
     } else if (arg == "--markdown") {
       o.markdown = value;
     } else {
@@ -352,8 +369,13 @@ std::string ratio(double a, double b) {
 }
 double rate(int n, int d) { return d > 0 ? static_cast<double>(n) / d : NAN; }
 
-struct FrameMethod {  // per method over the frames of figures 1 and 3
+struct FrameMethod {  // per method over the frames of figures 1, 3 and 4
   int decoded = 0, fixes = 0, identified_fixes = 0;
+  int decoded_two = 0;           // frames with >= 2 correct payloads (the pipeline's identification needs 2)
+  int wrong_accepted = 0;        // accepted payloads that are not a node in view's cell there
+  int wrong_read = 0;            // payloads read (accepted or refused) that are not
+  int wrong_ids = 0;             // poses naming a node id other than the true one
+  std::vector<double> decode_ms;  // the pipeline's "decode" stage, frames with a whole node, when attempted
   std::vector<double> ms_with_node, ms_without_node;
   std::vector<double> position_error_m;  // of every pose on a frame with a node (before the 5 cm test)
 };
@@ -386,12 +408,18 @@ int main(int argc, char** argv) {
 
   Pipeline ours(surveyed, camera, PipelineParams());
   Pipeline literal(surveyed, camera, PipelineParams::paperLiteral());
+  std::unique_ptr<Pipeline> ours_zxing;
+  if (o.zxing_pipeline) {
+    PipelineParams zxing_params;
+    zxing_params.reader.decoder_backend = DecoderBackend::kZxing;
+    ours_zxing = std::make_unique<Pipeline>(surveyed, camera, zxing_params);
+  }
   DmtxCodeDecoder crop_dmtx;
   std::unique_ptr<ZXingCodeDecoder> crop_zxing;
   if (zxingAvailable()) crop_zxing = std::make_unique<ZXingCodeDecoder>();
   const CodeReaderParams reader_params;  // the patch figure uses the core's settings
 
-  FrameMethod m_ours, m_literal, m_peer;
+  FrameMethod m_ours, m_literal, m_peer, m_zxing;
   int frames_with_node = 0, peer_timeouts = 0;
   CropStats raw_dmtx, raw_zxing, patch_dmtx, patch_zxing, patch8_dmtx, patch8_zxing;
   Stopwatch run_clock;
@@ -413,15 +441,23 @@ int main(int argc, char** argv) {
       const double ms = clock.elapsedMs();
       (whole ? m->ms_with_node : m->ms_without_node).push_back(ms);
       if (!whole) return;
-      bool decoded = false;
+      int correct = 0;
       for (const auto& c : r.codes.codes) {
         int cell = 0;
-        decoded = decoded || nodeOfPayload(frame.nodes, model, c.payload, c.centre, &cell);
+        const bool ok = nodeOfPayload(frame.nodes, model, c.payload, c.centre, &cell) != nullptr;
+        correct += ok;
+        m->wrong_read += !ok;
+        m->wrong_accepted += !ok && c.accepted;
       }
-      m->decoded += decoded;
+      m->decoded += correct > 0;
+      m->decoded_two += correct >= 2;
+      if (r.codes.attempted)
+        for (const auto& t : r.times)
+          if (t.name == "decode") m->decode_ms.push_back(t.ms);
       if (!r.fix || r.pose.camera_in_node.empty()) return;
       const sim::NodeInView* truth = nodeOfGrid(frame.nodes, r.pose.image_points[4]);
       if (!truth) return;
+      m->wrong_ids += r.pose.node_id >= 0 && r.pose.node_id != truth->id;
       const double error = cv::norm(r.pose.camera_in_node[0].translation - truth->camera_in_node.t);
       m->position_error_m.push_back(error);
       const bool fix = error < kFixToleranceM;
@@ -430,6 +466,7 @@ int main(int argc, char** argv) {
     };
     runOurs(ours, &m_ours);
     runOurs(literal, &m_literal);
+    if (ours_zxing) runOurs(*ours_zxing, &m_zxing);
     {
       Stopwatch clock;
       bool timed_out = false;
@@ -581,6 +618,31 @@ int main(int argc, char** argv) {
          percent(m_literal.fixes, frames_with_node),
          ratio(rate(m_ours.fixes, frames_with_node), rate(m_literal.fixes, frames_with_node))});
 
+  if (ours_zxing) {
+    t.section("4. ours with libdmtx (default) vs ours with decoder_backend zxing (zxing_module_px " +
+                  fmt("%.0f", CodeReaderParams().zxing_module_px) + "), full pipeline, same frames; " + n_with +
+                  " of " + n_all + " frames with a whole node",
+              {"figure", "libdmtx", "zxing", "zxing / libdmtx"});
+    const auto both = [&](const char* what, int a, int b) {
+      t.row({what, percent(a, frames_with_node), percent(b, frames_with_node),
+             ratio(rate(b, frames_with_node), rate(a, frames_with_node))});
+    };
+    both("decode rate (>= 1 correct payload)", m_ours.decoded, m_zxing.decoded);
+    both(">= 2 correct payloads", m_ours.decoded_two, m_zxing.decoded_two);
+    both("fix rate (pose within 5 cm)", m_ours.fixes, m_zxing.fixes);
+    both("fix rate with the right node id", m_ours.identified_fixes, m_zxing.identified_fixes);
+    t.row({"wrong payloads read / accepted", std::to_string(m_ours.wrong_read) + " / " + std::to_string(m_ours.wrong_accepted),
+           std::to_string(m_zxing.wrong_read) + " / " + std::to_string(m_zxing.wrong_accepted), ""});
+    t.row({"poses with a wrong node id", std::to_string(m_ours.wrong_ids), std::to_string(m_zxing.wrong_ids), ""});
+    t.row({"position error of the poses given, median", fmt("%.1f cm", 100 * median(m_ours.position_error_m)),
+           fmt("%.1f cm", 100 * median(m_zxing.position_error_m)),
+           ratio(median(m_zxing.position_error_m), median(m_ours.position_error_m))});
+    t.row({"decode stage when attempted, median", ms(median(m_ours.decode_ms)), ms(median(m_zxing.decode_ms)),
+           ratio(median(m_zxing.decode_ms), median(m_ours.decode_ms))});
+    t.row({"time per frame with a node, median", ms(median(m_ours.ms_with_node)), ms(median(m_zxing.ms_with_node)),
+           ratio(median(m_zxing.ms_with_node), median(m_ours.ms_with_node))});
+  }
+
   std::printf("benchmark_peers: %d frames of %d x %d (%s walk sampled at %.0f Hz, seed %llu), one core "
               "(cv::setNumThreads(1)); methods interleaved frame by frame\n",
               o.frames, optics.width, optics.height, o.scenario.c_str(), kSampleHz,
@@ -588,7 +650,8 @@ int main(int argc, char** argv) {
   std::fputs(t.text().c_str(), stdout);
   if (!o.markdown.empty()) {
     markdown_file << "`benchmark_peers --frames " << o.frames << " --seed " << o.seed << " --scenario " << o.scenario
-                  << " --dmtx-budget-ms " << o.dmtx_budget_ms << "`: " << o.frames << " frames of " << optics.width
+                  << " --dmtx-budget-ms " << o.dmtx_budget_ms << (o.zxing_pipeline ? " --decoder zxing" : "")
+                  << "`: " << o.frames << " frames of " << optics.width
                   << " x " << optics.height << ", one core, methods interleaved frame by frame.\n"
                   << t.markdown();
     if (!markdown_file) {

@@ -3,6 +3,7 @@
 #include <gtest/gtest.h>
 
 #include "../../src/nodelets/stage_params.h"
+#include "ground_node_localization/zxing_decoder.h"
 
 using namespace ground_node_localization;
 
@@ -45,7 +46,21 @@ TEST(StageParams, CodeReaderDefaultsAgree) {
   EXPECT_SAME_DEFAULT(square_deviation_deg);
   EXPECT_SAME_DEFAULT(edge_threshold);
   EXPECT_SAME_DEFAULT(grid_module_px);
+  EXPECT_SAME_DEFAULT(decoder_backend);
+  EXPECT_SAME_DEFAULT(zxing_module_px);
+  EXPECT_EQ(from_cfg.decoder_backend, DecoderBackend::kLibdmtx);
   EXPECT_EQ(from_cfg.validate(), "");
+  // The enum's values are the core's.
+  CodeReaderConfig zxing = CodeReaderConfig::__getDefault__();
+  zxing.decoder_backend = CodeReader_zxing;
+  EXPECT_EQ(toParams(zxing).decoder_backend, DecoderBackend::kZxing);
+  EXPECT_EQ(CodeReader_libdmtx, static_cast<int>(DecoderBackend::kLibdmtx));
+  const std::string zxing_invalid = toParams(zxing).validate();
+  if (zxingAvailable()) {
+    EXPECT_EQ(zxing_invalid, "");
+  } else {
+    EXPECT_NE(zxing_invalid.find("decoder_backend"), std::string::npos) << zxing_invalid;
+  }
 }
 
 TEST(StageParams, PoseEstimatorDefaultsAgree) {

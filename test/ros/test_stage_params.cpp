@@ -137,7 +137,9 @@ TEST(StageParams, CfgRangesAreAccepted) {
   EXPECT_EQ(toParams(lo).validate(), "");
   EXPECT_EQ(toParams(hi).validate(), "");
   EXPECT_EQ(toParams(CodeReaderConfig::__getMin__()).validate(), "");
-  EXPECT_EQ(toParams(CodeReaderConfig::__getMax__()).validate(), "");
+  CodeReaderConfig code_hi = CodeReaderConfig::__getMax__();
+  if (!zxingAvailable()) code_hi.decoder_backend = CodeReader_libdmtx;  // refused by design (tested above)
+  EXPECT_EQ(toParams(code_hi).validate(), "");
   CodeReaderConfig glo = CodeReaderConfig::__getMin__();
   glo.lattice_fallback = true;  // one grid finder must stay on
   EXPECT_EQ(gridParams(glo).validate(), "");

@@ -50,7 +50,7 @@ target_link_libraries(${PROJECT_NAME}_core PUBLIC ${OpenCV_LIBS} yaml-cpp PkgCon
 option(GROUND_NODE_LOCALIZATION_WITH_ZXING "Build the zxing-cpp decoder (zxing_decoder.h) into the core" ON)
 target_sources(${PROJECT_NAME}_core PRIVATE src/core/zxing_decoder.cpp)
 if(GROUND_NODE_LOCALIZATION_WITH_ZXING)
-  find_package(ZXing QUIET)
+  find_package(ZXing REQUIRED)  # the default decoder (libzxing-dev); -DGROUND_NODE_LOCALIZATION_WITH_ZXING=OFF: libdmtx only
 endif()
 if(GROUND_NODE_LOCALIZATION_WITH_ZXING AND ZXing_FOUND)
   message(STATUS "zxing-cpp ${ZXing_VERSION} found: ZXingCodeDecoder is built")

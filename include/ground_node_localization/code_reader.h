@@ -82,8 +82,14 @@ struct CodeReaderParams {
   /// the map, agreement, cell position and finder-L orientation in PoseEstimator) applies as for
   /// libdmtx; the libdmtx-only fields (scan_gap_px, square_deviation_deg, edge_threshold, the
   /// edge-length range) do not apply, the time budget is checked between cells only. validate()
-  /// refuses zxing when the core was built without zxing-cpp.
-  DecoderBackend decoder_backend = DecoderBackend::kLibdmtx;
+  /// refuses zxing when the core was built without zxing-cpp. Default zxing: through the full
+  /// pipeline on the same frames it named the node on 1.7 - 1.9x as many fixes as libdmtx, decoded
+  /// ~10x faster and read no wrong payload (libdmtx 1 - 6 per 240 frames; README, benchmark_peers).
+#ifdef GROUND_NODE_LOCALIZATION_HAVE_ZXING
+  DecoderBackend decoder_backend = DecoderBackend::kZxing;
+#else
+  DecoderBackend decoder_backend = DecoderBackend::kLibdmtx;  // a build without zxing-cpp
+#endif
   double time_budget_ms = 10.0;     ///< [1, 1000] hard limit of the symbol search per frame
   int max_codes = 2;                ///< [1, 8] stop after this many symbols
   bool decode_blurred = false;      ///< [bool] decode even when the blur gate says not sharp (paper: no)

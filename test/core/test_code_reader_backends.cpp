@@ -59,12 +59,12 @@ CodeReaderParams backend(DecoderBackend b, int max_codes) {
 
 }  // namespace
 
-TEST(CodeReaderBackends, DefaultIsLibdmtxAndZxingIsRefusedWithoutTheLibrary) {
+TEST(CodeReaderBackends, DefaultIsZxingWhenBuiltAndZxingIsRefusedWithoutTheLibrary) {
   const CodeReaderParams defaults;
-  EXPECT_EQ(defaults.decoder_backend, DecoderBackend::kLibdmtx);
+  EXPECT_EQ(defaults.decoder_backend, zxingAvailable() ? DecoderBackend::kZxing : DecoderBackend::kLibdmtx);
   EXPECT_EQ(defaults.zxing_module_px, 8.0);
   const NodeModel model;
-  EXPECT_STREQ(CodeReader(model, nullptr, defaults).decoderName(), "libdmtx");
+  EXPECT_STREQ(CodeReader(model, nullptr, defaults).decoderName(), zxingAvailable() ? "zxing-cpp" : "libdmtx");
   CodeReaderParams bad = defaults;
   bad.decoder_backend = static_cast<DecoderBackend>(2);
   EXPECT_NE(bad.validate().find("decoder_backend"), std::string::npos);

@@ -277,6 +277,7 @@ TEST(Pipeline, DecodeBudgetIsHonoured) {
   const NodeMap map = mapWith(request);
   for (double budget_ms : {2.0, 5.0, 10.0}) {
     CodeReaderParams params;
+    params.decoder_backend = DecoderBackend::kLibdmtx;  // the budget inside one call is libdmtx's
     params.time_budget_ms = budget_ms;
     params.max_codes = 8;
     params.upscale_below_module_px = 20;  // a large, upscaled search area: the budget must stop it

@@ -46,10 +46,12 @@ TEST(StageParams, CodeReaderDefaultsAgree) {
   EXPECT_SAME_DEFAULT(square_deviation_deg);
   EXPECT_SAME_DEFAULT(edge_threshold);
   EXPECT_SAME_DEFAULT(grid_module_px);
-  EXPECT_SAME_DEFAULT(decoder_backend);
+  if (zxingAvailable()) {  // the cfg's default is zxing; a build without zxing-cpp falls back to libdmtx
+    EXPECT_SAME_DEFAULT(decoder_backend);
+    EXPECT_EQ(from_cfg.validate(), "");
+  }
   EXPECT_SAME_DEFAULT(zxing_module_px);
-  EXPECT_EQ(from_cfg.decoder_backend, DecoderBackend::kLibdmtx);
-  EXPECT_EQ(from_cfg.validate(), "");
+  EXPECT_EQ(from_cfg.decoder_backend, DecoderBackend::kZxing);
   // The enum's values are the core's.
   CodeReaderConfig zxing = CodeReaderConfig::__getDefault__();
   zxing.decoder_backend = CodeReader_zxing;

@@ -38,7 +38,7 @@
   <depend>libopencv-dev</depend>
   <depend>yaml-cpp</depend>
   <depend>libdmtx-dev</depend>
-  <!-- optional in CMake (zxing_decoder.h, benchmark_peers); scripts/setup installs it -->
+  <!-- the default DataMatrix decoder (CodeReader decoder_backend); scripts/setup installs it -->
   <depend>libzxing-dev</depend>
 
   <exec_depend>rospy</exec_depend>

@@ -543,6 +543,63 @@ TEST(LocalizationBag, KeepOutEmptiesWhenFixesStop) {
               run.pose_status_.message.c_str());
 }
 
+// With decoding made impossible (min_codes_to_identify 8 and a fast walk), nothing is absolute
+// until rviz's "2D Pose Estimate" arrives on initialpose; from then on nodes are named by
+// projection and every pose is right.
+TEST(LocalizationBag, InitialPoseStartsLocalization) {
+  BagRun run;
+  ros::NodeHandle nh;
+  ros::Publisher initial_pose = nh.advertise<geometry_msgs::PoseWithCovarianceStamped>("initialpose", 1, true);
+  ros::NodeHandle pnh("~");
+  const double at_s = pnh.param("initial_pose_after_s", 2.0);
+  // The clock starts with the bag.
+  const ros::WallTime deadline = ros::WallTime::now() + ros::WallDuration(60.0);
+  while (ros::Time::now().isZero() && ros::WallTime::now() < deadline) ros::WallDuration(0.01).sleep();
+  ASSERT_FALSE(ros::Time::now().isZero()) << "the bag never started";
+  const ros::Time start = run.image_stamps_.front();
+  ASSERT_TRUE(run.waitForSimTime(start + ros::Duration(at_s), 60.0));
+  std::size_t poses_before = 0;
+  ros::Time sent;
+  {
+    std::lock_guard<std::mutex> lock(run.mutex_);
+    poses_before = run.poses_.size();
+    // The truth now (the latest truth stamp not after the clock), a little off, as a click would be.
+    const ros::Time now = ros::Time::now();
+    auto truth = run.truth_.upper_bound(now.toNSec());
+    ASSERT_NE(truth, run.truth_.begin());
+    --truth;
+    geometry_msgs::PoseWithCovarianceStamped msg;
+    msg.header.frame_id = "map";
+    msg.header.stamp.fromNSec(truth->first);
+    msg.pose.pose = truth->second;
+    msg.pose.pose.position.x += 0.03;
+    msg.pose.pose.position.y -= 0.02;
+    msg.pose.covariance[0] = msg.pose.covariance[7] = 0.05 * 0.05;
+    msg.pose.covariance[35] = std::pow(3.0 * M_PI / 180.0, 2);
+    initial_pose.publish(msg);
+    sent = now;
+  }
+  run.waitForAllFrames(pnh.param("wall_limit_s", 120.0));
+  std::lock_guard<std::mutex> lock(run.mutex_);
+  EXPECT_EQ(poses_before, 0u) << "absolute poses before the initial pose although nothing can be decoded";
+  int after = 0, projected = 0;
+  for (const auto& p : run.poses_) {
+    const auto truth = run.truth_.find(p->header.stamp.toNSec());
+    ASSERT_NE(truth, run.truth_.end());
+    EXPECT_LT(std::hypot(p->pose.pose.position.x - truth->second.position.x,
+                         p->pose.pose.position.y - truth->second.position.y),
+              0.05)
+        << "at " << p->header.stamp;
+    after += p->header.stamp > sent;
+  }
+  for (const auto& d : run.detections_)
+    projected += d->identified_by == ground_node_localization::NodeDetection::IDENTIFIED_PROJECTED;
+  std::printf("[ measured ] initialpose at %.2f s: poses before %zu, after %d, named by projection %d\n", at_s,
+              poses_before, after, projected);
+  EXPECT_GT(after, pnh.param("min_poses_after", 50));
+  EXPECT_GT(projected, 50);
+}
+
 int main(int argc, char** argv) {
   testing::InitGoogleTest(&argc, argv);
   ros::init(argc, argv, "test_localization_bag");

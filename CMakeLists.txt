@@ -228,6 +228,8 @@ if(CATKIN_ENABLE_TESTING)
   endforeach()
   add_rostest(test/keep_out_bag.test DEPENDENCIES test_localization_bag test_bags
     ARGS bag:=${TEST_BAG_DIR}/fast.bag node_map:=${TEST_BAG_DIR}/fast_nodes.yaml)
+  add_rostest(test/no_odometry_bag.test DEPENDENCIES test_localization_bag test_bags
+    ARGS bag:=${TEST_BAG_DIR}/standing.bag node_map:=${TEST_BAG_DIR}/standing_nodes.yaml)
   add_rostest(test/initial_pose_bag.test DEPENDENCIES test_localization_bag test_bags
     ARGS bag:=${TEST_BAG_DIR}/fast.bag node_map:=${TEST_BAG_DIR}/fast_nodes.yaml)
 endif()

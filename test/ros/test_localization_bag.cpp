@@ -113,7 +113,10 @@ class BagRun {
   void onDiagnostics(const diagnostic_msgs::DiagnosticArrayConstPtr& msg) {
     std::lock_guard<std::mutex> lock(mutex_);
     for (const auto& status : msg->status)
-      if (status.name.find("pose estimation") != std::string::npos) pose_status_ = status;
+      if (status.name.find("pose estimation") != std::string::npos) {
+        pose_status_ = status;
+        ++pose_status_count_;
+      }
   }
   void onDetection(const ground_node_localization::NodeDetectionConstPtr& msg) {
     std::lock_guard<std::mutex> lock(mutex_);
@@ -130,6 +133,7 @@ class BagRun {
   std::map<uint64_t, geometry_msgs::PoseArrayConstPtr> candidates_;  // by stamp, ns
   std::vector<geometry_msgs::PolygonStampedConstPtr> keep_outs_;
   diagnostic_msgs::DiagnosticStatus pose_status_;
+  long pose_status_count_ = 0;
   ros::Subscriber pose_sub_, detection_sub_, odom_sub_, truth_sub_, candidates_sub_, keep_out_sub_, diagnostics_sub_;
   tf2_ros::Buffer tf_buffer_;
   tf2_ros::TransformListener tf_listener_;
@@ -530,7 +534,23 @@ TEST(LocalizationBag, KeepOutEmptiesWhenFixesStop) {
     last_fix = run.poses_.back()->header.stamp;
   }
   ASSERT_TRUE(run.waitForSimTime(last_fix + ros::Duration(max_fix_age_s + 1.0), 60.0));
+  // Diagnostics come once a second (wall clock): wait for two more, so that one was made after
+  // the zone emptied.
+  long seen = 0;
+  {
+    std::lock_guard<std::mutex> lock(run.mutex_);
+    seen = run.pose_status_count_;
+  }
+  const ros::WallTime diagnostics_deadline = ros::WallTime::now() + ros::WallDuration(10.0);
+  while (ros::WallTime::now() < diagnostics_deadline) {
+    {
+      std::lock_guard<std::mutex> lock(run.mutex_);
+      if (run.pose_status_count_ >= seen + 2) break;
+    }
+    ros::WallDuration(0.05).sleep();
+  }
   std::lock_guard<std::mutex> lock(run.mutex_);
+  EXPECT_GE(run.pose_status_count_, seen + 2) << "no diagnostics after the zone emptied";
   EXPECT_EQ(run.poses_.back()->header.stamp, last_fix) << "fixes went on after NodeDetector refused frames";
   ASSERT_FALSE(run.keep_outs_.empty());
   const auto& latest = run.keep_outs_.back();

@@ -63,6 +63,9 @@ struct LocalizerParams {
   std::string validate() const;
 };
 
+/// The x, y, yaw block of a ROS-order 6 x 6 pose covariance.
+cv::Matx33d planarBlock(const cv::Matx66d& covariance);
+
 /// How the node of a frame was named (NodeDetection's IDENTIFIED_* numbering).
 enum class NodeSource { kNone = 0, kDecoded = 1, kProjected = 2 };
 /// How the chosen candidate was chosen (NodeDetection's ORIENTED_* numbering).

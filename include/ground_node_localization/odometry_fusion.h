@@ -57,6 +57,10 @@ struct OdometryFusionParams {
   std::string validate() const;
 };
 
+/// Square root of the largest eigenvalue of the xy block of a covariance (x, y first): the
+/// position standard deviation along its worst axis, metres.
+double largestPositionSigma(double xx, double xy, double yy);
+
 /// What odometry predicts for the wearer at one stamp.
 struct Prediction {
   bool valid = false;        ///< an anchor exists and is younger than max_fix_age_s

@@ -13,15 +13,6 @@ double wrapAngle(double a) { return std::remainder(a, 2.0 * M_PI); }
 
 Pose2D planar(const Pose& pose) { return Pose2D::fromPose(pose); }
 
-// x, y, yaw block of a ROS-order 6 x 6 covariance.
-cv::Matx33d planarBlock(const cv::Matx66d& c) {
-  const int idx[3] = {0, 1, 5};
-  cv::Matx33d out;
-  for (int r = 0; r < 3; ++r)
-    for (int k = 0; k < 3; ++k) out(r, k) = c(idx[r], idx[k]);
-  return out;
-}
-
 // The pose's rotation without its heading: roll and pitch as the odometry (gravity) sees them.
 cv::Matx33d tiltOf(const Pose& pose) {
   const double yaw = std::atan2(pose.rotation(1, 0), pose.rotation(0, 0));
@@ -46,13 +37,15 @@ WearerPose wearerWithFirst(const PoseResult& vision, int first, const GroundNode
   return out;
 }
 
-// Position standard deviation of a fix: the largest of its xy covariance's principal axes.
-double fixSigma(const cv::Matx66d& c) {
-  const double a = c(0, 0), b = c(0, 1), d = c(1, 1);
-  return std::sqrt(std::max(0.0, 0.5 * (a + d) + std::sqrt(0.25 * (a - d) * (a - d) + b * b)));
-}
-
 }  // namespace
+
+cv::Matx33d planarBlock(const cv::Matx66d& c) {
+  const int idx[3] = {0, 1, 5};
+  cv::Matx33d out;
+  for (int r = 0; r < 3; ++r)
+    for (int k = 0; k < 3; ++k) out(r, k) = c(idx[r], idx[k]);
+  return out;
+}
 
 std::string LocalizerParams::validate() const {
   const std::string fusion_error = fusion.validate();
@@ -385,7 +378,7 @@ LocalizerResult Localizer::process(const LocalizerFrame& frame) {
   }
 
   // --- 4. fusion
-  out.fix_sigma_m = fixSigma(out.covariance);
+  out.fix_sigma_m = largestPositionSigma(out.covariance(0, 0), out.covariance(0, 1), out.covariance(1, 1));
   if (frame.have_odometry) {
     if (challenger_won) {
       out.verdict = FixVerdict::kRecovered;

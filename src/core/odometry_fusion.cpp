@@ -59,10 +59,13 @@ Pose2D Pose2D::inverse() const {
   return {-(c * x + s * y), -(-s * x + c * y), wrapAngle(-yaw)};
 }
 
-double Prediction::position_sigma_m() const {
-  const double a = covariance(0, 0), b = covariance(0, 1), d = covariance(1, 1);
-  const double largest = 0.5 * (a + d) + std::sqrt(0.25 * (a - d) * (a - d) + b * b);
+double largestPositionSigma(double xx, double xy, double yy) {
+  const double largest = 0.5 * (xx + yy) + std::sqrt(0.25 * (xx - yy) * (xx - yy) + xy * xy);
   return std::sqrt(std::max(0.0, largest));
+}
+
+double Prediction::position_sigma_m() const {
+  return largestPositionSigma(covariance(0, 0), covariance(0, 1), covariance(1, 1));
 }
 
 const char* verdictName(FixVerdict verdict) {

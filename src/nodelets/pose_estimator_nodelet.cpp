@@ -79,7 +79,8 @@ class PoseEstimatorNodelet : public nodelet::Nodelet {
   void onInitialPose(const geometry_msgs::PoseWithCovarianceStampedConstPtr& msg);
   void serveJobs();
   void finishJob(Job& job, bool have_odometry, const Pose& base_in_odom);
-  void publishKeepOut();
+  /// `have_odometry`: the latest odometry (map_to_odom mode) reads `base_in_odom` at `odom_stamp`.
+  void publishKeepOut(bool have_odometry, const Pose& base_in_odom, const ros::Time& odom_stamp);
   void resetState(const std::string& why);
   bool lookup(const std::string& target, const std::string& source, const ros::Time& stamp, Pose* pose,
               std::string* error, ros::Time* found_stamp = nullptr);
@@ -264,11 +265,9 @@ void PoseEstimatorNodelet::onInitialPose(const geometry_msgs::PoseWithCovariance
     return;
   }
   const Pose base_in_map = fromPoseMsg(msg->pose.pose);
-  const auto& c = msg->pose.covariance;
-  const int idx[3] = {0, 1, 5};
-  cv::Matx33d covariance;
-  for (int r = 0; r < 3; ++r)
-    for (int k = 0; k < 3; ++k) covariance(r, k) = c[6 * idx[r] + idx[k]];
+  cv::Matx66d full;
+  for (int i = 0; i < 36; ++i) full(i / 6, i % 6) = msg->pose.covariance[i];
+  cv::Matx33d covariance = planarBlock(full);
   // rviz sends 0.25 m^2 and (pi/12)^2: honest for a click. A zero covariance would be overconfident.
   for (int i = 0; i < 3; ++i)
     if (!(covariance(i, i) > 0)) covariance(i, i) = i < 2 ? 0.25 : std::pow(M_PI / 12, 2);
@@ -293,11 +292,12 @@ void PoseEstimatorNodelet::onTfTimer(const ros::TimerEvent&) {
   Pose base_in_odom;
   std::string error;
   ros::Time odom_stamp;
-  if (lookup(odom_frame_, base_frame_, ros::Time(0), &base_in_odom, &error, &odom_stamp)) {
+  const bool have_odometry = lookup(odom_frame_, base_frame_, ros::Time(0), &base_in_odom, &error, &odom_stamp);
+  if (have_odometry) {
     std::lock_guard<std::mutex> lock(state_mutex_);
     localizer_->observeOdometry(odom_stamp.toSec(), base_in_odom);
   }
-  publishKeepOut();
+  publishKeepOut(tf_mode_ == TfMode::kMapToOdom && have_odometry, base_in_odom, odom_stamp);
   if (tf_mode_ != TfMode::kMapToOdom) return;
   Pose map_to_odom;
   {
@@ -317,14 +317,9 @@ void PoseEstimatorNodelet::onTfTimer(const ros::TimerEvent&) {
   tf_broadcaster_.sendTransform(t);
 }
 
-void PoseEstimatorNodelet::publishKeepOut() {
+void PoseEstimatorNodelet::publishKeepOut(bool have_odometry, const Pose& base_in_odom, const ros::Time& odom_stamp) {
   geometry_msgs::PolygonStamped msg;
   msg.header.frame_id = map_frame_;
-  Pose base_in_odom;
-  std::string error;
-  ros::Time odom_stamp;
-  const bool have_odometry = tf_mode_ == TfMode::kMapToOdom &&
-                             lookup(odom_frame_, base_frame_, ros::Time(0), &base_in_odom, &error, &odom_stamp);
   // With odometry the zone is where the odometry last saw the wearer; without, the last fix grown
   // by the speed bound until now.
   msg.header.stamp = have_odometry ? odom_stamp : ros::Time::now();

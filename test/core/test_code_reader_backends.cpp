@@ -17,20 +17,13 @@
 #include "ground_node_localization/sim/still.h"
 #include "ground_node_localization/zxing_decoder.h"
 
+#include "still_test_support.h"
+
 using namespace ground_node_localization;
+using namespace ground_node_localization::still_test;
 namespace sim = ground_node_localization::sim;
 
 namespace {
-
-constexpr double kDeg = M_PI / 180.0;
-constexpr long long kNodeId = 12345;
-
-CameraModel cameraOf(const sim::CameraIntrinsics& c) { return CameraModel(sim::toCalibration(c)); }
-
-NodeMap mapWith(const sim::StillRequest& request) {
-  return NodeMap("map", 0.0, request.model,
-                 {request.node_in_map, GroundNode{777, 5.0, 0.0, 0.0}, GroundNode{4242, 0.0, 5.0, 1.0}});
-}
 
 // Sharp stills at 1.0 - 1.3 m, turned through the full circle (every finder-L orientation).
 sim::StillRequest still(int i) {
@@ -42,13 +35,6 @@ sim::StillRequest still(int i) {
   return request;
 }
 constexpr int kStills = 8;
-
-double maxPointError(const PoseResult& pose, const sim::StillTruth& truth) {
-  double worst = 0;
-  for (int c = 0; c < 9; ++c)
-    worst = std::max(worst, cv::norm(cv::Vec2d(pose.image_points[c].x, pose.image_points[c].y) - truth.cell_centres[c]));
-  return worst;
-}
 
 CodeReaderParams backend(DecoderBackend b, int max_codes) {
   CodeReaderParams p;

@@ -14,29 +14,13 @@
 #include "ground_node_localization/sim/still.h"
 #include "ground_node_localization/sim/warehouse.h"
 
+#include "still_test_support.h"
+
 using namespace ground_node_localization;
+using namespace ground_node_localization::still_test;
 namespace sim = ground_node_localization::sim;
 
 namespace {
-
-constexpr double kDeg = M_PI / 180.0;
-constexpr long long kNodeId = 12345;
-
-CameraModel cameraOf(const sim::CameraIntrinsics& c) { return CameraModel(sim::toCalibration(c)); }
-
-NodeMap mapWith(const sim::StillRequest& request) {
-  // The rendered node plus two others, so that ids of other nodes are "in the map".
-  return NodeMap("map", 0.0, request.model,
-                 {request.node_in_map, GroundNode{777, 5.0, 0.0, 0.0}, GroundNode{4242, 0.0, 5.0, 1.0}});
-}
-
-sim::StillRequest viewRequest(double distance_m, double azimuth_rad, std::uint64_t seed, double tilt_deg = 50.0) {
-  sim::StillRequest request;
-  request.node_in_map = GroundNode{kNodeId, 0.0, 0.0, 0.0};
-  request.camera_in_node = sim::cameraViewingNode(distance_m, tilt_deg * kDeg, azimuth_rad, 0.02);
-  request.seed = seed;
-  return request;
-}
 
 // Index of the candidate nearest the truth (position).
 int nearestCandidate(const PoseResult& pose, const sim::Pose& truth, double* error_m) {
@@ -48,13 +32,6 @@ int nearestCandidate(const PoseResult& pose, const sim::Pose& truth, double* err
   }
   if (error_m) *error_m = best_error;
   return best;
-}
-
-double maxPointError(const PoseResult& pose, const sim::StillTruth& truth) {
-  double worst = 0;
-  for (int c = 0; c < 9; ++c)
-    worst = std::max(worst, cv::norm(cv::Vec2d(pose.image_points[c].x, pose.image_points[c].y) - truth.cell_centres[c]));
-  return worst;
 }
 
 }  // namespace

@@ -214,7 +214,9 @@ if(CATKIN_ENABLE_TESTING)
     ARGS bag:=${TEST_BAG_DIR}/standing.bag node_map:=${TEST_BAG_DIR}/standing_nodes.yaml)
   add_rostest(test/reconfigure_bag.test DEPENDENCIES test_localization_bag
     ARGS bag:=${TEST_BAG_DIR}/standing.bag node_map:=${TEST_BAG_DIR}/standing_nodes.yaml)
-  # Odometry fusion on drifting walks; the fix-rate goals of issue 6 per scenario.
+  # Odometry fusion on drifting walks; the fix-rate goals of issue 6 per scenario. The scenario
+  # comes first in ARGS: catkin names the result file after the arguments up to the first dot,
+  # and the build path may hold one (/tmp/tmp.XXXX), which would make the four runs one file.
   foreach(run fast:0.75 lowlight:0.75 mixed:0.5 slow_planted:0.95)
     string(REPLACE ":" ";" parts ${run})
     list(GET parts 0 scenario)
@@ -224,7 +226,7 @@ if(CATKIN_ENABLE_TESTING)
       set(planted planted:=true)
     endif()
     add_rostest(test/fusion_bag.test DEPENDENCIES test_localization_bag test_bags
-      ARGS dir:=${TEST_BAG_DIR} scenario:=${scenario} min_fix_fraction:=${fix_fraction} ${planted})
+      ARGS scenario:=${scenario} min_fix_fraction:=${fix_fraction} ${planted} dir:=${TEST_BAG_DIR})
   endforeach()
   add_rostest(test/keep_out_bag.test DEPENDENCIES test_localization_bag test_bags
     ARGS bag:=${TEST_BAG_DIR}/fast.bag node_map:=${TEST_BAG_DIR}/fast_nodes.yaml)

@@ -7,6 +7,12 @@ if(NOT CMAKE_BUILD_TYPE)
   set(CMAKE_BUILD_TYPE Release)
 endif()
 add_compile_options(-Wall -Wextra -Wno-unused-parameter)
+# scripts/test --sanitize address,undefined | thread builds a tree of its own with these (issue 11).
+set(GNL_SANITIZE "" CACHE STRING "Sanitizers to build everything with, e.g. address,undefined or thread")
+if(GNL_SANITIZE)
+  add_compile_options(-fsanitize=${GNL_SANITIZE} -fno-omit-frame-pointer -fno-sanitize-recover=all -g)
+  add_link_options(-fsanitize=${GNL_SANITIZE})
+endif()
 
 find_package(catkin REQUIRED COMPONENTS
   roscpp nodelet pluginlib message_generation std_msgs sensor_msgs geometry_msgs nav_msgs
@@ -150,6 +156,8 @@ if(CATKIN_ENABLE_TESTING)
   target_link_libraries(test_odometry_fusion ${PROJECT_NAME}_core gtest_main)
   catkin_add_gtest(test_localizer test/core/test_localizer.cpp)
   target_link_libraries(test_localizer ${PROJECT_NAME}_core gtest_main)
+  catkin_add_gtest(test_odometry_wait_queue test/core/test_odometry_wait_queue.cpp)
+  target_link_libraries(test_odometry_wait_queue ${PROJECT_NAME}_core gtest_main pthread)
   catkin_add_gtest(test_pose_covariance test/core/test_pose_covariance.cpp)
   target_link_libraries(test_pose_covariance ${PROJECT_NAME}_core gtest_main)
 
@@ -169,14 +177,43 @@ if(CATKIN_ENABLE_TESTING)
   catkin_add_gtest(test_code_reader_backends test/core/test_code_reader_backends.cpp TIMEOUT 240)
   target_link_libraries(test_code_reader_backends ${PROJECT_NAME}_sim ${PROJECT_NAME}_core gtest_main)
 
+  # A rostest over files of this build (bags, maps): its paths go into a wrapper launch written into the
+  # build tree, never into ARGS. catkin names a test after its ARGS, and paths there made target names
+  # over 255 bytes in a deep workspace. NAME names the test (short, unique).
+  function(add_bag_rostest name test_file)
+    cmake_parse_arguments(_bag "" "" "ARGS;DEPENDENCIES" ${ARGN})
+    set(_args "")
+    foreach(_a ${_bag_ARGS})
+      string(FIND "${_a}" ":=" _at)
+      string(SUBSTRING "${_a}" 0 ${_at} _key)
+      math(EXPR _at "${_at} + 2")
+      string(SUBSTRING "${_a}" ${_at} -1 _value)
+      string(APPEND _args "    <arg name=\"${_key}\" value=\"${_value}\"/>\n")
+    endforeach()
+    # Named apart from the source .test files: `rostest PACKAGE FILE` must find one file by its name.
+    set(_wrapper ${CMAKE_CURRENT_BINARY_DIR}/rostests/${name}_generated.test)
+    file(WRITE ${_wrapper} "<launch>\n  <!-- written by CMakeLists.txt (add_bag_rostest): ${test_file} with this build's files -->\n"
+                           "  <include file=\"${CMAKE_CURRENT_SOURCE_DIR}/${test_file}\">\n${_args}  </include>\n</launch>\n")
+    add_rostest(${_wrapper} DEPENDENCIES ${_bag_DEPENDENCIES})
+  endfunction()
+
   add_rostest(test/node_map.test)
   add_rostest(test/bad_node_map.test)
   add_rostest(test/bad_input.test)
 
   # --- Bag rostests: bags rendered by the simulator when the tests are built (fixed seeds, short) ---
+  # GNL_TEST_BAG_DIR: bags another tree rendered already (a sanitizer tree uses the main one's; its
+  # instrumented simulator would take many minutes to render them again).
+  set(GNL_TEST_BAG_DIR "" CACHE PATH "Use the test bags rendered in this folder instead of rendering them")
   set(TEST_BAG_DIR ${CMAKE_CURRENT_BINARY_DIR}/test_bags)
+  if(GNL_TEST_BAG_DIR)
+    set(TEST_BAG_DIR ${GNL_TEST_BAG_DIR})
+  endif()
   set(TEST_BAGS)
   function(add_test_bag name scenario seed duration_s)
+    if(GNL_TEST_BAG_DIR)
+      return()
+    endif()
     add_custom_command(OUTPUT ${TEST_BAG_DIR}/${name}.bag
       COMMAND ${CMAKE_COMMAND} -E make_directory ${TEST_BAG_DIR}
       COMMAND $<TARGET_FILE:simulate> --scenario ${scenario} --seed ${seed} --duration ${duration_s}
@@ -197,26 +234,25 @@ if(CATKIN_ENABLE_TESTING)
   catkin_add_executable_with_gtest(test_localization_bag test/ros/test_localization_bag.cpp EXCLUDE_FROM_ALL)
   add_dependencies(test_localization_bag ${PROJECT_NAME}_gencfg ${PROJECT_NAME}_generate_messages_cpp)
   target_link_libraries(test_localization_bag ${catkin_LIBRARIES})
-  add_rostest(test/localization_bag.test DEPENDENCIES test_localization_bag test_bags
+  add_bag_rostest(localization_bag test/localization_bag.test DEPENDENCIES test_localization_bag test_bags
     ARGS bag:=${TEST_BAG_DIR}/standing.bag node_map:=${TEST_BAG_DIR}/standing_nodes.yaml)
-  add_rostest(test/pose_rate_bag.test DEPENDENCIES test_bags
+  add_bag_rostest(pose_rate_bag test/pose_rate_bag.test DEPENDENCIES test_bags
     ARGS bag:=${TEST_BAG_DIR}/standing.bag node_map:=${TEST_BAG_DIR}/standing_nodes.yaml)
-  add_rostest(test/fix_rate_bag.test DEPENDENCIES test_bags
+  add_bag_rostest(fix_rate_bag test/fix_rate_bag.test DEPENDENCIES test_bags
     ARGS bag:=${TEST_BAG_DIR}/standing.bag node_map:=${TEST_BAG_DIR}/standing_nodes.yaml)
-  add_rostest(test/missing_mount_bag.test DEPENDENCIES test_bags
+  add_bag_rostest(missing_mount_bag test/missing_mount_bag.test DEPENDENCIES test_bags
     ARGS bag:=${TEST_BAG_DIR}/standing.bag node_map:=${TEST_BAG_DIR}/standing_nodes.yaml)
   # Zero-copy: a probe nodelet (test only) in the pipeline's manager compares image buffer addresses.
   add_library(${PROJECT_NAME}_test_nodelets EXCLUDE_FROM_ALL test/ros/image_address_probe.cpp)
   add_dependencies(${PROJECT_NAME}_test_nodelets ${PROJECT_NAME}_generate_messages_cpp)
   target_link_libraries(${PROJECT_NAME}_test_nodelets ${catkin_LIBRARIES})
   add_dependencies(tests ${PROJECT_NAME}_test_nodelets)
-  add_rostest(test/zero_copy_bag.test DEPENDENCIES ${PROJECT_NAME}_test_nodelets test_bags
+  add_bag_rostest(zero_copy_bag test/zero_copy_bag.test DEPENDENCIES ${PROJECT_NAME}_test_nodelets test_bags
     ARGS bag:=${TEST_BAG_DIR}/standing.bag node_map:=${TEST_BAG_DIR}/standing_nodes.yaml)
-  add_rostest(test/reconfigure_bag.test DEPENDENCIES test_localization_bag
+  add_bag_rostest(reconfigure_bag test/reconfigure_bag.test DEPENDENCIES test_localization_bag
     ARGS bag:=${TEST_BAG_DIR}/standing.bag node_map:=${TEST_BAG_DIR}/standing_nodes.yaml)
-  # Odometry fusion on drifting walks; the fix-rate goals of issue 6 per scenario. The scenario
-  # comes first in ARGS: catkin names the result file after the arguments up to the first dot,
-  # and the build path may hold one (/tmp/tmp.XXXX), which would make the four runs one file.
+  # Odometry fusion on drifting walks; the fix-rate goals of issue 6 per scenario, one test each
+  # (fusion_bag_SCENARIO).
   foreach(run fast:0.75 lowlight:0.75 mixed:0.5 slow_planted:0.95)
     string(REPLACE ":" ";" parts ${run})
     list(GET parts 0 scenario)
@@ -225,14 +261,17 @@ if(CATKIN_ENABLE_TESTING)
     if(scenario STREQUAL "slow_planted")
       set(planted planted:=true)
     endif()
-    add_rostest(test/fusion_bag.test DEPENDENCIES test_localization_bag test_bags
+    add_bag_rostest(fusion_bag_${scenario} test/fusion_bag.test DEPENDENCIES test_localization_bag test_bags
       ARGS scenario:=${scenario} min_fix_fraction:=${fix_fraction} ${planted} dir:=${TEST_BAG_DIR})
   endforeach()
-  add_rostest(test/keep_out_bag.test DEPENDENCIES test_localization_bag test_bags
+  add_bag_rostest(keep_out_bag test/keep_out_bag.test DEPENDENCIES test_localization_bag test_bags
     ARGS bag:=${TEST_BAG_DIR}/fast.bag node_map:=${TEST_BAG_DIR}/fast_nodes.yaml)
-  add_rostest(test/no_odometry_bag.test DEPENDENCIES test_localization_bag test_bags
+  add_bag_rostest(no_odometry_bag test/no_odometry_bag.test DEPENDENCIES test_localization_bag test_bags
     ARGS bag:=${TEST_BAG_DIR}/standing.bag node_map:=${TEST_BAG_DIR}/standing_nodes.yaml)
-  add_rostest(test/initial_pose_bag.test DEPENDENCIES test_localization_bag test_bags
+  add_bag_rostest(initial_pose_bag test/initial_pose_bag.test DEPENDENCIES test_localization_bag test_bags
+    ARGS bag:=${TEST_BAG_DIR}/fast.bag node_map:=${TEST_BAG_DIR}/fast_nodes.yaml)
+  # Load, run and unload the stages 20 times while a bag plays (issue 11); under ASan in the sanitizer runs.
+  add_bag_rostest(load_unload_bag test/load_unload_bag.test DEPENDENCIES test_bags
     ARGS bag:=${TEST_BAG_DIR}/fast.bag node_map:=${TEST_BAG_DIR}/fast_nodes.yaml)
 endif()
 
@@ -245,11 +284,20 @@ install(TARGETS localize_bag RUNTIME DESTINATION ${CATKIN_PACKAGE_BIN_DESTINATIO
 catkin_install_python(PROGRAMS scripts/evaluate DESTINATION ${CATKIN_PACKAGE_BIN_DESTINATION})
 if(CATKIN_ENABLE_TESTING)
   # rostest: localize_bag under rostest's master on the standing test bag, checked against the truth.
-  add_rostest(test/localize_bag.test DEPENDENCIES localize_bag test_bags
+  add_bag_rostest(localize_bag test/localize_bag.test DEPENDENCIES localize_bag test_bags
     ARGS bag:=${TEST_BAG_DIR}/standing.bag node_map:=${TEST_BAG_DIR}/standing_nodes.yaml)
   # The same checks without rostest: localize_bag starts its own private rosmaster.
   catkin_run_tests_target(localize_bag standalone localize_bag_standalone.xml
-    COMMAND "/usr/bin/python3 ${CMAKE_CURRENT_SOURCE_DIR}/test/ros/test_localize_bag.py --bag ${TEST_BAG_DIR}/standing.bag --node-map ${TEST_BAG_DIR}/standing_nodes.yaml --localize-bag $<TARGET_FILE:localize_bag> --private-master --gtest_output=xml:${CATKIN_TEST_RESULTS_DIR}/${PROJECT_NAME}/localize_bag_standalone.xml"
+    COMMAND "/usr/bin/python3 ${CMAKE_CURRENT_SOURCE_DIR}/test/ros/test_localize_bag.py --bag ${TEST_BAG_DIR}/standing.bag --node-map ${TEST_BAG_DIR}/standing_nodes.yaml --localize-bag $<TARGET_FILE:localize_bag> --params ${CMAKE_CURRENT_SOURCE_DIR}/test/data/trust_first_decoded_node.yaml --private-master --gtest_output=xml:${CATKIN_TEST_RESULTS_DIR}/${PROJECT_NAME}/localize_bag_standalone.xml"
     DEPENDENCIES localize_bag test_bags)
 endif()
 # --- end localize_bag and evaluate ----------------------------------------------------------------
+
+# --- Safety work (issue 11): the fault-injection rostests (test/faults/) and the regression tests of
+# the crashes the fuzzers found (test/fuzz/; the fuzzers themselves build in a clang tree of their
+# own: scripts/fuzz). GNL_FULL_TESTS=ON (scripts/test --full) adds the fault cases CI leaves out.
+option(GNL_FULL_TESTS "Also build and run the long fault-injection and sanitizer rostests" OFF)
+if(CATKIN_ENABLE_TESTING)
+  include(test/faults/faults.cmake OPTIONAL)
+  include(test/fuzz/regressions.cmake OPTIONAL)
+endif()

@@ -84,8 +84,9 @@ pose_estimator:
   projection_max_distance: 0.4  # a back-projected node centre farther than this from every map node names none, metres [0.01, 5.0]
   ambiguity_margin: 0.3  # projection is ambiguous (reported, not guessed) unless the second nearest node is this much farther, metres [0.0, 5.0]
   max_position_sigma: 0.5  # position standard deviation beyond which keep_out is empty and diagnostics say ERROR, metres [0.01, 10.0]
-  keep_out_radius: 0.6  # keep_out radius around the wearer before the 2 sigma margin, metres [0.0, 10.0]
-  speed_bound: 2.0  # without odometry, the keep_out sigma grows by this many metres per second since the fix [0.0, 10.0]
+  keep_out_radius: 0.6  # keep_out radius around the wearer before the sigma margin, metres [0.0, 10.0]
+  keep_out_sigmas: 3.0  # keep_out radius = keep_out_radius + keep_out_sigmas x the position sigma (3: 98.9 % in 2-d) [1.0, 10.0]
+  speed_bound: 2.0  # the keep_out sigma grows by this many metres per second since the last odometry (without odometry: since the last fix) [0.0, 10.0]
   max_fix_sigma: 0.015  # a fix whose position sigma exceeds this is fused (weighted) but not published on ground_node/pose, metres [0.001, 1.0]
   vo_scale_error: 0.02  # odometry distance error, fraction of the path (1 sigma) [0.0, 0.5]
   vo_heading_rw_deg: 0.3  # odometry heading random walk, degrees per sqrt(s) (1 sigma) [0.0, 10.0]
@@ -97,4 +98,9 @@ pose_estimator:
   odometry_overrides_orientation: true  # a clear odometry prediction beats a corner orientation (a decoded code's orientation is never overridden)
   disagreement_policy: 0  # what a decoded id the odometry prediction contradicts does: 0 = trust_odometry (use the node the projection names; count a misread); 1 = refuse (no pose from that frame); 2 = trust_decoded (use the decoded node (the fusion gate may hold it back)) [0, 2]
   disagreement_distance: 0.4  # a decoded node this far from the back-projected node centre disagrees with the odometry, metres [0.01, 5.0]
-  odometry_timeout: 0.2  # a frame waits at most this long (after its stamp) for odometry at its stamp, then goes on without, seconds [0.0, 5.0]
+  odometry_timeout: 0.2  # a frame waits at most this long (wall time since it arrived) for odometry at its stamp, then goes on without; odometry silent longer empties keep_out until a trusted fix, seconds [0.01, 5.0]
+  require_start_confirmation: true  # a start from one decoded node publishes no pose and no keep_out until a second node agrees with it (initialpose and start_node confirm at once); false trusts the first decoded node: no protection from a planted sticker at the start
+  max_odometry_speed: 4.0  # an odometry step faster than this is a reset (VO restart, relocation): keep_out empty until a trusted fix, metres per second [0.5, 100.0]
+  max_odometry_yaw_rate_deg: 573.0  # an odometry turn faster than this is a reset, like max_odometry_speed, degrees per second [30.0, 5000.0]
+  max_stamp_ahead: 0.5  # an image stamped further than this ahead of the ROS clock is refused (a camera clock running ahead), seconds [0.0, 60.0]
+  max_queued_frames: 30  # frames waiting for odometry beyond this many: the oldest goes on without (counted in diagnostics) [1, 1000]

@@ -29,8 +29,9 @@ struct CameraCalibration {
   std::array<double, 9> R{{1, 0, 0, 0, 1, 0, 0, 0, 1}};  ///< rectification (identity for a mono camera)
   std::array<double, 12> P{};          ///< projection of the rectified image (all zero: derive from K)
 
-  /// Empty when usable, else the reason (zero or non-finite focal length, principal point outside
-  /// the image, unknown model, wrong number of coefficients, non-orthonormal R, zero size, ...).
+  /// Empty when usable, else the reason (zero or non-finite focal length, focal length outside 0.1 to
+  /// 20 x the image width, principal point outside the image, unknown model, wrong number of
+  /// coefficients, |D| > 1000, non-orthonormal R, zero size or over 16384 px a side / 64 Mpx, ...).
   std::string validationError() const;
 };
 
@@ -38,6 +39,8 @@ struct CameraCalibration {
 /// distortion_model, distortion_coefficients, rectification_matrix, projection_matrix; the
 /// camera_calibration_parsers format). Throws std::runtime_error "FILE: reason".
 CameraCalibration loadCameraCalibrationYaml(const std::string& path);
+/// The same from YAML text; `path` names it in errors. Throws std::runtime_error only.
+CameraCalibration parseCameraCalibrationYaml(const std::string& text, const std::string& path);
 /// Writes the same format (the tests' and the tools' way to hand a camera around).
 std::string cameraCalibrationToYaml(const CameraCalibration& calibration);
 

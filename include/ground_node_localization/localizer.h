@@ -15,6 +15,7 @@
 // Without odometry (have_odometry false) decoded and oriented nodes still give fixes.
 #pragma once
 
+#include <algorithm>
 #include <deque>
 #include <memory>
 #include <string>
@@ -52,10 +53,20 @@ struct LocalizerParams {
                                          ///< goes into the fusion, weighted, but is not published on its own
                                          ///< (except an inflated one: low_margin_policy)
   bool odometry_overrides_orientation = true;  ///< [bool] a clear prediction beats a corner orientation
-  double keep_out_radius_m = 0.6;        ///< [0, 10] keep-out radius around the wearer before the 2 sigma margin
+  double keep_out_radius_m = 0.6;        ///< [0, 10] keep-out radius around the wearer before the sigma margin
+  double keep_out_sigmas = 3.0;          ///< [1, 10] keep-out radius = keep_out_radius_m + this x sigma
   int keep_out_vertices = 24;            ///< [3, 360] vertices of the keep-out circle
-  double speed_bound_m_s = 2.0;          ///< [0, 10] without odometry, the keep-out sigma grows by this per second
+  double speed_bound_m_s = 2.0;          ///< [0, 10] the keep-out sigma grows by this per second since the last
+                                         ///< odometry (or, without odometry, since the last fix)
+  double odometry_timeout_s = 0.2;       ///< [0.01, 10] odometry silent longer: keep-out empty, and the prediction
+                                         ///< is invalid until a trusted fix restarts it
+  double max_odometry_speed_m_s = 4.0;   ///< [0.5, 100] a faster odometry step is a reset (VO restart, relocation)
+  double max_odometry_yaw_rate_rad_s = 10.0;  ///< [0.5, 100] (573 deg/s) likewise for the heading
+  bool require_start_confirmation = true;  ///< [bool] a start from one decoded node stays unconfirmed (no pose, no
+                                           ///< keep-out) until a second node agrees; false trusts the first decoded
+                                           ///< node at once (no protection from a planted sticker at the start)
   long long start_node_id = -1;          ///< -1: none; else the first unread node seen before any fix is this one
+                                         ///< (an operator's word: it confirms the start)
   bool start_yaw_known = false;          ///< with a start node: the wearer's heading at start is known
   double start_yaw_rad = 0.0;            ///< that heading (map frame), chooses the candidate within 45 degrees
   double height_filter_gain = 0.2;       ///< [0, 1] low-pass gain of the map -> odom height offset per fix
@@ -95,12 +106,17 @@ struct LocalizerResult {
   bool disagreement = false;           ///< a decoded id contradicted the prediction
   bool orientation_conflict = false;   ///< the image's orientation contradicted a clear prediction
   std::string identification_detail;   ///< why projection named no node, when it was tried
+  bool relocated = false;              ///< the estimate moved to another explanation (unconfirmed until a third node)
+  bool relocation_undone = false;      ///< a decoded node agreed with the estimate before the relocation: undone
+  bool confirmed = false;              ///< this fix confirmed the start or a relocation
 };
 
-/// The keep-out zone of the planner (interface.md `ground_node/keep_out`).
+/// The keep-out zone of the planner (interface.md `ground_node/keep_out`, "The keep-out contract").
 struct KeepOut {
   bool valid = false;                  ///< false: publish an empty polygon
-  std::string reason;                  ///< why not valid: "no_absolute_pose", "fix_too_old", "too_uncertain"
+  std::string reason;                  ///< why not valid: "no_absolute_pose", "start_unconfirmed",
+                                       ///< "relocation_unconfirmed", "odometry_jump", "odometry_silent",
+                                       ///< "time_jumped_back", "fix_too_old", "too_uncertain"
   double centre_x = 0.0, centre_y = 0.0;
   double sigma_m = 0.0;
   double radius_m = 0.0;
@@ -139,7 +155,9 @@ class Localizer {
   /// Forgets every fix (time jumped back, a new start).
   void reset();
 
-  /// Odometry seen outside frames (the tf timer): keeps the odometer's path length complete.
+  /// Every odometry sample as it arrives (each tf message): keeps the odometer's path length complete
+  /// and checks the stream: a step faster than max_odometry_speed (a VO restart or relocation) or a
+  /// silence longer than odometry_timeout invalidates the prediction until a trusted fix restarts it.
   void observeOdometry(double stamp_s, const Pose& base_in_odom);
 
   /// A known pose of the wearer (rviz's "2D Pose Estimate"); `covariance` x, y, yaw.
@@ -149,17 +167,39 @@ class Localizer {
   LocalizerResult process(const LocalizerFrame& frame);
 
   bool initialised() const { return fusion_.initialised(); }
-  /// The correction map -> odom (planar from the fusion, plus the height offset); false before any pose.
+  /// Whether the estimate may be trusted: initialised, its start confirmed (a second decoded node agreed
+  /// through the odometry, or initialpose / start node), no unconfirmed relocation, no odometry reset.
+  bool trusted() const { return fusion_.initialised() && untrusted_reason_.empty(); }
+  /// Why not trusted() ("" when it is): the KeepOut reasons.
+  std::string untrustedReason() const;
+  /// The correction map -> odom (planar from the fusion, plus the height offset); false while the
+  /// estimate is not trusted (no pose, a reset, an unconfirmed start or relocation).
   bool mapToOdom(Pose* map_to_odom) const;
-  /// The keep-out zone at `stamp_s`; `have_odometry`: the odometry then reads `base_in_odom`.
-  KeepOut keepOut(double stamp_s, bool have_odometry, const Pose& base_in_odom) const;
+  /// The keep-out zone at `now_s`, the time it describes. `have_odometry`: the latest odometry, stamped
+  /// `odometry_stamp_s` (<= now_s), reads `base_in_odom`; sigma grows at speed_bound from that stamp to
+  /// now_s, and past odometry_timeout the zone is empty unless a later trusted fix bounds the position.
+  KeepOut keepOut(double now_s, bool have_odometry, double odometry_stamp_s, const Pose& base_in_odom);
   /// The predicted planar pose at `stamp_s` (odometry reading `base_in_odom`).
   Prediction predict(double stamp_s, const Pose& base_in_odom) const;
   double lastFixStamp() const { return last_fix_stamp_s_; }
 
  private:
   struct Chosen;
+  // A bound on the wearer's floor position: within sigma_m (1 sigma) of (x, y) at stamp_s, growing at
+  // speed_bound after it.
+  struct Bound {
+    bool valid = false;
+    double stamp_s = 0.0, x = 0.0, y = 0.0, sigma_m = 0.0;
+    long long node_id = -1;
+    double grownSigma(double t, double speed) const { return sigma_m + speed * std::max(0.0, t - stamp_s); }
+  };
   KeepOut circle(double x, double y, double sigma) const;
+  // Forgets the estimate (not the bounds): the odometry jumped, fell silent or went back in time.
+  void invalidate(const std::string& reason);
+  // Whether a fix at (x, y, sigma) lies within keep_out_sigmas of `bound` grown to `stamp_s`.
+  bool consistent(const Bound& bound, double stamp_s, double x, double y, double sigma) const;
+  // After a fix the main fusion accepted: confirms the start or a relocation when it can.
+  void afterAcceptedFix(double stamp_s, const LocalizerResult& out, bool decoded, const Pose2D& fused, double sigma);
 
   const NodeMap& map_;
   LocalizerParams params_;
@@ -169,12 +209,24 @@ class Localizer {
   // say) and restarts from them. A single wrong sticker seen many times never gets there.
   OdometryFusion challenger_;
   std::vector<long long> challenger_nodes_;
+  // A relocation (the challenger won, or held-back fixes restarted the fusion) is not trusted until a
+  // decoded node other than the ones that caused it agrees with it; one that agrees with the estimate
+  // before the relocation instead (two planted stickers at a consistent offset) undoes it.
+  OdometryFusion before_relocation_;
+  std::vector<long long> relocation_nodes_;
+  // Why the estimate is not trusted ("" when it is, see trusted()).
+  std::string untrusted_reason_ = "no_absolute_pose";
+  long long start_node_id_ = -1;       // the decoded node an unconfirmed start rests on
+  bool start_node_pending_ = false;    // params_.start_node_id names the next unread node (until a fix)
   Odometer odometer_;
+  bool have_last_odometry_ = false;    // the odometry stream's latest sample
+  double last_odometry_stamp_s_ = 0.0;
+  Pose2D last_odometry_;
   bool have_height_offset_ = false;
   double height_offset_m_ = 0.0;      // map z of the odom origin
-  bool have_pose_without_odometry_ = false;
-  Pose2D last_pose_without_odometry_;  // map_to_base mode: the last fix, for the keep-out
-  double last_sigma_without_odometry_ = 0.0;
+  Bound trusted_bound_;                // the latest trusted position (a zone or a fix): confirms fixes
+  Bound fix_without_odometry_;         // the latest trusted fix made without odometry: a zone of its own
+  Bound pending_without_odometry_;     // an unconfirmed decoded fix without odometry
   double last_fix_stamp_s_ = -1.0;
 };
 

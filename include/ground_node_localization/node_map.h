@@ -73,6 +73,7 @@ class NodeMap {
  private:
   void index(const std::string& source);  // id table (rejects duplicates) and spatial index
   void indexPositions();
+  static NodeMap loadYaml(const std::string& yaml_text, const std::string& file);  // loadString's body
   static std::optional<NodeMap> tryFastLoad(const std::string& text, const std::string& file);
 
   std::string frame_id_ = "map";

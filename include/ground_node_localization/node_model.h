@@ -24,7 +24,12 @@ struct NodeModel {
   /// Payload of cell `cell` (1..8) of node `id`: id zero-padded to id_digits, then the cell digit.
   std::string payload(long long id, int cell) const;
 
-  /// Empty when the model is self-consistent, else the reason (e.g. cells overlap the edge).
+  /// Digits an ECC 200 square symbol of `code_modules` modules carries (ISO/IEC 16022: two digits per
+  /// data codeword), or 0 when `code_modules` is not a square size this package supports (10..26, even).
+  static int digitCapacity(int code_modules);
+
+  /// Empty when the model is self-consistent, else the reason (e.g. cells overlap the edge, the
+  /// payload does not fit the symbol size).
   std::string validationError() const;
 };
 

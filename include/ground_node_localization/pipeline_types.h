@@ -70,6 +70,11 @@ struct NodeGrid {
 /// Unit quaternion (x, y, z, w), w >= 0, of a rotation matrix (Shepperd's method: stable near 180 deg).
 cv::Vec4d quaternionFromRotation(const cv::Matx33d& rotation);
 
+/// `rect` clipped to an image of `size`, in 64-bit arithmetic: the rectangle may come from a NodeRegion
+/// message (uint32 fields cast to int), where cv::Rect's own area() and operator& overflow int. An
+/// empty rectangle when nothing is left.
+cv::Rect clipToImage(const cv::Rect& rect, const cv::Size& size);
+
 /// Rigid transform of a child frame in a parent frame: p_parent = rotation * p_child + translation
 /// (translation in metres).
 struct Pose {

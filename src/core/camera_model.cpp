@@ -1,8 +1,10 @@
 #include "ground_node_localization/camera_model.h"
 
+#include <algorithm>
 #include <cmath>
 #include <fstream>
 #include <iomanip>
+#include <limits>
 #include <sstream>
 #include <stdexcept>
 
@@ -28,10 +30,39 @@ void readMatrix(const YAML::Node& root, const char* key, std::array<double, N>* 
     if (required) throw std::runtime_error(path + ": missing " + key);
     return;
   }
-  const YAML::Node data = node["data"];
+  const YAML::Node data = node.IsMap() ? node["data"] : YAML::Node();
   if (!data || !data.IsSequence() || data.size() != N)
     throw std::runtime_error(path + ": " + key + ".data must hold " + std::to_string(N) + " numbers");
   for (std::size_t i = 0; i < N; ++i) (*out)[i] = data[i].as<double>();
+}
+
+// Plausibility bounds of a calibration. Image side and area: far beyond any camera this package
+// is for (1280 x 1024), small enough that every per-frame buffer stays bounded.
+constexpr int kMaxImageSidePx = 16384;
+constexpr double kMaxImagePixels = 64e6;
+// Focal length relative to the image width: 0.1 x is a ~160 degree fisheye, 20 x a ~3 degree
+// telephoto; the reference camera has 2400 / 1280 = 1.9. An identity K (fx = 1) or a focal
+// length in the wrong unit (1e6) falls outside.
+constexpr double kMinFocalPerWidth = 0.1;
+constexpr double kMaxFocalPerWidth = 20.0;
+// Distortion coefficients: real lenses stay within a few tens (rational_polynomial's k4..k6 on
+// wide lenses); a larger value is a corrupt calibration, and undistortion would not converge.
+constexpr double kMaxDistortionCoefficient = 1000.0;
+
+// Reads image_width / image_height: checked on the wide value before narrowing to int (no
+// wrap-around of 4294967296 + 1280); the plausible range itself is validationError's.
+int imageSide(const YAML::Node& node, const char* key, const std::string& path) {
+  long long value = 0;
+  try {
+    value = node.as<long long>();
+  } catch (const YAML::Exception&) {
+    throw std::runtime_error(path + ": " + key + " must be an integer, not '" +
+                             (node.IsScalar() ? node.Scalar() : std::string("a list or mapping")) + "'");
+  }
+  if (value < 0 || value > std::numeric_limits<int>::max())
+    throw std::runtime_error(path + ": " + key + " " + std::to_string(value) + " is out of range (at most " +
+                             std::to_string(kMaxImageSidePx) + " px)");
+  return static_cast<int>(value);
 }
 
 }  // namespace
@@ -39,13 +70,24 @@ void readMatrix(const YAML::Node& root, const char* key, std::array<double, N>* 
 std::string CameraCalibration::validationError() const {
   std::ostringstream why;
   const double fx = K[0], fy = K[4], cx = K[2], cy = K[5];
+  double max_abs_d = 0.0;
+  for (double d : D) max_abs_d = std::max(max_abs_d, std::abs(d));
   if (width <= 0 || height <= 0) {
     why << "image size " << width << " x " << height << " is not positive";
+  } else if (width > kMaxImageSidePx || height > kMaxImageSidePx ||
+             static_cast<double>(width) * height > kMaxImagePixels) {
+    why << "image size " << width << " x " << height << " exceeds the limit of " << kMaxImageSidePx
+        << " px a side and " << kMaxImagePixels / 1e6 << " Mpx: check image_width / image_height";
   } else if (!allFinite(K.data(), 9) || !allFinite(R.data(), 9) || !allFinite(P.data(), 12) ||
              !allFinite(D.data(), D.size())) {
     why << "non-finite value in K, D, R or P";
   } else if (!(fx > 0) || !(fy > 0)) {
     why << "focal length fx = " << fx << ", fy = " << fy << " must be > 0 (zero calibration?)";
+  } else if (fx < kMinFocalPerWidth * width || fx > kMaxFocalPerWidth * width || fy < kMinFocalPerWidth * width ||
+             fy > kMaxFocalPerWidth * width) {
+    why << "focal length fx = " << fx << ", fy = " << fy << " px is implausible for a " << width
+        << " px wide image (expected " << kMinFocalPerWidth * width << " to " << kMaxFocalPerWidth * width
+        << " px): K must be the calibrated camera matrix in pixels of this image size, not identity or scaled";
   } else if (K[1] != 0 || K[3] != 0 || K[6] != 0 || K[7] != 0 || K[8] != 1) {
     why << "K is not an intrinsic matrix [fx 0 cx; 0 fy cy; 0 0 1] (skew is not supported)";
   } else if (cx < 0 || cx > width || cy < 0 || cy > height) {
@@ -58,6 +100,9 @@ std::string CameraCalibration::validationError() const {
     why << "plumb_bob needs 5 distortion coefficients, not " << D.size();
   } else if (distortion_model == "rational_polynomial" && D.size() != 8) {
     why << "rational_polynomial needs 8 distortion coefficients, not " << D.size();
+  } else if (max_abs_d > kMaxDistortionCoefficient) {
+    why << "distortion coefficient " << max_abs_d << " is implausible (|D| must be <= " << kMaxDistortionCoefficient
+        << "): recalibrate the camera";
   } else {
     const cv::Matx33d r(R.data());
     const cv::Matx33d err = r * r.t() - cv::Matx33d::eye();
@@ -67,11 +112,18 @@ std::string CameraCalibration::validationError() const {
 }
 
 CameraCalibration loadCameraCalibrationYaml(const std::string& path) {
+  std::ifstream in(path, std::ios::binary);
+  if (!in) throw std::runtime_error(path + ": cannot read the file");
+  std::stringstream text;
+  text << in.rdbuf();
+  if (in.bad()) throw std::runtime_error(path + ": cannot read the file");
+  return parseCameraCalibrationYaml(text.str(), path);
+}
+
+CameraCalibration parseCameraCalibrationYaml(const std::string& text, const std::string& path) {
   YAML::Node root;
   try {
-    root = YAML::LoadFile(path);
-  } catch (const YAML::BadFile&) {
-    throw std::runtime_error(path + ": cannot read the file");
+    root = YAML::Load(text);
   } catch (const YAML::Exception& e) {
     throw std::runtime_error(path + ": " + e.what());
   }
@@ -79,8 +131,8 @@ CameraCalibration loadCameraCalibrationYaml(const std::string& path) {
   try {
     if (!root.IsMap()) throw std::runtime_error(path + ": not a camera calibration YAML");
     if (!root["image_width"] || !root["image_height"]) throw std::runtime_error(path + ": missing image_width/height");
-    calibration.width = root["image_width"].as<int>();
-    calibration.height = root["image_height"].as<int>();
+    calibration.width = imageSide(root["image_width"], "image_width", path);
+    calibration.height = imageSide(root["image_height"], "image_height", path);
     if (root["camera_name"]) calibration.camera_name = root["camera_name"].as<std::string>();
     calibration.distortion_model = root["distortion_model"] ? root["distortion_model"].as<std::string>() : "plumb_bob";
     readMatrix(root, "camera_matrix", &calibration.K, true, path);
@@ -88,7 +140,12 @@ CameraCalibration loadCameraCalibrationYaml(const std::string& path) {
     readMatrix(root, "projection_matrix", &calibration.P, false, path);
     const YAML::Node d = root["distortion_coefficients"];
     if (!d) throw std::runtime_error(path + ": missing distortion_coefficients");
-    for (const auto& value : d["data"]) calibration.D.push_back(value.as<double>());
+    const YAML::Node d_data = d.IsMap() ? d["data"] : YAML::Node();
+    // At most 8 (rational_polynomial); more is refused before anything is stored.
+    if (!d_data || !d_data.IsSequence() || d_data.size() > 8)
+      throw std::runtime_error(path + ": distortion_coefficients.data must hold 5 (plumb_bob) or 8 "
+                                      "(rational_polynomial) numbers");
+    for (const auto& value : d_data) calibration.D.push_back(value.as<double>());
   } catch (const YAML::Exception& e) {
     throw std::runtime_error(path + ": " + e.what());
   }
@@ -105,8 +162,11 @@ std::string cameraCalibrationToYaml(const CameraCalibration& c) {
     for (int i = 0; i < rows * cols; ++i) out << (i ? ", " : "") << data[i];
     out << "]\n";
   };
+  // The name as a YAML scalar, quoted when it needs it ("x: y"), so that the file loads again.
+  YAML::Emitter name;
+  name << (c.camera_name.empty() ? std::string("camera") : c.camera_name);
   out << "image_width: " << c.width << "\nimage_height: " << c.height << "\ncamera_name: "
-      << (c.camera_name.empty() ? "camera" : c.camera_name) << "\n";
+      << (name.good() ? std::string(name.c_str(), name.size()) : c.camera_name) << "\n";
   matrix("camera_matrix", 3, 3, c.K.data());
   out << "distortion_model: " << c.distortion_model << "\n";
   matrix("distortion_coefficients", 1, static_cast<int>(c.D.size()), c.D.data());

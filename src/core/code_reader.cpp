@@ -140,10 +140,15 @@ std::string CodeReader::checkPayload(const std::string& payload, const NodeModel
                                      long long* node_id, int* cell) {
   if (node_id) *node_id = -1;
   if (cell) *cell = -1;
-  if (static_cast<int>(payload.size()) != model.id_digits + 1) return "format";
+  // Any bytes may come out of a decoder (a misread, a foreign code): no exception, no read past
+  // the payload. The model bounds id_digits (1..9), but this is static and may see any model, so
+  // the id is accumulated here, bounded to 18 digits, rather than parsed by std::stoll.
+  if (model.id_digits < 1 || model.id_digits > 18) return "format";
+  if (payload.size() != static_cast<std::size_t>(model.id_digits) + 1) return "format";
   for (char ch : payload)
     if (ch < '0' || ch > '9') return "format";
-  const long long id = std::stoll(payload.substr(0, model.id_digits));
+  long long id = 0;
+  for (int i = 0; i < model.id_digits; ++i) id = id * 10 + (payload[static_cast<std::size_t>(i)] - '0');
   const int c = payload.back() - '0';
   if (node_id) *node_id = id;
   if (cell) *cell = c;
@@ -261,7 +266,8 @@ CodeReadResult CodeReader::readWithGrid(const cv::Mat& image, const NodeGrid& gr
 CodeReadResult CodeReader::read(const cv::Mat& image, const NodeRoi& roi, const NodeGrid* grid) {
   CodeReadResult result;
   Stopwatch stopwatch;
-  if (roi.rect.area() <= 0 || image.empty()) {
+  const cv::Rect rect = clipToImage(roi.rect, image.size());
+  if (rect.area() <= 0 || image.empty()) {
     result.skipped_because = "no_roi";
     result.times.push_back({"decode", stopwatch.elapsedMs()});
     return result;
@@ -273,7 +279,6 @@ CodeReadResult CodeReader::read(const cv::Mat& image, const NodeRoi& roi, const 
   }
   result.attempted = true;
   if (grid && grid->found) return readWithGrid(image, *grid, result, stopwatch);
-  const cv::Rect rect = roi.rect & cv::Rect(0, 0, image.cols, image.rows);
   const cv::Mat view = image(rect);
   // Expected code side from the ROI's sticker estimate, bounded by the camera geometry.
   double code_px = roi.sticker_px > 0 ? roi.sticker_px * model_.cell_size / model_.sticker_size

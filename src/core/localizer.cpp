@@ -60,6 +60,10 @@ std::string LocalizerParams::validate() const {
   check("max_fix_sigma_m", max_fix_sigma_m, 0.001, 1);
   check("keep_out_vertices", keep_out_vertices, 3, 360);
   check("speed_bound_m_s", speed_bound_m_s, 0, 10);
+  check("keep_out_sigmas", keep_out_sigmas, 1, 10);
+  check("odometry_timeout_s", odometry_timeout_s, 0.01, 10);
+  check("max_odometry_speed_m_s", max_odometry_speed_m_s, 0.5, 100);
+  check("max_odometry_yaw_rate_rad_s", max_odometry_yaw_rate_rad_s, 0.5, 100);
   check("height_filter_gain", height_filter_gain, 0, 1);
   check("survey position sigma", survey.position_sigma_m, 0, 0.5);
   check("survey yaw sigma", survey.yaw_sigma_rad, 0, 0.2);
@@ -93,9 +97,11 @@ double Odometer::at(double stamp_s, const Pose2D& base_in_odom) const {
 }
 
 Localizer::Localizer(const NodeMap& map, const LocalizerParams& params)
-    : map_(map), params_(params), fusion_(params.fusion), challenger_(params.fusion) {
+    : map_(map), params_(params), fusion_(params.fusion), challenger_(params.fusion),
+      before_relocation_(params.fusion) {
   const std::string error = params.validate();
   if (!error.empty()) throw std::invalid_argument(error);
+  start_node_pending_ = params.start_node_id >= 0;
 }
 
 void Localizer::setParams(const LocalizerParams& params) {
@@ -104,20 +110,68 @@ void Localizer::setParams(const LocalizerParams& params) {
   params_ = params;
   fusion_.setParams(params.fusion);
   challenger_.setParams(params.fusion);
+  before_relocation_.setParams(params.fusion);
 }
 
 void Localizer::reset() {
+  invalidate("no_absolute_pose");
+  have_last_odometry_ = false;
+  trusted_bound_ = Bound();
+  fix_without_odometry_ = Bound();
+  pending_without_odometry_ = Bound();
+  last_fix_stamp_s_ = -1.0;
+  start_node_pending_ = params_.start_node_id >= 0;
+}
+
+void Localizer::invalidate(const std::string& reason) {
   fusion_.reset();
   challenger_.reset();
   challenger_nodes_.clear();
+  before_relocation_.reset();
+  relocation_nodes_.clear();
   odometer_.reset();
   have_height_offset_ = false;
   height_offset_m_ = 0.0;
-  have_pose_without_odometry_ = false;
-  last_fix_stamp_s_ = -1.0;
+  start_node_id_ = -1;
+  untrusted_reason_ = reason;
 }
 
-void Localizer::observeOdometry(double stamp_s, const Pose& base_in_odom) { odometer_.add(stamp_s, planar(base_in_odom)); }
+std::string Localizer::untrustedReason() const {
+  if (!untrusted_reason_.empty()) return untrusted_reason_;
+  return fusion_.initialised() ? "" : "no_absolute_pose";
+}
+
+void Localizer::observeOdometry(double stamp_s, const Pose& base_in_odom) {
+  const Pose2D odom = planar(base_in_odom);
+  if (!std::isfinite(stamp_s) || !std::isfinite(odom.x) || !std::isfinite(odom.y) || !std::isfinite(odom.yaw)) return;
+  if (have_last_odometry_) {
+    const double dt = stamp_s - last_odometry_stamp_s_;
+    if (dt <= 0.0) {
+      // Older samples (a frame's interpolated odometry) add nothing; time going back by more than a
+      // stamp's jitter (a bag loop, a restarted VO clock) leaves nothing to carry the estimate forward.
+      if (dt < -1.0) {
+        invalidate("time_jumped_back");
+        last_odometry_stamp_s_ = stamp_s;
+        last_odometry_ = odom;
+      }
+      return;
+    }
+    // The step's speed over at least 50 ms, so that the jitter of closely spaced samples is no "jump".
+    const double step_dt = std::max(dt, 0.05);
+    const double step_m = std::hypot(odom.x - last_odometry_.x, odom.y - last_odometry_.y);
+    const double turn_rad = std::fabs(wrapAngle(odom.yaw - last_odometry_.yaw));
+    if (dt > params_.odometry_timeout_s) {
+      if (fusion_.initialised()) invalidate("odometry_silent");
+    } else if (step_m / step_dt > params_.max_odometry_speed_m_s ||
+               turn_rad / step_dt > params_.max_odometry_yaw_rate_rad_s) {
+      if (fusion_.initialised()) invalidate("odometry_jump");
+    }
+  }
+  have_last_odometry_ = true;
+  last_odometry_stamp_s_ = stamp_s;
+  last_odometry_ = odom;
+  odometer_.add(stamp_s, odom);
+}
 
 void Localizer::setInitialPose(double stamp_s, const Pose2D& base_in_map, const cv::Matx33d& covariance,
                                const Pose& base_in_odom) {
@@ -126,6 +180,12 @@ void Localizer::setInitialPose(double stamp_s, const Pose2D& base_in_map, const 
   fusion_.setPose(stamp_s, base_in_map, covariance, odom, odometer_.at(stamp_s, odom));
   challenger_.reset();
   challenger_nodes_.clear();
+  before_relocation_.reset();
+  relocation_nodes_.clear();
+  start_node_pending_ = false;
+  untrusted_reason_.clear();  // an operator's word: trusted
+  trusted_bound_ = {true, stamp_s, base_in_map.x, base_in_map.y,
+                    largestPositionSigma(covariance(0, 0), covariance(0, 1), covariance(1, 1))};
 }
 
 Prediction Localizer::predict(double stamp_s, const Pose& base_in_odom) const {
@@ -134,8 +194,9 @@ Prediction Localizer::predict(double stamp_s, const Pose& base_in_odom) const {
 }
 
 bool Localizer::mapToOdom(Pose* map_to_odom) const {
-  if (!fusion_.initialised()) return false;
+  if (!trusted()) return false;
   const Pose2D c = fusion_.mapToOdom();
+  if (!std::isfinite(c.x) || !std::isfinite(c.y) || !std::isfinite(c.yaw)) return false;  // never NaN on /tf
   *map_to_odom = Pose::rotationZ(c.yaw);
   map_to_odom->translation = {c.x, c.y, height_offset_m_};
   return true;
@@ -147,7 +208,7 @@ KeepOut Localizer::circle(double x, double y, double sigma) const {
   out.centre_x = x;
   out.centre_y = y;
   out.sigma_m = sigma;
-  out.radius_m = params_.keep_out_radius_m + 2.0 * sigma;
+  out.radius_m = params_.keep_out_radius_m + params_.keep_out_sigmas * sigma;
   for (int i = 0; i < params_.keep_out_vertices; ++i) {
     const double a = 2.0 * M_PI * i / params_.keep_out_vertices;
     out.polygon.emplace_back(x + out.radius_m * std::cos(a), y + out.radius_m * std::sin(a));
@@ -155,29 +216,82 @@ KeepOut Localizer::circle(double x, double y, double sigma) const {
   return out;
 }
 
-KeepOut Localizer::keepOut(double stamp_s, bool have_odometry, const Pose& base_in_odom) const {
-  KeepOut none;
-  double x = 0, y = 0, sigma = 0, age = 0;
-  if (fusion_.initialised() && have_odometry) {
-    const Prediction p = predict(stamp_s, base_in_odom);
-    x = p.base_in_map.x, y = p.base_in_map.y, sigma = p.position_sigma_m(), age = p.fix_age_s;
-  } else if (have_pose_without_odometry_) {
-    age = stamp_s - last_fix_stamp_s_;
-    x = last_pose_without_odometry_.x, y = last_pose_without_odometry_.y;
-    sigma = last_sigma_without_odometry_ + params_.speed_bound_m_s * std::max(0.0, age);
-  } else {
-    none.reason = "no_absolute_pose";
+bool Localizer::consistent(const Bound& bound, double stamp_s, double x, double y, double sigma) const {
+  if (!bound.valid || stamp_s - bound.stamp_s > params_.fusion.max_fix_age_s) return false;
+  const double allowed = params_.keep_out_sigmas * (bound.grownSigma(stamp_s, params_.speed_bound_m_s) + sigma);
+  return std::hypot(x - bound.x, y - bound.y) <= allowed;
+}
+
+KeepOut Localizer::keepOut(double now_s, bool have_odometry, double odometry_stamp_s, const Pose& base_in_odom) {
+  // Two bounds may hold the wearer: the odometry's prediction (while the estimate is trusted and the
+  // odometry fresh), and the latest trusted fix made without odometry; the tighter one is the zone.
+  std::string reason = untrustedReason();
+  bool have = false;
+  double x = 0, y = 0, sigma = 0;
+  if (reason.empty()) {
+    const double odometry_age_s = now_s - odometry_stamp_s;
+    if (!have_odometry || odometry_age_s > params_.odometry_timeout_s) {
+      reason = "odometry_silent";
+    } else {
+      const Prediction p = predict(odometry_stamp_s, base_in_odom);
+      if (!p.valid) {
+        reason = "fix_too_old";
+      } else {
+        have = true;
+        x = p.base_in_map.x, y = p.base_in_map.y;
+        sigma = p.position_sigma_m() + params_.speed_bound_m_s * std::max(0.0, odometry_age_s);
+        if (!trusted_bound_.valid || odometry_stamp_s >= trusted_bound_.stamp_s)
+          trusted_bound_ = {true, odometry_stamp_s, x, y, p.position_sigma_m()};
+      }
+    }
+  }
+  if (fix_without_odometry_.valid && now_s - fix_without_odometry_.stamp_s <= params_.fusion.max_fix_age_s) {
+    const double fix_sigma = fix_without_odometry_.grownSigma(now_s, params_.speed_bound_m_s);
+    if (!have || fix_sigma < sigma) {
+      have = true;
+      x = fix_without_odometry_.x, y = fix_without_odometry_.y, sigma = fix_sigma;
+    }
+  } else if (fix_without_odometry_.valid && !have && reason == "no_absolute_pose") {
+    reason = "fix_too_old";
+  }
+  if (!have) {
+    KeepOut none;
+    none.reason = reason;
     return none;
   }
-  if (age > params_.fusion.max_fix_age_s) {
-    none.reason = "fix_too_old";
-  } else if (!(sigma <= params_.fusion.max_position_sigma_m)) {
-    none.reason = "too_uncertain";
-  } else {
-    return circle(x, y, sigma);
+  if (!(sigma <= params_.fusion.max_position_sigma_m)) {
+    KeepOut none;
+    // A fix's bound grown past use while the odometry is silent: the silence is the cause to name.
+    none.reason = reason == "odometry_silent" ? reason : "too_uncertain";
+    none.sigma_m = sigma;
+    return none;
   }
-  none.sigma_m = sigma;
-  return none;
+  return circle(x, y, sigma);
+}
+
+void Localizer::afterAcceptedFix(double stamp_s, const LocalizerResult& out, bool decoded, const Pose2D& fused,
+                                 double sigma) {
+  if (out.verdict == FixVerdict::kInitialised) {
+    // A start from this fix alone: trusted only on an operator's word (start node) or when it lies
+    // where a trusted bound (before an odometry reset, say) puts the wearer.
+    if (out.projection_error_m < 0 || !params_.require_start_confirmation ||
+        consistent(trusted_bound_, stamp_s, fused.x, fused.y, sigma)) {
+      untrusted_reason_.clear();
+    } else {
+      untrusted_reason_ = "start_unconfirmed";
+      start_node_id_ = out.node_id;
+    }
+  } else if (out.verdict == FixVerdict::kFused && decoded) {
+    if (untrusted_reason_ == "start_unconfirmed" && out.node_id != start_node_id_) {
+      untrusted_reason_.clear();  // a second decoded node agreed through the odometry
+    } else if (untrusted_reason_ == "relocation_unconfirmed" &&
+               std::find(relocation_nodes_.begin(), relocation_nodes_.end(), out.node_id) == relocation_nodes_.end()) {
+      untrusted_reason_.clear();  // a third node agrees with the relocation
+      before_relocation_.reset();
+      relocation_nodes_.clear();
+    }
+  }
+  if (untrusted_reason_.empty()) trusted_bound_ = {true, stamp_s, fused.x, fused.y, sigma, out.node_id};
 }
 
 LocalizerResult Localizer::process(const LocalizerFrame& frame) {
@@ -191,8 +305,12 @@ LocalizerResult Localizer::process(const LocalizerFrame& frame) {
   const Pose2D odom = planar(frame.base_in_odom);
   double path_m = 0.0;
   Prediction prediction;
+  if (frame.have_odometry && (!std::isfinite(odom.x) || !std::isfinite(odom.y) || !std::isfinite(odom.yaw))) {
+    out.reason = "odometry_not_finite";
+    return out;
+  }
   if (frame.have_odometry) {
-    odometer_.add(frame.stamp_s, odom);
+    observeOdometry(frame.stamp_s, frame.base_in_odom);
     path_m = odometer_.at(frame.stamp_s, odom);
     prediction = fusion_.predict(frame.stamp_s, odom, path_m);
   }
@@ -259,7 +377,7 @@ LocalizerResult Localizer::process(const LocalizerFrame& frame) {
       out.projection_error_m = projected.distance_m;
       out.disagreement = single_code_id >= 0;
     }
-  } else if (!fusion_.initialised() && !have_pose_without_odometry_ && params_.start_node_id >= 0) {
+  } else if (!fusion_.initialised() && start_node_pending_) {
     node = map_.find(params_.start_node_id);
     if (node) {
       out.identified_by = NodeSource::kProjected;
@@ -271,11 +389,43 @@ LocalizerResult Localizer::process(const LocalizerFrame& frame) {
   // the challenger, which tests the other explanation: that the main estimate is wrong. Decoded
   // fixes of two different nodes agreeing with each other win; the main fusion restarts from them.
   bool challenger_won = false;
+  bool restarted = false;  // an unconfirmed start contradicted by a decoded node: start again from it
+  auto takeDecoded = [&]() {  // the decoded node names this frame's node after all
+    node = decoded;
+    out.identified_by = NodeSource::kDecoded;
+    out.projection_error_m = 0.0;
+    out.reason.clear();
+  };
   auto challenge = [&]() {
     if (!decoded || vision.oriented_by == OrientationSource::kAmbiguous || !frame.have_odometry) return;
+    if (untrusted_reason_ == "start_unconfirmed") {
+      // Two decoded nodes disagree and nothing confirmed the first: the newer one is as good a start.
+      fusion_.reset();
+      restarted = true;
+      takeDecoded();
+      return;
+    }
     const WearerPose w = wearerWithFirst(vision, 0, *decoded, floor_height, frame.camera_in_base, params_.survey, params_.mount);
     const Pose2D fix = planar(w.base_in_map[0]);
     const cv::Matx33d cov = planarBlock(w.covariance);
+    if (untrusted_reason_ == "relocation_unconfirmed" && before_relocation_.initialised() &&
+        std::find(relocation_nodes_.begin(), relocation_nodes_.end(), decoded->id) == relocation_nodes_.end()) {
+      OdometryFusion before = before_relocation_;
+      if (before.addFix(frame.stamp_s, fix, cov, odom, path_m, decoded->id) == FixVerdict::kFused) {
+        // A node the relocation did not explain agrees with the estimate before it: the relocation
+        // came from wrong stickers (two planted at a consistent offset). Undo it.
+        fusion_ = before;
+        before_relocation_.reset();
+        relocation_nodes_.clear();
+        untrusted_reason_.clear();
+        challenger_.reset();
+        challenger_nodes_.clear();
+        challenger_won = true;  // the fix is fused already
+        out.relocation_undone = true;
+        takeDecoded();
+        return;
+      }
+    }
     if (challenger_.addFix(frame.stamp_s, fix, cov, odom, path_m, decoded->id) == FixVerdict::kFused) {
       if (std::find(challenger_nodes_.begin(), challenger_nodes_.end(), decoded->id) == challenger_nodes_.end())
         challenger_nodes_.push_back(decoded->id);
@@ -285,14 +435,18 @@ LocalizerResult Localizer::process(const LocalizerFrame& frame) {
       challenger_nodes_.assign(1, decoded->id);
     }
     if (static_cast<int>(challenger_nodes_.size()) >= std::max(2, params_.fusion.recovery_nodes)) {
+      // A relocation: trusted only once a third node agrees (the zone is empty until then).
+      if (untrusted_reason_.empty()) before_relocation_ = fusion_;
+      for (long long id : challenger_nodes_)
+        if (std::find(relocation_nodes_.begin(), relocation_nodes_.end(), id) == relocation_nodes_.end())
+          relocation_nodes_.push_back(id);
+      untrusted_reason_ = "relocation_unconfirmed";
+      out.relocated = true;
       fusion_ = challenger_;
       challenger_.reset();
       challenger_nodes_.clear();
       challenger_won = true;
-      node = decoded;
-      out.identified_by = NodeSource::kDecoded;
-      out.projection_error_m = 0.0;
-      out.reason.clear();
+      takeDecoded();
     }
   };
   if (out.disagreement) challenge();
@@ -313,7 +467,7 @@ LocalizerResult Localizer::process(const LocalizerFrame& frame) {
   bool inflate = false;
   CandidateChoice choice;
   if (prediction.valid) choice = fusion_.choose(candidates, planarBlock(as_seen.covariance), prediction);
-  if (challenger_won) {
+  if (challenger_won || restarted) {
     chosen = 0;
     out.oriented_by = image_choice;
   } else if (choice.chosen >= 0) {
@@ -325,7 +479,7 @@ LocalizerResult Localizer::process(const LocalizerFrame& frame) {
         if (vision.oriented_by == OrientationSource::kCode || !params_.odometry_overrides_orientation) {
           out.reason = "orientation_disagrees_with_odometry";
           challenge();
-          if (challenger_won) chosen = 0, out.oriented_by = image_choice;
+          if (challenger_won || restarted) chosen = 0, out.oriented_by = image_choice;
         } else {
           chosen = choice.chosen;
           out.oriented_by = ChoiceSource::kOdometry;
@@ -379,28 +533,49 @@ LocalizerResult Localizer::process(const LocalizerFrame& frame) {
 
   // --- 4. fusion
   out.fix_sigma_m = largestPositionSigma(out.covariance(0, 0), out.covariance(0, 1), out.covariance(1, 1));
+  // What can confirm a start or a relocation: a node read, by two agreeing codes, or by one code that
+  // names the very node the projection found (a wrong start would have projected another one).
+  const bool decoded_node = out.identified_by == NodeSource::kDecoded;
   if (frame.have_odometry) {
+    const std::string trust_before = untrusted_reason_;
     if (challenger_won) {
-      out.verdict = FixVerdict::kRecovered;
+      out.verdict = out.relocation_undone ? FixVerdict::kFused : FixVerdict::kRecovered;
     } else {
+      const OdometryFusion before = fusion_;
       out.verdict = fusion_.addFix(frame.stamp_s, planar(out.base_in_map), planarBlock(out.covariance), odom, path_m,
                                    node->id);
+      if (out.verdict == FixVerdict::kRecovered) {
+        // Held-back fixes that agree with each other moved the estimate: a relocation, unconfirmed
+        // until a decoded node agrees with it.
+        if (untrusted_reason_.empty()) before_relocation_ = before;
+        untrusted_reason_ = "relocation_unconfirmed";
+        out.relocated = true;
+      }
     }
     out.fused = true;
     if (out.verdict == FixVerdict::kDoubtful && out.identified_by == NodeSource::kDecoded) {
       challenge();
-      if (challenger_won) out.verdict = FixVerdict::kRecovered;
+      if (challenger_won) out.verdict = out.relocation_undone ? FixVerdict::kFused : FixVerdict::kRecovered;
+      if (restarted) out.verdict = fusion_.addFix(frame.stamp_s, planar(out.base_in_map), planarBlock(out.covariance),
+                                                  odom, path_m, node->id);
     }
     if (out.verdict == FixVerdict::kDoubtful) {
       out.reason = "doubtful_fix";
       return out;
     }
-    // An inflated fix is published on purpose, its covariance showing the doubt (low_margin_policy).
-    if (out.fix_sigma_m > params_.max_fix_sigma_m && !inflate) out.reason = "fix_imprecise";
     if (out.identified_by == NodeSource::kDecoded) {  // a decoded node the main estimate accepts
       challenger_.reset();
       challenger_nodes_.clear();
     }
+    if (!out.relocated && !out.relocation_undone) {
+      const cv::Matx33d anchor = fusion_.anchorCovariance();
+      afterAcceptedFix(frame.stamp_s, out, decoded_node, fusion_.anchorPose(),
+                       largestPositionSigma(anchor(0, 0), anchor(0, 1), anchor(1, 1)));
+    }
+    out.confirmed = !trust_before.empty() && untrusted_reason_.empty();
+    if (out.projection_error_m < 0) start_node_pending_ = false;
+    // An inflated fix is published on purpose, its covariance showing the doubt (low_margin_policy).
+    if (out.fix_sigma_m > params_.max_fix_sigma_m && !inflate) out.reason = "fix_imprecise";
     // The published pose is the fix fused with the prediction (x, y, heading; height and tilt from
     // the fix): steadier than the fix alone. Its covariance stays the fix's own: the Kalman
     // update treats successive fixes as independent, but their calibration, mount and survey
@@ -416,11 +591,34 @@ LocalizerResult Localizer::process(const LocalizerFrame& frame) {
       out.reason = "fix_imprecise";
       return out;
     }
-    have_pose_without_odometry_ = true;
-    last_pose_without_odometry_ = planar(out.base_in_map);
-    const cv::Matx33d c = planarBlock(out.covariance);
-    last_sigma_without_odometry_ = std::sqrt(std::max(c(0, 0), c(1, 1)));
+    // Without odometry a fix bounds the wearer on its own (growing at speed_bound), once trusted: it
+    // lies where a trusted bound puts the wearer, it is the operator's start node, or a second decoded
+    // node agrees with an unconfirmed one within the speed bound.
+    const Pose2D fix = planar(out.base_in_map);
+    const Bound bound{true, frame.stamp_s, fix.x, fix.y, out.fix_sigma_m, node->id};
+    const bool start_node = out.projection_error_m < 0;
+    bool trusted_fix = false;
+    if (start_node || (decoded_node && !params_.require_start_confirmation) ||
+        consistent(trusted_bound_, frame.stamp_s, fix.x, fix.y, out.fix_sigma_m)) {
+      trusted_fix = decoded_node || start_node || out.identified_by == NodeSource::kDecoded;
+    } else if (decoded_node && pending_without_odometry_.valid && pending_without_odometry_.node_id != node->id &&
+               consistent(pending_without_odometry_, frame.stamp_s, fix.x, fix.y, out.fix_sigma_m)) {
+      trusted_fix = true;
+      out.confirmed = true;
+    }
+    if (start_node) start_node_pending_ = false;
+    if (trusted_fix) {
+      fix_without_odometry_ = bound;
+      trusted_bound_ = bound;
+      pending_without_odometry_ = Bound();
+    } else {
+      if (decoded_node) pending_without_odometry_ = bound;
+      out.reason = "start_unconfirmed";
+      return out;
+    }
   }
+  // A start or a relocation nothing confirmed yet publishes no pose: a planted sticker would make it wrong.
+  if (frame.have_odometry && out.reason.empty() && !untrusted_reason_.empty()) out.reason = untrusted_reason_;
   if (out.reason.empty()) last_fix_stamp_s_ = frame.stamp_s;
   return out;
 }

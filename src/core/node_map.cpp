@@ -23,6 +23,30 @@ std::string formatError(const std::string& file, int line, const std::string& re
 
 int lineOf(const YAML::Node& node) { return node.Mark().line + 1; }
 
+// Bounds of the coordinates: a site, not a continent (1000 km), and a yaw in radians. Beyond
+// them a number is a typo or a unit error, double precision no longer resolves millimetres, and
+// toYaml()'s fixed-point lines would not hold it.
+constexpr double kMaxCoordinateM = 1e6;
+constexpr double kMaxYawRad = 1e3;
+
+// A tf frame id is a ROS name: printable ASCII. Control characters and other bytes (invalid
+// UTF-8 from a broken editor, a stray NUL) would reach tf, rviz and every message header.
+std::string frameIdError(const std::string& frame_id) {
+  if (frame_id.empty()) return "frame_id must not be empty";
+  for (unsigned char ch : frame_id)
+    if (ch < 0x20 || ch > 0x7e)
+      return "frame_id must be printable ASCII (a tf frame name such as 'map'), it holds byte " + std::to_string(ch);
+  return "";
+}
+
+bool withinBound(double value, double bound) { return std::abs(value) <= bound; }
+
+std::string boundText(double bound, const char* unit) {
+  std::ostringstream out;
+  out << "[-" << bound << ", " << bound << "] " << unit;
+  return out.str();
+}
+
 // Reads the scalar `node` (named `what` in messages) as a finite double.
 double finiteNumber(const YAML::Node& node, const std::string& what, const std::string& file) {
   if (!node.IsScalar())
@@ -38,19 +62,39 @@ double finiteNumber(const YAML::Node& node, const std::string& what, const std::
   return value;
 }
 
-long long integerNumber(const YAML::Node& node, const std::string& what, const std::string& file) {
+// The same within [-bound, bound] (`unit` names the unit in the message).
+double boundedNumber(const YAML::Node& node, const std::string& what, const std::string& file, double bound,
+                     const char* unit) {
+  const double value = finiteNumber(node, what, file);
+  if (!withinBound(value, bound))
+    throw NodeMapError(file, lineOf(node), what + " " + node.Scalar() + " is out of range " + boundText(bound, unit));
+  return value;
+}
+
+// Reads the scalar `node` as a decimal integer in [min_value, max_value]; checked before any
+// narrowing, so that a huge number is refused by name rather than wrapped around.
+long long integerNumber(const YAML::Node& node, const std::string& what, const std::string& file,
+                        long long min_value, long long max_value, const std::string& hint = "") {
   if (!node.IsScalar()) throw NodeMapError(file, lineOf(node), what + " must be an integer");
   const std::string& text = node.Scalar();
-  std::size_t used = 0;
   long long value = 0;
-  try {
-    value = std::stoll(text, &used, 10);
-  } catch (const std::exception&) {
-    used = 0;
-  }
-  if (used == 0 || used != text.size())
+  const char* begin = text.data();
+  const char* end = begin + text.size();
+  if (begin < end && *begin == '+') ++begin;  // from_chars takes '-' but not '+'
+  const auto parsed = std::from_chars(begin, end, value, 10);
+  const bool out_of_range = parsed.ec == std::errc::result_out_of_range;
+  if (!out_of_range && (parsed.ec != std::errc() || parsed.ptr != end || begin == end))
     throw NodeMapError(file, lineOf(node), what + " must be an integer, not '" + text + "'");
+  if (out_of_range || value < min_value || value > max_value)
+    throw NodeMapError(file, lineOf(node), what + " " + text + " out of range " + std::to_string(min_value) + ".." +
+                                               std::to_string(max_value) + hint);
   return value;
+}
+
+// Same, for the int fields of the node model.
+int smallInteger(const YAML::Node& node, const std::string& what, const std::string& file, int min_value,
+                 int max_value) {
+  return static_cast<int>(integerNumber(node, what, file, min_value, max_value));
 }
 
 // Checks that every key of the map `node` is in `allowed` and none repeats.
@@ -77,9 +121,10 @@ NodeModel parseModel(const YAML::Node& node, const std::string& file) {
   if (node["sticker_size"]) model.sticker_size = finiteNumber(node["sticker_size"], "node_model.sticker_size", file);
   if (node["cell_pitch"]) model.cell_pitch = finiteNumber(node["cell_pitch"], "node_model.cell_pitch", file);
   if (node["cell_size"]) model.cell_size = finiteNumber(node["cell_size"], "node_model.cell_size", file);
+  // The same bounds as NodeModel::validationError(), checked here on the wide value.
   if (node["code_modules"])
-    model.code_modules = static_cast<int>(integerNumber(node["code_modules"], "node_model.code_modules", file));
-  if (node["id_digits"]) model.id_digits = static_cast<int>(integerNumber(node["id_digits"], "node_model.id_digits", file));
+    model.code_modules = smallInteger(node["code_modules"], "node_model.code_modules", file, 10, 26);
+  if (node["id_digits"]) model.id_digits = smallInteger(node["id_digits"], "node_model.id_digits", file, 1, 9);
   const std::string why = model.validationError();
   if (!why.empty()) throw NodeMapError(file, lineOf(node), "node_model: " + why);
   return model;
@@ -93,8 +138,10 @@ NodeMapError::NodeMapError(const std::string& file, int line, const std::string&
 NodeMap::NodeMap(std::string frame_id, double floor_height, NodeModel model, std::vector<GroundNode> nodes,
                  const std::string& source)
     : frame_id_(std::move(frame_id)), floor_height_(floor_height), model_(model), nodes_(std::move(nodes)) {
-  if (frame_id_.empty()) throw NodeMapError(source, 0, "frame_id must not be empty");
-  if (!std::isfinite(floor_height_)) throw NodeMapError(source, 0, "floor_height must be finite");
+  const std::string frame_error = frameIdError(frame_id_);
+  if (!frame_error.empty()) throw NodeMapError(source, 0, frame_error);
+  if (!std::isfinite(floor_height_) || !withinBound(floor_height_, kMaxCoordinateM))
+    throw NodeMapError(source, 0, "floor_height must be finite, in " + boundText(kMaxCoordinateM, "m"));
   const std::string why = model_.validationError();
   if (!why.empty()) throw NodeMapError(source, 0, "node_model: " + why);
   for (std::size_t i = 0; i < nodes_.size(); ++i) {
@@ -104,6 +151,9 @@ NodeMap::NodeMap(std::string frame_id, double floor_height, NodeModel model, std
                                         std::to_string(model_.maxId()));
     if (!std::isfinite(n.x) || !std::isfinite(n.y) || !std::isfinite(n.yaw))
       throw NodeMapError(source, 0, "node " + std::to_string(n.id) + ": non-finite position or yaw");
+    if (!withinBound(n.x, kMaxCoordinateM) || !withinBound(n.y, kMaxCoordinateM) || !withinBound(n.yaw, kMaxYawRad))
+      throw NodeMapError(source, 0, "node " + std::to_string(n.id) + ": x, y must be in " +
+                                        boundText(kMaxCoordinateM, "m") + ", yaw in " + boundText(kMaxYawRad, "rad"));
   }
   index(source);
 }
@@ -143,8 +193,11 @@ void parseHeader(const YAML::Node& root, const std::string& file, std::string* f
   if (!frame) throw NodeMapError(file, 1, "missing key 'frame_id' (the warehouse frame, e.g. 'map')");
   if (!frame.IsScalar() || frame.Scalar().empty())
     throw NodeMapError(file, lineOf(frame), "frame_id must be a non-empty string");
+  const std::string frame_error = frameIdError(frame.Scalar());
+  if (!frame_error.empty()) throw NodeMapError(file, lineOf(frame), frame_error);
   *frame_id = frame.Scalar();
-  if (root["floor_height"]) *floor_height = finiteNumber(root["floor_height"], "floor_height", file);
+  if (root["floor_height"])
+    *floor_height = boundedNumber(root["floor_height"], "floor_height", file, kMaxCoordinateM, "m");
   if (root["node_model"]) *model = parseModel(root["node_model"], file);
 }
 
@@ -187,9 +240,11 @@ bool parseFlowNodeLine(const char* p, const char* end, GroundNode* node) {
       double number = 0.0;
       const auto r = std::from_chars(value, value_end, number);
       if (r.ec != std::errc() || r.ptr != value_end || !std::isfinite(number)) return false;
-      if (key_len == 1 && key[0] == 'x') node->x = number, bit = 2;
-      else if (key_len == 1 && key[0] == 'y') node->y = number, bit = 4;
-      else if (key_len == 3 && !std::strncmp(key, "yaw", 3)) node->yaw = number, bit = 8;
+      // Out of bounds: the full path names it.
+      if (key_len == 1 && key[0] == 'x' && withinBound(number, kMaxCoordinateM)) node->x = number, bit = 2;
+      else if (key_len == 1 && key[0] == 'y' && withinBound(number, kMaxCoordinateM)) node->y = number, bit = 4;
+      else if (key_len == 3 && !std::strncmp(key, "yaw", 3) && withinBound(number, kMaxYawRad))
+        node->yaw = number, bit = 8;
       else return false;
     }
     if (seen & bit) return false;
@@ -258,6 +313,16 @@ std::optional<NodeMap> NodeMap::tryFastLoad(const std::string& text, const std::
 }
 
 NodeMap NodeMap::loadString(const std::string& yaml_text, const std::string& file) {
+  // Every yaml-cpp exception becomes a NodeMapError (the nodelets catch only that): the parser's
+  // and any a conversion throws that the checks below do not foresee.
+  try {
+    return loadYaml(yaml_text, file);
+  } catch (const YAML::Exception& e) {
+    throw NodeMapError(file, e.mark.is_null() ? 0 : e.mark.line + 1, "malformed YAML: " + e.msg);
+  }
+}
+
+NodeMap NodeMap::loadYaml(const std::string& yaml_text, const std::string& file) {
   if (std::optional<NodeMap> fast = tryFastLoad(yaml_text, file)) return std::move(*fast);
 
   YAML::Node root;
@@ -287,14 +352,11 @@ NodeMap NodeMap::loadString(const std::string& yaml_text, const std::string& fil
     for (const char* key : {"id", "x", "y", "yaw"})
       if (!item[key]) throw NodeMapError(file, line, std::string("node is missing '") + key + "'");
     GroundNode n;
-    n.id = integerNumber(item["id"], "id", file);
-    if (n.id < 0 || n.id > map.model_.maxId())
-      throw NodeMapError(file, lineOf(item["id"]), "id " + std::to_string(n.id) + " out of range 0.." +
-                                                        std::to_string(map.model_.maxId()) + " (id_digits = " +
-                                                        std::to_string(map.model_.id_digits) + ")");
-    n.x = finiteNumber(item["x"], "x", file);
-    n.y = finiteNumber(item["y"], "y", file);
-    n.yaw = finiteNumber(item["yaw"], "yaw", file);
+    n.id = integerNumber(item["id"], "id", file, 0, map.model_.maxId(),
+                         " (id_digits = " + std::to_string(map.model_.id_digits) + ")");
+    n.x = boundedNumber(item["x"], "x", file, kMaxCoordinateM, "m");
+    n.y = boundedNumber(item["y"], "y", file, kMaxCoordinateM, "m");
+    n.yaw = boundedNumber(item["yaw"], "yaw", file, kMaxYawRad, "rad");
     const auto inserted = line_of_id.emplace(n.id, line);
     if (!inserted.second)
       throw NodeMapError(file, line, "duplicate node id " + std::to_string(n.id) + " (first at line " +
@@ -308,7 +370,11 @@ NodeMap NodeMap::loadString(const std::string& yaml_text, const std::string& fil
 std::string NodeMap::toYaml() const {
   std::ostringstream out;
   char line[160];
-  out << "frame_id: " << frame_id_ << "\n";
+  // The frame id as a YAML scalar (quoted and escaped when it needs it: "x: y", "#1", ...), so that
+  // every map that loaded writes a file that loads again.
+  YAML::Emitter frame;
+  frame << frame_id_;
+  out << "frame_id: " << (frame.good() ? std::string(frame.c_str(), frame.size()) : frame_id_) << "\n";
   std::snprintf(line, sizeof(line), "floor_height: %.4f\n", floor_height_);
   out << line;
   std::snprintf(line, sizeof(line),

@@ -1,5 +1,6 @@
 #include "ground_node_localization/pipeline_types.h"
 
+#include <algorithm>
 #include <cmath>
 
 #include <opencv2/calib3d.hpp>
@@ -89,6 +90,16 @@ double Pose::angleTo(const Pose& other) const {
   const cv::Matx33d delta = rotation.t() * other.rotation;
   const double c = std::max(-1.0, std::min(1.0, 0.5 * (delta(0, 0) + delta(1, 1) + delta(2, 2) - 1.0)));
   return std::acos(c);
+}
+
+cv::Rect clipToImage(const cv::Rect& rect, const cv::Size& size) {
+  if (rect.width <= 0 || rect.height <= 0) return cv::Rect();
+  const long long x0 = std::max<long long>(rect.x, 0);
+  const long long y0 = std::max<long long>(rect.y, 0);
+  const long long x1 = std::min<long long>(static_cast<long long>(rect.x) + rect.width, size.width);
+  const long long y1 = std::min<long long>(static_cast<long long>(rect.y) + rect.height, size.height);
+  if (x1 <= x0 || y1 <= y0) return cv::Rect();
+  return cv::Rect(static_cast<int>(x0), static_cast<int>(y0), static_cast<int>(x1 - x0), static_cast<int>(y1 - y0));
 }
 
 }  // namespace ground_node_localization

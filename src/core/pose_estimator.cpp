@@ -430,7 +430,7 @@ NodeGrid PoseEstimator::findGrid(const cv::Mat& image, const NodeRoi& roi, const
   };
   if (image.empty() || image.type() != CV_8UC1) return fail(FailureReason::kBadImage, "need mono8", "grid");
   if (!camera.valid()) return fail(FailureReason::kBadCalibration, "no valid camera model", "grid");
-  const cv::Rect rect = roi.rect & cv::Rect(0, 0, image.cols, image.rows);
+  const cv::Rect rect = clipToImage(roi.rect, image.size());
   if (rect.width < 8 || rect.height < 8) return fail(FailureReason::kNoGrid, "region of interest too small", "grid");
   const cv::Mat view = image(rect);
 

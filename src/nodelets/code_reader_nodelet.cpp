@@ -23,6 +23,7 @@
 #include "ground_node_localization/code_reader.h"
 #include "ground_node_localization/pose_estimator.h"
 #include "ground_node_localization/node_map.h"
+#include "callback_guard.h"
 #include "ros_conversions.h"
 #include "nodelet_startup.h"
 #include "stage_params.h"
@@ -45,6 +46,7 @@ class CodeReaderNodelet : public nodelet::Nodelet {
   void onInit() override;
   void connectCb();
   void onFrame(const sensor_msgs::ImageConstPtr& image, const NodeRegionConstPtr& region);
+  void frame(const sensor_msgs::ImageConstPtr& image, const NodeRegionConstPtr& region);
   void onReconfigure(Config& config, uint32_t level);
 
   std::unique_ptr<NodeMap> node_map_;
@@ -62,6 +64,7 @@ class CodeReaderNodelet : public nodelet::Nodelet {
   bool enabled_ = true;  // frame path only
   boost::recursive_mutex config_mutex_;
   std::unique_ptr<dynamic_reconfigure::Server<Config>> reconfigure_server_;
+  Config accepted_config_;  // what a refused reconfigure goes back to
 
   std::mutex connect_mutex_;
   message_filters::Subscriber<sensor_msgs::Image> image_sub_;
@@ -83,6 +86,7 @@ void CodeReaderNodelet::onInit() {
   pending_grid_params_ = gridParams(config);
   pending_enabled_ = config.enabled;
   pending_decode_without_grid_ = config.decode_without_grid;
+  accepted_config_ = config;
   const std::string grid_invalid = pending_grid_params_.validate();
   if (!grid_invalid.empty()) {
     NODELET_FATAL("Parameter out of range: %s (see cfg/CodeReader.cfg)", grid_invalid.c_str());
@@ -103,32 +107,52 @@ void CodeReaderNodelet::onInit() {
 }
 
 void CodeReaderNodelet::connectCb() {
-  std::lock_guard<std::mutex> lock(connect_mutex_);
-  ros::NodeHandle& nh = getNodeHandle();
-  if (codes_pub_.getNumSubscribers() == 0) {
-    image_sub_.unsubscribe();
-    region_sub_.unsubscribe();
-    subscribed_ = false;
-  } else if (!subscribed_) {
-    image_sub_.subscribe(nh, "ground_node/image", 5);
-    region_sub_.subscribe(nh, "ground_node/region", 5);
-    subscribed_ = true;
-  }
+  guarded(getName(), "connect", &diagnostics_, [&]() {
+    std::lock_guard<std::mutex> lock(connect_mutex_);
+    ros::NodeHandle& nh = getNodeHandle();
+    if (codes_pub_.getNumSubscribers() == 0) {
+      image_sub_.unsubscribe();
+      region_sub_.unsubscribe();
+      subscribed_ = false;
+    } else if (!subscribed_) {
+      image_sub_.subscribe(nh, "ground_node/image", 5);
+      region_sub_.subscribe(nh, "ground_node/region", 5);
+      subscribed_ = true;
+    }
+  });
 }
 
+// A refused config goes back to the last accepted one: dynamic_reconfigure stores and advertises the
+// config as this callback leaves it.
 void CodeReaderNodelet::onReconfigure(Config& config, uint32_t) {
-  const CodeReaderParams params = toParams(config);
-  const PoseEstimatorParams grid_params = gridParams(config);
-  if (!acceptReconfigure(params, getName()) || !acceptReconfigure(grid_params, getName())) return;
-  std::lock_guard<std::mutex> lock(params_mutex_);
-  pending_params_ = params;
-  pending_grid_params_ = grid_params;
-  pending_enabled_ = config.enabled;
-  pending_decode_without_grid_ = config.decode_without_grid;
-  params_changed_ = true;
+  acceptOrRestore(getName(), &diagnostics_, config, &accepted_config_, [&]() {
+    const CodeReaderParams params = toParams(config);
+    const PoseEstimatorParams grid_params = gridParams(config);
+    if (!acceptReconfigure(params, getName()) || !acceptReconfigure(grid_params, getName())) return false;
+    std::lock_guard<std::mutex> lock(params_mutex_);
+    pending_params_ = params;
+    pending_grid_params_ = grid_params;
+    pending_enabled_ = config.enabled;
+    pending_decode_without_grid_ = config.decode_without_grid;
+    params_changed_ = true;
+    return true;
+  });
 }
 
 void CodeReaderNodelet::onFrame(const sensor_msgs::ImageConstPtr& image, const NodeRegionConstPtr& region) {
+  if (guarded(getName(), "frame", &diagnostics_, [&]() { frame(image, region); })) return;
+  guarded(getName(), "frame", &diagnostics_, [&]() {  // the next stage still gets this frame, refused
+    CodeReadingPtr out(new CodeReading);
+    out->header = region->header;
+    out->region = *region;
+    out->region.found = false;
+    out->region.reason = "internal_error";
+    out->skipped_because = "internal_error";
+    codes_pub_.publish(out);
+  });
+}
+
+void CodeReaderNodelet::frame(const sensor_msgs::ImageConstPtr& image, const NodeRegionConstPtr& region) {
   Stopwatch total;
   {
     std::lock_guard<std::mutex> lock(params_mutex_);
@@ -157,18 +181,21 @@ void CodeReaderNodelet::onFrame(const sensor_msgs::ImageConstPtr& image, const N
     diagnostics_.refuse("unexpected_encoding", message);
     out->skipped_because = "bad_image";
   } else {
-    cv_bridge::CvImageConstPtr holder = cv_bridge::toCvShare(image);  // no copy
-    out->image_address = reinterpret_cast<uint64_t>(holder->image.data);
+    cv_bridge::CvImageConstPtr holder;  // no copy
+    cv::Mat mono8;
+    const std::string image_error = toMono8(image, &holder, &mono8);
+    if (!image_error.empty()) throw std::invalid_argument(image_error);
+    out->image_address = reinterpret_cast<uint64_t>(mono8.data);
     const NodeRoi roi = roiFromMsg(*region);
     // The grid first: the codes are then decoded cell by cell, and PoseEstimator reuses it.
-    const NodeGrid grid = grid_finder_->findGrid(holder->image, roi, *camera);
+    const NodeGrid grid = grid_finder_->findGrid(mono8, roi, *camera);
     fillGridMsg(grid, out.get());
     if (!enabled_) {
       out->skipped_because = "disabled";
     } else if (!grid.found && !decode_without_grid_) {
       out->skipped_because = "no_grid";  // a payload could not be checked against its cell anyway
     } else {
-      const CodeReadResult result = reader_->read(holder->image, roi, grid.found ? &grid : nullptr);
+      const CodeReadResult result = reader_->read(mono8, roi, grid.found ? &grid : nullptr);
       fillCodeReadingMsg(result, out.get());
       if (result.attempted) {
         ++attempts_;

@@ -24,6 +24,7 @@
 #include "ground_node_localization/NodeRegion.h"
 #include "ground_node_localization/node_detector.h"
 #include "ground_node_localization/node_map.h"
+#include "callback_guard.h"
 #include "ros_conversions.h"
 #include "nodelet_startup.h"
 #include "stage_params.h"
@@ -48,6 +49,7 @@ class NodeDetectorNodelet : public nodelet::Nodelet {
   void connectCb();
   void onCameraInfo(const sensor_msgs::CameraInfoConstPtr& info);
   void onImage(const sensor_msgs::ImageConstPtr& image);
+  void image(const sensor_msgs::ImageConstPtr& image, const Stopwatch& total);
   void onReconfigure(Config& config, uint32_t level);
   void publishRefused(const sensor_msgs::ImageConstPtr& image, const std::string& reason, const std::string& kind,
                       const std::string& message, double ms);
@@ -61,6 +63,7 @@ class NodeDetectorNodelet : public nodelet::Nodelet {
   bool params_changed_ = true;
   boost::recursive_mutex config_mutex_;
   std::unique_ptr<dynamic_reconfigure::Server<Config>> reconfigure_server_;
+  Config accepted_config_;  // what a refused reconfigure goes back to
 
   std::mutex info_mutex_;
   sensor_msgs::CameraInfoConstPtr latest_info_;
@@ -97,7 +100,8 @@ void NodeDetectorNodelet::onInit() {
     }
   }
 
-  pending_params_ = toParams(startupConfig<Config>(pnh, getName(), "cfg/NodeDetector.cfg"));
+  accepted_config_ = startupConfig<Config>(pnh, getName(), "cfg/NodeDetector.cfg");
+  pending_params_ = toParams(accepted_config_);
   reconfigure_server_.reset(new dynamic_reconfigure::Server<Config>(config_mutex_, pnh));
   reconfigure_server_->setCallback(
       boost::bind(&NodeDetectorNodelet::onReconfigure, this, boost::placeholders::_1, boost::placeholders::_2));
@@ -113,30 +117,39 @@ void NodeDetectorNodelet::onInit() {
 }
 
 // Subscribes to the camera only while the region or the image is listened to.
+// Subscribes to the camera only while the region or the image is listened to. subscribe() throws
+// (TransportLoadException) when the transport's plugin is missing: reported, never thrown on.
 void NodeDetectorNodelet::connectCb() {
-  std::lock_guard<std::mutex> lock(connect_mutex_);
-  const bool wanted = region_pub_.getNumSubscribers() > 0 || image_pub_.getNumSubscribers() > 0;
-  if (!wanted) {
-    image_sub_.shutdown();
-    info_sub_.shutdown();
-  } else if (!image_sub_) {
-    ros::NodeHandle& nh = getNodeHandle();
-    const image_transport::TransportHints hints("raw", ros::TransportHints(), getPrivateNodeHandle());
-    image_sub_ = it_->subscribe("camera/image_raw", 2, &NodeDetectorNodelet::onImage, this, hints);
-    const std::string info_topic = image_transport::getCameraInfoTopic(image_topic_);
-    info_sub_ = nh.subscribe(info_topic, 2, &NodeDetectorNodelet::onCameraInfo, this);
-    first_image_at_ = ros::WallTime();
-    NODELET_INFO("Subscribed to %s (transport %s) and %s", image_topic_.c_str(), hints.getTransport().c_str(),
-                 info_topic.c_str());
-  }
+  guarded(getName(), "connect", &diagnostics_, [&]() {
+    std::lock_guard<std::mutex> lock(connect_mutex_);
+    const bool wanted = region_pub_.getNumSubscribers() > 0 || image_pub_.getNumSubscribers() > 0;
+    if (!wanted) {
+      image_sub_.shutdown();
+      info_sub_.shutdown();
+    } else if (!image_sub_) {
+      ros::NodeHandle& nh = getNodeHandle();
+      const image_transport::TransportHints hints("raw", ros::TransportHints(), getPrivateNodeHandle());
+      image_sub_ = it_->subscribe("camera/image_raw", 2, &NodeDetectorNodelet::onImage, this, hints);
+      const std::string info_topic = image_transport::getCameraInfoTopic(image_topic_);
+      info_sub_ = nh.subscribe(info_topic, 2, &NodeDetectorNodelet::onCameraInfo, this);
+      first_image_at_ = ros::WallTime();
+      NODELET_INFO("Subscribed to %s (transport %s) and %s", image_topic_.c_str(), hints.getTransport().c_str(),
+                   info_topic.c_str());
+    }
+  });
 }
 
+// A refused config goes back to the last accepted one: dynamic_reconfigure stores and advertises the
+// config as this callback leaves it.
 void NodeDetectorNodelet::onReconfigure(Config& config, uint32_t) {
-  const NodeDetectorParams params = toParams(config);
-  if (!acceptReconfigure(params, getName())) return;
-  std::lock_guard<std::mutex> lock(params_mutex_);
-  pending_params_ = params;
-  params_changed_ = true;
+  acceptOrRestore(getName(), &diagnostics_, config, &accepted_config_, [&]() {
+    const NodeDetectorParams params = toParams(config);
+    if (!acceptReconfigure(params, getName())) return false;
+    std::lock_guard<std::mutex> lock(params_mutex_);
+    pending_params_ = params;
+    params_changed_ = true;
+    return true;
+  });
 }
 
 void NodeDetectorNodelet::onCameraInfo(const sensor_msgs::CameraInfoConstPtr& info) {
@@ -165,8 +178,16 @@ void NodeDetectorNodelet::publishRefused(const sensor_msgs::ImageConstPtr& image
   region_pub_.publish(region);
 }
 
-void NodeDetectorNodelet::onImage(const sensor_msgs::ImageConstPtr& image) {
-  Stopwatch total;
+void NodeDetectorNodelet::onImage(const sensor_msgs::ImageConstPtr& msg) {
+  const Stopwatch total;
+  if (guarded(getName(), "image", &diagnostics_, [&]() { image(msg, total); })) return;
+  // The later stages still get this frame, refused, so that none of them waits for it.
+  guarded(getName(), "image", &diagnostics_, [&]() {
+    publishRefused(msg, "internal_error", "", "", total.elapsedMs());
+  });
+}
+
+void NodeDetectorNodelet::image(const sensor_msgs::ImageConstPtr& image, const Stopwatch& total) {
   if (time_jump_.jumpedBack(image->header.stamp.toSec())) {
     NODELET_WARN("Image time jumped backwards (bag loop or restarted clock): state reset");
     std::lock_guard<std::mutex> lock(info_mutex_);

@@ -18,6 +18,7 @@
 
 #include "ground_node_localization/NodeDetection.h"
 #include "ground_node_localization/node_map.h"
+#include "callback_guard.h"
 #include "nodelet_startup.h"
 
 namespace ground_node_localization {
@@ -26,10 +27,14 @@ class NodeMapPublisherNodelet : public nodelet::Nodelet {
  private:
   void onInit() override;
   void onPose(const geometry_msgs::PoseWithCovarianceStampedConstPtr& pose);
+  void relabelAt(const geometry_msgs::PoseWithCovarianceStampedConstPtr& pose);
   void onDetection(const NodeDetectionConstPtr& detection);
+  void showNodeInView(const NodeDetectionConstPtr& detection);
   void onCandidates(const geometry_msgs::PoseArrayConstPtr& candidates);
+  void showCandidates(const geometry_msgs::PoseArrayConstPtr& candidates);
   void publishPartial(const visualization_msgs::MarkerArray& array);
   void onConnect(const ros::SingleSubscriberPublisher& subscriber);
+  void sendMapTo(const ros::SingleSubscriberPublisher& subscriber);
 
   visualization_msgs::Marker baseMarker(const std::string& ns, int id, int type) const;
   visualization_msgs::MarkerArray mapMarkers() const;
@@ -166,6 +171,10 @@ visualization_msgs::MarkerArray NodeMapPublisherNodelet::relabel(double x, doubl
 }
 
 void NodeMapPublisherNodelet::onPose(const geometry_msgs::PoseWithCovarianceStampedConstPtr& pose) {
+  guarded(getName(), "pose", nullptr, [&]() { relabelAt(pose); });
+}
+
+void NodeMapPublisherNodelet::relabelAt(const geometry_msgs::PoseWithCovarianceStampedConstPtr& pose) {
   const double x = pose->pose.pose.position.x, y = pose->pose.pose.position.y;
   if (!std::isfinite(x) || !std::isfinite(y)) return;
   std::lock_guard<std::mutex> lock(mutex_);
@@ -182,6 +191,10 @@ void NodeMapPublisherNodelet::publishPartial(const visualization_msgs::MarkerArr
 }
 
 void NodeMapPublisherNodelet::onDetection(const NodeDetectionConstPtr& detection) {
+  guarded(getName(), "detection", nullptr, [&]() { showNodeInView(detection); });
+}
+
+void NodeMapPublisherNodelet::showNodeInView(const NodeDetectionConstPtr& detection) {
   visualization_msgs::MarkerArray array;
   visualization_msgs::Marker m = baseMarker("node_in_view", 0, visualization_msgs::Marker::CUBE);
   const GroundNode* node = detection->has_node && detection->node_id >= 0 ? map_.find(detection->node_id) : nullptr;
@@ -208,6 +221,10 @@ void NodeMapPublisherNodelet::onDetection(const NodeDetectionConstPtr& detection
 }
 
 void NodeMapPublisherNodelet::onCandidates(const geometry_msgs::PoseArrayConstPtr& candidates) {
+  guarded(getName(), "candidates", nullptr, [&]() { showCandidates(candidates); });
+}
+
+void NodeMapPublisherNodelet::showCandidates(const geometry_msgs::PoseArrayConstPtr& candidates) {
   visualization_msgs::MarkerArray array;
   for (int i = 0; i < 4; ++i) {
     visualization_msgs::Marker m = baseMarker("candidates", i, visualization_msgs::Marker::ARROW);
@@ -230,6 +247,10 @@ void NodeMapPublisherNodelet::onCandidates(const geometry_msgs::PoseArrayConstPt
 }
 
 void NodeMapPublisherNodelet::onConnect(const ros::SingleSubscriberPublisher& subscriber) {
+  guarded(getName(), "connect", nullptr, [&]() { sendMapTo(subscriber); });
+}
+
+void NodeMapPublisherNodelet::sendMapTo(const ros::SingleSubscriberPublisher& subscriber) {
   std::lock_guard<std::mutex> lock(mutex_);
   if (latched_is_full_map_) return;  // the latched message already holds everything
   visualization_msgs::MarkerArray all = map_markers_;

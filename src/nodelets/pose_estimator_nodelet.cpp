@@ -10,8 +10,12 @@
 // chosen, accepted candidate ground_node/pose (and, in map_to_base mode, tf map -> base).
 //
 // The tf timer (tf_rate) broadcasts the fusion's map -> odom stamped ahead by transform_tolerance
-// (amcl style; map_to_odom mode) and publishes ground_node/keep_out. It never subscribes lazily:
-// it broadcasts tf, which nobody "subscribes" to.
+// (amcl style; map_to_odom mode, only while the estimate is trusted) and publishes ground_node/keep_out
+// stamped now, the time it describes (interface.md, "The keep-out contract"). It never subscribes
+// lazily: it broadcasts tf, which nobody "subscribes" to. Every tf message also feeds the odometry
+// stream to the Localizer, which recognises jumps and silences in it.
+//
+// Every callback runs through guarded(): nothing it throws reaches roscpp (and ends the manager).
 #include <cv_bridge/cv_bridge.h>
 #include <dynamic_reconfigure/server.h>
 #include <geometry_msgs/PolygonStamped.h>
@@ -27,8 +31,8 @@
 #include <tf2_ros/transform_listener.h>
 
 #include <boost/thread/recursive_mutex.hpp>
+#include <atomic>
 #include <cmath>
-#include <deque>
 #include <memory>
 #include <mutex>
 
@@ -36,9 +40,11 @@
 #include "ground_node_localization/NodeDetection.h"
 #include "ground_node_localization/PoseEstimatorConfig.h"
 #include "ground_node_localization/localizer.h"
+#include "ground_node_localization/odometry_wait_queue.h"
 #include "ground_node_localization/pipeline.h"
 #include "ground_node_localization/pose_estimator.h"
 #include "ground_node_localization/wearer_pose.h"
+#include "callback_guard.h"
 #include "nodelet_startup.h"
 #include "ros_conversions.h"
 #include "stage_diagnostics.h"
@@ -49,13 +55,17 @@ namespace ground_node_localization {
 class PoseEstimatorNodelet : public nodelet::Nodelet {
  public:
   // Inputs, tf callbacks and timers stop first, so that no callback runs while the members go away.
+  // The tf listener calls back from a thread of its own: disconnected, then destroyed (which joins
+  // that thread), so that a call in flight has ended before anything it uses is gone.
   ~PoseEstimatorNodelet() override {
+    shutting_down_ = true;
+    if (tf_buffer_) tf_buffer_->_removeTransformsChangedListener(tf_changed_);
+    tf_listener_.reset();
     diagnostics_.stop();
     tf_timer_.stop();
     image_sub_.unsubscribe();
     codes_sub_.unsubscribe();
     initial_pose_sub_.shutdown();
-    if (tf_buffer_) tf_buffer_->_removeTransformsChangedListener(tf_changed_);
   }
 
  private:
@@ -77,7 +87,16 @@ class PoseEstimatorNodelet : public nodelet::Nodelet {
   void onReconfigure(Config& config, uint32_t level);
   void onTfTimer(const ros::TimerEvent&);
   void onInitialPose(const geometry_msgs::PoseWithCovarianceStampedConstPtr& msg);
+  void onTfChanged();
+  void frame(const sensor_msgs::ImageConstPtr& image, const CodeReadingConstPtr& codes);
+  void tfTimer();
+  void initialPose(const geometry_msgs::PoseWithCovarianceStamped& msg);
+  /// Takes the parameters a reconfigure accepted into the Localizer and the queue (frame and timer).
+  void applyFusionParams();
+  /// Feeds the latest odometry sample to the Localizer; false when there is none.
+  bool observeLatestOdometry(Pose* base_in_odom, ros::Time* stamp);
   void serveJobs();
+  void leaveQueue(Job& job, bool have_odometry, const Pose& base_in_odom, QueueExit exit);
   void finishJob(Job& job, bool have_odometry, const Pose& base_in_odom);
   /// `have_odometry`: the latest odometry (map_to_odom mode) reads `base_in_odom` at `odom_stamp`.
   void publishKeepOut(bool have_odometry, const Pose& base_in_odom, const ros::Time& odom_stamp);
@@ -96,7 +115,11 @@ class PoseEstimatorNodelet : public nodelet::Nodelet {
   PoseEstimatorParams pending_params_;
   LocalizerParams pending_localizer_params_;
   double pending_odometry_timeout_s_ = 0.2;
-  bool params_changed_ = true;
+  double pending_max_stamp_ahead_s_ = 0.5;
+  int pending_max_queued_frames_ = 30;
+  bool params_changed_ = true;          // the estimator (frame path) takes the new parameters
+  bool fusion_params_changed_ = false;  // the Localizer and the queue take them
+  Config accepted_config_;              // the last config accepted: what a refused reconfigure goes back to
   boost::recursive_mutex config_mutex_;
   std::unique_ptr<dynamic_reconfigure::Server<Config>> reconfigure_server_;
 
@@ -112,10 +135,10 @@ class PoseEstimatorNodelet : public nodelet::Nodelet {
   boost::signals2::connection tf_changed_;
   tf2_ros::TransformBroadcaster tf_broadcaster_;
 
-  // The fusion state and the frames waiting for odometry; jobs_mutex_ before state_mutex_.
-  std::mutex jobs_mutex_;
-  std::deque<Job> jobs_;
-  double odometry_timeout_s_ = 0.2;  // under jobs_mutex_
+  // The frames waiting for odometry (the queue's lock before state_mutex_) and the fusion state.
+  OdometryWaitQueue<Job> queue_{30, 0.2};
+  std::string odometry_error_;  // serve() only (under the queue's lock): why the odometry was not there
+  std::atomic<double> max_stamp_ahead_s_{0.5};
   std::mutex state_mutex_;
   std::unique_ptr<Localizer> localizer_;
   ros::Timer tf_timer_;
@@ -126,7 +149,10 @@ class PoseEstimatorNodelet : public nodelet::Nodelet {
   ros::Subscriber initial_pose_sub_;
   ros::Publisher pose_pub_, candidates_pub_, detections_pub_, debug_pub_, keep_out_pub_;
 
-  long frames_with_node_ = 0, fixes_ = 0;  // under jobs_mutex_
+  long frames_with_node_ = 0, fixes_ = 0;  // finishJob only (under the queue's lock)
+  ros::Time last_observed_odometry_;      // under state_mutex_
+  bool keep_out_valid_ = false;           // tf timer only
+  std::atomic<bool> shutting_down_{false};
   StageDiagnostics diagnostics_;
 };
 
@@ -178,7 +204,11 @@ void PoseEstimatorNodelet::onInit() {
     if (localizer_params.start_yaw_known) localizer_params.start_yaw_rad = start_yaw_deg * M_PI / 180.0;
   }
   pending_localizer_params_ = localizer_params;
-  odometry_timeout_s_ = pending_odometry_timeout_s_ = config.odometry_timeout;
+  accepted_config_ = config;
+  pending_odometry_timeout_s_ = config.odometry_timeout;
+  max_stamp_ahead_s_ = pending_max_stamp_ahead_s_ = config.max_stamp_ahead;
+  pending_max_queued_frames_ = config.max_queued_frames;
+  queue_.setLimits(static_cast<std::size_t>(config.max_queued_frames), config.odometry_timeout);
   localizer_.reset(new Localizer(*node_map_, localizer_params));
   reconfigure_server_.reset(new dynamic_reconfigure::Server<Config>(config_mutex_, pnh));
   reconfigure_server_->setCallback(
@@ -198,7 +228,7 @@ void PoseEstimatorNodelet::onInit() {
   tf_timer_ = nh.createTimer(ros::Duration(1.0 / tf_rate_hz_), &PoseEstimatorNodelet::onTfTimer, this);
   initial_pose_sub_ = nh.subscribe("initialpose", 2, &PoseEstimatorNodelet::onInitialPose, this);
   // Frames waiting for odometry are served as soon as tf has it (called without tf's lock held).
-  tf_changed_ = tf_buffer_->_addTransformsChangedListener(boost::bind(&PoseEstimatorNodelet::serveJobs, this));
+  tf_changed_ = tf_buffer_->_addTransformsChangedListener(boost::bind(&PoseEstimatorNodelet::onTfChanged, this));
 
   sync_.reset(new message_filters::TimeSynchronizer<sensor_msgs::Image, CodeReading>(10));
   sync_->connectInput(image_sub_, codes_sub_);
@@ -211,35 +241,50 @@ void PoseEstimatorNodelet::onInit() {
                start_node >= 0 ? (", start node " + std::to_string(start_node)).c_str() : "");
 }
 
+// A refused config goes back to the last accepted one: dynamic_reconfigure stores and advertises the
+// config as this callback leaves it.
 void PoseEstimatorNodelet::onReconfigure(Config& config, uint32_t) {
-  const PoseEstimatorParams params = toParams(config);
-  if (!acceptReconfigure(params, getName())) return;
-  LocalizerParams localizer_params = localizerParams(config);
   std::lock_guard<std::mutex> lock(params_mutex_);
-  localizer_params.start_node_id = pending_localizer_params_.start_node_id;
-  localizer_params.start_yaw_known = pending_localizer_params_.start_yaw_known;
-  localizer_params.start_yaw_rad = pending_localizer_params_.start_yaw_rad;
-  const std::string error = localizer_params.validate();
-  if (!error.empty()) {
-    NODELET_ERROR("%s: reconfigure refused: %s", getName().c_str(), error.c_str());
-    return;
-  }
-  pending_params_ = params;
-  pending_localizer_params_ = localizer_params;
-  pending_odometry_timeout_s_ = config.odometry_timeout;
-  params_changed_ = true;
+  acceptOrRestore(getName(), &diagnostics_, config, &accepted_config_, [&]() {
+    const PoseEstimatorParams params = toParams(config);
+    if (!acceptReconfigure(params, getName())) return false;
+    LocalizerParams localizer_params = localizerParams(config);
+    localizer_params.start_node_id = pending_localizer_params_.start_node_id;
+    localizer_params.start_yaw_known = pending_localizer_params_.start_yaw_known;
+    localizer_params.start_yaw_rad = pending_localizer_params_.start_yaw_rad;
+    const std::string error = localizer_params.validate();
+    if (!error.empty()) {
+      NODELET_ERROR("%s: reconfigure refused: %s", getName().c_str(), error.c_str());
+      return false;
+    }
+    pending_params_ = params;
+    pending_localizer_params_ = localizer_params;
+    pending_odometry_timeout_s_ = config.odometry_timeout;
+    pending_max_stamp_ahead_s_ = config.max_stamp_ahead;
+    pending_max_queued_frames_ = config.max_queued_frames;
+    params_changed_ = fusion_params_changed_ = true;
+    return true;
+  });
+}
+
+void PoseEstimatorNodelet::applyFusionParams() {
+  std::lock_guard<std::mutex> lock(params_mutex_);
+  if (!fusion_params_changed_) return;
+  queue_.setLimits(static_cast<std::size_t>(pending_max_queued_frames_), pending_odometry_timeout_s_);
+  max_stamp_ahead_s_ = pending_max_stamp_ahead_s_;
+  std::lock_guard<std::mutex> state_lock(state_mutex_);
+  localizer_->setParams(pending_localizer_params_);
+  fusion_params_changed_ = false;
 }
 
 void PoseEstimatorNodelet::resetState(const std::string& why) {
   NODELET_WARN("%s: state reset (tf buffer cleared, fusion restarted: no pose until the next fix)", why.c_str());
   tf_buffer_->clear();
-  std::lock_guard<std::mutex> jobs_lock(jobs_mutex_);
-  for (Job& job : jobs_) {
+  queue_.clear([this](Job& job, bool, const Pose&, QueueExit) {
     job.detection->reason = "time_jumped_back";
     job.detection->has_node = false;
     detections_pub_.publish(job.detection);
-  }
-  jobs_.clear();
+  });
   std::lock_guard<std::mutex> lock(state_mutex_);
   localizer_->reset();
 }
@@ -258,15 +303,54 @@ bool PoseEstimatorNodelet::lookup(const std::string& target, const std::string& 
 }
 
 void PoseEstimatorNodelet::onInitialPose(const geometry_msgs::PoseWithCovarianceStampedConstPtr& msg) {
-  const std::string frame = msg->header.frame_id.empty() ? map_frame_ : msg->header.frame_id;
+  guarded(getName(), "initialpose", &diagnostics_, [&]() { initialPose(*msg); });
+}
+
+namespace {
+
+// An initial pose that is not a pose (NaN, a quaternion far from unit length, a covariance that is
+// not positive semi-definite) is refused: taken, it would put NaN on /tf.
+std::string initialPoseProblem(const geometry_msgs::PoseWithCovarianceStamped& msg) {
+  const geometry_msgs::Pose& p = msg.pose.pose;
+  const double values[7] = {p.position.x, p.position.y, p.position.z, p.orientation.x, p.orientation.y,
+                            p.orientation.z, p.orientation.w};
+  for (double v : values)
+    if (!std::isfinite(v)) return "a position or orientation value is not finite";
+  for (double v : msg.pose.covariance)
+    if (!std::isfinite(v)) return "a covariance value is not finite";
+  const double norm = std::sqrt(values[3] * values[3] + values[4] * values[4] + values[5] * values[5] +
+                                values[6] * values[6]);
+  if (std::fabs(norm - 1.0) > 1e-3) return "the orientation quaternion has length " + std::to_string(norm) + ", not 1";
+  cv::Matx66d full;
+  for (int i = 0; i < 36; ++i) full(i / 6, i % 6) = msg.pose.covariance[i];
+  const cv::Matx33d planar = planarBlock(full);
+  if (cv::norm(planar - planar.t(), cv::NORM_INF) > 1e-9 * (1.0 + cv::norm(planar, cv::NORM_INF)))
+    return "the x, y, yaw covariance is not symmetric";
+  cv::Vec3d eigenvalues;
+  cv::eigen(planar, eigenvalues);
+  if (eigenvalues[2] < -1e-12) return "the x, y, yaw covariance is not positive semi-definite";
+  return "";
+}
+
+}  // namespace
+
+void PoseEstimatorNodelet::initialPose(const geometry_msgs::PoseWithCovarianceStamped& msg) {
+  const std::string frame = msg.header.frame_id.empty() ? map_frame_ : msg.header.frame_id;
   if (frame != map_frame_) {
     NODELET_ERROR_THROTTLE(5.0, "initialpose in frame '%s' ignored: give it in '%s'", frame.c_str(), map_frame_.c_str());
     diagnostics_.refuse("initialpose_frame", "initialpose not in " + map_frame_);
     return;
   }
-  const Pose base_in_map = fromPoseMsg(msg->pose.pose);
+  const std::string problem = initialPoseProblem(msg);
+  if (!problem.empty()) {
+    const std::string message = "initialpose refused: " + problem + "; the state is unchanged";
+    NODELET_ERROR_THROTTLE(5.0, "%s", message.c_str());
+    diagnostics_.refuse("bad_initialpose", message);
+    return;
+  }
+  const Pose base_in_map = fromPoseMsg(msg.pose.pose);
   cv::Matx66d full;
-  for (int i = 0; i < 36; ++i) full(i / 6, i % 6) = msg->pose.covariance[i];
+  for (int i = 0; i < 36; ++i) full(i / 6, i % 6) = msg.pose.covariance[i];
   cv::Matx33d covariance = planarBlock(full);
   // rviz sends 0.25 m^2 and (pi/12)^2: honest for a click. A zero covariance would be overconfident.
   for (int i = 0; i < 3; ++i)
@@ -287,22 +371,47 @@ void PoseEstimatorNodelet::onInitialPose(const geometry_msgs::PoseWithCovariance
                base_in_map.translation[1], Pose2D::fromPose(base_in_map).yaw * 180 / M_PI, map_frame_.c_str());
 }
 
-void PoseEstimatorNodelet::onTfTimer(const ros::TimerEvent&) {
-  serveJobs();  // ends the waits that timed out
-  Pose base_in_odom;
+bool PoseEstimatorNodelet::observeLatestOdometry(Pose* base_in_odom, ros::Time* stamp) {
+  if (tf_mode_ != TfMode::kMapToOdom) return false;
   std::string error;
-  ros::Time odom_stamp;
-  const bool have_odometry = lookup(odom_frame_, base_frame_, ros::Time(0), &base_in_odom, &error, &odom_stamp);
-  if (have_odometry) {
-    std::lock_guard<std::mutex> lock(state_mutex_);
-    localizer_->observeOdometry(odom_stamp.toSec(), base_in_odom);
+  if (!lookup(odom_frame_, base_frame_, ros::Time(0), base_in_odom, &error, stamp)) return false;
+  std::lock_guard<std::mutex> lock(state_mutex_);
+  if (*stamp > last_observed_odometry_ || *stamp + ros::Duration(1.0) < last_observed_odometry_) {
+    localizer_->observeOdometry(stamp->toSec(), *base_in_odom);
+    last_observed_odometry_ = *stamp;
   }
-  publishKeepOut(tf_mode_ == TfMode::kMapToOdom && have_odometry, base_in_odom, odom_stamp);
+  return true;
+}
+
+// The tf listener's thread, on every tf message: the odometry stream sample by sample (a jump or a
+// silence shows between two samples), then the frames waiting for it.
+void PoseEstimatorNodelet::onTfChanged() {
+  if (shutting_down_) return;
+  guarded(getName(), "tf", &diagnostics_, [&]() {
+    Pose base_in_odom;
+    ros::Time stamp;
+    observeLatestOdometry(&base_in_odom, &stamp);
+    serveJobs();
+  });
+}
+
+void PoseEstimatorNodelet::onTfTimer(const ros::TimerEvent&) {
+  if (shutting_down_) return;
+  guarded(getName(), "tf_timer", &diagnostics_, [&]() { tfTimer(); });
+}
+
+void PoseEstimatorNodelet::tfTimer() {
+  applyFusionParams();  // fusion parameters apply here too: keep_out must not wait for a frame
+  serveJobs();          // ends the waits that timed out
+  Pose base_in_odom;
+  ros::Time odom_stamp;
+  const bool have_odometry = observeLatestOdometry(&base_in_odom, &odom_stamp);
+  publishKeepOut(have_odometry, base_in_odom, odom_stamp);
   if (tf_mode_ != TfMode::kMapToOdom) return;
   Pose map_to_odom;
   {
     std::lock_guard<std::mutex> lock(state_mutex_);
-    if (!localizer_->mapToOdom(&map_to_odom)) return;
+    if (!localizer_->mapToOdom(&map_to_odom)) return;  // nothing trusted: no correction
   }
   const geometry_msgs::Pose p = toPoseMsg(map_to_odom);
   geometry_msgs::TransformStamped t;
@@ -320,13 +429,12 @@ void PoseEstimatorNodelet::onTfTimer(const ros::TimerEvent&) {
 void PoseEstimatorNodelet::publishKeepOut(bool have_odometry, const Pose& base_in_odom, const ros::Time& odom_stamp) {
   geometry_msgs::PolygonStamped msg;
   msg.header.frame_id = map_frame_;
-  // With odometry the zone is where the odometry last saw the wearer; without, the last fix grown
-  // by the speed bound until now.
-  msg.header.stamp = have_odometry ? odom_stamp : ros::Time::now();
+  // The zone describes now: the latest odometry carried to now by the speed bound (keep-out contract).
+  msg.header.stamp = ros::Time::now();
   KeepOut zone;
   {
     std::lock_guard<std::mutex> lock(state_mutex_);
-    zone = localizer_->keepOut(msg.header.stamp.toSec(), have_odometry, base_in_odom);
+    zone = localizer_->keepOut(msg.header.stamp.toSec(), have_odometry, odom_stamp.toSec(), base_in_odom);
   }
   for (const cv::Point2d& p : zone.polygon) {
     geometry_msgs::Point32 point;
@@ -340,13 +448,51 @@ void PoseEstimatorNodelet::publishKeepOut(bool have_odometry, const Pose& base_i
   std::snprintf(sigma, sizeof(sigma), "%.3f", zone.sigma_m);
   diagnostics_.set("position sigma (m)", sigma);
   diagnostics_.set("keep_out", zone.valid ? "valid" : "empty: " + zone.reason);
-  // interface.md: an empty zone is an ERROR, so that nobody mistakes "no zone" for "no wearer".
-  diagnostics_.setStandingError(zone.valid ? "" : "keep_out empty: " + zone.reason + " (position sigma " + sigma +
-                                                      " m); the planner gets no zone for this wearer");
+  // interface.md: an empty zone is an ERROR, so that nobody mistakes "no zone" for "no wearer"; the
+  // report goes out at once when the zone empties, not at the next 1 s report.
+  const bool began = diagnostics_.setStandingError(
+      zone.valid ? "" : "keep_out empty: " + zone.reason + " (position sigma " + sigma + " m); the planner gets no zone for this wearer");
+  if (began || (zone.valid != keep_out_valid_)) diagnostics_.publishNow();
+  keep_out_valid_ = zone.valid;
 }
 
 void PoseEstimatorNodelet::onFrame(const sensor_msgs::ImageConstPtr& image, const CodeReadingConstPtr& codes) {
+  if (shutting_down_) return;
+  const bool done = guarded(getName(), "frame", &diagnostics_, [&]() { frame(image, codes); });
+  if (!done) {
+    // Still one NodeDetection per frame, saying it was refused.
+    guarded(getName(), "frame", &diagnostics_, [&]() {
+      NodeDetectionPtr detection(new NodeDetection);
+      detection->header = image->header;
+      detection->node_id = -1;
+      detection->reason = "internal_error";
+      detections_pub_.publish(detection);
+    });
+  }
+}
+
+void PoseEstimatorNodelet::frame(const sensor_msgs::ImageConstPtr& image, const CodeReadingConstPtr& codes) {
   Stopwatch total;
+  applyFusionParams();
+  const double max_stamp_ahead_s = max_stamp_ahead_s_;
+  // A frame stamped ahead of the clock (a camera clock running fast, a glitch) is refused before it
+  // can look like time going back to the frames after it; the fusion is not reset for it.
+  const double ahead_s = (image->header.stamp - ros::Time::now()).toSec();
+  if (ahead_s > max_stamp_ahead_s) {
+    char message[256];
+    std::snprintf(message, sizeof(message),
+                  "Image stamped %.3f s ahead of the ROS clock (max_stamp_ahead %.3f s): refused; check the camera "
+                  "driver's clock (and use_sim_time)", ahead_s, max_stamp_ahead_s);
+    NODELET_ERROR_THROTTLE(5.0, "%s", message);
+    diagnostics_.refuse("stamp_ahead_of_clock", message);
+    NodeDetectionPtr detection(new NodeDetection);
+    detection->header = image->header;
+    detection->node_id = -1;
+    detection->reason = "stamp_ahead_of_clock";
+    detections_pub_.publish(detection);
+    diagnostics_.frame(total.elapsedMs());
+    return;
+  }
   if (time_jump_.jumpedBack(image->header.stamp.toSec())) resetState("Image time jumped backwards");
   // The flip prior expects the floor normal as the real mount sees it: from tf once it is there.
   Pose camera_in_base;
@@ -363,12 +509,6 @@ void PoseEstimatorNodelet::onFrame(const sensor_msgs::ImageConstPtr& image, cons
       PoseEstimatorParams params = pending_params_;
       if (have_mount_normal_) params.floor_normal_in_camera = mount_normal_;
       estimator_.reset(new PoseEstimator(node_map_->model(), node_map_.get(), params));
-      if (params_changed_) {
-        std::lock_guard<std::mutex> jobs_lock(jobs_mutex_);
-        odometry_timeout_s_ = pending_odometry_timeout_s_;
-        std::lock_guard<std::mutex> state_lock(state_mutex_);
-        localizer_->setParams(pending_localizer_params_);
-      }
       params_changed_ = false;
     }
   }
@@ -391,16 +531,22 @@ void PoseEstimatorNodelet::onFrame(const sensor_msgs::ImageConstPtr& image, cons
     detection.reason = reason;
     job.vision_ms = total.elapsedMs();
     job.since_vision = Stopwatch();
-    {
-      std::lock_guard<std::mutex> lock(jobs_mutex_);
-      jobs_.push_back(std::move(job));
-    }
+    const double stamp_s = job.detection->header.stamp.toSec();
+    const bool needs_odometry = job.localize && tf_mode_ == TfMode::kMapToOdom;
+    queue_.push(std::move(job), stamp_s, needs_odometry,
+                [this](Job& j, bool have, const Pose& odom, QueueExit exit) { leaveQueue(j, have, odom, exit); });
+    const std::size_t waiting = queue_.size();
+    diagnostics_.set("frames waiting for odometry", std::to_string(waiting));
     serveJobs();
   };
 
   if (!codes->region.found) {
-    if (debug_pub_.getNumSubscribers() > 0 && image->encoding == sensor_msgs::image_encodings::MONO8)
-      publishDebugImage(image, cv_bridge::toCvShare(image)->image, *codes, PoseResult());
+    // A refused frame is forwarded as it came (malformed, perhaps): only a valid mono8 one is drawn.
+    cv_bridge::CvImageConstPtr holder;
+    cv::Mat mono8;
+    if (debug_pub_.getNumSubscribers() > 0 && image->encoding == sensor_msgs::image_encodings::MONO8 &&
+        codes->region.reason != "bad_image" && toMono8(image, &holder, &mono8).empty())
+      publishDebugImage(image, mono8, *codes, PoseResult());
     return enqueue(codes->region.reason.empty() ? "no_node" : codes->region.reason);
   }
   std::string error;
@@ -409,17 +555,23 @@ void PoseEstimatorNodelet::onFrame(const sensor_msgs::ImageConstPtr& image, cons
     diagnostics_.refuse("bad_camera_info", error);
     return enqueue("bad_calibration");
   }
-  cv_bridge::CvImageConstPtr holder = cv_bridge::toCvShare(image);  // no copy
+  cv_bridge::CvImageConstPtr holder;  // mono8 from NodeDetector: the same buffer, no copy
+  cv::Mat mono8;
+  const std::string image_error = toMono8(image, &holder, &mono8);
+  if (!image_error.empty()) {
+    diagnostics_.refuse("bad_image", image_error);
+    return enqueue("bad_image");
+  }
   const CodeReadResult code_result = codesFromMsg(*codes);
   const NodeGrid grid = gridFromMsg(*codes);  // CodeReader found it
-  job.pose = estimator_->estimate(holder->image, roiFromMsg(codes->region), *camera, &code_result, &grid);
+  job.pose = estimator_->estimate(mono8, roiFromMsg(codes->region), *camera, &code_result, &grid);
   const PoseResult& pose = job.pose;
   appendTimes(pose.times, &detection.stage_names, &detection.stage_ms);
   detection.payloads.clear();
   detection.rejected_payloads.clear();
   for (const DecodedCode& c : pose.accepted_codes) detection.payloads.push_back(c.payload);
   for (const DecodedCode& c : pose.refused_codes) detection.rejected_payloads.push_back(c.payload);
-  if (debug_pub_.getNumSubscribers() > 0) publishDebugImage(image, holder->image, *codes, pose);
+  if (debug_pub_.getNumSubscribers() > 0) publishDebugImage(image, mono8, *codes, pose);
   if (!pose.fix) return enqueue(pose.reason == FailureReason::kNone ? "no_fix" : reasonName(pose.reason));
 
   for (const cv::Point2f& p : pose.image_points) {
@@ -448,34 +600,39 @@ void PoseEstimatorNodelet::onFrame(const sensor_msgs::ImageConstPtr& image, cons
 }
 
 void PoseEstimatorNodelet::serveJobs() {
-  std::lock_guard<std::mutex> lock(jobs_mutex_);
-  while (!jobs_.empty()) {
-    Job& job = jobs_.front();
-    const ros::Time stamp = job.detection->header.stamp;
-    bool have_odometry = false;
-    Pose base_in_odom;
-    if (job.localize && tf_mode_ == TfMode::kMapToOdom) {
-      std::string error;
-      have_odometry = lookup(odom_frame_, base_frame_, stamp, &base_in_odom, &error);
-      if (!have_odometry) {
+  queue_.serve(
+      [this](double stamp_s) {
+        OdometryLookup out;
+        ros::Time stamp;
+        stamp.fromSec(stamp_s);
+        if (lookup(odom_frame_, base_frame_, stamp, &out.base_in_odom, &odometry_error_)) {
+          out.state = OdometryLookup::kAvailable;
+          return out;
+        }
         Pose latest;
         ros::Time latest_stamp;
         std::string ignored;
         const bool odometry_runs = lookup(odom_frame_, base_frame_, ros::Time(0), &latest, &ignored, &latest_stamp);
-        if (odometry_runs && latest_stamp < stamp && (ros::Time::now() - stamp).toSec() < odometry_timeout_s_)
-          return;  // the odometry at this stamp is still to come
-        const std::string message = "No odometry " + odom_frame_ + " -> " + base_frame_ + " at the image stamp (" +
-                                    error + "): is the visual odometry running? (tf_mode:=map_to_base without it)";
-        NODELET_ERROR_THROTTLE(5.0, "%s", message.c_str());
-        diagnostics_.refuse("missing_odometry", message);
-      }
-    }
-    finishJob(job, have_odometry, base_in_odom);
-    jobs_.pop_front();
-  }
+        out.state = odometry_runs && latest_stamp < stamp ? OdometryLookup::kPending : OdometryLookup::kUnavailable;
+        return out;
+      },
+      [this](Job& job, bool have, const Pose& odom, QueueExit exit) { leaveQueue(job, have, odom, exit); });
 }
 
-// Called with jobs_mutex_ held.
+// Under the queue's lock.
+void PoseEstimatorNodelet::leaveQueue(Job& job, bool have_odometry, const Pose& base_in_odom, QueueExit exit) {
+  if (exit == QueueExit::kOverflow) diagnostics_.total("frames that stopped waiting for odometry: queue full");
+  if (job.localize && tf_mode_ == TfMode::kMapToOdom && !have_odometry) {
+    const std::string message = "No odometry " + odom_frame_ + " -> " + base_frame_ + " at the image stamp (" +
+                                queueExitName(exit) + ": " + odometry_error_ +
+                                "): is the visual odometry running? (tf_mode:=map_to_base without it)";
+    NODELET_ERROR_THROTTLE(5.0, "%s", message.c_str());
+    diagnostics_.refuse("missing_odometry", message);
+  }
+  finishJob(job, have_odometry, base_in_odom);
+}
+
+// Under the queue's lock.
 void PoseEstimatorNodelet::finishJob(Job& job, bool have_odometry, const Pose& base_in_odom) {
   NodeDetection& detection = *job.detection;
   auto publish = [&]() {

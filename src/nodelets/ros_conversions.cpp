@@ -4,6 +4,8 @@
 
 #include <algorithm>
 #include <cmath>
+#include <cstdint>
+#include <limits>
 #include <opencv2/imgproc.hpp>
 
 namespace ground_node_localization {
@@ -15,50 +17,131 @@ bool isSupportedEncoding(const std::string& encoding) {
          encoding == enc::RGBA8 || encoding == enc::MONO16;
 }
 
+namespace {
+
+// The largest frame taken: 16384 px a side, 64 Mpx (CameraCalibration::validationError's limit).
+// A bigger header is a corrupt message; checking it first keeps every size computation small.
+constexpr std::uint32_t kMaxImageSidePx = 16384;
+constexpr std::uint64_t kMaxImagePixels = 64000000;
+
+// The checks of toMono8 that need no OpenCV call; empty when the layout is consistent.
+std::string imageLayoutError(const sensor_msgs::Image& image) {
+  if (image.width == 0 || image.height == 0)
+    return "empty image (" + std::to_string(image.width) + " x " + std::to_string(image.height) +
+           "): the driver's message is malformed";
+  if (image.width > kMaxImageSidePx || image.height > kMaxImageSidePx ||
+      static_cast<std::uint64_t>(image.width) * image.height > kMaxImagePixels)
+    return "image size " + std::to_string(image.width) + " x " + std::to_string(image.height) +
+           " exceeds the limit of " + std::to_string(kMaxImageSidePx) +
+           " px a side and 64 Mpx: the driver's message is malformed";
+  const std::uint64_t channel_bytes = static_cast<std::uint64_t>(enc::bitDepth(image.encoding) / 8);
+  const std::uint64_t min_step =
+      image.width * static_cast<std::uint64_t>(enc::numChannels(image.encoding)) * channel_bytes;
+  if (image.step < min_step)
+    return "image step " + std::to_string(image.step) + " is smaller than width x bytes per pixel (" +
+           std::to_string(min_step) + "): the driver's message is malformed";
+  // Rows may be padded (e.g. to 4 bytes for bgr8), but every row must start on a whole channel:
+  // OpenCV cannot address a mono16 row at an odd byte (cv_bridge throws "Step must be a multiple
+  // of esz1"), so the step must be a multiple of the bytes per channel.
+  if (image.step % channel_bytes != 0)
+    return "image step " + std::to_string(image.step) + " is not a multiple of the " + std::to_string(channel_bytes) +
+           " bytes per channel of " + image.encoding + ": the driver's message is malformed";
+  const std::uint64_t expected = static_cast<std::uint64_t>(image.step) * image.height;
+  if (image.data.size() < expected)
+    return "image buffer smaller than step x height (" + std::to_string(image.data.size()) + " < " +
+           std::to_string(expected) + " bytes): the driver's message is malformed";
+  if (image.data.size() != expected)
+    return "image buffer of " + std::to_string(image.data.size()) + " bytes is not step x height (" +
+           std::to_string(expected) + "): the driver's message is malformed";
+  return "";
+}
+
+}  // namespace
+
 std::string toMono8(const sensor_msgs::ImageConstPtr& image, cv_bridge::CvImageConstPtr* holder, cv::Mat* mono8,
                     int* mono16_bits) {
+  if (!image) return "no image";
   if (!isSupportedEncoding(image->encoding))
     return "unsupported image encoding '" + image->encoding +
            "': publish mono8 (preferred), bgr8, rgb8, bgra8, rgba8 or mono16";
-  if (image->width == 0 || image->height == 0) return "empty image (0 x 0)";
-  const std::size_t min_step = image->width * static_cast<std::size_t>(enc::numChannels(image->encoding)) *
-                               static_cast<std::size_t>(enc::bitDepth(image->encoding) / 8);
-  if (image->step < min_step || image->data.size() < static_cast<std::size_t>(image->step) * image->height)
-    return "image buffer smaller than width x height x bytes per pixel: the driver's message is malformed";
+  const std::string layout_error = imageLayoutError(*image);
+  if (!layout_error.empty()) return layout_error;
+  // Never throws: an exception here would unwind through the nodelet's callback and take the
+  // whole nodelet manager down. Whatever cv_bridge or OpenCV still refuse becomes the reason.
   try {
-    *holder = cv_bridge::toCvShare(image);  // wraps the message's buffer, no copy
+    cv::Mat view;
+    const bool host_big_endian = [] {
+      const std::uint16_t one = 1;
+      return *reinterpret_cast<const std::uint8_t*>(&one) == 0;
+    }();
+    if (image->encoding == enc::MONO16 && (image->is_bigendian != 0) != host_big_endian) {
+      // cv_bridge (1.16) returns a mono16 image of the other byte order as two 8-bit channels
+      // (matFromImage swaps the bytes but drops its reshape), which would pass on as a 2-channel
+      // "mono8" frame: read the values here instead. The layout was checked above.
+      holder->reset();
+      view.create(static_cast<int>(image->height), static_cast<int>(image->width), CV_16UC1);
+      const bool big = image->is_bigendian != 0;
+      for (int r = 0; r < view.rows; ++r) {
+        const std::uint8_t* src = &image->data[static_cast<std::size_t>(r) * image->step];
+        std::uint16_t* dst = view.ptr<std::uint16_t>(r);
+        for (int c = 0; c < view.cols; ++c, src += 2)
+          dst[c] = static_cast<std::uint16_t>(big ? (src[0] << 8 | src[1]) : (src[0] | src[1] << 8));
+      }
+    } else {
+      *holder = cv_bridge::toCvShare(image);  // wraps the message's buffer, no copy
+      view = (*holder)->image;
+    }
+    if (image->encoding == enc::MONO8) {
+      *mono8 = view;
+    } else if (image->encoding == enc::MONO16) {
+      // 10- and 12-bit sensors publish mono16 with the high bits empty: scale by the bit depth the
+      // stream uses (the largest value seen so far, rounded up to whole bits; it only grows, so the
+      // brightness does not jump between frames).
+      double max_value = 0.0;
+      cv::minMaxLoc(view, nullptr, &max_value);
+      int bits = mono16_bits ? std::max(8, std::min(16, *mono16_bits)) : 16;
+      while (bits < 16 && max_value >= static_cast<double>(1 << bits)) ++bits;
+      if (mono16_bits) *mono16_bits = bits;
+      view.convertTo(*mono8, CV_8U, 255.0 / ((1 << bits) - 1));
+    } else if (image->encoding == enc::BGR8) {
+      cv::cvtColor(view, *mono8, cv::COLOR_BGR2GRAY);
+    } else if (image->encoding == enc::RGB8) {
+      cv::cvtColor(view, *mono8, cv::COLOR_RGB2GRAY);
+    } else if (image->encoding == enc::BGRA8) {
+      cv::cvtColor(view, *mono8, cv::COLOR_BGRA2GRAY);
+    } else {
+      cv::cvtColor(view, *mono8, cv::COLOR_RGBA2GRAY);
+    }
+    // Whatever cv_bridge hands back, only a mono8 frame of the header's size goes on.
+    if (mono8->type() != CV_8UC1 || mono8->cols != static_cast<int>(image->width) ||
+        mono8->rows != static_cast<int>(image->height)) {
+      holder->reset();
+      *mono8 = cv::Mat();
+      return "the " + image->encoding + " image did not convert to a " + std::to_string(image->width) + " x " +
+             std::to_string(image->height) + " mono8 frame: publish mono8";
+    }
   } catch (const cv_bridge::Exception& e) {
-    return std::string("cv_bridge: ") + e.what();
-  }
-  const cv::Mat& view = (*holder)->image;
-  if (image->encoding == enc::MONO8) {
-    *mono8 = view;
-  } else if (image->encoding == enc::MONO16) {
-    // 10- and 12-bit sensors publish mono16 with the high bits empty: scale by the bit depth the
-    // stream uses (the largest value seen so far, rounded up to whole bits; it only grows, so the
-    // brightness does not jump between frames).
-    double max_value = 0.0;
-    cv::minMaxLoc(view, nullptr, &max_value);
-    int bits = mono16_bits ? std::max(8, *mono16_bits) : 16;
-    while (bits < 16 && max_value >= static_cast<double>(1 << bits)) ++bits;
-    if (mono16_bits) *mono16_bits = bits;
-    view.convertTo(*mono8, CV_8U, 255.0 / ((1 << bits) - 1));
-  } else if (image->encoding == enc::BGR8) {
-    cv::cvtColor(view, *mono8, cv::COLOR_BGR2GRAY);
-  } else if (image->encoding == enc::RGB8) {
-    cv::cvtColor(view, *mono8, cv::COLOR_RGB2GRAY);
-  } else if (image->encoding == enc::BGRA8) {
-    cv::cvtColor(view, *mono8, cv::COLOR_BGRA2GRAY);
-  } else {
-    cv::cvtColor(view, *mono8, cv::COLOR_RGBA2GRAY);
+    holder->reset();
+    return std::string("cv_bridge refused the image: ") + e.what();
+  } catch (const cv::Exception& e) {
+    holder->reset();
+    return std::string("OpenCV refused the image: ") + e.what();
+  } catch (const std::exception& e) {
+    holder->reset();
+    return std::string("the image could not be converted: ") + e.what();
   }
   return "";
 }
 
 CameraCalibration calibrationFromCameraInfo(const sensor_msgs::CameraInfo& info) {
   CameraCalibration c;
-  c.width = static_cast<int>(info.width);
-  c.height = static_cast<int>(info.height);
+  // Saturated, not wrapped: a uint32 over INT_MAX would turn negative or small; saturated, the
+  // validation refuses it by its size.
+  const auto toInt = [](std::uint32_t v) {
+    return static_cast<int>(std::min<std::uint32_t>(v, static_cast<std::uint32_t>(std::numeric_limits<int>::max())));
+  };
+  c.width = toInt(info.width);
+  c.height = toInt(info.height);
   c.distortion_model = info.distortion_model;
   c.D.assign(info.D.begin(), info.D.end());
   for (int i = 0; i < 9; ++i) c.K[i] = info.K[i], c.R[i] = info.R[i];
@@ -81,8 +164,9 @@ const CameraModel* CameraModelCache::update(const sensor_msgs::CameraInfo& info,
     last_valid_ = CameraModel::create(calibrationFromCameraInfo(info), &model_, &last_error_);
   }
   if (!last_valid_) {
-    *error = "camera_info is not a usable calibration (" + last_error_ +
-             "): calibrate the camera and publish its camera_info (plumb_bob or rational_polynomial)";
+    if (error)
+      *error = "camera_info is not a usable calibration (" + last_error_ +
+               "): calibrate the camera and publish its camera_info (plumb_bob or rational_polynomial)";
     return nullptr;
   }
   return &model_;

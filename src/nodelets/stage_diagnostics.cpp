@@ -11,7 +11,17 @@ void StageDiagnostics::start(ros::NodeHandle& nh, ros::NodeHandle& private_nh, c
   updater_.reset(new diagnostic_updater::Updater(nh, private_nh, nodelet_name));
   updater_->setHardwareID("ground_node_localization");
   updater_->add(nodelet_name + ": " + task, this, &StageDiagnostics::produce);
-  timer_ = nh.createWallTimer(ros::WallDuration(1.0), [this](const ros::WallTimerEvent&) { updater_->update(); });
+  // force_update, not update: update() waits for the updater's period in ROS time, which stands still
+  // while a bag's /clock is paused, and /diagnostics would fall silent.
+  timer_ = nh.createWallTimer(ros::WallDuration(1.0), [this](const ros::WallTimerEvent&) { publishNow(); });
+}
+
+void StageDiagnostics::publishNow() {
+  try {
+    if (updater_) updater_->force_update();
+  } catch (const std::exception& e) {
+    ROS_ERROR_THROTTLE(5.0, "diagnostics could not be published: %s", e.what());
+  }
 }
 
 void StageDiagnostics::frame(double ms) {
@@ -54,9 +64,11 @@ void StageDiagnostics::setWarning(const std::string& message) {
   warning_ = message;
 }
 
-void StageDiagnostics::setStandingError(const std::string& message) {
+bool StageDiagnostics::setStandingError(const std::string& message) {
   std::lock_guard<std::mutex> lock(mutex_);
+  const bool began = standing_error_.empty() && !message.empty();
   standing_error_ = message;
+  return began;
 }
 
 void StageDiagnostics::total(const std::string& name, long n) {
@@ -70,8 +82,11 @@ void StageDiagnostics::produce(diagnostic_updater::DiagnosticStatusWrapper& stat
   const double window_s = std::max(1e-3, (now - last_report_).toSec());
   const double rate_hz = (frames_ - frames_at_last_report_) / window_s;
   const long window_frames = frames_ - frames_at_last_report_;
-  if (!error_.empty()) status.summary(diagnostic_msgs::DiagnosticStatus::ERROR, error_);
+  // A standing condition (keep_out empty) leads the message: the planner's operator must read it first.
+  if (!standing_error_.empty() && !error_.empty())
+    status.summary(diagnostic_msgs::DiagnosticStatus::ERROR, standing_error_ + "; latest refused input: " + error_);
   else if (!standing_error_.empty()) status.summary(diagnostic_msgs::DiagnosticStatus::ERROR, standing_error_);
+  else if (!error_.empty()) status.summary(diagnostic_msgs::DiagnosticStatus::ERROR, error_);
   else if (frames_ == 0) status.summary(diagnostic_msgs::DiagnosticStatus::WARN, "no input yet");
   else if (window_frames == 0) status.summary(diagnostic_msgs::DiagnosticStatus::WARN, "no input since the last report");
   else if (!warning_.empty()) status.summary(diagnostic_msgs::DiagnosticStatus::WARN, warning_);

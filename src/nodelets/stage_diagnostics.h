@@ -1,6 +1,7 @@
 // Diagnostics shared by the pipeline's stage nodelets: input rate, time per frame, refused
-// inputs by kind, the last problem and what to do about it. Thread-safe; the updater publishes
-// on /diagnostics at its own rate.
+// inputs by kind, the last problem and what to do about it. Thread-safe; the status goes out on
+// /diagnostics every second of wall time (also while a paused /clock stops sim time), and at once on
+// publishNow().
 #pragma once
 
 #include <diagnostic_updater/diagnostic_updater.h>
@@ -20,6 +21,8 @@ class StageDiagnostics {
              const std::string& task);
   /// Stops the updates (before the owner's members go away).
   void stop() { timer_.stop(); }
+  /// Publishes the status now (a safety-relevant change must not wait for the next 1 s report).
+  void publishNow();
 
   /// A frame was processed (or refused) in `ms` milliseconds.
   void frame(double ms);
@@ -36,8 +39,9 @@ class StageDiagnostics {
   void set(const std::string& key, const std::string& value);
   void setWarning(const std::string& message);
   /// A standing condition (not a refused input, so ok() does not clear it): while set, the status is
-  /// ERROR with this message (e.g. "keep_out empty: ..."); an empty message clears it.
-  void setStandingError(const std::string& message);
+  /// ERROR with this message (e.g. "keep_out empty: ..."); an empty message clears it. True when the
+  /// condition began with this call (it was clear before).
+  bool setStandingError(const std::string& message);
   /// Adds `n` to a counter shown as "<name>" (totals since start, e.g. misreads held back).
   void total(const std::string& name, long n = 1);
 

@@ -72,6 +72,11 @@ LocalizerParams localizerParams(const PoseEstimatorConfig& c) {
   p.fusion.recovery_nodes = c.recovery_nodes;
   p.fusion.min_candidate_margin = c.min_candidate_margin;
   p.keep_out_radius_m = c.keep_out_radius;
+  p.keep_out_sigmas = c.keep_out_sigmas;
+  p.require_start_confirmation = c.require_start_confirmation;
+  p.odometry_timeout_s = c.odometry_timeout;
+  p.max_odometry_speed_m_s = c.max_odometry_speed;
+  p.max_odometry_yaw_rate_rad_s = c.max_odometry_yaw_rate_deg * M_PI / 180.0;
   p.max_fix_sigma_m = c.max_fix_sigma;
   p.speed_bound_m_s = c.speed_bound;
   p.low_margin_policy = static_cast<LowMarginPolicy>(c.low_margin_policy);

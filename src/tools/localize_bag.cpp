@@ -32,6 +32,7 @@
 #include <diagnostic_msgs/DiagnosticArray.h>
 #include <geometry_msgs/PolygonStamped.h>
 #include <geometry_msgs/PoseArray.h>
+#include <geometry_msgs/PoseStamped.h>
 #include <geometry_msgs/PoseWithCovarianceStamped.h>
 #include <nav_msgs/Odometry.h>
 #include <nodelet/loader.h>
@@ -86,6 +87,8 @@ const char* kUsage =
     "  --frame-timeout S   wall seconds to wait for a frame's NodeDetection before the clock is\n"
     "                      stepped to free it [10]\n"
     "  --clock-step S      largest step of /clock, sim seconds (0: jump to each message's time) [0.01]\n"
+    "  --loops N           play IN.bag N times, every stamp shifted by the bag's length per lap, so that\n"
+    "                      time runs on (a soak test: memory and queues must stay flat) [1]\n"
     "  --private-master    always start a private rosmaster (default: only when none is reachable)\n"
     "  --quiet             only the summary line\n"
     "  -h, --help          this text\n"
@@ -278,6 +281,33 @@ std::string defaultParamsFile() {
   return "";
 }
 
+// ---- camera_info beside the images -------------------------------------------------------------
+
+// Streamed, not loaded: a 10-hour bag's camera_info would not fit in memory. Read ahead in bag time
+// and kept in a window of a few seconds around the frame being played.
+class CameraInfoStream {
+ public:
+  CameraInfoStream(rosbag::Bag& bag, const std::string& topic)
+      : view_(bag, rosbag::TopicQuery(topic)), next_(view_.begin()) {}
+
+  /// The camera_info stamped `stamp`, the image's bag time being `bag_time`; null when there is none.
+  sensor_msgs::CameraInfoConstPtr find(const ros::Time& stamp, const ros::Time& bag_time) {
+    const uint64_t window_ns = 2000000000ull;
+    const uint64_t until_ns = std::max(stamp, bag_time).toNSec() + window_ns;
+    for (; next_ != view_.end() && next_->getTime().toNSec() <= until_ns; ++next_)
+      if (const auto info = next_->instantiate<sensor_msgs::CameraInfo>()) window_[info->header.stamp.toNSec()] = info;
+    const uint64_t oldest_ns = stamp.toNSec() > window_ns ? stamp.toNSec() - window_ns : 0;
+    window_.erase(window_.begin(), window_.lower_bound(oldest_ns));
+    const auto found = window_.find(stamp.toNSec());
+    return found == window_.end() ? nullptr : found->second;
+  }
+
+ private:
+  rosbag::View view_;
+  rosbag::View::iterator next_;
+  std::map<uint64_t, sensor_msgs::CameraInfoConstPtr> window_;
+};
+
 // ---- recording ---------------------------------------------------------------------------------
 
 using TfKey = std::tuple<std::string, std::string, uint64_t>;
@@ -347,6 +377,18 @@ class Recorder {
     return detected_.count(stamp.toNSec()) > 0;
   }
 
+  // Forgets what is older than `before_ns` (the frame waits and the tf keys), so that memory stays flat
+  // over a long bag.
+  void prune(uint64_t before_ns) {
+    {
+      std::lock_guard<std::mutex> lock(tf_mutex_);
+      for (std::set<TfKey>* keys : {&input_tf_, &output_tf_})
+        for (auto it = keys->begin(); it != keys->end();) it = std::get<2>(*it) < before_ns ? keys->erase(it) : ++it;
+    }
+    std::lock_guard<std::mutex> lock(detection_mutex_);
+    detected_.erase(detected_.begin(), detected_.lower_bound(before_ns));
+  }
+
   void touch() { last_output_wall_ = ros::WallTime::now().toSec(); }
   double lastOutputWall() const { return last_output_wall_; }
 
@@ -411,6 +453,7 @@ int main(int argc, char** argv) {
   std::string node_map_path, out_path, in_path, params_path, tf_mode = "map_to_odom", camera = "camera";
   double lookahead_s = -1.0, frame_timeout_s = 10.0, clock_step_s = 0.01;
   bool private_master = false, quiet = false;
+  long loops = 1;
   for (int i = 1; i < argc; ++i) {
     const std::string a = argv[i];
     auto value = [&](const char* name) -> std::string {
@@ -437,6 +480,11 @@ int main(int argc, char** argv) {
     else if (a == "--clock-step") clock_step_s = number("--clock-step");
     else if (a == "--private-master") private_master = true;
     else if (a == "--quiet") quiet = true;
+    else if (a == "--loops") {
+      const double n = number("--loops");
+      if (n < 1 || n != std::floor(n) || n > 1e6) fail(2, "--loops must be a whole number >= 1");
+      loops = static_cast<long>(n);
+    }
     else if (a.rfind("__", 0) == 0 || a.find(":=") != std::string::npos) continue;  // ROS remapping
     else if (!a.empty() && a[0] == '-') fail(2, "unknown option '" + a + "' (see --help)");
     else if (in_path.empty()) in_path = a;
@@ -463,7 +511,6 @@ int main(int argc, char** argv) {
   const std::string image_topic = "/" + camera + "/image_raw";
   const std::string info_topic = "/" + camera + "/camera_info";
   rosbag::Bag in;
-  std::map<uint64_t, sensor_msgs::CameraInfoConstPtr> infos;
   std::size_t image_count = 0;
   ros::Time bag_begin, bag_end;
   std::set<std::string> skipped_topics;
@@ -480,10 +527,6 @@ int main(int argc, char** argv) {
     rosbag::View images(in, rosbag::TopicQuery(image_topic));
     image_count = images.size();
     if (image_count == 0) fail(1, "input bag " + in_path + " has no " + image_topic + " (see --camera)");
-    for (const rosbag::MessageInstance& m : rosbag::View(in, rosbag::TopicQuery(info_topic))) {
-      const sensor_msgs::CameraInfoConstPtr info = m.instantiate<sensor_msgs::CameraInfo>();
-      if (info) infos[info->header.stamp.toNSec()] = info;
-    }
   } catch (const rosbag::BagException& e) {
     fail(1, "cannot read input bag " + in_path + ": " + e.what());
   }
@@ -588,7 +631,6 @@ int main(int argc, char** argv) {
     ros::WallDuration(0.2).sleep();
 
     const ros::WallTime wall_start = ros::WallTime::now();
-    rosbag::View images(in, rosbag::TopicQuery(image_topic));
     std::vector<std::string> other_topics;
     {
       rosbag::View all(in);
@@ -597,80 +639,125 @@ int main(int argc, char** argv) {
         if (c->topic != image_topic && c->topic != info_topic) topics.insert(c->topic);
       other_topics.assign(topics.begin(), topics.end());
     }
-    rosbag::View others(in, rosbag::TopicQuery(other_topics));
-    rosbag::View::iterator other_it = others.begin();
     long frames = 0, missing = 0, freed_by_clock = 0, without_info = 0;
+    // --loops: lap k plays every message with its stamps (and bag time) shifted by k laps, so that
+    // time never goes back; the latched /tf_static and initialpose only in the first.
+    const ros::Duration lap_length = (bag_end - bag_begin) + ros::Duration(0.1);
+    for (long lap = 0; lap < loops && !g_stop && !exit_code; ++lap) {
+      const ros::Duration shift(lap_length.toSec() * static_cast<double>(lap));
+      rosbag::View images(in, rosbag::TopicQuery(image_topic));
+      CameraInfoStream infos(in, info_topic);
+      rosbag::View others(in, rosbag::TopicQuery(other_topics));
+      rosbag::View::iterator other_it = others.begin();
 
-    // Publishes every non-image message with bag time <= until, the clock following each.
-    auto advanceOthers = [&](const ros::Time& until) {
-      for (; other_it != others.end() && !g_stop; ++other_it) {
-        const rosbag::MessageInstance& m = *other_it;
-        if (m.getTime() > until) break;
-        clock.set(m.getTime());
-        const std::string& topic = m.getTopic();
-        if (topic == "/tf" || topic == "/tf_static") {
-          const tf2_msgs::TFMessageConstPtr tf = m.instantiate<tf2_msgs::TFMessage>();
-          if (!tf) continue;
-          recorder.write(topic, m.getTime(), *tf);  // the copy for evaluation
-          if (topic == "/tf") {
-            recorder.markInputTf(*tf);
-            tf_pub.publish(tf);
-          } else {
-            tf_static_pub.publish(tf);
+      // Publishes every non-image message with bag time <= until, the clock following each.
+      auto advanceOthers = [&](const ros::Time& until) {
+        for (; other_it != others.end() && !g_stop; ++other_it) {
+          const rosbag::MessageInstance& m = *other_it;
+          const ros::Time t = m.getTime() + shift;
+          if (t > until) break;
+          clock.set(t);
+          const std::string& topic = m.getTopic();
+          if (topic == "/tf" || topic == "/tf_static") {
+            tf2_msgs::TFMessageConstPtr tf = m.instantiate<tf2_msgs::TFMessage>();
+            if (!tf) continue;
+            if (lap > 0 && topic == "/tf_static") continue;  // latched: once is enough
+            if (lap > 0) {
+              tf2_msgs::TFMessagePtr shifted(new tf2_msgs::TFMessage(*tf));
+              for (auto& transform : shifted->transforms) transform.header.stamp += shift;
+              tf = shifted;
+            }
+            recorder.write(topic, t, *tf);  // the copy for evaluation
+            if (topic == "/tf") {
+              recorder.markInputTf(*tf);
+              tf_pub.publish(tf);
+            } else {
+              tf_static_pub.publish(tf);
+            }
+          } else if (topic == "/ground_truth/pose") {
+            if (lap == 0) {
+              recorder.write(topic, t, m);  // copied, never shown to the pipeline
+            } else if (const auto p = m.instantiate<geometry_msgs::PoseStamped>()) {
+              geometry_msgs::PoseStamped shifted = *p;
+              shifted.header.stamp += shift;
+              recorder.write(topic, t, shifted);
+            }
+          } else if (m.getDataType() == "nav_msgs/Odometry") {
+            if (const nav_msgs::OdometryConstPtr o = m.instantiate<nav_msgs::Odometry>()) {
+              nav_msgs::OdometryPtr shifted(new nav_msgs::Odometry(*o));
+              shifted->header.stamp += shift;
+              odom_pub.publish(shifted);
+            }
+          } else if (topic == "/initialpose" || topic == nh.resolveName("initialpose")) {
+            if (lap > 0) continue;
+            if (const auto p = m.instantiate<geometry_msgs::PoseWithCovarianceStamped>()) initialpose_pub.publish(p);
+          } else if (skipped_topics.insert(topic).second && !quiet) {
+            std::printf("localize_bag: %s (%s) is not an input of the pipeline: not played\n", topic.c_str(),
+                        m.getDataType().c_str());
           }
-        } else if (topic == "/ground_truth/pose") {
-          recorder.write(topic, m.getTime(), m);  // copied, never shown to the pipeline
-        } else if (m.getDataType() == "nav_msgs/Odometry") {
-          if (const nav_msgs::OdometryConstPtr o = m.instantiate<nav_msgs::Odometry>()) odom_pub.publish(o);
-        } else if (topic == "/initialpose" || topic == nh.resolveName("initialpose")) {
-          if (const auto p = m.instantiate<geometry_msgs::PoseWithCovarianceStamped>()) initialpose_pub.publish(p);
-        } else if (skipped_topics.insert(topic).second && !quiet) {
-          std::printf("localize_bag: %s (%s) is not an input of the pipeline: not played\n", topic.c_str(),
-                      m.getDataType().c_str());
         }
-      }
-    };
+      };
 
-    for (const rosbag::MessageInstance& m : images) {
-      if (g_stop || exit_code) break;
-      const sensor_msgs::ImageConstPtr image = m.instantiate<sensor_msgs::Image>();
-      if (!image) continue;
-      const ros::Time stamp = image->header.stamp;
-      const ros::Time horizon = std::max(stamp, m.getTime()) + ros::Duration(lookahead_s);
-      advanceOthers(horizon);
-      clock.set(horizon);
-      const auto info = infos.find(stamp.toNSec());
-      if (info != infos.end()) info_pub.publish(info->second);
-      else ++without_info;
-      image_pub.publish(image);
-      ++frames;
-      if (!recorder.waitForDetection(stamp, frame_timeout_s) && !g_stop) {
-        // Something waits on sim time: step the clock to free the frame.
-        bool freed = false;
-        for (int step = 0; step < 40 && !freed && !g_stop; ++step) {
-          clock.set(clock.now() + ros::Duration(0.05));
-          freed = recorder.waitForDetection(stamp, 0.25);
+      for (const rosbag::MessageInstance& m : images) {
+        if (g_stop || exit_code) break;
+        sensor_msgs::ImageConstPtr image = m.instantiate<sensor_msgs::Image>();
+        if (!image) continue;
+        const ros::Time bag_stamp = image->header.stamp;
+        if (lap > 0) {
+          sensor_msgs::ImagePtr shifted(new sensor_msgs::Image(*image));
+          shifted->header.stamp += shift;
+          image = shifted;
         }
-        if (freed) {
-          ++freed_by_clock;
-          std::fprintf(stderr, "localize_bag: frame %ld (stamp %.3f) finished only after the clock was stepped to %.3f\n",
-                       frames, stamp.toSec(), clock.now().toSec());
+        const ros::Time stamp = image->header.stamp;
+        const ros::Time horizon = std::max(stamp, m.getTime() + shift) + ros::Duration(lookahead_s);
+        advanceOthers(horizon);
+        clock.set(horizon);
+        const sensor_msgs::CameraInfoConstPtr info = infos.find(bag_stamp, m.getTime());
+        if (info) {
+          if (lap == 0) {
+            info_pub.publish(info);
+          } else {
+            sensor_msgs::CameraInfoPtr shifted(new sensor_msgs::CameraInfo(*info));
+            shifted->header.stamp += shift;
+            info_pub.publish(shifted);
+          }
         } else {
-          ++missing;
-          std::fprintf(stderr, "localize_bag: frame %ld (stamp %.3f): no NodeDetection after %.0f s and 2 s of sim "
-                               "time; continuing\n", frames, stamp.toSec(), frame_timeout_s);
+          ++without_info;
+        }
+        image_pub.publish(image);
+        ++frames;
+        if (!recorder.waitForDetection(stamp, frame_timeout_s) && !g_stop) {
+          // Something waits on sim time: step the clock to free the frame.
+          bool freed = false;
+          for (int step = 0; step < 40 && !freed && !g_stop; ++step) {
+            clock.set(clock.now() + ros::Duration(0.05));
+            freed = recorder.waitForDetection(stamp, 0.25);
+          }
+          if (freed) {
+            ++freed_by_clock;
+            std::fprintf(stderr, "localize_bag: frame %ld (stamp %.3f) finished only after the clock was stepped to %.3f\n",
+                         frames, stamp.toSec(), clock.now().toSec());
+          } else {
+            ++missing;
+            std::fprintf(stderr, "localize_bag: frame %ld (stamp %.3f): no NodeDetection after %.0f s and 2 s of sim "
+                                 "time; continuing\n", frames, stamp.toSec(), frame_timeout_s);
+          }
+        }
+        if (frames % 100 == 0) recorder.prune((stamp - ros::Duration(60.0)).toNSec());
+        if (!quiet && frames % 100 == 0) {
+          const double wall = (ros::WallTime::now() - wall_start).toSec();
+          std::printf("localize_bag: %ld / %zu frames, %.1f frames/s\n", frames, image_count * loops,
+                      frames / std::max(wall, 1e-9));
+          std::fflush(stdout);
         }
       }
-      if (!quiet && frames % 100 == 0) {
-        const double wall = (ros::WallTime::now() - wall_start).toSec();
-        std::printf("localize_bag: %ld / %zu frames, %.1f frames/s\n", frames, image_count, frames / std::max(wall, 1e-9));
-        std::fflush(stdout);
-      }
+      if (!g_stop) advanceOthers(ros::TIME_MAX);  // the rest of the lap
     }
     // The rest of the bag, then a second of sim time for the last corrections (tf timer), then drain.
     if (!g_stop) {
-      advanceOthers(ros::TIME_MAX);
-      const ros::Time end = std::max(clock.now(), bag_end) + ros::Duration(1.0);
+      const ros::Time end =
+          std::max(clock.now(), bag_end + ros::Duration(lap_length.toSec() * static_cast<double>(loops - 1))) +
+          ros::Duration(1.0);
       while (clock.now() < end && !g_stop) {
         clock.set(clock.now() + ros::Duration(1.0 / 30.0));
         ros::WallDuration(0.002).sleep();

@@ -81,6 +81,12 @@ const char* kUsage =
     "                             Stills mode: the nodes of K stills, spread over them; listed in\n"
     "                             DIR/planted.csv and as \"shown_id\" in their truth.json entries.\n"
     "                             _truth.csv and truth.json keep the true ids. Chosen from the seed [0]\n"
+    "  --plant-offset DX,DY       with --plant-misreads K (bag mode): the K planted stickers are K nodes\n"
+    "                             seen whole one after another (from a third into the walk), each printing\n"
+    "                             the id of the node found DX, DY metres (map x, y) from its true place, so\n"
+    "                             that they agree with each other on one wrong relocation\n"
+    "  --plant-start              (bag mode) the node the walk starts over (the first seen whole) prints\n"
+    "                             the id of a node at least 5 m away; listed first in FILE_planted.csv\n"
     "  --no-decode-stats          skip the libdmtx pass of the statistics\n"
     "  --quiet                    no progress line\n"
     "  --help\n";
@@ -104,6 +110,9 @@ struct Options {
   sim::FloorStyle floor;
   bool quiet = false;
   int plant_misreads = 0;
+  bool plant_offset = false;  // --plant-offset given
+  double plant_offset_x_m = 0, plant_offset_y_m = 0;
+  bool plant_start = false;
 };
 
 struct UsageError : std::runtime_error {
@@ -137,6 +146,7 @@ Options parse(int argc, char** argv) {
     if (flag == "--quiet") { o.quiet = true; continue; }
     if (flag == "--no-rack-shadows") { o.floor.shadows = false; continue; }
     if (flag == "--no-racks") { o.warehouse.racks = false; continue; }
+    if (flag == "--plant-start") { o.plant_start = true; continue; }
     if (i + 1 >= argc) throw UsageError("missing value after " + flag);
     const std::string value = argv[++i];
     const auto number = [&]() { return parseNumber(flag, value); };
@@ -188,6 +198,14 @@ Options parse(int argc, char** argv) {
       const double v = non_negative();
       if (v != std::floor(v) || v > 10000) throw UsageError("--plant-misreads must be a whole number, not " + value);
       o.plant_misreads = static_cast<int>(v);
+    } else if (flag == "--plant-offset") {
+      const std::size_t comma = value.find(',');
+      if (comma == std::string::npos) throw UsageError("--plant-offset wants DX,DY in metres, not '" + value + "'");
+      o.plant_offset = true;
+      o.plant_offset_x_m = parseNumber(flag, value.substr(0, comma));
+      o.plant_offset_y_m = parseNumber(flag, value.substr(comma + 1));
+      if (std::hypot(o.plant_offset_x_m, o.plant_offset_y_m) < 0.5)
+        throw UsageError("--plant-offset must move the stickers at least 0.5 m, not " + value);
     }
     else throw UsageError("unknown option " + flag + " (see --help)");
   }
@@ -200,6 +218,10 @@ Options parse(int argc, char** argv) {
   if (o.out.empty() == o.stills_dir.empty()) throw UsageError("give exactly one of --out FILE.bag and --stills DIR");
   if (!o.out.empty() && (o.out.size() < 5 || o.out.substr(o.out.size() - 4) != ".bag"))
     throw UsageError("--out must name a .bag file, not '" + o.out + "'");
+  if (o.plant_offset && o.plant_misreads <= 0)
+    throw UsageError("--plant-offset needs --plant-misreads K (how many stickers agree on the offset)");
+  if ((o.plant_offset || o.plant_start) && !o.stills_dir.empty())
+    throw UsageError("--plant-offset and --plant-start are for bag mode (--out)");
   if (o.width < 64 || o.height < 64 || o.width > 8192 || o.height > 8192)
     throw UsageError("image size must be 64..8192 px");
   sim::scenarioByName(o.scenario);  // throws std::invalid_argument naming the known ones
@@ -365,15 +387,27 @@ void runBag(RunContext& run) {
   const int frames = static_cast<int>(std::floor((o.duration_s - exposure_s) * o.rate_hz)) + 1;
 
   const std::string base = baseName(o.out);
-  if (o.plant_misreads > 0) {
+  if (o.plant_misreads > 0 || o.plant_start) {
     // Chosen from the truth of the frames to come (no pixels), planted before the first render.
     std::vector<double> starts;
     for (int k = 0; k < frames; ++k) starts.push_back(k / o.rate_hz);
     sim::PlantOptions plant;
     plant.count = o.plant_misreads;
     const std::vector<sim::PlantedMisread> planted =
-        sim::choosePlantedMisreads(*run.renderer, walk, starts, exposure_s, plant, o.seed);
+        o.plant_offset ? sim::choosePlantedOffset(*run.renderer, walk, starts, exposure_s, plant, o.plant_offset_x_m,
+                                                  o.plant_offset_y_m)
+                       : sim::choosePlantedMisreads(*run.renderer, walk, starts, exposure_s, plant, o.seed);
     std::vector<long long> order;
+    if (o.plant_start) {
+      std::vector<long long> taken;  // the start shows no id that a planted sticker has or shows
+      for (const sim::PlantedMisread& m : planted) taken.push_back(m.true_id), taken.push_back(m.shown_id);
+      const sim::PlantedMisread start =
+          sim::choosePlantedStart(*run.renderer, walk, starts, exposure_s, plant, taken, o.seed);
+      run.warehouse->plantMisread(start.true_id, start.shown_id);
+      order.push_back(start.true_id);
+      std::printf("planted start: node %lld shows id %lld (first whole at %.2f s, whole in %d frames)\n", start.true_id,
+                  start.shown_id, start.first_whole_s, start.whole_frames);
+    }
     for (const sim::PlantedMisread& m : planted) {
       run.warehouse->plantMisread(m.true_id, m.shown_id);
       order.push_back(m.true_id);

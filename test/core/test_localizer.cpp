@@ -5,6 +5,7 @@
 // sticker, recover from a wrong start and keep an honest keep-out zone.
 #include <gtest/gtest.h>
 
+#include <algorithm>
 #include <cmath>
 #include <random>
 
@@ -35,12 +36,14 @@ Pose mount() {
   return p;
 }
 
-NodeMap gridMap(unsigned seed) {
+// Nodes every 1.2 m with random headings, or all with heading 0 (`aligned`, where a sticker moved by
+// whole pitches looks exactly like another node).
+NodeMap gridMap(unsigned seed, bool aligned = false) {
   std::mt19937 rng(seed);
   std::uniform_real_distribution<double> yaw(-M_PI, M_PI);
   std::vector<GroundNode> nodes;
   for (int i = 0; i < 30; ++i)
-    for (int j = 0; j < 20; ++j) nodes.push_back({1000 + 20 * i + j, 1.2 * i, 1.2 * j, yaw(rng)});
+    for (int j = 0; j < 20; ++j) nodes.push_back({1000 + 20 * i + j, 1.2 * i, 1.2 * j, aligned ? 0.0 : yaw(rng)});
   return NodeMap("map", 0.0, NodeModel(), nodes);
 }
 
@@ -160,6 +163,7 @@ TEST(Localizer, NamesNodesAndChoosesCandidatesByOdometry) {
     std::mt19937 rng(seed);
     bool started = false;
     for (const Frame& f : walk(map, seed, 60.0)) {
+      localizer.observeOdometry(f.t, f.base_in_odom);  // the odometry runs at every frame, 15 Hz
       if (!f.node) continue;
       ++s.frames_with_node;
       const bool decoded = !started || rng() % 20 == 0;
@@ -194,6 +198,7 @@ TEST(Localizer, PlantedMisreadDoesNotMovePose) {
   long long planted_node = -1;
   bool started = false;
   for (const Frame& f : walk(map, 2, 40.0)) {
+    localizer.observeOdometry(f.t, f.base_in_odom);
     if (!f.node) continue;
     // Every node seen from 10 s to 14 s carries a wrong id.
     if (f.t > 10 && f.t < 14 && planted_node != f.node->id) planted_node = f.node->id;
@@ -225,6 +230,7 @@ TEST(Localizer, RefusePolicyGivesNoPoseOnDisagreement) {
   int refused = 0;
   bool started = false;
   for (const Frame& f : walk(map, 2, 20.0)) {
+    localizer.observeOdometry(f.t, f.base_in_odom);
     if (!f.node) continue;
     const bool planted = started && f.t > 8 && f.t < 10;
     const long long shown = !started ? f.node->id : planted ? f.node->id + 20 * 6 + 3 : -1;
@@ -239,41 +245,93 @@ TEST(Localizer, RefusePolicyGivesNoPoseOnDisagreement) {
   EXPECT_GT(refused, 0);
 }
 
-// The walk starts on a planted sticker (nothing to contradict it yet): the estimate is wrong until
-// decoded fixes of two other, real nodes agree with each other; then it restarts from them.
-TEST(Localizer, DecodedNodesOfTwoOthersRecoverFromAWrongStart) {
+// The walk starts on a planted sticker (nothing to contradict it yet): that start stays unconfirmed,
+// so it publishes no pose and no keep-out; the first real decoded node contradicts it and starts
+// again, and a second real node confirms. No wrong pose is ever published.
+TEST(Localizer, PlantedStickerAtStartNeverGivesAPose) {
   const NodeMap map = gridMap(5);
   Localizer localizer(map, LocalizerParams());
   std::mt19937 rng(13);
-  std::vector<long long> real_decoded;
-  double recovered_at = -1;
-  int wrong_after = 0;
-  bool started = false;
+  double confirmed_at = -1;
+  int wrong = 0, poses = 0, planted_frames = 0;
+  long long first_node = -1;
   for (const Frame& f : walk(map, 3, 40.0)) {
+    localizer.observeOdometry(f.t, f.base_in_odom);
     if (!f.node) continue;
+    if (first_node < 0) first_node = f.node->id;
     long long shown = -1;
-    if (!started) shown = f.node->id + 20 * 6 + 3;  // the planted first node
+    if (f.node->id == first_node && f.t < 3) shown = f.node->id + 20 * 6 + 3, ++planted_frames;  // 7.2, 3.6 m off
     else if (f.t > 5 && rng() % 4 == 0) shown = f.node->id;
     const PoseResult v = vision(f, rng, shown >= 0, shown);
     const LocalizerResult r = localizer.process({f.t, &v, mount(), true, f.base_in_odom});
-    started = started || r.reason.empty();
-    if (recovered_at < 0 && r.verdict == FixVerdict::kRecovered) recovered_at = f.t;
-    if (getenv("DEBUG_LOCALIZER"))
-      std::printf("t %.2f node %lld shown %lld -> %s id %lld by %d dis %d verdict %s detail %s\n", f.t, f.node->id, shown,
-                  r.reason.c_str(), r.node_id, int(r.identified_by), int(r.disagreement), verdictName(r.verdict),
-                  r.identification_detail.c_str());
-    if (recovered_at >= 0 && r.reason.empty()) {
-      Score s;
-      score(f, r, &s);
-      wrong_after += s.wrong;
+    if (r.confirmed && confirmed_at < 0) confirmed_at = f.t;
+    if (confirmed_at < 0) {
+      EXPECT_NE(r.reason, "") << "a pose before the start was confirmed, at " << f.t;
+      EXPECT_FALSE(localizer.keepOut(f.t, true, f.t, f.base_in_odom).valid);
+      Pose ignored;
+      EXPECT_FALSE(localizer.mapToOdom(&ignored));
     }
+    Score s;
+    score(f, r, &s);
+    wrong += s.wrong;
+    poses += s.poses;
   }
-  ASSERT_GE(recovered_at, 0.0) << "never recovered";
-  EXPECT_LT(recovered_at, 15.0);
-  EXPECT_EQ(wrong_after, 0);
+  ASSERT_GT(planted_frames, 3);
+  ASSERT_GE(confirmed_at, 5.0) << "never confirmed, or confirmed by the planted sticker";
+  EXPECT_LT(confirmed_at, 15.0);
+  EXPECT_EQ(wrong, 0);
+  EXPECT_GT(poses, 100);
+  std::printf("confirmed at %.1f s, %d poses, none wrong\n", confirmed_at, poses);
 }
 
-// keep_out: radius + 2 sigma around the predicted position, sigma growing with the drift; empty
+// Two planted stickers at a consistent offset, seen one after the other mid-walk, agree with each
+// other: the estimate relocates to their explanation, but unconfirmed (no pose, empty zone, no
+// map -> odom); the next real decoded node agrees with the estimate before and undoes it.
+TEST(Localizer, TwoPlantedStickersAtAConsistentOffsetAreUndone) {
+  const NodeMap map = gridMap(11, true);
+  Localizer localizer(map, LocalizerParams());
+  std::mt19937 rng(19);
+  std::vector<long long> planted;
+  int wrong = 0, relocations = 0, undone = 0, valid_zones_while_relocated = 0;
+  bool relocated = false;
+  long long previous_node = -1;
+  for (const Frame& f : walk(map, 9, 50.0)) {
+    localizer.observeOdometry(f.t, f.base_in_odom);
+    if (!f.node) continue;
+    // From 15 s on the first two new nodes carry the ids of the nodes 3 pitches away (consistent).
+    if (f.t > 15 && planted.size() < 2 && f.node->id != previous_node) planted.push_back(f.node->id);
+    previous_node = f.node->id;
+    const bool is_planted = std::find(planted.begin(), planted.end(), f.node->id) != planted.end();
+    long long shown = f.t < 8 ? f.node->id : -1;  // real nodes read: they start and confirm the estimate
+    if (is_planted) shown = f.node->id + 3 * 20;
+    else if (f.t > 15 && !planted.empty() && rng() % 6 == 0) shown = f.node->id;
+    const PoseResult v = vision(f, rng, shown >= 0, shown);
+    const LocalizerResult r = localizer.process({f.t, &v, mount(), true, f.base_in_odom});
+    relocations += r.relocated;
+    undone += r.relocation_undone;
+    if (getenv("DEBUG_LOCALIZER") && shown >= 0)
+      std::printf("t %.2f node %lld shown %lld -> '%s' id %lld by %d dis %d verdict %s trust '%s'\n", f.t, f.node->id,
+                  shown, r.reason.c_str(), r.node_id, int(r.identified_by), int(r.disagreement), verdictName(r.verdict),
+                  localizer.untrustedReason().c_str());
+    if (r.relocated) relocated = true;
+    if (r.relocation_undone) relocated = false;
+    if (relocated) {
+      EXPECT_NE(r.reason, "");
+      valid_zones_while_relocated += localizer.keepOut(f.t, true, f.t, f.base_in_odom).valid;
+    }
+    Score s;
+    score(f, r, &s);
+    wrong += s.wrong;
+  }
+  ASSERT_EQ(planted.size(), 2u);
+  ASSERT_GE(relocations, 1);
+  EXPECT_EQ(undone, relocations);
+  EXPECT_EQ(valid_zones_while_relocated, 0);
+  EXPECT_EQ(wrong, 0);
+  EXPECT_EQ(localizer.untrustedReason(), "");
+}
+
+// keep_out: radius + 3 sigma around the predicted position, sigma growing with the drift; empty
 // once sigma exceeds max_position_sigma or the fix is older than max_fix_age.
 TEST(Localizer, KeepOutGrowsThenEmpties) {
   const NodeMap map = gridMap(6);
@@ -283,9 +341,10 @@ TEST(Localizer, KeepOutGrowsThenEmpties) {
   Localizer localizer(map, params);
   std::mt19937 rng(14);
   const std::vector<Frame> frames = walk(map, 4, 120.0);
-  EXPECT_EQ(localizer.keepOut(0.0, true, frames[0].base_in_odom).reason, "no_absolute_pose");
+  EXPECT_EQ(localizer.keepOut(0.0, true, 0.0, frames[0].base_in_odom).reason, "no_absolute_pose");
   double fix_t = -1;
   for (const Frame& f : frames) {
+    localizer.observeOdometry(f.t, f.base_in_odom);
     if (!f.node) continue;
     const PoseResult v = vision(f, rng, true, f.node->id);
     if (localizer.process({f.t, &v, mount(), true, f.base_in_odom}).reason.empty()) {
@@ -298,7 +357,8 @@ TEST(Localizer, KeepOutGrowsThenEmpties) {
   bool emptied = false;
   for (const Frame& f : frames) {
     if (f.t <= fix_t) continue;
-    const KeepOut k = localizer.keepOut(f.t, true, f.base_in_odom);
+    localizer.observeOdometry(f.t, f.base_in_odom);
+    const KeepOut k = localizer.keepOut(f.t, true, f.t, f.base_in_odom);
     if (!k.valid) {
       EXPECT_EQ(k.reason, "too_uncertain");
       EXPECT_GT(k.sigma_m, 0.3);
@@ -307,9 +367,9 @@ TEST(Localizer, KeepOutGrowsThenEmpties) {
       break;
     }
     if (first_sigma < 0) first_sigma = k.sigma_m;
-    EXPECT_NEAR(k.radius_m, 0.6 + 2 * k.sigma_m, 1e-9);
+    EXPECT_NEAR(k.radius_m, 0.6 + 3 * k.sigma_m, 1e-9);
     ASSERT_EQ(k.polygon.size(), 24u);
-    // The truth lies inside the zone (the zone is 2 sigma plus the radius wide).
+    // The truth lies inside the zone (the zone is 3 sigma plus the radius wide).
     EXPECT_LT(std::hypot(k.centre_x - f.base_in_map.translation[0], k.centre_y - f.base_in_map.translation[1]),
               k.radius_m);
     previous_sigma = k.sigma_m;
@@ -321,24 +381,30 @@ TEST(Localizer, KeepOutGrowsThenEmpties) {
   LocalizerParams young = params;
   young.fusion.max_fix_age_s = 1.0;
   localizer.setParams(young);
-  EXPECT_EQ(localizer.keepOut(fix_t + 2.0, true, frames[0].base_in_odom).reason, "fix_too_old");
+  EXPECT_EQ(localizer.keepOut(fix_t + 2.0, true, fix_t + 2.0, frames[0].base_in_odom).reason, "fix_too_old");
 }
 
-// Without odometry: decoded, oriented nodes give poses; unread or unoriented ones none; the keep-out
-// sigma grows at the speed bound.
+// Without odometry: decoded, oriented nodes give poses once a second decoded node confirmed the first
+// (within the speed bound); unread or unoriented ones none; the keep-out sigma grows at the speed bound.
 TEST(Localizer, WorksWithoutOdometry) {
   const NodeMap map = gridMap(7);
   Localizer localizer(map, LocalizerParams());
   std::mt19937 rng(15);
   int poses = 0, refused = 0;
   double last_fix = -1;
+  bool confirmed = false;
   for (const Frame& f : walk(map, 5, 40.0)) {
     if (!f.node) continue;
     const bool decoded = rng() % 3 == 0;
     const bool oriented = rng() % 2 == 0;
     const PoseResult v = vision(f, rng, oriented, decoded ? f.node->id : -1);
     const LocalizerResult r = localizer.process({f.t, &v, mount(), false, Pose()});
-    if (decoded && oriented) {
+    confirmed = confirmed || r.confirmed;
+    if (decoded && oriented && !confirmed) {
+      EXPECT_EQ(r.reason, "start_unconfirmed");
+      EXPECT_FALSE(localizer.keepOut(f.t, false, 0.0, Pose()).valid);
+      ++refused;
+    } else if (decoded && oriented) {
       ASSERT_EQ(r.reason, "") << "at " << f.t;
       Score s;
       score(f, r, &s);
@@ -352,12 +418,13 @@ TEST(Localizer, WorksWithoutOdometry) {
   }
   EXPECT_GT(poses, 10);
   EXPECT_GT(refused, 10);
-  const KeepOut at_fix = localizer.keepOut(last_fix, false, Pose());
-  const KeepOut k = localizer.keepOut(last_fix + 0.1, false, Pose());
+  EXPECT_TRUE(confirmed);
+  const KeepOut at_fix = localizer.keepOut(last_fix, false, 0.0, Pose());
+  const KeepOut k = localizer.keepOut(last_fix + 0.1, false, 0.0, Pose());
   ASSERT_TRUE(k.valid);
   EXPECT_GT(at_fix.sigma_m, 0.005);
   EXPECT_NEAR(k.sigma_m - at_fix.sigma_m, 2.0 * 0.1, 1e-9);  // the default speed bound, 2 m/s
-  EXPECT_EQ(localizer.keepOut(last_fix + 1.0, false, Pose()).reason, "too_uncertain");
+  EXPECT_EQ(localizer.keepOut(last_fix + 1.0, false, 0.0, Pose()).reason, "too_uncertain");
 }
 
 // A start node (and heading) names the first unread node and chooses its candidate.
@@ -401,6 +468,7 @@ TEST(Localizer, InitialPoseStartsProjection) {
   std::mt19937 rng(17);
   int named = 0;
   for (const Frame& f : frames) {
+    localizer.observeOdometry(f.t, f.base_in_odom);
     if (!f.node) continue;
     const PoseResult v = vision(f, rng, false, -1);
     const LocalizerResult r = localizer.process({f.t, &v, mount(), true, f.base_in_odom});
@@ -440,6 +508,143 @@ TEST(Localizer, LowMarginPolicies) {
   ASSERT_EQ(r.reason, "");
   EXPECT_EQ(r.oriented_by, ChoiceSource::kOdometry);
   EXPECT_GT(r.covariance(5, 5), std::pow(5 * kDeg, 2));
+}
+
+// Runs a walk with the start confirmed (decoded nodes for the first 4 s, then one frame in 8) and an
+// odometry fault from `fault_t`: `odometry(f)` gives what the odometry reads, or false while it is
+// silent. Checks the keep-out contract on every frame: a valid zone holds the truth and follows
+// radius + 3 sigma, and reports the first frame's reasons.
+struct FaultRun {
+  std::vector<std::string> reasons;  // keep-out reason per frame ("" valid)
+  std::vector<double> t;
+  int contained = 0, valid = 0, wrong = 0;
+  double first_valid_after_fault = -1;
+};
+
+template <class OdometryFn>
+FaultRun runWithOdometryFault(unsigned seed, double fault_t, OdometryFn odometry) {
+  const NodeMap map = gridMap(seed);
+  Localizer localizer(map, LocalizerParams());
+  std::mt19937 rng(seed);
+  FaultRun run;
+  double last_odometry_t = -1;
+  Pose last_odometry;
+  for (const Frame& f : walk(map, seed, 40.0)) {
+    Pose odom;
+    const bool have = odometry(f, &odom);
+    if (have) {
+      localizer.observeOdometry(f.t, odom);
+      last_odometry_t = f.t, last_odometry = odom;
+    }
+    if (f.node) {
+      const bool decoded = f.t < 4 || rng() % 8 == 0;
+      const PoseResult v = vision(f, rng, decoded, decoded ? f.node->id : -1);
+      const LocalizerResult r = localizer.process({f.t, &v, mount(), have, odom});
+      Score s;
+      score(f, r, &s);
+      run.wrong += s.wrong;
+    }
+    const KeepOut k = localizer.keepOut(f.t, last_odometry_t >= 0, last_odometry_t, last_odometry);
+    run.t.push_back(f.t);
+    run.reasons.push_back(k.valid ? "" : k.reason);
+    if (k.valid) {
+      ++run.valid;
+      const double off = std::hypot(k.centre_x - f.base_in_map.translation[0], k.centre_y - f.base_in_map.translation[1]);
+      run.contained += off < k.radius_m;
+      if (getenv("DEBUG_LOCALIZER") && off >= k.radius_m)
+        std::printf("t %.2f off %.2f radius %.2f sigma %.3f\n", f.t, off, k.radius_m, k.sigma_m);
+      EXPECT_NEAR(k.radius_m, 0.6 + 3 * k.sigma_m, 1e-9);
+      if (f.t > fault_t && run.first_valid_after_fault < 0) run.first_valid_after_fault = f.t;
+    }
+  }
+  return run;
+}
+
+// The odometry steps 5 m at 20 s (a relocalising VO): a reset. The zone is empty from that frame
+// on, naming the jump, until decoded nodes restart and confirm the estimate; it never sits 5 m off.
+TEST(Localizer, OdometryJumpEmptiesKeepOutUntilTrustedFixes) {
+  const FaultRun run = runWithOdometryFault(12, 20.0, [](const Frame& f, Pose* odom) {
+    *odom = f.base_in_odom;
+    if (f.t >= 20.0) odom->translation[0] += 5.0;
+    return true;
+  });
+  EXPECT_EQ(run.wrong, 0);
+  EXPECT_EQ(run.contained, run.valid);
+  std::size_t i = 0;
+  while (run.t[i] < 20.0) ++i;
+  EXPECT_EQ(run.reasons[i], "odometry_jump");
+  EXPECT_GT(run.first_valid_after_fault, 20.0) << "never trusted again";
+  EXPECT_LT(run.first_valid_after_fault, 35.0);
+  std::printf("trusted again %.1f s after the jump\n", run.first_valid_after_fault - 20.0);
+}
+
+// The odometry is silent from 15 s to 25 s, then resumes: empty past odometry_timeout
+// ("odometry_silent"), still empty when it resumes (what it missed is unknown), until a decoded fix
+// restarts the estimate.
+TEST(Localizer, OdometrySilenceEmptiesKeepOutUntilTrustedFixes) {
+  const FaultRun run = runWithOdometryFault(13, 15.0, [](const Frame& f, Pose* odom) {
+    *odom = f.base_in_odom;
+    return f.t < 15.0 || f.t >= 25.0;
+  });
+  EXPECT_EQ(run.wrong, 0);
+  EXPECT_EQ(run.contained, run.valid);
+  // Inside the silence a zone is valid only where a decoded fix (made without odometry) bounds the
+  // wearer, for as long as its bound grown at speed_bound stays under max_position_sigma.
+  int silent = 0, bounded_by_a_fix = 0;
+  for (std::size_t i = 0; i < run.t.size(); ++i) {
+    if (run.t[i] > 15.0 + 0.2 + 0.07 && run.t[i] < 25.0) {
+      if (run.reasons[i].empty()) ++bounded_by_a_fix;
+      else EXPECT_EQ(run.reasons[i], "odometry_silent") << run.t[i];
+      silent += run.reasons[i] == "odometry_silent";
+    }
+    if (run.t[i] >= 25.0 && run.t[i] < 25.1) EXPECT_NE(run.reasons[i], "") << "valid at the resume";
+  }
+  EXPECT_GT(silent, 100);
+  EXPECT_LT(bounded_by_a_fix, 30);  // a fix bounds the wearer for 0.25 s at most (0.5 m at 2 m/s)
+}
+
+// Sigma grows at speed_bound from the odometry's stamp to the zone's: stale odometry widens the zone.
+TEST(Localizer, KeepOutSigmaCountsTheOdometryAge) {
+  const NodeMap map = gridMap(14);
+  Localizer localizer(map, LocalizerParams());
+  std::mt19937 rng(20);
+  const std::vector<Frame> frames = walk(map, 10, 20.0);
+  const Frame* last = nullptr;
+  for (const Frame& f : frames) {
+    localizer.observeOdometry(f.t, f.base_in_odom);
+    if (!f.node) continue;
+    const PoseResult v = vision(f, rng, true, f.node->id);
+    localizer.process({f.t, &v, mount(), true, f.base_in_odom});
+    last = &f;
+    if (localizer.trusted() && f.t > 5) break;
+  }
+  ASSERT_TRUE(localizer.trusted());
+  const KeepOut fresh = localizer.keepOut(last->t, true, last->t, last->base_in_odom);
+  const KeepOut aged = localizer.keepOut(last->t + 0.15, true, last->t, last->base_in_odom);
+  ASSERT_TRUE(fresh.valid && aged.valid);
+  EXPECT_NEAR(aged.sigma_m - fresh.sigma_m, 2.0 * 0.15, 1e-9);
+  EXPECT_EQ(localizer.keepOut(last->t + 0.25, true, last->t, last->base_in_odom).reason, "odometry_silent");
+}
+
+// One decoded node alone never makes the zone valid nor publishes a pose; initialpose does at once.
+TEST(Localizer, StartIsConfirmedBeforeTheZoneIsValid) {
+  const NodeMap map = gridMap(15);
+  const std::vector<Frame> frames = walk(map, 11, 5.0);
+  std::size_t i = 0;
+  while (!frames[i].node) ++i;
+  const Frame& f = frames[i];
+  std::mt19937 rng(22);
+  Localizer localizer(map, LocalizerParams());
+  for (int k = 0; k < 10; ++k) {  // the same node, read again and again (standing on it)
+    localizer.observeOdometry(f.t + 0.05 * k, f.base_in_odom);
+    const PoseResult v = vision(f, rng, true, f.node->id);
+    EXPECT_EQ(localizer.process({f.t + 0.05 * k, &v, mount(), true, f.base_in_odom}).reason, "start_unconfirmed");
+    EXPECT_EQ(localizer.keepOut(f.t + 0.05 * k, true, f.t + 0.05 * k, f.base_in_odom).reason, "start_unconfirmed");
+  }
+  localizer.setInitialPose(f.t + 0.5, Pose2D::fromPose(f.base_in_map),
+                           cv::Matx33d(0.05 * 0.05, 0, 0, 0, 0.05 * 0.05, 0, 0, 0, std::pow(3 * kDeg, 2)),
+                           f.base_in_odom);
+  EXPECT_TRUE(localizer.keepOut(f.t + 0.5, true, f.t + 0.5, f.base_in_odom).valid);
 }
 
 // The mount term of the covariance matches Monte Carlo: random mount errors of the stated size

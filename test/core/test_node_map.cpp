@@ -6,6 +6,7 @@
 #include <fstream>
 #include <random>
 
+#include "ground_node_localization/node_detector.h"
 #include "ground_node_localization/node_map.h"
 
 using ground_node_localization::GroundNode;
@@ -278,4 +279,122 @@ TEST(NodeMapLoad, UnusualFlowLinesFallBackToFullYaml) {
   expectRejected(withNodes("  - {id: 1, x: 0, y: 0, yaw: 0}\n  - {id: 2, x: 0, y: 0}\n"), 4, "missing 'yaw'");
   expectRejected("frame_id: map\nnode_model: {sticker_size: -1}\nnodes:\n  - {id: 1, x: 0, y: 0, yaw: 0}\n", 2,
                  "sticker_size must be > 0");
+}
+
+// --- Issue 11: a node model that cannot work, and numbers that do not fit, are refused at load time ---
+
+// A payload that does not fit the declared symbol used to load and throw at the first frame (the
+// reference node's encoder); now the loader names the line of node_model and the limit.
+TEST(NodeMapReject, PayloadThatDoesNotFitTheSymbol) {
+  expectRejected("frame_id: map\nnode_model:\n  id_digits: 6\nnodes:\n  - {id: 1, x: 0, y: 0, yaw: 0}\n", 3,
+                 "does not fit a 10 x 10 ECC 200 symbol (at most 6 digits)");
+  expectRejected(
+      "frame_id: map\nnode_model: {code_modules: 10, id_digits: 9}\nnodes:\n  - {id: 1, x: 0, y: 0, yaw: 0}\n", 2,
+      "10 digits");
+  // The same digits fit a 12 x 12 symbol (10 digits).
+  const NodeMap map = NodeMap::loadString(
+      "frame_id: map\nnode_model: {code_modules: 12, id_digits: 9}\nnodes:\n  - {id: 123456789, x: 0, y: 0, yaw: 0}\n",
+      "test.yaml");
+  EXPECT_EQ(map.find(123456789)->id, 123456789);
+  NodeModel model;
+  model.id_digits = 6;
+  EXPECT_THROW(NodeMap("map", 0, model, {{1, 0, 0, 0}}), NodeMapError);
+}
+
+// The capacity table (ISO/IEC 16022) against the encoder the detector renders its reference with:
+// the model validates exactly when every payload of it can be encoded.
+TEST(NodeModelTest, PayloadCapacityMatchesTheEncoder) {
+  for (int modules = 10; modules <= 26; modules += 2) {
+    for (int digits = 1; digits <= 9; ++digits) {
+      NodeModel model;
+      model.code_modules = modules;
+      model.id_digits = digits;
+      const bool valid = model.validationError().empty();
+      bool encodes = true;
+      try {
+        ground_node_localization::NodeDetector::renderReferenceNode(model, model.maxId(), 1.0);
+      } catch (const std::exception&) {
+        encodes = false;
+      }
+      EXPECT_EQ(valid, encodes) << modules << " modules, " << digits << " digits: " << model.validationError();
+    }
+  }
+  EXPECT_EQ(NodeModel::digitCapacity(10), 6);
+  EXPECT_EQ(NodeModel::digitCapacity(12), 10);
+  EXPECT_EQ(NodeModel::digitCapacity(26), 88);
+  EXPECT_EQ(NodeModel::digitCapacity(11), 0);
+  EXPECT_EQ(NodeModel::digitCapacity(28), 0);
+}
+
+// Integers are range-checked on their full value before narrowing: 4294967306 is 10 as an int32,
+// and must not load as a 10 x 10 symbol.
+TEST(NodeMapReject, IntegersAreCheckedBeforeNarrowing) {
+  const auto with_model = [](const std::string& model) {
+    return "frame_id: map\nnode_model: {" + model + "}\nnodes:\n  - {id: 1, x: 0, y: 0, yaw: 0}\n";
+  };
+  expectRejected(with_model("code_modules: 4294967306"), 2, "node_model.code_modules 4294967306 out of range 10..26");
+  expectRejected(with_model("id_digits: 4294967301"), 2, "node_model.id_digits 4294967301 out of range 1..9");
+  expectRejected(with_model("id_digits: 99999999999999999999999"), 2, "out of range 1..9");
+  expectRejected(with_model("id_digits: -1"), 2, "out of range 1..9");
+  expectRejected(with_model("code_modules: 1e1"), 2, "code_modules must be an integer");
+  expectRejected(withNodes("  - {id: 18446744073709551617, x: 0, y: 0, yaw: 0}\n"), 3, "out of range 0..99999");
+  expectRejected(withNodes("  - {id: 4294967297, x: 0, y: 0, yaw: 0}\n"), 3, "out of range 0..99999");
+  expectRejected(withNodes("  - id: -9999999999999999999999\n    x: 0\n    y: 0\n    yaw: 0\n"), 3,
+                 "out of range 0..99999");
+}
+
+TEST(NodeMapReject, ImplausibleStickerLengths) {
+  expectRejected("frame_id: map\nnode_model: {sticker_size: 1e9}\nnodes:\n  - {id: 1, x: 0, y: 0, yaw: 0}\n", 2,
+                 "at most 1 m");
+  expectRejected(
+      "frame_id: map\nnode_model: {sticker_size: 0.9, cell_pitch: 0.2, cell_size: 0.001}\nnodes:\n"
+      "  - {id: 1, x: 0, y: 0, yaw: 0}\n",
+      2, "sticker_size / cell_size");
+}
+
+// Whatever yaml-cpp throws becomes a NodeMapError with a line (the nodelets catch only that).
+TEST(NodeMapReject, EveryYamlErrorIsANodeMapError) {
+  for (const std::string& text :
+       {std::string("frame_id: map\nnodes: [") + std::string(200, '['), std::string("\t- x"), std::string("{a: *b}"),
+        std::string("frame_id: !<!> map\nnodes: [{id: 1, x: 0, y: 0, yaw: 0}]\n"),
+        std::string("frame_id: map\nnodes:\n  - {id: 1, x: [1], y: 0, yaw: 0}\n"), std::string("\xff\xfe\x00", 3)}) {
+    try {
+      NodeMap::loadString(text, "odd.yaml");
+    } catch (const NodeMapError& e) {
+      EXPECT_EQ(e.file(), "odd.yaml");
+    } catch (const std::exception& e) {
+      ADD_FAILURE() << "not a NodeMapError: " << e.what() << " for: " << text;
+    }
+  }
+}
+
+// fuzz_node_map's round-trip check: a frame id that needs quoting, and coordinates no site has,
+// came out of toYaml() as lines that did not load again (or loaded as another frame).
+TEST(NodeMapLoad, EveryLoadedMapWritesAFileThatLoadsAgain) {
+  for (const char* frame : {"'x: y'", "'x #y'", "\"a\\\"b\"", "'#1'", "'[odd'", "' spaced '"}) {
+    const std::string text = std::string("frame_id: ") + frame + "\nnodes:\n  - {id: 1, x: 0, y: 0, yaw: 0}\n";
+    const NodeMap map = NodeMap::loadString(text, "t.yaml");
+    const NodeMap again = NodeMap::loadString(map.toYaml(), "again.yaml");
+    EXPECT_EQ(again.frameId(), map.frameId()) << frame;
+  }
+  EXPECT_EQ(NodeMap::loadString(kValid, "test.yaml").toYaml().rfind("frame_id: map\n", 0), 0u);  // plain stays plain
+}
+
+// fuzz_node_map: a frame id with bytes outside printable ASCII came back as another string (the
+// YAML writer re-encodes them). A tf frame id is a ROS name: such bytes are refused.
+TEST(NodeMapReject, FrameIdMustBePrintableAscii) {
+  expectRejected("frame_id: map\xff\x03\nnodes:\n  - {id: 1, x: 0, y: 0, yaw: 0}\n", 1,
+                 "frame_id must be printable ASCII (a tf frame name such as 'map'), it holds byte 255");
+  expectRejected("frame_id: \"a\\nb\"\nnodes:\n  - {id: 1, x: 0, y: 0, yaw: 0}\n", 1, "holds byte 10");
+  EXPECT_THROW(NodeMap("ma\tp", 0, NodeModel(), {{1, 0, 0, 0}}), NodeMapError);
+}
+
+TEST(NodeMapReject, CoordinatesBeyondASite) {
+  expectRejected(withNodes("  - {id: 1, x: 1e300, y: 0, yaw: 0}\n"), 3, "x 1e300 is out of range [-1e+06, 1e+06] m");
+  expectRejected(withNodes("  - id: 1\n    x: 0\n    y: -2e6\n    yaw: 0\n"), 5, "y -2e6 is out of range");
+  expectRejected(withNodes("  - {id: 1, x: 0, y: 0, yaw: 1e9}\n"), 3, "yaw 1e9 is out of range [-1000, 1000] rad");
+  expectRejected("frame_id: map\nfloor_height: 1e7\nnodes:\n  - {id: 1, x: 0, y: 0, yaw: 0}\n", 2,
+                 "floor_height 1e7 is out of range");
+  EXPECT_THROW(NodeMap("map", 0, NodeModel(), {{1, 2e6, 0, 0}}), NodeMapError);
+  EXPECT_NO_THROW(NodeMap::loadString(withNodes("  - {id: 1, x: -999999.5, y: 1e6, yaw: -1000}\n"), "test.yaml"));
 }

@@ -75,6 +75,19 @@ class SimBag : public ::testing::Test {
 std::string SimBag::dir_;
 int SimBag::exit_a_ = -1, SimBag::exit_b_ = -1;
 
+
+// A _planted.csv holding its header and exactly one row: true_id, shown_id.
+::testing::AssertionResult readOnePlantedRow(const std::string& path, long long* true_id, long long* shown_id) {
+  std::ifstream planted(path);
+  std::string line;
+  if (!std::getline(planted, line) || line != "true_id,shown_id")
+    return ::testing::AssertionFailure() << path << ": header '" << line << "'";
+  if (!std::getline(planted, line) || std::sscanf(line.c_str(), "%lld,%lld", true_id, shown_id) != 2)
+    return ::testing::AssertionFailure() << path << ": row '" << line << "'";
+  if (std::getline(planted, line)) return ::testing::AssertionFailure() << path << ": more than one row";
+  return ::testing::AssertionSuccess();
+}
+
 }  // namespace
 
 TEST_F(SimBag, TopicsTypesAndFrames) {
@@ -317,14 +330,9 @@ TEST_F(SimBag, PlantedMisreadDecodesAsAnotherNodesIdAndIsListed) {
   EXPECT_TRUE(readFile(dir_ + "/p.bag") == readFile(dir_ + "/q.bag")) << "planted bags differ";
   EXPECT_EQ(readFile(dir_ + "/p_planted.csv"), readFile(dir_ + "/q_planted.csv"));
 
-  std::ifstream planted(dir_ + "/p_planted.csv");
-  std::string line;
-  ASSERT_TRUE(std::getline(planted, line));
-  EXPECT_EQ(line, "true_id,shown_id");
   long long true_id = -1, shown_id = -1;
-  ASSERT_TRUE(std::getline(planted, line));
-  ASSERT_EQ(std::sscanf(line.c_str(), "%lld,%lld", &true_id, &shown_id), 2) << line;
-  EXPECT_FALSE(std::getline(planted, line)) << "one row per planted node";
+  ASSERT_TRUE(readOnePlantedRow(dir_ + "/p_planted.csv", &true_id, &shown_id));
+  std::string line;
   // Both are nodes of the (unchanged, true-id) map, at least 5 m apart.
   sim::WarehouseOptions warehouse_options;
   auto warehouse = std::make_shared<sim::Warehouse>(warehouse_options, ground_node_localization::NodeModel(), seed);
@@ -413,4 +421,41 @@ TEST_F(SimBag, PlantedMisreadDecodesAsAnotherNodesIdAndIsListed) {
   const sim::DecodeOutcome outcome = sim::decodeNodeRegion(image, *view, model, 1000);
   EXPECT_TRUE(outcome.misread);
   EXPECT_FALSE(outcome.decoded);
+}
+
+// --plant-start (the fault-injection walk planted_start, test/faults/): the node the walk starts
+// over is listed in _planted.csv with the id of a node at least 5 m away, the stdout line says so;
+// --plant-offset needs --plant-misreads, DX,DY and a bag; bad values exit with one line.
+TEST_F(SimBag, PlantStartListsTheStartNodeAndPlantOffsetChecksItsArguments) {
+  const std::uint64_t seed = 1;
+  const std::string common = "--scenario slow --seed 1 --duration 2 --width 640 --height 512 --focal 2400 --quiet "
+                             "--no-decode-stats";
+  ASSERT_EQ(run(common + " --plant-start --out " + dir_ + "/s.bag", dir_ + "/s.out", dir_ + "/s.err"), 0)
+      << readFile(dir_ + "/s.err");
+  long long true_id = -1, shown_id = -1;
+  ASSERT_TRUE(readOnePlantedRow(dir_ + "/s_planted.csv", &true_id, &shown_id));
+  EXPECT_NE(readFile(dir_ + "/s.out").find("planted start: node " + std::to_string(true_id) + " shows id " +
+                                           std::to_string(shown_id)),
+            std::string::npos);
+  auto warehouse = std::make_shared<sim::Warehouse>(sim::WarehouseOptions(), ground_node_localization::NodeModel(), seed);
+  sim::WalkOptions walk_options;
+  walk_options.duration_s = 2;
+  const sim::Walk walk(*warehouse, sim::scenarioByName("slow"), walk_options, seed);
+  EXPECT_EQ(true_id, walk.startNodeId());
+  const auto* true_node = warehouse->trueMap().find(true_id);
+  const auto* shown_node = warehouse->trueMap().find(shown_id);
+  ASSERT_NE(true_node, nullptr);
+  ASSERT_NE(shown_node, nullptr);
+  EXPECT_GE(std::hypot(true_node->x - shown_node->x, true_node->y - shown_node->y), 5.0);
+
+  for (const std::string& arguments :
+       {"--plant-offset 2.4,0 --out " + dir_ + "/x.bag", "--plant-misreads 1 --plant-offset 2.4 --out " + dir_ + "/x.bag",
+        "--plant-misreads 1 --plant-offset 0.1,0 --out " + dir_ + "/x.bag",
+        "--plant-misreads 1 --plant-offset 2.4,y --out " + dir_ + "/x.bag",
+        "--plant-start --stills " + dir_ + "/x --count 2"}) {
+    EXPECT_EQ(run(arguments, dir_ + "/bad.out", dir_ + "/bad.err"), 2) << arguments;
+    const std::string err = readFile(dir_ + "/bad.err");
+    EXPECT_EQ(err.rfind("simulate: ", 0), 0u) << err;
+    EXPECT_EQ(std::count(err.begin(), err.end(), '\n'), 1) << err;
+  }
 }

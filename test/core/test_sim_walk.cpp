@@ -7,6 +7,7 @@
 #include <memory>
 #include <numeric>
 #include <set>
+#include <stdexcept>
 #include <vector>
 
 #include "ground_node_localization/sim/statistics.h"
@@ -256,4 +257,60 @@ TEST(SimOdometry, DriftsByTheConfiguredAmountAndNoMore) {
     EXPECT_LT(cv::norm((map_to_odom * s.odom_to_vest).t - truth.t), 1e-6);
   }
   EXPECT_NEAR(exact[1].t_s - exact[0].t_s, 1.0 / 30, 1e-12);
+}
+
+// simulate --plant-misreads 2 --plant-offset DX,DY and --plant-start (the fault-injection walks of
+// test/faults/): the planted stickers follow each other and both name the node at the same offset
+// (one consistent wrong relocation); the start node names a node far away; no random draw changes
+// the offset choice; an offset with no node there is refused.
+TEST(SimPlant, OffsetStickersAgreeOnOneRelocationAndTheStartNamesAFarNode) {
+  auto warehouse = defaultWarehouse(5);
+  const sim::Renderer renderer(warehouse, sim::CameraIntrinsics::referenceDevice());
+  const sim::Scenario scenario = sim::scenarioByName("slow");
+  sim::WalkOptions options;
+  options.duration_s = 40;
+  const sim::Walk walk(*warehouse, scenario, options, 5);
+  const double exposure_s = scenario.conditions.exposure_ms * 1e-3, rate_hz = 15;
+  std::vector<double> starts;
+  for (int k = 0; k < static_cast<int>((options.duration_s - exposure_s) * rate_hz) + 1; ++k) starts.push_back(k / rate_hz);
+  sim::PlantOptions plant;
+  plant.count = 2;
+  const double dx = 2.4, dy = 0.0;
+  const std::vector<sim::PlantedMisread> planted =
+      sim::choosePlantedOffset(renderer, walk, starts, exposure_s, plant, dx, dy);
+  ASSERT_EQ(planted.size(), 2u);
+  const auto& map = warehouse->trueMap();
+  std::set<long long> ids;
+  for (const sim::PlantedMisread& m : planted) {
+    const GroundNode* real = map.find(m.true_id);
+    const GroundNode* shown = map.find(m.shown_id);
+    ASSERT_NE(real, nullptr);
+    ASSERT_NE(shown, nullptr);
+    EXPECT_NEAR(shown->x - real->x, dx, 0.3) << m.true_id;  // grid pitch 1.2 m, placement error 1.5 cm
+    EXPECT_NEAR(shown->y - real->y, dy, 0.3) << m.true_id;
+    EXPECT_GE(m.first_whole_s, plant.skip_first_s);
+    EXPECT_GE(m.whole_frames, plant.min_whole_frames);
+    ids.insert(m.true_id);
+    ids.insert(m.shown_id);
+  }
+  EXPECT_EQ(ids.size(), 4u) << "a planted node is shown, or one id shown twice";
+  EXPECT_LT(planted[0].first_whole_s, planted[1].first_whole_s);
+  EXPECT_GT(planted[0].first_whole_s, 0.2 * options.duration_s) << "from a third of the candidates on";
+  const std::vector<sim::PlantedMisread> again =
+      sim::choosePlantedOffset(renderer, walk, starts, exposure_s, plant, dx, dy);
+  ASSERT_EQ(again.size(), 2u);
+  EXPECT_EQ(again[0].true_id, planted[0].true_id);
+  EXPECT_EQ(again[1].shown_id, planted[1].shown_id);
+  // Half a grid pitch diagonally: no node within 0.3 m of that point anywhere.
+  EXPECT_THROW(sim::choosePlantedOffset(renderer, walk, starts, exposure_s, plant, 0.6, 0.6), std::runtime_error);
+
+  const sim::PlantedMisread start = sim::choosePlantedStart(renderer, walk, starts, exposure_s, plant, {}, 5);
+  EXPECT_EQ(start.true_id, walk.startNodeId());
+  EXPECT_LT(start.first_whole_s, 0.5);
+  const GroundNode* real = map.find(start.true_id);
+  const GroundNode* shown = map.find(start.shown_id);
+  ASSERT_NE(shown, nullptr);
+  EXPECT_GE(std::hypot(shown->x - real->x, shown->y - real->y), plant.min_distance_m);
+  const std::vector<long long> excluded = {start.shown_id};
+  EXPECT_NE(sim::choosePlantedStart(renderer, walk, starts, exposure_s, plant, excluded, 5).shown_id, start.shown_id);
 }

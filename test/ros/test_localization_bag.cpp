@@ -376,9 +376,17 @@ TEST(LocalizationBag, FusionOnDriftingWalk) {
                                  first.position.y - truth->second.position.y) < 0.5;
     }
   }
-  // --- fixes per frame with a whole node in view
-  int frames_with_node = 0, fixes_with_node = 0;
+  // --- fixes per frame with a whole node in view, once the start is confirmed (keep-out contract: a
+  // second decoded node must agree with the first through the odometry before any pose goes out).
+  ASSERT_FALSE(run.poses_.empty()) << "no pose: the start was never confirmed";
+  const ros::Time confirmed = run.poses_.front()->header.stamp;
+  const double start_confirmation_s = (confirmed - run.image_stamps_.front()).toSec();
+  int frames_with_node = 0, fixes_with_node = 0, frames_before_confirmation = 0;
   for (const auto& t : truth_nodes) {
+    if (t.first < confirmed.toNSec()) {
+      ++frames_before_confirmation;
+      continue;
+    }
     ++frames_with_node;
     fixes_with_node += pose_stamps.count(t.first) > 0;
   }
@@ -450,10 +458,12 @@ TEST(LocalizationBag, FusionOnDriftingWalk) {
     }
   }
 
-  std::printf("[ measured ] %d frames with a whole node, %zu poses, fixes on %d (%.1f %%), wrong %d; error median "
+  std::printf("[ measured ] start confirmed %.2f s after the first image (%d frames with a whole node before); "
+              "after it %d frames with a whole node, %zu poses, fixes on %d (%.1f %%), wrong %d; error median "
               "%.4f p95 %.4f max %.4f m; NEES/2 mean %.2f (n %zu)\n",
-              frames_with_node, run.poses_.size(), fixes_with_node, 100.0 * fixes_with_node / frames_with_node, wrong,
-              percentile(errors, 0.5), percentile(errors, 0.95), percentile(errors, 1.0), nees_mean, nees.size());
+              start_confirmation_s, frames_before_confirmation, frames_with_node, run.poses_.size(), fixes_with_node,
+              100.0 * fixes_with_node / frames_with_node, wrong, percentile(errors, 0.5), percentile(errors, 0.95),
+              percentile(errors, 1.0), nees_mean, nees.size());
   if (worst_fix)
     std::printf("[ measured ] worst fix at %.3f: sigma x %.4f y %.4f m\n", worst_fix->header.stamp.toSec(),
                 std::sqrt(worst_fix->pose.covariance[0]), std::sqrt(worst_fix->pose.covariance[7]));
@@ -469,6 +479,7 @@ TEST(LocalizationBag, FusionOnDriftingWalk) {
   EXPECT_EQ(wrong, 0);
   EXPECT_LE(percentile(errors, 1.0), pnh.param("max_position_error_m", 0.05));
   EXPECT_GE(fixes_with_node, pnh.param("min_fix_fraction", 0.75) * frames_with_node);
+  EXPECT_LE(start_confirmation_s, pnh.param("max_start_confirmation_s", 15.0));
   EXPECT_GE(projected, pnh.param("min_projected", 20)) << "too few nodes named by projection to judge";
   EXPECT_GE(projected_right, pnh.param("min_right_node_fraction", 0.995) * projected);
   EXPECT_GE(chosen_right, pnh.param("min_right_candidate_fraction", 0.99) * chosen);

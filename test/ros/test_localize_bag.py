@@ -42,6 +42,8 @@ class LocalizeBag(unittest.TestCase):
         if not exe:
             raise RuntimeError("localize_bag executable not found")
         cmd = [exe, "--node-map", CONFIG["node_map"], "--out", out, CONFIG["bag"]]
+        if CONFIG.get("params"):
+            cmd[1:1] = ["--params", CONFIG["params"]]
         if CONFIG.get("private_master"):
             cmd.insert(1, "--private-master")
         run = subprocess.run(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, universal_newlines=True,
@@ -104,12 +106,13 @@ def main():
         parser.add_argument("--bag", required=True)
         parser.add_argument("--node-map", required=True)
         parser.add_argument("--localize-bag")
+        parser.add_argument("--params")
         parser.add_argument("--private-master", action="store_true")
         parser.add_argument("--max-position-error-m", type=float, default=0.05)
         parser.add_argument("--live-poses", type=int, default=146)
         parser.add_argument("--min-pose-fraction", type=float, default=0.9)
         args, rest = parser.parse_known_args()
-        CONFIG.update(bag=args.bag, node_map=args.node_map, localize_bag=args.localize_bag,
+        CONFIG.update(bag=args.bag, node_map=args.node_map, localize_bag=args.localize_bag, params=args.params,
                       private_master=args.private_master, max_position_error_m=args.max_position_error_m,
                       live_poses=args.live_poses, min_pose_fraction=args.min_pose_fraction)
         import rosunit
@@ -120,6 +123,7 @@ def main():
         import rostest
         rospy.init_node("test_localize_bag")
         CONFIG.update(bag=rospy.get_param("~bag"), node_map=rospy.get_param("~node_map"),
+                      params=rospy.get_param("~params", ""),
                       max_position_error_m=float(rospy.get_param("~max_position_error_m", 0.05)),
                       live_poses=int(rospy.get_param("~live_poses", 146)),
                       min_pose_fraction=float(rospy.get_param("~min_pose_fraction", 0.9)))

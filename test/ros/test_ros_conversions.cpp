@@ -65,3 +65,150 @@ TEST(ToMono8, ColourIsConvertedAndOtherEncodingsRefused) {
   short_buffer->data.resize(3);
   EXPECT_NE(toMono8(short_buffer, &holder, &mono).find("smaller"), std::string::npos);
 }
+
+// --- Issue 11: malformed images are refused before cv_bridge sees them, and toMono8 never throws ---
+
+namespace {
+std::string convert(const sensor_msgs::ImagePtr& image) {
+  cv_bridge::CvImageConstPtr holder;
+  cv::Mat mono;
+  std::string why;
+  EXPECT_NO_THROW(why = toMono8(image, &holder, &mono));
+  return why;
+}
+}  // namespace
+
+TEST(ToMono8, OddStepMono16IsRefusedNotThrown) {
+  // cv_bridge threw "Step must be a multiple of esz1" here, which killed the nodelet manager.
+  sensor_msgs::ImagePtr image = makeImage(sensor_msgs::image_encodings::MONO16, 2);
+  image->step = 17;
+  image->data.assign(image->step * image->height, 0);
+  const std::string why = convert(image);
+  EXPECT_NE(why.find("image step 17 is not a multiple of the 2 bytes per channel of mono16"), std::string::npos) << why;
+  // An even padded step is fine.
+  image->step = 20;
+  image->data.assign(image->step * image->height, 0);
+  EXPECT_EQ(convert(image), "");
+}
+
+TEST(ToMono8, PaddedColourRowsAreTaken) {
+  // bgr8 rows padded to 4 bytes (641 px -> 1924 bytes) are a legal layout: only whole channels are required.
+  sensor_msgs::ImagePtr image = makeImage(sensor_msgs::image_encodings::BGR8, 3, 641, 2);
+  image->step = 1924;
+  image->data.assign(image->step * image->height, 0);
+  image->data[1924 + 1] = 255;  // second row, first pixel, green
+  cv_bridge::CvImageConstPtr holder;
+  cv::Mat mono;
+  ASSERT_EQ(toMono8(image, &holder, &mono), "");
+  EXPECT_NEAR(mono.at<uint8_t>(1, 0), 150, 2);
+}
+
+TEST(ToMono8, BufferSizeMustBeStepTimesHeight) {
+  sensor_msgs::ImagePtr short_buffer = makeImage(sensor_msgs::image_encodings::MONO8, 1);
+  short_buffer->data.resize(31);
+  EXPECT_NE(convert(short_buffer).find("image buffer smaller than step x height (31 < 32 bytes)"), std::string::npos);
+  sensor_msgs::ImagePtr long_buffer = makeImage(sensor_msgs::image_encodings::MONO8, 1);
+  long_buffer->data.resize(33);
+  EXPECT_NE(convert(long_buffer).find("is not step x height"), std::string::npos);
+  sensor_msgs::ImagePtr short_step = makeImage(sensor_msgs::image_encodings::RGB8, 3);
+  short_step->step = 23;
+  short_step->data.assign(23 * 4, 0);
+  EXPECT_NE(convert(short_step).find("image step 23 is smaller than width x bytes per pixel (24)"), std::string::npos);
+  sensor_msgs::ImagePtr empty = makeImage(sensor_msgs::image_encodings::MONO8, 1);
+  empty->data.clear();
+  EXPECT_NE(convert(empty).find("smaller"), std::string::npos);
+}
+
+TEST(ToMono8, EmptyAndHugeHeadersAreRefused) {
+  sensor_msgs::ImagePtr zero_width = makeImage(sensor_msgs::image_encodings::MONO8, 1, 0, 4);
+  EXPECT_NE(convert(zero_width).find("empty image (0 x 4)"), std::string::npos);
+  sensor_msgs::ImagePtr zero_height = makeImage(sensor_msgs::image_encodings::MONO8, 1, 8, 0);
+  EXPECT_NE(convert(zero_height).find("empty image (8 x 0)"), std::string::npos);
+  // A 20000 x 20000 header over a tiny buffer: refused by its size, nothing allocated or read.
+  sensor_msgs::ImagePtr huge = makeImage(sensor_msgs::image_encodings::MONO16, 2);
+  huge->width = 20000;
+  huge->height = 20000;
+  huge->step = 40000;
+  EXPECT_NE(convert(huge).find("image size 20000 x 20000 exceeds the limit of 16384 px a side"), std::string::npos);
+  // Headers whose step x height overflows 32 bits.
+  sensor_msgs::ImagePtr wrap = makeImage(sensor_msgs::image_encodings::BGRA8, 4);
+  wrap->width = 16384;
+  wrap->height = 3000;
+  wrap->step = 0xFFFFFFFFu;
+  EXPECT_NE(convert(wrap), "");
+  sensor_msgs::ImagePtr max = makeImage(sensor_msgs::image_encodings::MONO8, 1);
+  max->width = 0xFFFFFFFFu;
+  max->step = 0xFFFFFFFFu;
+  EXPECT_NE(convert(max).find("exceeds"), std::string::npos);
+}
+
+TEST(ToMono8, UnsupportedEncodingsAreRefused) {
+  for (const char* encoding : {"bayer_rggb8", "32FC1", "", "16UC1", "yuv422"}) {
+    sensor_msgs::ImagePtr image = makeImage(encoding, 1);
+    EXPECT_NE(convert(image).find(std::string("unsupported image encoding '") + encoding + "'"), std::string::npos)
+        << encoding;
+  }
+  cv_bridge::CvImageConstPtr holder;
+  cv::Mat mono;
+  EXPECT_EQ(toMono8(sensor_msgs::ImageConstPtr(), &holder, &mono), "no image");
+}
+
+namespace {
+sensor_msgs::CameraInfo cameraInfo(uint32_t width, uint32_t height, double f) {
+  sensor_msgs::CameraInfo info;
+  info.width = width;
+  info.height = height;
+  info.distortion_model = "plumb_bob";
+  info.D = {0, 0, 0, 0, 0};
+  info.K = {f, 0, width / 2.0, 0, f, height / 2.0, 0, 0, 1};
+  info.R = {1, 0, 0, 0, 1, 0, 0, 0, 1};
+  return info;
+}
+}  // namespace
+
+TEST(CameraModelCacheTest, RefusesAbsurdCalibrationsWithTheReason) {
+  CameraModelCache cache;
+  std::string error;
+  EXPECT_NE(cache.update(cameraInfo(1280, 1024, 2400), &error), nullptr) << error;
+  EXPECT_NE(cache.update(cameraInfo(1920, 1080, 1800), &error), nullptr) << error;
+  EXPECT_NE(cache.update(cameraInfo(640, 512, 500), &error), nullptr) << error;
+  sensor_msgs::CameraInfo identity = cameraInfo(1280, 1024, 1);
+  identity.K = {1, 0, 0, 0, 1, 0, 0, 0, 1};
+  EXPECT_EQ(cache.update(identity, &error), nullptr);
+  EXPECT_NE(error.find("focal length fx = 1, fy = 1 px is implausible"), std::string::npos) << error;
+  EXPECT_EQ(cache.update(cameraInfo(1280, 1024, 1e6), &error), nullptr);
+  EXPECT_NE(error.find("implausible"), std::string::npos) << error;
+  // uint32 sizes over INT_MAX saturate instead of wrapping, and are refused by their size.
+  EXPECT_EQ(cache.update(cameraInfo(0xFFFFFFFFu, 1024, 2400), &error), nullptr);
+  EXPECT_NE(error.find("exceeds the limit"), std::string::npos) << error;
+  sensor_msgs::CameraInfo wild = cameraInfo(1280, 1024, 2400);
+  wild.D = {1e9, 0, 0, 0, 0};
+  EXPECT_EQ(cache.update(wild, &error), nullptr);
+  EXPECT_NE(error.find("distortion coefficient"), std::string::npos) << error;
+  EXPECT_EQ(cache.update(wild, nullptr), nullptr);  // no error string wanted: no crash
+}
+
+// fuzz_ros_image found it: cv_bridge returns a big-endian mono16 frame as two 8-bit channels,
+// which went on as a 2-channel "mono8" image. The values are read in the message's byte order.
+TEST(ToMono8, BigEndianMono16IsReadInItsByteOrder) {
+  int bits = 8;
+  sensor_msgs::ImagePtr image = makeImage(sensor_msgs::image_encodings::MONO16, 2);
+  image->is_bigendian = 1;
+  image->data[0] = 0x0f, image->data[1] = 0xff;  // 4095
+  image->data[2] = 0x08, image->data[3] = 0x00;  // 2048
+  cv_bridge::CvImageConstPtr holder;
+  cv::Mat mono;
+  ASSERT_EQ(toMono8(image, &holder, &mono, &bits), "");
+  ASSERT_EQ(mono.type(), CV_8UC1);
+  ASSERT_EQ(mono.cols, 8);
+  EXPECT_EQ(bits, 12);
+  EXPECT_EQ(mono.at<uint8_t>(0, 0), 255);
+  EXPECT_NEAR(mono.at<uint8_t>(0, 1), 128, 1);
+  // Padded rows of the other byte order too.
+  image->step = 20;
+  image->data.assign(20 * 4, 0);
+  image->data[20 * 3 + 14] = 0x0f, image->data[20 * 3 + 15] = 0xff;  // row 3, pixel 7
+  ASSERT_EQ(toMono8(image, &holder, &mono, &bits), "");
+  EXPECT_EQ(mono.at<uint8_t>(3, 7), 255);
+  EXPECT_EQ(mono.at<uint8_t>(0, 0), 0);
+}

@@ -86,6 +86,11 @@ TEST(StageParams, PoseEstimatorDefaultsAgree) {
 TEST(StageParams, LocalizerDefaultsAgree) {
   const LocalizerParams from_cfg = localizerParams(PoseEstimatorConfig::__getDefault__());
   const LocalizerParams core;
+  EXPECT_SAME_DEFAULT(keep_out_sigmas);
+  EXPECT_SAME_DEFAULT(require_start_confirmation);
+  EXPECT_SAME_DEFAULT(odometry_timeout_s);
+  EXPECT_SAME_DEFAULT(max_odometry_speed_m_s);
+  EXPECT_NEAR(from_cfg.max_odometry_yaw_rate_rad_s, core.max_odometry_yaw_rate_rad_s, 0.01);
   EXPECT_SAME_DEFAULT(fusion.max_fix_age_s);
   EXPECT_SAME_DEFAULT(fusion.projection_max_distance_m);
   EXPECT_SAME_DEFAULT(fusion.ambiguity_margin_m);

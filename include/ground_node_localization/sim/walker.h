@@ -130,6 +130,28 @@ std::vector<PlantedMisread> choosePlantedMisreads(const Renderer& renderer, cons
                                                   const std::vector<double>& frame_starts, double exposure_s,
                                                   const PlantOptions& options, std::uint64_t seed);
 
+/// Planted stickers that agree on one wrong relocation (simulate --plant-misreads K
+/// --plant-offset DX,DY): `count` nodes seen whole one after another (in the order they first come
+/// into view, none before `options.skip_first_s`, each in at least `options.min_whole_frames`
+/// frames), each printing the id of the map node nearest to its own place shifted by
+/// (offset_x_m, offset_y_m) (within `match_m` of that point, not itself planted or shown). Two of
+/// them read alike say "the wearer is DX, DY from where the odometry thinks": a consistent wrong
+/// relocation, unlike --plant-misreads' unrelated distant ids. The run starts at the candidate a
+/// third of the way into the walk (the estimate has settled; the walk goes on after them).
+/// Deterministic (no random draw); sorted by `first_whole_s`. Throws std::runtime_error when no
+/// `count` consecutive candidates have a node at the offset.
+std::vector<PlantedMisread> choosePlantedOffset(const Renderer& renderer, const Walk& walk,
+                                                const std::vector<double>& frame_starts, double exposure_s,
+                                                const PlantOptions& options, double offset_x_m, double offset_y_m,
+                                                double match_m = 0.3);
+
+/// A planted start (simulate --plant-start): the node the walk starts over (Walk::startNodeId(),
+/// else the first the camera sees whole) prints the id of a node at least `options.min_distance_m` away (drawn from the
+/// seed, not in `excluded`). Throws std::runtime_error when the walk shows no node whole.
+PlantedMisread choosePlantedStart(const Renderer& renderer, const Walk& walk, const std::vector<double>& frame_starts,
+                                  double exposure_s, const PlantOptions& options, const std::vector<long long>& excluded,
+                                  std::uint64_t seed);
+
 /// The id of a node of `map` at least `min_distance_m` from node `true_id` and not in
 /// `excluded`, drawn from `seed`; throws std::runtime_error when there is none.
 long long distantNodeId(const NodeMap& map, long long true_id, double min_distance_m,

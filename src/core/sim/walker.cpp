@@ -381,12 +381,11 @@ long long distantNodeId(const NodeMap& map, long long true_id, double min_distan
   return far[rng() % far.size()];
 }
 
-std::vector<PlantedMisread> choosePlantedMisreads(const Renderer& renderer, const Walk& walk,
-                                                  const std::vector<double>& frame_starts, double exposure_s,
-                                                  const PlantOptions& options, std::uint64_t seed) {
-  std::vector<PlantedMisread> chosen;
-  if (options.count <= 0) return chosen;
-  // Every node seen whole, with the time of its first whole view and how often.
+namespace {
+
+// Every node seen whole in the frames, with the time of its first whole view and how often.
+std::map<long long, PlantedMisread> wholeViews(const Renderer& renderer, const Walk& walk,
+                                               const std::vector<double>& frame_starts, double exposure_s) {
   std::map<long long, PlantedMisread> seen;
   for (double start : frame_starts) {
     const double mid = start + 0.5 * exposure_s;
@@ -399,6 +398,95 @@ std::vector<PlantedMisread> choosePlantedMisreads(const Renderer& renderer, cons
       ++m.whole_frames;
     }
   }
+  return seen;
+}
+
+std::vector<PlantedMisread> byFirstView(const std::map<long long, PlantedMisread>& seen) {
+  std::vector<PlantedMisread> out;
+  for (const auto& entry : seen) out.push_back(entry.second);
+  std::sort(out.begin(), out.end(), [](const PlantedMisread& a, const PlantedMisread& b) {
+    return a.first_whole_s != b.first_whole_s ? a.first_whole_s < b.first_whole_s : a.true_id < b.true_id;
+  });
+  return out;
+}
+
+}  // namespace
+
+std::vector<PlantedMisread> choosePlantedOffset(const Renderer& renderer, const Walk& walk,
+                                                const std::vector<double>& frame_starts, double exposure_s,
+                                                const PlantOptions& options, double offset_x_m, double offset_y_m,
+                                                double match_m) {
+  std::vector<PlantedMisread> chosen;
+  if (options.count <= 0) return chosen;
+  const NodeMap& map = renderer.warehouse().trueMap();
+  // The node at the offset of each candidate (-1: none within match_m).
+  const auto atOffset = [&](const PlantedMisread& m) {
+    const GroundNode* node = map.find(m.true_id);
+    const double x = node->x + offset_x_m, y = node->y + offset_y_m;
+    long long best = -1;
+    double best_d = match_m;
+    for (const GroundNode& n : map.nodes()) {
+      const double d = std::hypot(n.x - x, n.y - y);
+      if (n.id != m.true_id && d <= best_d) best = n.id, best_d = d;
+    }
+    return best;
+  };
+  std::vector<PlantedMisread> candidates;
+  for (const PlantedMisread& m : byFirstView(wholeViews(renderer, walk, frame_starts, exposure_s)))
+    if (m.first_whole_s >= options.skip_first_s && m.whole_frames >= std::max(1, options.min_whole_frames))
+      candidates.push_back(m);
+  const std::size_t k = static_cast<std::size_t>(options.count);
+  // From a third of the way in, then later, then earlier: the first run of k consecutive candidates
+  // whose offset nodes exist and are neither planted nor shown twice.
+  std::vector<std::size_t> firsts;
+  for (std::size_t i = candidates.size() / 3; i + k <= candidates.size(); ++i) firsts.push_back(i);
+  for (std::size_t i = candidates.size() / 3; i-- > 0;)
+    if (i + k <= candidates.size()) firsts.push_back(i);
+  for (std::size_t first : firsts) {
+    std::vector<PlantedMisread> run(candidates.begin() + first, candidates.begin() + first + k);
+    std::vector<long long> used;
+    for (const PlantedMisread& m : run) used.push_back(m.true_id);
+    bool ok = true;
+    for (PlantedMisread& m : run) {
+      m.shown_id = atOffset(m);
+      if (m.shown_id < 0 || std::find(used.begin(), used.end(), m.shown_id) != used.end()) {
+        ok = false;
+        break;
+      }
+      used.push_back(m.shown_id);
+    }
+    if (ok) return run;
+  }
+  char message[200];
+  std::snprintf(message, sizeof(message),
+                "cannot plant %d stickers at offset %.2f, %.2f m: no %d consecutive nodes seen whole after %.1f s "
+                "have a node there (within %.2f m)",
+                options.count, offset_x_m, offset_y_m, options.count, options.skip_first_s, match_m);
+  throw std::runtime_error(message);
+}
+
+PlantedMisread choosePlantedStart(const Renderer& renderer, const Walk& walk, const std::vector<double>& frame_starts,
+                                  double exposure_s, const PlantOptions& options, const std::vector<long long>& excluded,
+                                  std::uint64_t seed) {
+  const std::vector<PlantedMisread> seen = byFirstView(wholeViews(renderer, walk, frame_starts, exposure_s));
+  if (seen.empty()) throw std::runtime_error("cannot plant the start: the walk shows no node whole");
+  // The node the walk starts over; another node whole in the first frame could sort before it.
+  PlantedMisread start = seen.front();
+  for (const PlantedMisread& m : seen)
+    if (m.true_id == walk.startNodeId()) start = m;
+  std::vector<long long> not_shown = excluded;
+  not_shown.push_back(start.true_id);
+  start.shown_id = distantNodeId(renderer.warehouse().trueMap(), start.true_id, options.min_distance_m, not_shown,
+                                 mixSeed(seed, 0x57a27));
+  return start;
+}
+
+std::vector<PlantedMisread> choosePlantedMisreads(const Renderer& renderer, const Walk& walk,
+                                                  const std::vector<double>& frame_starts, double exposure_s,
+                                                  const PlantOptions& options, std::uint64_t seed) {
+  std::vector<PlantedMisread> chosen;
+  if (options.count <= 0) return chosen;
+  const std::map<long long, PlantedMisread> seen = wholeViews(renderer, walk, frame_starts, exposure_s);
   std::vector<PlantedMisread> candidates;
   for (int min_frames = std::max(1, options.min_whole_frames); min_frames >= 1; --min_frames) {
     candidates.clear();

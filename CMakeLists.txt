@@ -15,9 +15,10 @@ if(GNL_SANITIZE)
 endif()
 
 find_package(catkin REQUIRED COMPONENTS
-  roscpp nodelet pluginlib message_generation std_msgs sensor_msgs geometry_msgs nav_msgs
-  visualization_msgs diagnostic_msgs diagnostic_updater tf2 tf2_ros tf2_msgs tf2_geometry_msgs
-  cv_bridge image_transport image_geometry dynamic_reconfigure rosbag)
+  roscpp roslib nodelet pluginlib message_generation message_filters std_msgs sensor_msgs geometry_msgs
+  nav_msgs visualization_msgs diagnostic_msgs diagnostic_updater rosgraph_msgs tf2 tf2_ros tf2_msgs
+  cv_bridge image_transport dynamic_reconfigure rosbag xmlrpcpp)
+find_package(Boost REQUIRED COMPONENTS thread)
 find_package(OpenCV 4 REQUIRED COMPONENTS core imgproc imgcodecs features2d calib3d flann)
 find_package(yaml-cpp REQUIRED)
 find_package(PkgConfig REQUIRED)
@@ -27,11 +28,28 @@ add_message_files(FILES NodeDetection.msg NodeRegion.msg Code.msg CodeReading.ms
 generate_messages(DEPENDENCIES std_msgs geometry_msgs sensor_msgs)
 generate_dynamic_reconfigure_options(cfg/NodeDetector.cfg cfg/CodeReader.cfg cfg/PoseEstimator.cfg)
 
+# Downstream packages get the core and the simulator (ROS-free C++, OpenCV in their headers), the
+# messages and the generated configs. The core's zxing choice is decided inside the library
+# (defaultDecoderBackend()), so no compile definition needs exporting.
 catkin_package(
   INCLUDE_DIRS include
-  LIBRARIES ${PROJECT_NAME}_core
-  CATKIN_DEPENDS roscpp nodelet message_runtime std_msgs sensor_msgs geometry_msgs nav_msgs
-                 visualization_msgs diagnostic_msgs tf2_ros cv_bridge image_transport dynamic_reconfigure)
+  LIBRARIES ${PROJECT_NAME}_core ${PROJECT_NAME}_sim
+  CATKIN_DEPENDS message_runtime std_msgs sensor_msgs geometry_msgs
+  DEPENDS OpenCV)
+
+# Every target carries the project name, so that none clashes with another package's in a shared
+# workspace; executables keep their short file names (rosrun ground_node_localization simulate).
+function(gnl_short_output_name target short_name)
+  set_target_properties(${target} PROPERTIES OUTPUT_NAME ${short_name})
+endfunction()
+# catkin_add_gtest under the prefixed target name, the binary named NAME (scripts/test runs it by
+# that name from devel/lib/ground_node_localization/).
+macro(gnl_add_gtest name)
+  catkin_add_gtest(${PROJECT_NAME}_${name} ${ARGN})
+  if(TARGET ${PROJECT_NAME}_${name})
+    gnl_short_output_name(${PROJECT_NAME}_${name} ${name})
+  endif()
+endmacro()
 
 # --- Core: every algorithm, ROS-free (std, OpenCV, libdmtx, yaml-cpp) ---------------------------
 add_library(${PROJECT_NAME}_core
@@ -44,12 +62,15 @@ add_library(${PROJECT_NAME}_core
   src/core/localizer.cpp
   src/core/pipeline_types.cpp
   src/core/camera_model.cpp
+  src/core/datamatrix_encoder.cpp
   src/core/node_detector.cpp
   src/core/code_reader.cpp
+  src/core/grid_finder.cpp
   src/core/pose_estimator.cpp
   src/core/pipeline.cpp
 )
 target_include_directories(${PROJECT_NAME}_core PUBLIC include ${OpenCV_INCLUDE_DIRS})
+target_include_directories(${PROJECT_NAME}_core PRIVATE src/core)
 target_link_libraries(${PROJECT_NAME}_core PUBLIC ${OpenCV_LIBS} yaml-cpp PkgConfig::DMTX)
 
 # --- zxing-cpp DataMatrix decoder in the core (optional; benchmark_peers compares it with libdmtx) ---
@@ -61,37 +82,38 @@ endif()
 if(GROUND_NODE_LOCALIZATION_WITH_ZXING AND ZXing_FOUND)
   message(STATUS "zxing-cpp ${ZXing_VERSION} found: ZXingCodeDecoder is built")
   target_link_libraries(${PROJECT_NAME}_core PRIVATE ZXing::ZXing)
-  target_compile_definitions(${PROJECT_NAME}_core PUBLIC GROUND_NODE_LOCALIZATION_HAVE_ZXING=1)
+  target_compile_definitions(${PROJECT_NAME}_core PRIVATE GROUND_NODE_LOCALIZATION_HAVE_ZXING=1)
 else()
   message(STATUS "zxing-cpp not used (libzxing-dev missing or GROUND_NODE_LOCALIZATION_WITH_ZXING=OFF): zxingAvailable() is false")
 endif()
 # --- end zxing-cpp --------------------------------------------------------------------------------
 
-# --- Simulator: ROS-free renderer of warehouse walks (src/core/sim/) ------------------------------
+# --- Simulator: ROS-free renderer of warehouse walks (src/sim/), a library over the core -----------
 add_library(${PROJECT_NAME}_sim
-  src/core/sim/geometry.cpp
-  src/core/sim/datamatrix.cpp
-  src/core/sim/warehouse.cpp
-  src/core/sim/renderer.cpp
-  src/core/sim/still.cpp
-  src/core/sim/walker.cpp
-  src/core/sim/statistics.cpp
+  src/sim/geometry.cpp
+  src/sim/datamatrix.cpp
+  src/sim/warehouse.cpp
+  src/sim/renderer.cpp
+  src/sim/still.cpp
+  src/sim/walker.cpp
+  src/sim/statistics.cpp
 )
 target_link_libraries(${PROJECT_NAME}_sim PUBLIC ${PROJECT_NAME}_core)
-add_executable(simulate src/tools/simulate.cpp)
-target_include_directories(simulate PRIVATE ${catkin_INCLUDE_DIRS})
-target_link_libraries(simulate ${PROJECT_NAME}_sim ${catkin_LIBRARIES})
-install(TARGETS simulate RUNTIME DESTINATION ${CATKIN_PACKAGE_BIN_DESTINATION})
+set(GNL_SIMULATE ${PROJECT_NAME}_simulate)  # the simulate tool's target (test bags render with it)
+add_executable(${GNL_SIMULATE} src/tools/simulate.cpp)
+gnl_short_output_name(${GNL_SIMULATE} simulate)
+target_include_directories(${GNL_SIMULATE} PRIVATE ${catkin_INCLUDE_DIRS})
+target_link_libraries(${GNL_SIMULATE} ${PROJECT_NAME}_sim ${catkin_LIBRARIES})
 if(CATKIN_ENABLE_TESTING)
-  catkin_add_gtest(test_sim_still test/core/test_sim_still.cpp)
-  target_link_libraries(test_sim_still ${PROJECT_NAME}_sim gtest_main)
-  catkin_add_gtest(test_sim_walk test/core/test_sim_walk.cpp)
-  target_link_libraries(test_sim_walk ${PROJECT_NAME}_sim gtest_main)
-  catkin_add_gtest(test_sim_bag test/core/test_sim_bag.cpp)
-  target_include_directories(test_sim_bag PRIVATE ${catkin_INCLUDE_DIRS})
-  target_link_libraries(test_sim_bag ${PROJECT_NAME}_sim ${catkin_LIBRARIES} yaml-cpp gtest_main)
-  target_compile_definitions(test_sim_bag PRIVATE SIMULATE_EXECUTABLE="$<TARGET_FILE:simulate>")
-  add_dependencies(test_sim_bag simulate)
+  gnl_add_gtest(test_sim_still test/core/test_sim_still.cpp)
+  target_link_libraries(${PROJECT_NAME}_test_sim_still ${PROJECT_NAME}_sim gtest_main)
+  gnl_add_gtest(test_sim_walk test/core/test_sim_walk.cpp)
+  target_link_libraries(${PROJECT_NAME}_test_sim_walk ${PROJECT_NAME}_sim gtest_main)
+  gnl_add_gtest(test_sim_bag test/core/test_sim_bag.cpp)
+  target_include_directories(${PROJECT_NAME}_test_sim_bag PRIVATE ${catkin_INCLUDE_DIRS})
+  target_link_libraries(${PROJECT_NAME}_test_sim_bag ${PROJECT_NAME}_sim ${catkin_LIBRARIES} yaml-cpp gtest_main)
+  target_compile_definitions(${PROJECT_NAME}_test_sim_bag PRIVATE SIMULATE_EXECUTABLE="$<TARGET_FILE:${GNL_SIMULATE}>")
+  add_dependencies(${PROJECT_NAME}_test_sim_bag ${GNL_SIMULATE})
 endif()
 
 # --- Nodelets: thin ROS layers over the core ----------------------------------------------------
@@ -105,32 +127,38 @@ add_library(${PROJECT_NAME}_nodelets
   src/nodelets/node_detector_nodelet.cpp
   src/nodelets/code_reader_nodelet.cpp
   src/nodelets/pose_estimator_nodelet.cpp
+  src/nodelets/image_address_probe.cpp
 )
 add_dependencies(${PROJECT_NAME}_nodelets ${PROJECT_NAME}_generate_messages_cpp ${PROJECT_NAME}_gencfg
                  ${catkin_EXPORTED_TARGETS})
-target_link_libraries(${PROJECT_NAME}_nodelets ${PROJECT_NAME}_core ${catkin_LIBRARIES})
+target_link_libraries(${PROJECT_NAME}_nodelets ${PROJECT_NAME}_core ${catkin_LIBRARIES} Boost::thread)
 
 # --- Tools (rosrun ground_node_localization TOOL) ------------------------------------------------
-add_executable(benchmark_node_map src/tools/benchmark_node_map.cpp)
-target_link_libraries(benchmark_node_map ${PROJECT_NAME}_core)
-add_executable(detect_image src/tools/detect_image.cpp)
-target_link_libraries(detect_image ${PROJECT_NAME}_core)
-add_executable(benchmark_pipeline src/tools/benchmark_pipeline.cpp)
-target_link_libraries(benchmark_pipeline ${PROJECT_NAME}_sim ${PROJECT_NAME}_core)
-# --- benchmark_peers: ratios against peers on the same frames (libdmtx whole frame, zxing-cpp, paper literal) ---
-add_executable(benchmark_peers src/tools/benchmark_peers.cpp)
-target_link_libraries(benchmark_peers ${PROJECT_NAME}_sim ${PROJECT_NAME}_core PkgConfig::DMTX)
-# --- end benchmark_peers ------------------------------------------------------------------------------
+function(gnl_add_tool name source)
+  add_executable(${PROJECT_NAME}_${name} ${source})
+  gnl_short_output_name(${PROJECT_NAME}_${name} ${name})
+endfunction()
+gnl_add_tool(benchmark_node_map src/tools/benchmark_node_map.cpp)
+target_link_libraries(${PROJECT_NAME}_benchmark_node_map ${PROJECT_NAME}_core)
+gnl_add_tool(detect_image src/tools/detect_image.cpp)
+target_link_libraries(${PROJECT_NAME}_detect_image ${PROJECT_NAME}_core)
+gnl_add_tool(benchmark_pipeline src/tools/benchmark_pipeline.cpp)
+target_link_libraries(${PROJECT_NAME}_benchmark_pipeline ${PROJECT_NAME}_sim ${PROJECT_NAME}_core)
+# benchmark_peers: ratios against peers on the same frames (libdmtx whole frame, zxing-cpp, paper literal)
+gnl_add_tool(benchmark_peers src/tools/benchmark_peers.cpp)
+target_link_libraries(${PROJECT_NAME}_benchmark_peers ${PROJECT_NAME}_sim ${PROJECT_NAME}_core PkgConfig::DMTX)
+gnl_add_tool(benchmark_nodelets src/tools/benchmark_nodelets.cpp)
+add_dependencies(${PROJECT_NAME}_benchmark_nodelets ${PROJECT_NAME}_generate_messages_cpp)
+target_link_libraries(${PROJECT_NAME}_benchmark_nodelets ${catkin_LIBRARIES})
 
-add_executable(benchmark_nodelets src/tools/benchmark_nodelets.cpp)
-add_dependencies(benchmark_nodelets ${PROJECT_NAME}_generate_messages_cpp)
-target_link_libraries(benchmark_nodelets ${catkin_LIBRARIES})
-
-install(TARGETS ${PROJECT_NAME}_core ${PROJECT_NAME}_nodelets
+# --- Install space: everything the README tells users to run, load or include ---------------------
+install(TARGETS ${PROJECT_NAME}_core ${PROJECT_NAME}_sim ${PROJECT_NAME}_nodelets
   ARCHIVE DESTINATION ${CATKIN_PACKAGE_LIB_DESTINATION}
   LIBRARY DESTINATION ${CATKIN_PACKAGE_LIB_DESTINATION}
   RUNTIME DESTINATION ${CATKIN_GLOBAL_BIN_DESTINATION})
-install(TARGETS benchmark_node_map RUNTIME DESTINATION ${CATKIN_PACKAGE_BIN_DESTINATION})
+install(TARGETS ${GNL_SIMULATE} ${PROJECT_NAME}_detect_image ${PROJECT_NAME}_benchmark_node_map
+        ${PROJECT_NAME}_benchmark_pipeline ${PROJECT_NAME}_benchmark_peers ${PROJECT_NAME}_benchmark_nodelets
+  RUNTIME DESTINATION ${CATKIN_PACKAGE_BIN_DESTINATION})
 catkin_install_python(PROGRAMS scripts/run_summary DESTINATION ${CATKIN_PACKAGE_BIN_DESTINATION})
 install(PROGRAMS scripts/demo_walk DESTINATION ${CATKIN_PACKAGE_BIN_DESTINATION})
 install(DIRECTORY include/${PROJECT_NAME}/ DESTINATION ${CATKIN_PACKAGE_INCLUDE_DESTINATION})
@@ -149,33 +177,33 @@ if(CATKIN_ENABLE_TESTING)
   roslaunch_add_file_check(launch/demo.launch bag:=${CMAKE_CURRENT_SOURCE_DIR}/test/data/demo.bag)
   roslaunch_add_file_check(launch/node_map.launch node_map:=${CMAKE_CURRENT_SOURCE_DIR}/test/data/small_nodes.yaml)
 
-  catkin_add_gtest(test_node_map test/core/test_node_map.cpp)
-  target_link_libraries(test_node_map ${PROJECT_NAME}_core gtest_main)
+  gnl_add_gtest(test_node_map test/core/test_node_map.cpp)
+  target_link_libraries(${PROJECT_NAME}_test_node_map ${PROJECT_NAME}_core gtest_main)
 
-  catkin_add_gtest(test_odometry_fusion test/core/test_odometry_fusion.cpp)
-  target_link_libraries(test_odometry_fusion ${PROJECT_NAME}_core gtest_main)
-  catkin_add_gtest(test_localizer test/core/test_localizer.cpp)
-  target_link_libraries(test_localizer ${PROJECT_NAME}_core gtest_main)
-  catkin_add_gtest(test_odometry_wait_queue test/core/test_odometry_wait_queue.cpp)
-  target_link_libraries(test_odometry_wait_queue ${PROJECT_NAME}_core gtest_main pthread)
-  catkin_add_gtest(test_pose_covariance test/core/test_pose_covariance.cpp)
-  target_link_libraries(test_pose_covariance ${PROJECT_NAME}_core gtest_main)
+  gnl_add_gtest(test_odometry_fusion test/core/test_odometry_fusion.cpp)
+  target_link_libraries(${PROJECT_NAME}_test_odometry_fusion ${PROJECT_NAME}_core gtest_main)
+  gnl_add_gtest(test_localizer test/core/test_localizer.cpp)
+  target_link_libraries(${PROJECT_NAME}_test_localizer ${PROJECT_NAME}_core gtest_main)
+  gnl_add_gtest(test_odometry_wait_queue test/core/test_odometry_wait_queue.cpp)
+  target_link_libraries(${PROJECT_NAME}_test_odometry_wait_queue ${PROJECT_NAME}_core gtest_main pthread)
+  gnl_add_gtest(test_pose_covariance test/core/test_pose_covariance.cpp)
+  target_link_libraries(${PROJECT_NAME}_test_pose_covariance ${PROJECT_NAME}_core gtest_main)
 
-  catkin_add_gtest(test_ros_conversions test/ros/test_ros_conversions.cpp src/nodelets/ros_conversions.cpp)
-  add_dependencies(test_ros_conversions ${PROJECT_NAME}_generate_messages_cpp)
-  target_link_libraries(test_ros_conversions ${PROJECT_NAME}_core ${catkin_LIBRARIES} gtest_main)
+  gnl_add_gtest(test_ros_conversions test/ros/test_ros_conversions.cpp src/nodelets/ros_conversions.cpp)
+  add_dependencies(${PROJECT_NAME}_test_ros_conversions ${PROJECT_NAME}_generate_messages_cpp)
+  target_link_libraries(${PROJECT_NAME}_test_ros_conversions ${PROJECT_NAME}_core ${catkin_LIBRARIES} gtest_main)
 
   # The .cfg files agree with the core's parameter structs.
-  catkin_add_gtest(test_stage_params test/ros/test_stage_params.cpp src/nodelets/stage_params.cpp)
-  add_dependencies(test_stage_params ${PROJECT_NAME}_gencfg)
-  target_link_libraries(test_stage_params ${PROJECT_NAME}_core ${catkin_LIBRARIES} gtest_main)
+  gnl_add_gtest(test_stage_params test/ros/test_stage_params.cpp src/nodelets/stage_params.cpp)
+  add_dependencies(${PROJECT_NAME}_test_stage_params ${PROJECT_NAME}_gencfg)
+  target_link_libraries(${PROJECT_NAME}_test_stage_params ${PROJECT_NAME}_core ${catkin_LIBRARIES} gtest_main)
 
-  catkin_add_gtest(test_camera_model test/core/test_camera_model.cpp)
-  target_link_libraries(test_camera_model ${PROJECT_NAME}_core gtest_main)
-  catkin_add_gtest(test_pipeline test/core/test_pipeline.cpp TIMEOUT 240)
-  target_link_libraries(test_pipeline ${PROJECT_NAME}_sim ${PROJECT_NAME}_core gtest_main)
-  catkin_add_gtest(test_code_reader_backends test/core/test_code_reader_backends.cpp TIMEOUT 240)
-  target_link_libraries(test_code_reader_backends ${PROJECT_NAME}_sim ${PROJECT_NAME}_core gtest_main)
+  gnl_add_gtest(test_camera_model test/core/test_camera_model.cpp)
+  target_link_libraries(${PROJECT_NAME}_test_camera_model ${PROJECT_NAME}_core gtest_main)
+  gnl_add_gtest(test_pipeline test/core/test_pipeline.cpp TIMEOUT 240)
+  target_link_libraries(${PROJECT_NAME}_test_pipeline ${PROJECT_NAME}_sim ${PROJECT_NAME}_core gtest_main)
+  gnl_add_gtest(test_code_reader_backends test/core/test_code_reader_backends.cpp TIMEOUT 240)
+  target_link_libraries(${PROJECT_NAME}_test_code_reader_backends ${PROJECT_NAME}_sim ${PROJECT_NAME}_core gtest_main)
 
   # A rostest over files of this build (bags, maps): its paths go into a wrapper launch written into the
   # build tree, never into ARGS. catkin names a test after its ARGS, and paths there made target names
@@ -216,9 +244,9 @@ if(CATKIN_ENABLE_TESTING)
     endif()
     add_custom_command(OUTPUT ${TEST_BAG_DIR}/${name}.bag
       COMMAND ${CMAKE_COMMAND} -E make_directory ${TEST_BAG_DIR}
-      COMMAND $<TARGET_FILE:simulate> --scenario ${scenario} --seed ${seed} --duration ${duration_s}
+      COMMAND $<TARGET_FILE:${GNL_SIMULATE}> --scenario ${scenario} --seed ${seed} --duration ${duration_s}
               --out ${TEST_BAG_DIR}/${name}.bag --quiet ${ARGN}
-      DEPENDS simulate
+      DEPENDS ${GNL_SIMULATE}
       COMMENT "Rendering test bag ${name} (${scenario}, seed ${seed}, ${duration_s} s)" VERBATIM)
     set(TEST_BAGS ${TEST_BAGS} ${TEST_BAG_DIR}/${name}.bag PARENT_SCOPE)
   endfunction()
@@ -231,10 +259,12 @@ if(CATKIN_ENABLE_TESTING)
   add_custom_target(test_bags DEPENDS ${TEST_BAGS})
   add_dependencies(tests test_bags)
 
-  catkin_add_executable_with_gtest(test_localization_bag test/ros/test_localization_bag.cpp EXCLUDE_FROM_ALL)
-  add_dependencies(test_localization_bag ${PROJECT_NAME}_gencfg ${PROJECT_NAME}_generate_messages_cpp)
-  target_link_libraries(test_localization_bag ${catkin_LIBRARIES})
-  add_bag_rostest(localization_bag test/localization_bag.test DEPENDENCIES test_localization_bag test_bags
+  set(GNL_TEST_LOCALIZATION_BAG ${PROJECT_NAME}_test_localization_bag)
+  catkin_add_executable_with_gtest(${GNL_TEST_LOCALIZATION_BAG} test/ros/test_localization_bag.cpp EXCLUDE_FROM_ALL)
+  gnl_short_output_name(${GNL_TEST_LOCALIZATION_BAG} test_localization_bag)
+  add_dependencies(${GNL_TEST_LOCALIZATION_BAG} ${PROJECT_NAME}_gencfg ${PROJECT_NAME}_generate_messages_cpp)
+  target_link_libraries(${GNL_TEST_LOCALIZATION_BAG} ${catkin_LIBRARIES})
+  add_bag_rostest(localization_bag test/localization_bag.test DEPENDENCIES ${GNL_TEST_LOCALIZATION_BAG} test_bags
     ARGS bag:=${TEST_BAG_DIR}/standing.bag node_map:=${TEST_BAG_DIR}/standing_nodes.yaml)
   add_bag_rostest(pose_rate_bag test/pose_rate_bag.test DEPENDENCIES test_bags
     ARGS bag:=${TEST_BAG_DIR}/standing.bag node_map:=${TEST_BAG_DIR}/standing_nodes.yaml)
@@ -242,14 +272,10 @@ if(CATKIN_ENABLE_TESTING)
     ARGS bag:=${TEST_BAG_DIR}/standing.bag node_map:=${TEST_BAG_DIR}/standing_nodes.yaml)
   add_bag_rostest(missing_mount_bag test/missing_mount_bag.test DEPENDENCIES test_bags
     ARGS bag:=${TEST_BAG_DIR}/standing.bag node_map:=${TEST_BAG_DIR}/standing_nodes.yaml)
-  # Zero-copy: a probe nodelet (test only) in the pipeline's manager compares image buffer addresses.
-  add_library(${PROJECT_NAME}_test_nodelets EXCLUDE_FROM_ALL test/ros/image_address_probe.cpp)
-  add_dependencies(${PROJECT_NAME}_test_nodelets ${PROJECT_NAME}_generate_messages_cpp)
-  target_link_libraries(${PROJECT_NAME}_test_nodelets ${catkin_LIBRARIES})
-  add_dependencies(tests ${PROJECT_NAME}_test_nodelets)
-  add_bag_rostest(zero_copy_bag test/zero_copy_bag.test DEPENDENCIES ${PROJECT_NAME}_test_nodelets test_bags
+  # Zero-copy: the ImageAddressProbe nodelet in the pipeline's manager compares image buffer addresses.
+  add_bag_rostest(zero_copy_bag test/zero_copy_bag.test DEPENDENCIES test_bags
     ARGS bag:=${TEST_BAG_DIR}/standing.bag node_map:=${TEST_BAG_DIR}/standing_nodes.yaml)
-  add_bag_rostest(reconfigure_bag test/reconfigure_bag.test DEPENDENCIES test_localization_bag
+  add_bag_rostest(reconfigure_bag test/reconfigure_bag.test DEPENDENCIES ${GNL_TEST_LOCALIZATION_BAG}
     ARGS bag:=${TEST_BAG_DIR}/standing.bag node_map:=${TEST_BAG_DIR}/standing_nodes.yaml)
   # Odometry fusion on drifting walks; the fix-rate goals of issue 6 per scenario, one test each
   # (fusion_bag_SCENARIO).
@@ -261,14 +287,14 @@ if(CATKIN_ENABLE_TESTING)
     if(scenario STREQUAL "slow_planted")
       set(planted planted:=true)
     endif()
-    add_bag_rostest(fusion_bag_${scenario} test/fusion_bag.test DEPENDENCIES test_localization_bag test_bags
+    add_bag_rostest(fusion_bag_${scenario} test/fusion_bag.test DEPENDENCIES ${GNL_TEST_LOCALIZATION_BAG} test_bags
       ARGS scenario:=${scenario} min_fix_fraction:=${fix_fraction} ${planted} dir:=${TEST_BAG_DIR})
   endforeach()
-  add_bag_rostest(keep_out_bag test/keep_out_bag.test DEPENDENCIES test_localization_bag test_bags
+  add_bag_rostest(keep_out_bag test/keep_out_bag.test DEPENDENCIES ${GNL_TEST_LOCALIZATION_BAG} test_bags
     ARGS bag:=${TEST_BAG_DIR}/fast.bag node_map:=${TEST_BAG_DIR}/fast_nodes.yaml)
-  add_bag_rostest(no_odometry_bag test/no_odometry_bag.test DEPENDENCIES test_localization_bag test_bags
+  add_bag_rostest(no_odometry_bag test/no_odometry_bag.test DEPENDENCIES ${GNL_TEST_LOCALIZATION_BAG} test_bags
     ARGS bag:=${TEST_BAG_DIR}/standing.bag node_map:=${TEST_BAG_DIR}/standing_nodes.yaml)
-  add_bag_rostest(initial_pose_bag test/initial_pose_bag.test DEPENDENCIES test_localization_bag test_bags
+  add_bag_rostest(initial_pose_bag test/initial_pose_bag.test DEPENDENCIES ${GNL_TEST_LOCALIZATION_BAG} test_bags
     ARGS bag:=${TEST_BAG_DIR}/fast.bag node_map:=${TEST_BAG_DIR}/fast_nodes.yaml)
   # Load, run and unload the stages 20 times while a bag plays (issue 11); under ASan in the sanitizer runs.
   add_bag_rostest(load_unload_bag test/load_unload_bag.test DEPENDENCIES test_bags
@@ -276,20 +302,20 @@ if(CATKIN_ENABLE_TESTING)
 endif()
 
 # --- localize_bag and evaluate (issue 7): the nodelets over a bag in one process; scored reports ---
-add_executable(localize_bag src/tools/localize_bag.cpp)
-add_dependencies(localize_bag ${PROJECT_NAME}_generate_messages_cpp ${PROJECT_NAME}_nodelets)
-target_compile_definitions(localize_bag PRIVATE GNL_SOURCE_DIR="${CMAKE_CURRENT_SOURCE_DIR}")
-target_link_libraries(localize_bag ${PROJECT_NAME}_core ${catkin_LIBRARIES} yaml-cpp)
-install(TARGETS localize_bag RUNTIME DESTINATION ${CATKIN_PACKAGE_BIN_DESTINATION})
+set(GNL_LOCALIZE_BAG ${PROJECT_NAME}_localize_bag)
+gnl_add_tool(localize_bag src/tools/localize_bag.cpp)
+add_dependencies(${GNL_LOCALIZE_BAG} ${PROJECT_NAME}_generate_messages_cpp ${PROJECT_NAME}_nodelets)
+target_link_libraries(${GNL_LOCALIZE_BAG} ${PROJECT_NAME}_core ${catkin_LIBRARIES} yaml-cpp)
+install(TARGETS ${GNL_LOCALIZE_BAG} RUNTIME DESTINATION ${CATKIN_PACKAGE_BIN_DESTINATION})
 catkin_install_python(PROGRAMS scripts/evaluate DESTINATION ${CATKIN_PACKAGE_BIN_DESTINATION})
 if(CATKIN_ENABLE_TESTING)
   # rostest: localize_bag under rostest's master on the standing test bag, checked against the truth.
-  add_bag_rostest(localize_bag test/localize_bag.test DEPENDENCIES localize_bag test_bags
+  add_bag_rostest(localize_bag test/localize_bag.test DEPENDENCIES ${GNL_LOCALIZE_BAG} test_bags
     ARGS bag:=${TEST_BAG_DIR}/standing.bag node_map:=${TEST_BAG_DIR}/standing_nodes.yaml)
   # The same checks without rostest: localize_bag starts its own private rosmaster.
   catkin_run_tests_target(localize_bag standalone localize_bag_standalone.xml
-    COMMAND "/usr/bin/python3 ${CMAKE_CURRENT_SOURCE_DIR}/test/ros/test_localize_bag.py --bag ${TEST_BAG_DIR}/standing.bag --node-map ${TEST_BAG_DIR}/standing_nodes.yaml --localize-bag $<TARGET_FILE:localize_bag> --params ${CMAKE_CURRENT_SOURCE_DIR}/test/data/trust_first_decoded_node.yaml --private-master --gtest_output=xml:${CATKIN_TEST_RESULTS_DIR}/${PROJECT_NAME}/localize_bag_standalone.xml"
-    DEPENDENCIES localize_bag test_bags)
+    COMMAND "/usr/bin/python3 ${CMAKE_CURRENT_SOURCE_DIR}/test/ros/test_localize_bag.py --bag ${TEST_BAG_DIR}/standing.bag --node-map ${TEST_BAG_DIR}/standing_nodes.yaml --localize-bag $<TARGET_FILE:${GNL_LOCALIZE_BAG}> --params ${CMAKE_CURRENT_SOURCE_DIR}/test/data/trust_first_decoded_node.yaml --private-master --gtest_output=xml:${CATKIN_TEST_RESULTS_DIR}/${PROJECT_NAME}/localize_bag_standalone.xml"
+    DEPENDENCIES ${GNL_LOCALIZE_BAG} test_bags)
 endif()
 # --- end localize_bag and evaluate ----------------------------------------------------------------
 

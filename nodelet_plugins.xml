@@ -12,11 +12,16 @@
   <class name="ground_node_localization/CodeReader"
          type="ground_node_localization::CodeReaderNodelet"
          base_class_type="nodelet::Nodelet">
-    <description>Reads and validates the DataMatrix payloads in the region of interest (libdmtx under a time budget).</description>
+    <description>Finds the 3 x 3 grid in the region of interest, then reads and validates the DataMatrix payloads cell by cell (zxing-cpp, or libdmtx under a time budget).</description>
   </class>
   <class name="ground_node_localization/PoseEstimator"
          type="ground_node_localization::PoseEstimatorNodelet"
          base_class_type="nodelet::Nodelet">
     <description>3 x 3 grid, orientation, PnP, the four candidates and the wearer's pose in the map; tf.</description>
+  </class>
+  <class name="ground_node_localization/ImageAddressProbe"
+         type="ground_node_localization::ImageAddressProbe"
+         base_class_type="nodelet::Nodelet">
+    <description>Diagnostic: load it into the pipeline's manager to check that NodeDetector and CodeReader see the camera driver's own image buffer (zero copy); publishes a latched verdict on zero_copy_result.</description>
   </class>
 </library>

@@ -21,7 +21,7 @@
 
   <param name="/use_sim_time" value="true"/>
   <param if="$(arg rendered)" name="ground_node_demo/bag"
-         command="$(find ground_node_localization)/scripts/demo_walk $(arg work_dir) $(arg scenario) $(arg seed) $(arg duration)"/>
+         command="rosrun ground_node_localization demo_walk $(arg work_dir) $(arg scenario) $(arg seed) $(arg duration)"/>
 
   <include file="$(find ground_node_localization)/launch/localization.launch">
     <arg name="node_map" value="$(arg map_path)"/>

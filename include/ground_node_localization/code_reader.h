@@ -1,8 +1,9 @@
 // Stage 2 of the core pipeline: read the DataMatrix codes inside the region of interest and
 // validate their payloads.
 //
-// The decoder sits behind CodeDecoder: libdmtx (the default) or zxing-cpp (zxing_decoder.h),
-// chosen by CodeReaderParams::decoder_backend (or passed to the constructor). The
+// The decoder sits behind CodeDecoder: zxing-cpp (zxing_decoder.h; the default where the build has
+// it) or libdmtx (the default of a build without zxing-cpp), chosen by
+// CodeReaderParams::decoder_backend (or passed to the constructor). The
 // libdmtx search runs under a hard time budget (the DmtxTime given to dmtxRegionFindNext),
 // narrowed to the node model's symbol size and to the code edge lengths the camera geometry
 // allows, on the ROI only (the image is wrapped, not copied). libdmtx addresses images y-up: with
@@ -72,10 +73,13 @@ class DmtxCodeDecoder : public CodeDecoder {
 /// Which DataMatrix decoder CodeReader uses (CodeReaderParams::decoder_backend; the values are
 /// cfg/CodeReader.cfg's enum).
 enum class DecoderBackend : int {
-  kLibdmtx = 0,  ///< libdmtx under the time budget (the default)
-  kZxing = 1,    ///< zxing-cpp (only when built with it: zxingAvailable()); no time limit inside a call
+  kLibdmtx = 0,  ///< libdmtx under the time budget (the default of a build without zxing-cpp)
+  kZxing = 1,    ///< zxing-cpp (the default; only when built with it: zxingAvailable()); no time limit inside a call
 };
 const char* decoderBackendName(DecoderBackend backend);
+/// kZxing when the core was built with zxing-cpp, else kLibdmtx (decided in the library, so that a
+/// downstream package needs no compile definition of ours).
+DecoderBackend defaultDecoderBackend();
 
 struct CodeReaderParams {
   /// [libdmtx, zxing] decoder of the symbols. zxing: every payload check (format, cell, id in
@@ -85,11 +89,7 @@ struct CodeReaderParams {
   /// refuses zxing when the core was built without zxing-cpp. Default zxing: through the full
   /// pipeline on the same frames it named the node on 1.7 - 1.9x as many fixes as libdmtx, decoded
   /// ~10x faster and read no wrong payload (libdmtx 1 - 6 per 240 frames; README, benchmark_peers).
-#ifdef GROUND_NODE_LOCALIZATION_HAVE_ZXING
-  DecoderBackend decoder_backend = DecoderBackend::kZxing;
-#else
-  DecoderBackend decoder_backend = DecoderBackend::kLibdmtx;  // a build without zxing-cpp
-#endif
+  DecoderBackend decoder_backend = defaultDecoderBackend();
   double time_budget_ms = 10.0;     ///< [1, 1000] hard limit of the symbol search per frame
   int max_codes = 2;                ///< [1, 8] stop after this many symbols
   bool decode_blurred = false;      ///< [bool] decode even when the blur gate says not sharp (paper: no)
@@ -132,13 +132,13 @@ class CodeReader {
  public:
   /// `node_map` may be null (then every well-formed id is accepted as far as the map goes; the
   /// tools always pass one). It must outlive the reader. `decoder` null = the one
-  /// params.decoder_backend names (libdmtx by default); a given decoder is used as it is (the
+  /// params.decoder_backend names (zxing-cpp by default, libdmtx without it); a given decoder is used as it is (the
   /// patch size still follows params.decoder_backend).
   CodeReader(const NodeModel& model, const NodeMap* node_map, const CodeReaderParams& params,
              std::unique_ptr<CodeDecoder> decoder = nullptr);
 
   /// Reads the codes in roi.rect of `image` (mono8, any step; not copied). With a `grid` (from
-  /// PoseEstimator::findGrid) each cell is resampled upright at `grid_module_px` per module
+  /// GridFinder::find) each cell is resampled upright at `grid_module_px` per module
   /// (`zxing_module_px` with the zxing backend) and
   /// decoded on its own (faster and far more reliable on small codes); without, the decoder searches
   /// the whole ROI.

@@ -1,4 +1,4 @@
-// The core pipeline chained: NodeDetector -> CodeReader -> PoseEstimator, for the tools, the
+// The core pipeline chained: NodeDetector -> GridFinder -> CodeReader -> PoseEstimator, for the tools, the
 // benchmark and the tests (the nodelets run the stages separately). Also the detect_image JSON
 // (shared/spec/interface.md) and the annotated view.
 #pragma once
@@ -10,6 +10,7 @@
 
 #include "ground_node_localization/camera_model.h"
 #include "ground_node_localization/code_reader.h"
+#include "ground_node_localization/grid_finder.h"
 #include "ground_node_localization/node_detector.h"
 #include "ground_node_localization/node_map.h"
 #include "ground_node_localization/pose_estimator.h"
@@ -18,6 +19,7 @@ namespace ground_node_localization {
 
 struct PipelineParams {
   NodeDetectorParams detector;
+  GridFinderParams grid;
   CodeReaderParams reader;
   PoseEstimatorParams estimator;
   bool undistort_full_frame = false;  ///< [bool] the paper's literal variant: remap the whole frame first
@@ -63,6 +65,7 @@ class Pipeline {
   CameraModel working_camera_;  // camera_ or its undistorted model (literal variant)
   PipelineParams params_;
   NodeDetector detector_;
+  GridFinder grid_finder_;
   CodeReader reader_;
   PoseEstimator estimator_;
   cv::Mat undistorted_;  // reused buffer (literal variant)

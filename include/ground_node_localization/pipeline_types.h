@@ -53,7 +53,7 @@ class Stopwatch {
   std::chrono::steady_clock::time_point start_;
 };
 
-/// The 3 x 3 cell centres found by PoseEstimator::findGrid, before the orientation is known. In
+/// The 3 x 3 cell centres found by GridFinder::find, before the orientation is known. In
 /// "lattice order" 3 * r + c (row r along the node's -y, column c along +x) with the handedness a
 /// camera above the floor sees, so the order is the cell order of one of the node's four turns.
 struct NodeGrid {

@@ -1,13 +1,5 @@
-// Stage 3 of the core pipeline: the 3 x 3 grid, the orientation, PnP and the four candidates.
-//
-// Grid (the paper's way): the ROI is resized so that a code spans `work_code_px`, opened
-// (morphologyEx, 3 iterations: the codes' light modules vanish, each cell becomes a dark blob),
-// rescaled to -0.5 (white) .. +0.5 (black), correlated with an elliptic "double kernel" (dark
-// ellipse in a white ring) sized from the expected code size, thresholded relative to the maximum;
-// the peak centroids feed cv::findCirclesGrid (3 x 3 symmetric). When it fails (it does on grids
-// turned near 45 degrees) a lattice search over the strongest peaks takes over. The nine centres
-// are then refined to sub-pixel in the raw image and ordered with the handedness a camera above
-// the floor sees (node +x to +y turns counter-clockwise on the floor, clockwise in the y-down image).
+// Stage 3 of the core pipeline: the orientation of a found grid (grid_finder.h), PnP and the four
+// candidates.
 //
 // Orientation: a decoded code fixes it (its cell index and its finder L); else the corner cell
 // with the lowest intensity standard deviation (the solid cell 0), when clearly below the other
@@ -30,6 +22,7 @@
 
 #include "ground_node_localization/camera_model.h"
 #include "ground_node_localization/code_reader.h"
+#include "ground_node_localization/grid_finder.h"
 #include "ground_node_localization/node_detector.h"
 #include "ground_node_localization/node_map.h"
 #include "ground_node_localization/node_model.h"
@@ -38,21 +31,6 @@
 namespace ground_node_localization {
 
 struct PoseEstimatorParams {
-  // --- grid
-  double work_code_px = 12.0;        ///< [5, 40] the ROI is resized so that a code spans this many pixels
-  int opening_iterations = 3;        ///< [0, 10] morphological opening iterations (3x3 kernel)
-  double kernel_aspect = 0.8;        ///< [0.2, 1] minor/major axis ratio of the kernel's ellipse (foreshortening)
-  double kernel_ring_ratio = 1.6;    ///< [1.1, 3] outer ring diameter / inner ellipse diameter
-  double peak_threshold = 0.45;      ///< [0.05, 0.95] correlation kept above this fraction of its maximum
-  int max_peaks = 24;                ///< [9, 100] strongest peaks considered
-  bool use_find_circles_grid = true; ///< [bool] try cv::findCirclesGrid first (the paper)
-  bool lattice_fallback = true;      ///< [bool] lattice search when findCirclesGrid fails
-  double lattice_tolerance = 0.25;   ///< [0.05, 0.5] a peak matches a lattice node within this fraction of the pitch
-  int code_size_hypotheses = 5;      ///< [1, 7] code sizes tried between the ROI's estimate bounds
-  bool refine_edges = true;          ///< [bool] finish the sub-pixel refinement on the cells' edges (each at half
-                                     ///< its own darkness); false: darkness centroid only (pulled ~0.1 module
-                                     ///< towards the finder L under blur)
-  double refine_window = 0.8;        ///< [0.3, 1.0] sub-pixel refinement window, fraction of the cell pitch
   // --- identification
   int min_codes_to_identify = 2;     ///< [1, 8] agreeing, well-placed codes needed to take the node id from them
                                      ///< (2: a single misread can never identify; fewer codes still orient)
@@ -125,20 +103,14 @@ class PoseEstimator {
   /// std::invalid_argument on bad params.
   PoseEstimator(const NodeModel& model, const NodeMap* node_map, const PoseEstimatorParams& params);
 
-  /// The 3 x 3 grid in the ROI (the first step of estimate(), exposed so that CodeReader can decode
-  /// cell by cell). `image`: mono8 raw frame (any step, not copied).
-  NodeGrid findGrid(const cv::Mat& image, const NodeRoi& roi, const CameraModel& camera);
-
-  /// `image`: mono8 raw frame (any step, not copied); `roi` from NodeDetector; `codes` from CodeReader
-  /// (may be null); `grid` from findGrid (null: found here). Not thread-safe (one per thread).
-  PoseResult estimate(const cv::Mat& image, const NodeRoi& roi, const CameraModel& camera,
-                      const CodeReadResult* codes = nullptr, const NodeGrid* grid = nullptr);
+  /// `image`: mono8 raw frame (any step, not copied); `grid` from GridFinder::find on it; `codes` from
+  /// CodeReader (may be null). Not thread-safe (one per thread).
+  PoseResult estimate(const cv::Mat& image, const CameraModel& camera, const NodeGrid& grid,
+                      const CodeReadResult* codes = nullptr);
 
   const PoseEstimatorParams& params() const { return params_; }
 
  private:
-  void refineCentres(const cv::Mat& image, std::array<cv::Point2d, 9>* lattice) const;
-
   NodeModel model_;
   const NodeMap* node_map_;
   PoseEstimatorParams params_;

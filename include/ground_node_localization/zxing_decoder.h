@@ -5,8 +5,8 @@
 // same crops and, with --decoder zxing, through the full pipeline.
 //
 // Compiled into the core library only when CMake finds zxing-cpp (Debian: libzxing-dev, CMake
-// package ZXing); then GROUND_NODE_LOCALIZATION_HAVE_ZXING is defined for every user of the core
-// and zxingAvailable() is true. Without it the functions exist and return nothing.
+// package ZXing); then zxingAvailable() is true (the core's own compile definition
+// GROUND_NODE_LOCALIZATION_HAVE_ZXING is private to it). Without it the functions exist and return nothing.
 //
 // Differences from the libdmtx back end: zxing-cpp (1.4) has no time limit, so
 // DecodeRequest::time_budget_ms is not enforced (timed_out is set after the fact when the call

@@ -13,6 +13,10 @@
 
 namespace ground_node_localization {
 
+DecoderBackend defaultDecoderBackend() {
+  return zxingAvailable() ? DecoderBackend::kZxing : DecoderBackend::kLibdmtx;
+}
+
 const char* decoderBackendName(DecoderBackend backend) {
   switch (backend) {
     case DecoderBackend::kLibdmtx: return "libdmtx";

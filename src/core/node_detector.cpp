@@ -6,34 +6,21 @@
 #include <sstream>
 #include <stdexcept>
 
-#include <dmtx.h>
 #include <opencv2/imgproc.hpp>
+
+#include "ground_node_localization/datamatrix_encoder.h"
 
 namespace ground_node_localization {
 
 namespace {
 
-// Renders one 10 x 10 (code_modules) ECC 200 symbol of `payload`, one pixel per module, black = 0.
+// One ECC 200 symbol of `payload`, one pixel per module, dark = 0, light = 255, upright (the finder L
+// on the left and bottom).
 cv::Mat encodeSymbol(const std::string& payload, int code_modules) {
-  DmtxEncode* encode = dmtxEncodeCreate();
-  if (!encode) throw std::runtime_error("libdmtx: cannot create an encoder");
-  // Square ECC 200 sizes 10, 12, ..., 26 are DmtxSymbol10x10 + (modules - 10) / 2.
-  dmtxEncodeSetProp(encode, DmtxPropSizeRequest, DmtxSymbol10x10 + (code_modules - 10) / 2);
-  dmtxEncodeSetProp(encode, DmtxPropModuleSize, 1);
-  dmtxEncodeSetProp(encode, DmtxPropMarginSize, 0);
-  dmtxEncodeSetProp(encode, DmtxPropPixelPacking, DmtxPack8bppK);
-  std::string text = payload;
-  if (dmtxEncodeDataMatrix(encode, static_cast<int>(text.size()),
-                           reinterpret_cast<unsigned char*>(&text[0])) != DmtxPass) {
-    dmtxEncodeDestroy(&encode);
-    throw std::runtime_error("libdmtx: cannot encode '" + payload + "' in " + std::to_string(code_modules) +
-                             " x " + std::to_string(code_modules) + " modules");
-  }
-  const int width = dmtxImageGetProp(encode->image, DmtxPropWidth);
-  const int height = dmtxImageGetProp(encode->image, DmtxPropHeight);
-  // The encoder's buffer is top row first with the finder L on the left and bottom: upright.
-  cv::Mat symbol = cv::Mat(height, width, CV_8U, encode->image->pxl).clone();
-  dmtxEncodeDestroy(&encode);
+  const std::vector<std::uint8_t> dark = encodeDataMatrix(payload, code_modules);
+  cv::Mat symbol(code_modules, code_modules, CV_8U);
+  for (int r = 0; r < code_modules; ++r)
+    for (int c = 0; c < code_modules; ++c) symbol.at<std::uint8_t>(r, c) = dark[r * code_modules + c] ? 0 : 255;
   return symbol;
 }
 

@@ -69,7 +69,7 @@ PipelineParams PipelineParams::paperLiteral() {
   params.detector.decimation = 1;
   params.detector.reference_squeeze = 0.0;  // one top-view reference, as in the paper
   params.detector.bright_square_fallback = false;
-  params.estimator.refine_edges = false;
+  params.grid.refine_edges = false;
   params.detector.orb_max_features = 2000;
   params.detector.orb_levels = 4;
   return params;
@@ -78,6 +78,8 @@ PipelineParams PipelineParams::paperLiteral() {
 std::string PipelineParams::validate() const {
   std::string why = detector.validate();
   if (!why.empty()) return "detector." + why;
+  why = grid.validate();
+  if (!why.empty()) return "grid." + why;
   why = reader.validate();
   if (!why.empty()) return "reader." + why;
   why = estimator.validate();
@@ -91,6 +93,7 @@ Pipeline::Pipeline(const NodeMap& node_map, const CameraModel& camera, const Pip
       camera_(camera),
       params_(params),
       detector_(node_map_.model(), params.detector, reference_mono8),
+      grid_finder_(node_map_.model(), params.grid),
       reader_(node_map_.model(), &node_map_, params.reader),
       estimator_(node_map_.model(), &node_map_, params.estimator) {
   const std::string why = params.validate();
@@ -125,7 +128,7 @@ PipelineResult Pipeline::process(const cv::Mat& input) {
     // Grid first, so that the codes are decoded cell by cell. Without a grid there is no fix and
     // a payload could not be checked against its position, so the ROI-wide search (the nodelets'
     // CodeReader without a grid) is skipped unless decode_without_grid asks for it.
-    const NodeGrid grid = estimator_.findGrid(*frame, result.detection.roi, working_camera_);
+    const NodeGrid grid = grid_finder_.find(*frame, result.detection.roi, working_camera_);
     result.times.push_back({"grid", lap.lapMs()});
     if (grid.found || params_.decode_without_grid) {
       result.codes = reader_.read(*frame, result.detection.roi, grid.found ? &grid : nullptr);
@@ -133,7 +136,7 @@ PipelineResult Pipeline::process(const cv::Mat& input) {
       result.codes.skipped_because = "no_grid";
     }
     result.times.push_back({"decode", lap.lapMs()});
-    result.pose = estimator_.estimate(*frame, result.detection.roi, working_camera_, &result.codes, &grid);
+    result.pose = estimator_.estimate(*frame, working_camera_, grid, &result.codes);
     for (const auto& t : result.pose.times) result.times.push_back(t);
     lap.lapMs();
     result.fix = result.pose.fix;

@@ -1,6 +1,6 @@
 // CodeReader: region of interest -> the 3 x 3 grid and the DataMatrix payloads, validated.
 //
-// Thin over the core's PoseEstimator::findGrid and CodeReader: the codes are decoded cell by cell
+// Thin over the core's GridFinder and CodeReader: the codes are decoded cell by cell
 // on the grid (far more reliable on 15 mm codes than a search of the whole region), and the grid
 // goes on to PoseEstimator in the same message. Pairs ground_node/image with ground_node/region by exact stamp
 // (both come from NodeDetector in the same manager: the image is the same pointer) and publishes
@@ -21,7 +21,7 @@
 #include "ground_node_localization/CodeReaderConfig.h"
 #include "ground_node_localization/CodeReading.h"
 #include "ground_node_localization/code_reader.h"
-#include "ground_node_localization/pose_estimator.h"
+#include "ground_node_localization/grid_finder.h"
 #include "ground_node_localization/node_map.h"
 #include "callback_guard.h"
 #include "ros_conversions.h"
@@ -51,13 +51,13 @@ class CodeReaderNodelet : public nodelet::Nodelet {
 
   std::unique_ptr<NodeMap> node_map_;
   std::unique_ptr<CodeReader> reader_;         // frame path only
-  std::unique_ptr<PoseEstimator> grid_finder_;  // frame path only: its findGrid()
+  std::unique_ptr<GridFinder> grid_finder_;     // frame path only
   CameraModelCache camera_cache_;               // frame path only
   bool decode_without_grid_ = false;            // frame path only
 
   std::mutex params_mutex_;  // guards the pending values below
   CodeReaderParams pending_params_;
-  PoseEstimatorParams pending_grid_params_;
+  GridFinderParams pending_grid_params_;
   bool pending_enabled_ = true;
   bool pending_decode_without_grid_ = false;
   bool params_changed_ = true;
@@ -127,7 +127,7 @@ void CodeReaderNodelet::connectCb() {
 void CodeReaderNodelet::onReconfigure(Config& config, uint32_t) {
   acceptOrRestore(getName(), &diagnostics_, config, &accepted_config_, [&]() {
     const CodeReaderParams params = toParams(config);
-    const PoseEstimatorParams grid_params = gridParams(config);
+    const GridFinderParams grid_params = gridParams(config);
     if (!acceptReconfigure(params, getName()) || !acceptReconfigure(grid_params, getName())) return false;
     std::lock_guard<std::mutex> lock(params_mutex_);
     pending_params_ = params;
@@ -158,7 +158,7 @@ void CodeReaderNodelet::frame(const sensor_msgs::ImageConstPtr& image, const Nod
     std::lock_guard<std::mutex> lock(params_mutex_);
     if (params_changed_ || !reader_) {
       reader_.reset(new CodeReader(node_map_->model(), node_map_.get(), pending_params_));
-      grid_finder_.reset(new PoseEstimator(node_map_->model(), node_map_.get(), pending_grid_params_));
+      grid_finder_.reset(new GridFinder(node_map_->model(), pending_grid_params_));
       enabled_ = pending_enabled_;
       decode_without_grid_ = pending_decode_without_grid_;
       params_changed_ = false;
@@ -188,7 +188,7 @@ void CodeReaderNodelet::frame(const sensor_msgs::ImageConstPtr& image, const Nod
     out->image_address = reinterpret_cast<uint64_t>(mono8.data);
     const NodeRoi roi = roiFromMsg(*region);
     // The grid first: the codes are then decoded cell by cell, and PoseEstimator reuses it.
-    const NodeGrid grid = grid_finder_->findGrid(mono8, roi, *camera);
+    const NodeGrid grid = grid_finder_->find(mono8, roi, *camera);
     fillGridMsg(grid, out.get());
     if (!enabled_) {
       out->skipped_because = "disabled";

@@ -564,7 +564,7 @@ void PoseEstimatorNodelet::frame(const sensor_msgs::ImageConstPtr& image, const 
   }
   const CodeReadResult code_result = codesFromMsg(*codes);
   const NodeGrid grid = gridFromMsg(*codes);  // CodeReader found it
-  job.pose = estimator_->estimate(mono8, roiFromMsg(codes->region), *camera, &code_result, &grid);
+  job.pose = estimator_->estimate(mono8, *camera, grid, &code_result);
   const PoseResult& pose = job.pose;
   appendTimes(pose.times, &detection.stage_names, &detection.stage_ms);
   detection.payloads.clear();

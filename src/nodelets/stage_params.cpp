@@ -90,8 +90,8 @@ LocalizerParams localizerParams(const PoseEstimatorConfig& c) {
   return p;
 }
 
-PoseEstimatorParams gridParams(const CodeReaderConfig& c) {
-  PoseEstimatorParams p;
+GridFinderParams gridParams(const CodeReaderConfig& c) {
+  GridFinderParams p;
   p.work_code_px = c.work_code_px;
   p.opening_iterations = c.opening_iterations;
   p.kernel_aspect = c.kernel_aspect;

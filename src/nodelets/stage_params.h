@@ -6,6 +6,7 @@
 #include "ground_node_localization/NodeDetectorConfig.h"
 #include "ground_node_localization/PoseEstimatorConfig.h"
 #include "ground_node_localization/code_reader.h"
+#include "ground_node_localization/grid_finder.h"
 #include "ground_node_localization/localizer.h"
 #include "ground_node_localization/node_detector.h"
 #include "ground_node_localization/pose_estimator.h"
@@ -14,11 +15,11 @@ namespace ground_node_localization {
 
 NodeDetectorParams toParams(const NodeDetectorConfig& config);
 CodeReaderParams toParams(const CodeReaderConfig& config);
-/// The orientation, pose and output fields; the grid fields keep their defaults (CodeReader finds the grid).
+/// The orientation, pose and output fields (CodeReader finds the grid).
 PoseEstimatorParams toParams(const PoseEstimatorConfig& config);
 /// The fusion group of PoseEstimator's config (the start node comes from private parameters).
 LocalizerParams localizerParams(const PoseEstimatorConfig& config);
-/// The grid fields of PoseEstimatorParams, which CodeReader's config holds; the rest keep their defaults.
-PoseEstimatorParams gridParams(const CodeReaderConfig& config);
+/// The grid finder's fields, which CodeReader's config holds.
+GridFinderParams gridParams(const CodeReaderConfig& config);
 
 }  // namespace ground_node_localization

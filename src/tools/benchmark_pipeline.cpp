@@ -152,6 +152,7 @@ int main(int argc, char** argv) {
   int sharp_whole = 0, fixes_on_sharp = 0, corner_oriented = 0, corner_right = 0, code_oriented = 0, code_right = 0;
   int misidentified = 0, identified = 0;
   int corner_alone_claimed = 0, corner_alone_right = 0, corner_alone_ambiguous = 0;
+  GridFinder corner_grid_finder(surveyed.model(), GridFinderParams());
   PoseEstimator corner_estimator(surveyed.model(), &surveyed, PoseEstimatorParams());
   std::vector<double> position_errors, nees;
   double s = 0;  // arc length along the walk
@@ -217,7 +218,8 @@ int main(int argc, char** argv) {
     }
     // The corner mark alone (codes ignored), on every sharp fix: the >= 99 % goal's statistic.
     {
-      const PoseResult corner_only = corner_estimator.estimate(frame.image, r.detection.roi, camera);
+      const NodeGrid corner_grid = corner_grid_finder.find(frame.image, r.detection.roi, camera);
+      const PoseResult corner_only = corner_estimator.estimate(frame.image, camera, corner_grid);
       if (corner_only.fix && corner_only.oriented_by == OrientationSource::kCorner) {
         ++corner_alone_claimed;
         int k_best = 0;

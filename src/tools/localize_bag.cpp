@@ -273,11 +273,8 @@ void loadParams(const std::string& path, const std::string& ns) {
 
 std::string defaultParamsFile() {
   const std::string share = ros::package::getPath("ground_node_localization");
+  // The package's share folder: the source folder in a devel space, share/ in an install space.
   if (!share.empty() && readable(share + "/config/default_params.yaml")) return share + "/config/default_params.yaml";
-#ifdef GNL_SOURCE_DIR
-  if (readable(std::string(GNL_SOURCE_DIR) + "/config/default_params.yaml"))
-    return std::string(GNL_SOURCE_DIR) + "/config/default_params.yaml";
-#endif
   return "";
 }
 

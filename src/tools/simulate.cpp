@@ -1,6 +1,6 @@
 // simulate: renders a warehouse walk into a bag of interface.md's layout (plus _nodes.yaml and
 // _truth.csv), or still PNGs with camera.yaml, nodes.yaml and truth.json. A thin layer over the
-// ROS-free simulator library (src/core/sim/).
+// ROS-free simulator library (src/sim/).
 #include <malloc.h>
 
 #include <algorithm>

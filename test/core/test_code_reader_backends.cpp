@@ -78,10 +78,11 @@ TEST(CodeReaderBackends, ZxingReadsTheRightPayloadsWithTheRightFinderL) {
     const NodeMap map = mapWith(request);
     const CameraModel camera = cameraOf(s.calibrated);
     NodeDetector detector(map.model(), NodeDetectorParams());
-    PoseEstimator estimator(map.model(), &map, PoseEstimatorParams());
+    GridFinder grid_finder(map.model(), GridFinderParams());
+  PoseEstimator estimator(map.model(), &map, PoseEstimatorParams());
     const NodeDetectorResult detection = detector.detect(s.image, camera);
     ASSERT_TRUE(detection.found) << "still " << i << ": " << reasonName(detection.reason);
-    const NodeGrid grid = estimator.findGrid(s.image, detection.roi, camera);
+    const NodeGrid grid = grid_finder.find(s.image, detection.roi, camera);
     ASSERT_TRUE(grid.found) << "still " << i << ": " << grid.detail;
     NodeRoi roi = detection.roi;
     roi.sharp = true;  // decode regardless of the blur gate: this test is about the decoders
@@ -121,7 +122,7 @@ TEST(CodeReaderBackends, ZxingReadsTheRightPayloadsWithTheRightFinderL) {
     ++stills_with_codes;
     // PoseEstimator's checks (cell position, finder-L orientation against the grid) accept every
     // zxing code and orient the grid right.
-    const PoseResult pose = estimator.estimate(s.image, roi, camera, &z, &grid);
+    const PoseResult pose = estimator.estimate(s.image, camera, grid, &z);
     ASSERT_TRUE(pose.fix) << "still " << i;
     EXPECT_TRUE(pose.refused_codes.empty()) << "still " << i << ": " << pose.refused_codes.front().payload << " refused ("
                                             << pose.refused_codes.front().refusal << ")";

@@ -125,15 +125,16 @@ TEST(Pipeline, OrientationFromCodeAndFromCornerMark) {
     const CameraModel camera = cameraOf(still.calibrated);
     NodeDetector detector(map.model(), NodeDetectorParams());
     CodeReader reader(map.model(), &map, CodeReaderParams());
-    PoseEstimator estimator(map.model(), &map, PoseEstimatorParams());
+    GridFinder grid_finder(map.model(), GridFinderParams());
+  PoseEstimator estimator(map.model(), &map, PoseEstimatorParams());
     const NodeDetectorResult detection = detector.detect(still.image, camera);
     ASSERT_TRUE(detection.found) << reasonName(detection.reason);
-    const NodeGrid grid = estimator.findGrid(still.image, detection.roi, camera);
+    const NodeGrid grid = grid_finder.find(still.image, detection.roi, camera);
     ASSERT_TRUE(grid.found) << grid.detail;
     NodeRoi roi = detection.roi;
     roi.sharp = true;  // decode regardless of the gate: this test is about the orientation
     const CodeReadResult codes = reader.read(still.image, roi, &grid);
-    const PoseResult with_codes = estimator.estimate(still.image, roi, camera, &codes, &grid);
+    const PoseResult with_codes = estimator.estimate(still.image, camera, grid, &codes);
     ASSERT_TRUE(with_codes.fix);
     if (!codes.acceptedPayloads().empty()) {
       ++by_code;
@@ -148,7 +149,7 @@ TEST(Pipeline, OrientationFromCodeAndFromCornerMark) {
       }
     }
     // Without codes: the corner mark.
-    const PoseResult without = estimator.estimate(still.image, roi, camera, nullptr, &grid);
+    const PoseResult without = estimator.estimate(still.image, camera, grid, nullptr);
     ASSERT_TRUE(without.fix);
     EXPECT_EQ(without.node_id, -1);
     EXPECT_TRUE(without.camera_in_map.empty());
@@ -169,10 +170,11 @@ TEST(Pipeline, CraftedMisreadsAreRefused) {
   const CameraModel camera = cameraOf(still.calibrated);
   NodeDetector detector(map.model(), NodeDetectorParams());
   CodeReader reader(map.model(), &map, CodeReaderParams());
+  GridFinder grid_finder(map.model(), GridFinderParams());
   PoseEstimator estimator(map.model(), &map, PoseEstimatorParams());
   const NodeDetectorResult detection = detector.detect(still.image, camera);
   ASSERT_TRUE(detection.found);
-  const NodeGrid grid = estimator.findGrid(still.image, detection.roi, camera);
+  const NodeGrid grid = grid_finder.find(still.image, detection.roi, camera);
   ASSERT_TRUE(grid.found);
   NodeRoi roi = detection.roi;
   roi.sharp = true;
@@ -198,7 +200,7 @@ TEST(Pipeline, CraftedMisreadsAreRefused) {
     }
     crafted.node_id = CodeReader::resolveAgreement(&codes);
     crafted.codes = codes;
-    return estimator.estimate(still.image, roi, camera, &crafted, &grid);
+    return estimator.estimate(still.image, camera, grid, &crafted);
   };
   // (a) A well-formed payload of another node in the map, beside two genuine readings.
   DecodedCode other_node = genuine;

@@ -255,7 +255,7 @@ TEST(SimStill, SensorNoiseIsShotPlusReadNoiseThroughTheGain) {
 }
 
 TEST(SimStill, EncoderPrintsTheFinderAlongLeftAndBottom) {
-  const std::vector<std::uint8_t> modules = sim::encodeDataMatrix("123451", 10);
+  const std::vector<std::uint8_t> modules = ground_node_localization::encodeDataMatrix("123451", 10);
   ASSERT_EQ(modules.size(), 100u);
   for (int k = 0; k < 10; ++k) {
     EXPECT_EQ(modules[k * 10 + 0], 1) << "left column, row " << k;
@@ -263,7 +263,7 @@ TEST(SimStill, EncoderPrintsTheFinderAlongLeftAndBottom) {
     EXPECT_EQ(modules[0 * 10 + k], (k % 2 == 0) ? 1 : 0) << "top timing, column " << k;
     EXPECT_EQ(modules[k * 10 + 9], (k % 2 == 1) ? 1 : 0) << "right timing, row " << k;
   }
-  EXPECT_THROW(sim::encodeDataMatrix("123456789012345", 10), std::runtime_error);
+  EXPECT_THROW(ground_node_localization::encodeDataMatrix("123456789012345", 10), std::runtime_error);
 }
 
 TEST(SimStill, SharpCloseCodeDecodesWithLibdmtx) {

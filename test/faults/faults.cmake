@@ -13,9 +13,9 @@ set(FAULT_OUTPUTS)
 function(add_fault_walk name scenario seed duration_s)
   add_custom_command(OUTPUT ${FAULT_BAG_DIR}/${name}.bag
     COMMAND ${CMAKE_COMMAND} -E make_directory ${FAULT_BAG_DIR}
-    COMMAND $<TARGET_FILE:simulate> --scenario ${scenario} --seed ${seed} --duration ${duration_s}
+    COMMAND $<TARGET_FILE:${GNL_SIMULATE}> --scenario ${scenario} --seed ${seed} --duration ${duration_s}
             --out ${FAULT_BAG_DIR}/${name}.bag --quiet ${ARGN}
-    DEPENDS simulate
+    DEPENDS ${GNL_SIMULATE}
     COMMENT "Rendering fault walk ${name} (${scenario}, seed ${seed}, ${duration_s} s)" VERBATIM)
 endfunction()
 

@@ -37,9 +37,11 @@ add_library(gnl_fuzz_core STATIC
   ${GNL_ROOT}/src/core/pipeline_types.cpp
   ${GNL_ROOT}/src/core/pose_covariance.cpp
   ${GNL_ROOT}/src/core/camera_model.cpp
+  ${GNL_ROOT}/src/core/datamatrix_encoder.cpp
   ${GNL_ROOT}/src/core/node_detector.cpp
   ${GNL_ROOT}/src/core/code_reader.cpp
   ${GNL_ROOT}/src/core/zxing_decoder.cpp
+  ${GNL_ROOT}/src/core/grid_finder.cpp
   ${GNL_ROOT}/src/core/pose_estimator.cpp
   ${GNL_ROOT}/src/core/pipeline.cpp
 )

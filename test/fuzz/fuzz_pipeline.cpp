@@ -44,6 +44,7 @@ struct Fixture {
   CameraModel camera = fuzzCamera();
   std::unique_ptr<Pipeline> pipelines[3];
   std::unique_ptr<CodeReader> reader;
+  std::unique_ptr<GridFinder> grid_finder;
   std::unique_ptr<PoseEstimator> estimator;
   cv::Mat references[4];  // one rendered node per id, 3 px per module
 
@@ -59,6 +60,7 @@ struct Fixture {
     CodeReaderParams reader_params;
     reader_params.time_budget_ms = 3;
     reader = std::make_unique<CodeReader>(fuzzMap().model(), &fuzzMap(), reader_params);
+    grid_finder = std::make_unique<GridFinder>(fuzzMap().model(), GridFinderParams());
     estimator = std::make_unique<PoseEstimator>(fuzzMap().model(), &fuzzMap(), PoseEstimatorParams());
     for (int i = 0; i < 4; ++i) references[i] = NodeDetector::renderReferenceNode(fuzzMap().model(), kNodeIds[i], 3.0);
   }
@@ -164,7 +166,7 @@ int fuzzPipeline(const uint8_t* data, std::size_t size) {
       roi.feature_count = in.u8();
       roi.sharp = in.u8() & 1;
       roi.at_border = in.u8() & 1;
-      const NodeGrid grid = f.estimator->findGrid(image, roi, f.camera);
+      const NodeGrid grid = f.grid_finder->find(image, roi, f.camera);
       CodeReadResult codes = f.reader->read(image, roi, grid.found ? &grid : nullptr);
       for (const DecodedCode& c : codes.codes)
         GNL_FUZZ_CHECK(!c.accepted || fuzzMap().find(c.node_id) != nullptr, c.payload);
@@ -176,7 +178,7 @@ int fuzzPipeline(const uint8_t* data, std::size_t size) {
         GNL_FUZZ_CHECK(!grid.found, "a grid outside the image");
         GNL_FUZZ_CHECK(codes.skipped_because == "no_roi", codes.skipped_because);
       }
-      const PoseResult pose = f.estimator->estimate(image, roi, f.camera, &codes, &grid);
+      const PoseResult pose = f.estimator->estimate(image, f.camera, grid, &codes);
       checkPose(pose, camera_size);
       return 0;
     }

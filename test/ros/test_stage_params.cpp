@@ -118,8 +118,8 @@ TEST(StageParams, LocalizerDefaultsAgree) {
 }
 
 TEST(StageParams, GridDefaultsAgree) {  // CodeReader's config holds PoseEstimator's grid thresholds
-  const PoseEstimatorParams from_cfg = gridParams(CodeReaderConfig::__getDefault__());
-  const PoseEstimatorParams core;
+  const GridFinderParams from_cfg = gridParams(CodeReaderConfig::__getDefault__());
+  const GridFinderParams core;
   EXPECT_SAME_DEFAULT(work_code_px);
   EXPECT_SAME_DEFAULT(opening_iterations);
   EXPECT_SAME_DEFAULT(kernel_aspect);

@@ -1,5 +1,5 @@
-// DataMatrix symbols through libdmtx: the simulator prints real ECC 200 codes and checks what a
-// reader can get out of its images (ROS-free).
+// DataMatrix decoding through libdmtx: the simulator checks what a reader can get out of its images
+// (ROS-free). It prints its codes with the core's encoder (datamatrix_encoder.h).
 #pragma once
 
 #include <cstdint>
@@ -8,13 +8,10 @@
 
 #include <opencv2/core.hpp>
 
+#include "ground_node_localization/datamatrix_encoder.h"
+
 namespace ground_node_localization {
 namespace sim {
-
-/// Modules of the square ECC 200 symbol of `payload` with `modules` x `modules` modules
-/// (10, 12, ... 26), row-major, row 0 at the top, 1 = dark. The solid finder "L" is the left
-/// column and the bottom row. Throws std::runtime_error when the payload does not fit.
-std::vector<std::uint8_t> encodeDataMatrix(const std::string& payload, int modules);
 
 /// Every payload libdmtx reads in an 8-bit image (row 0 at the top), at most `max_codes`,
 /// spending at most about `timeout_ms` milliseconds.

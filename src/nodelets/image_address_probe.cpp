@@ -1,10 +1,11 @@
-// Test nodelet: proves zero-copy inside the manager. Loaded into the pipeline's manager, it
-// records the pixel buffer address of every camera image it receives and compares it with the
-// addresses NodeDetector and CodeReader report for the same stamp (NodeRegion.image_address,
-// CodeReading.image_address) and with the buffer of ground_node/image, the message CodeReader and
-// PoseEstimator receive (in one process every subscriber of a topic gets the same message). With
-// mono8 input all must be the same buffer: no stage copied or serialized the image. Publishes a
-// latched verdict on zero_copy_result.
+// Diagnostic nodelet (the zero-copy rostest uses it; users can load it into their own manager):
+// proves zero-copy inside the manager. It records the pixel buffer address of every camera image
+// it receives and compares it with the addresses NodeDetector and CodeReader report for the same
+// stamp (NodeRegion.image_address, CodeReading.image_address) and with the buffer of
+// ground_node/image, the message CodeReader and PoseEstimator receive (in one process every
+// subscriber of a topic gets the same message). With mono8 input all must be the same buffer: no
+// stage copied or serialized the image. Publishes a latched verdict on zero_copy_result after
+// ~frames (20) compared frames.
 #include <nodelet/nodelet.h>
 #include <pluginlib/class_list_macros.hpp>
 #include <ros/ros.h>

@@ -1,0 +1,63 @@
+// Stage 2b of the core pipeline: the 3 x 3 grid of cells in the node's region of interest, before
+// the orientation is known. CodeReader decodes cell by cell on it, PoseEstimator orients it and
+// solves the pose from it.
+//
+// The paper's way: the ROI is resized so that a code spans `work_code_px`, opened (morphologyEx,
+// 3 iterations: the codes' light modules vanish, each cell becomes a dark blob), rescaled to -0.5
+// (white) .. +0.5 (black), correlated with an elliptic "double kernel" (dark ellipse in a white
+// ring) sized from the expected code size, thresholded relative to the maximum; the peak centroids
+// feed cv::findCirclesGrid (3 x 3 symmetric). When it fails (it does on grids turned near 45
+// degrees) a lattice search over the strongest peaks takes over. The nine centres are then refined
+// to sub-pixel in the raw image and ordered with the handedness a camera above the floor sees
+// (node +x to +y turns counter-clockwise on the floor, clockwise in the y-down image).
+#pragma once
+
+#include <array>
+#include <string>
+
+#include <opencv2/core.hpp>
+
+#include "ground_node_localization/camera_model.h"
+#include "ground_node_localization/node_detector.h"
+#include "ground_node_localization/node_model.h"
+#include "ground_node_localization/pipeline_types.h"
+
+namespace ground_node_localization {
+
+struct GridFinderParams {
+  double work_code_px = 12.0;        ///< [5, 40] the ROI is resized so that a code spans this many pixels
+  int opening_iterations = 3;        ///< [0, 10] morphological opening iterations (3x3 kernel)
+  double kernel_aspect = 0.8;        ///< [0.2, 1] minor/major axis ratio of the kernel's ellipse (foreshortening)
+  double kernel_ring_ratio = 1.6;    ///< [1.1, 3] outer ring diameter / inner ellipse diameter
+  double peak_threshold = 0.45;      ///< [0.05, 0.95] correlation kept above this fraction of its maximum
+  int max_peaks = 24;                ///< [9, 100] strongest peaks considered
+  bool use_find_circles_grid = true; ///< [bool] try cv::findCirclesGrid first (the paper)
+  bool lattice_fallback = true;      ///< [bool] lattice search when findCirclesGrid fails
+  double lattice_tolerance = 0.25;   ///< [0.05, 0.5] a peak matches a lattice node within this fraction of the pitch
+  int code_size_hypotheses = 5;      ///< [1, 7] code sizes tried between the ROI's estimate bounds
+  bool refine_edges = true;          ///< [bool] finish the sub-pixel refinement on the cells' edges (each at half
+                                     ///< its own darkness); false: darkness centroid only (pulled ~0.1 module
+                                     ///< towards the finder L under blur)
+  double refine_window = 0.8;        ///< [0.3, 1.0] sub-pixel refinement window, fraction of the cell pitch
+
+  std::string validate() const;
+};
+
+class GridFinder {
+ public:
+  /// Throws std::invalid_argument on bad params.
+  GridFinder(const NodeModel& model, const GridFinderParams& params);
+
+  /// The 3 x 3 grid in the ROI. `image`: mono8 raw frame (any step, not copied). Thread-safe (const).
+  NodeGrid find(const cv::Mat& image, const NodeRoi& roi, const CameraModel& camera) const;
+
+  const GridFinderParams& params() const { return params_; }
+
+ private:
+  void refineCentres(const cv::Mat& image, std::array<cv::Point2d, 9>* lattice) const;
+
+  NodeModel model_;
+  GridFinderParams params_;
+};
+
+}  // namespace ground_node_localization

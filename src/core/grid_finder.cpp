@@ -1,0 +1,512 @@
+#include "ground_node_localization/grid_finder.h"
+
+#include <algorithm>
+#include <cmath>
+#include <limits>
+#include <sstream>
+#include <stdexcept>
+#include <vector>
+
+#include <opencv2/calib3d.hpp>
+#include <opencv2/imgproc.hpp>
+
+#include "grid_geometry.h"
+
+namespace ground_node_localization {
+
+using namespace grid_geometry;
+
+namespace {
+
+// Weighted centroids of the connected regions of `response` above `threshold`, strongest first.
+struct Peak {
+  cv::Point2d centre;
+  double strength;
+};
+
+std::vector<Peak> findPeaks(const cv::Mat& response, double threshold, int max_peaks) {
+  cv::Mat mask = response > threshold;
+  cv::Mat labels;
+  const int n = cv::connectedComponents(mask, labels, 8, CV_32S);
+  std::vector<double> sw(n, 0), sx(n, 0), sy(n, 0), peak(n, 0);
+  for (int y = 0; y < response.rows; ++y) {
+    const float* r = response.ptr<float>(y);
+    const int* l = labels.ptr<int>(y);
+    for (int x = 0; x < response.cols; ++x) {
+      if (!l[x]) continue;
+      const double w = r[x] - threshold;
+      sw[l[x]] += w;
+      sx[l[x]] += w * x;
+      sy[l[x]] += w * y;
+      peak[l[x]] = std::max(peak[l[x]], static_cast<double>(r[x]));
+    }
+  }
+  std::vector<Peak> peaks;
+  for (int i = 1; i < n; ++i)
+    if (sw[i] > 0) peaks.push_back({{sx[i] / sw[i], sy[i] / sw[i]}, peak[i]});
+  std::sort(peaks.begin(), peaks.end(), [](const Peak& a, const Peak& b) { return a.strength > b.strength; });
+  if (static_cast<int>(peaks.size()) > max_peaks) peaks.resize(max_peaks);
+  return peaks;
+}
+
+// Puts any 3 x 3 row-major arrangement into the handed lattice order.
+Lattice makeHanded(const std::vector<cv::Point2d>& grid) {
+  Lattice l;
+  for (int i = 0; i < 9; ++i) l[i] = grid[i];
+  const cv::Point2d x_axis = l[5] - l[3];
+  const cv::Point2d y_axis = l[1] - l[7];
+  if (cross2(x_axis, y_axis) > 0) {  // mirrored: swap the columns
+    for (int r = 0; r < 3; ++r) std::swap(l[3 * r], l[3 * r + 2]);
+  }
+  return l;
+}
+
+// Search the strongest peaks for nine that sit on a 3 x 3 lattice: a centre c and two lattice
+// vectors u, v from c to two of its near neighbours predict the other seven.
+bool latticeSearch(const std::vector<Peak>& peaks, double expected_pitch, double tolerance, Lattice* out) {
+  const int n = static_cast<int>(peaks.size());
+  if (n < 9) return false;
+  double best_cost = std::numeric_limits<double>::max();
+  int best_count = 0;
+  Lattice best;
+  for (int ci = 0; ci < n; ++ci) {
+    const cv::Point2d c = peaks[ci].centre;
+    // Near neighbours of the centre, in a plausible pitch range.
+    std::vector<int> near;
+    for (int j = 0; j < n; ++j) {
+      if (j == ci) continue;
+      const double d = cv::norm(peaks[j].centre - c);
+      if (d > 0.45 * expected_pitch && d < 1.8 * expected_pitch) near.push_back(j);
+    }
+    for (std::size_t ai = 0; ai < near.size(); ++ai) {
+      for (std::size_t bi = 0; bi < near.size(); ++bi) {
+        if (ai == bi) continue;
+        const cv::Point2d u = peaks[near[ai]].centre - c;
+        const cv::Point2d v = peaks[near[bi]].centre - c;
+        // Handed, and far from collinear: +x to +y turns clockwise in the y-down image.
+        if (cross2(u, v) >= 0) continue;
+        const double nu = cv::norm(u), nv = cv::norm(v);
+        if (nu > 2.5 * nv || nv > 2.5 * nu) continue;
+        if (std::abs(u.dot(v)) / (nu * nv) > 0.75) continue;
+        const double tol = tolerance * std::min(nu, nv);
+        Lattice l;
+        int count = 0;
+        double cost = 0;
+        for (int cell = 0; cell < 9; ++cell) {
+          const cv::Point ab = cellOffset(cell);
+          const cv::Point2d predicted = c + ab.x * u + ab.y * v;
+          double best_d = std::numeric_limits<double>::max();
+          int best_j = -1;
+          for (int j = 0; j < n; ++j) {
+            const double d = cv::norm(peaks[j].centre - predicted);
+            if (d < best_d) {
+              best_d = d;
+              best_j = j;
+            }
+          }
+          if (best_d <= tol) {
+            ++count;
+            cost += best_d * best_d / (tol * tol);
+            l[cell] = peaks[best_j].centre;
+          }
+        }
+        if (count == 9 && (count > best_count || cost < best_cost)) {
+          best_count = count;
+          best_cost = cost;
+          best = l;
+        }
+      }
+    }
+  }
+  if (best_count < 9) return false;
+  // Nine distinct peaks.
+  for (int a = 0; a < 9; ++a)
+    for (int b = a + 1; b < 9; ++b)
+      if (cv::norm(best[a] - best[b]) < 1e-6) return false;
+  *out = best;
+  return true;
+}
+
+
+}  // namespace
+
+std::string GridFinderParams::validate() const {
+  std::ostringstream why;
+  auto check = [&why](bool ok, const char* name, double value, const char* range) {
+    if (!ok && why.tellp() == 0) why << name << " = " << value << ": must be " << range;
+  };
+  check(work_code_px >= 5 && work_code_px <= 40, "work_code_px", work_code_px, "in [5, 40]");
+  check(opening_iterations >= 0 && opening_iterations <= 10, "opening_iterations", opening_iterations, "in [0, 10]");
+  check(kernel_aspect >= 0.2 && kernel_aspect <= 1, "kernel_aspect", kernel_aspect, "in [0.2, 1]");
+  check(kernel_ring_ratio >= 1.1 && kernel_ring_ratio <= 3, "kernel_ring_ratio", kernel_ring_ratio, "in [1.1, 3]");
+  check(peak_threshold >= 0.05 && peak_threshold <= 0.95, "peak_threshold", peak_threshold, "in [0.05, 0.95]");
+  check(max_peaks >= 9 && max_peaks <= 100, "max_peaks", max_peaks, "in [9, 100]");
+  check(use_find_circles_grid || lattice_fallback, "lattice_fallback", lattice_fallback,
+        "true when use_find_circles_grid is false");
+  check(lattice_tolerance >= 0.05 && lattice_tolerance <= 0.5, "lattice_tolerance", lattice_tolerance, "in [0.05, 0.5]");
+  check(code_size_hypotheses >= 1 && code_size_hypotheses <= 7, "code_size_hypotheses", code_size_hypotheses,
+        "in [1, 7]");
+  check(refine_window >= 0.3 && refine_window <= 1.0, "refine_window", refine_window, "in [0.3, 1]");
+  return why.str();
+}
+
+GridFinder::GridFinder(const NodeModel& model, const GridFinderParams& params) : model_(model), params_(params) {
+  const std::string error = params.validate();
+  if (!error.empty()) throw std::invalid_argument("GridFinder: " + error);
+}
+
+void GridFinder::refineCentres(const cv::Mat& image, std::array<cv::Point2d, 9>* lattice_points) const {
+  // Sub-pixel centres in the raw image. Each cell (a 15 mm dark square: solid, or a code whose
+  // light modules must not bias it) is thresholded at mid-level inside a grid-aligned window,
+  // closed (fills the timing pattern's light modules) and hole-filled: a solid square. Its centre
+  // is the centroid of "darkness" with weight 1 inside and the grey level's coverage on a band
+  // just outside: sub-pixel, and unbiased under symmetric (optics, motion) blur. (Grey weights
+  // inside would miss the timing pattern's light modules and pull the centre towards the L.)
+  auto& lattice = *lattice_points;
+  const double pitch_per_code = model_.cell_pitch / model_.cell_size;
+  cv::Point2d x_axis, y_axis;
+  latticeAxes(lattice, &x_axis, &y_axis);
+  const double half = params_.refine_window / 2.0;
+  for (int iteration = 0; iteration < 2; ++iteration) {
+    const double pitch_px = std::min(cv::norm(x_axis), cv::norm(y_axis));
+    const double module_px = pitch_px / pitch_per_code / model_.code_modules;
+    const int close_k = std::max(3, 2 * static_cast<int>(std::lround(0.75 * module_px)) + 1);
+    const int open_k = std::max(3, 2 * static_cast<int>(std::lround(1.25 * module_px)) + 1);
+    for (int cell = 0; cell < 9; ++cell) {
+      const cv::Point2d centre = lattice[cell];
+      const double ex = half * (std::abs(x_axis.x) + std::abs(y_axis.x)) + 3;
+      const double ey = half * (std::abs(x_axis.y) + std::abs(y_axis.y)) + 3;
+      const cv::Rect box = cv::Rect(static_cast<int>(std::floor(centre.x - ex)), static_cast<int>(std::floor(centre.y - ey)),
+                                    static_cast<int>(std::ceil(2 * ex)) + 1, static_cast<int>(std::ceil(2 * ey)) + 1) &
+                           cv::Rect(0, 0, image.cols, image.rows);
+      if (box.width < 5 || box.height < 5) continue;
+      // Opening (of the light paper) first: the timing pattern's isolated dark modules become a
+      // continuous edge with a continuous blurred flank, like the finder L's.
+      cv::Mat patch;
+      cv::morphologyEx(image(box), patch, cv::MORPH_OPEN, cv::getStructuringElement(cv::MORPH_RECT, cv::Size(open_k, open_k)));
+      cv::Mat window(box.size(), CV_8U, cv::Scalar(0));
+      int hist[256] = {0};
+      int count = 0;
+      visitCell(patch, centre - cv::Point2d(box.x, box.y), x_axis, y_axis, half, [&](int x, int y, unsigned char v) {
+        window.at<unsigned char>(y, x) = 255;
+        ++hist[v];
+        ++count;
+      });
+      if (count < 16) continue;
+      auto percentile = [&](double q) {
+        int acc = 0;
+        for (int v = 0; v < 256; ++v) {
+          acc += hist[v];
+          if (acc >= q * count) return v;
+        }
+        return 255;
+      };
+      const double black = percentile(0.05), white = percentile(0.95);
+      if (white - black < 4) continue;
+      const double mid = 0.5 * (black + white);
+      cv::Mat dark = (patch < mid) & window;
+      cv::morphologyEx(dark, dark, cv::MORPH_CLOSE,
+                       cv::getStructuringElement(cv::MORPH_RECT, cv::Size(close_k, close_k)));
+      dark &= window;
+      // Fill holes: what the outside cannot reach is inside.
+      cv::Mat padded;
+      cv::copyMakeBorder(dark, padded, 1, 1, 1, 1, cv::BORDER_CONSTANT, cv::Scalar(0));
+      cv::floodFill(padded, cv::Point(0, 0), cv::Scalar(128));
+      cv::Mat filled = padded(cv::Rect(1, 1, dark.cols, dark.rows)) != 128;
+      // The component nearest the window centre (a stray dark speck must not pull it).
+      cv::Mat labels, stats, centroids;
+      const int n = cv::connectedComponentsWithStats(filled, labels, stats, centroids, 8, CV_32S);
+      int best = -1;
+      double best_area = 0;
+      for (int i = 1; i < n; ++i) {
+        const double area = stats.at<int>(i, cv::CC_STAT_AREA);
+        if (area > best_area) {
+          best_area = area;
+          best = i;
+        }
+      }
+      if (best < 0) continue;
+      // Weight 1 on the filled square (also on the light modules of the timing pattern, which are
+      // part of the square), the grey level's coverage on a band outside it (the blurred edge).
+      cv::Mat interior = labels == best;
+      // Its convex hull: a corner module of the timing pattern is light (a notch no closing fills).
+      {
+        std::vector<std::vector<cv::Point>> contours;
+        cv::findContours(interior.clone(), contours, cv::RETR_EXTERNAL, cv::CHAIN_APPROX_NONE);
+        if (!contours.empty()) {
+          std::vector<cv::Point> all, hull;
+          for (const auto& c : contours) all.insert(all.end(), c.begin(), c.end());
+          cv::convexHull(all, hull);
+          cv::fillConvexPoly(interior, hull, cv::Scalar(255));
+        }
+      }
+      cv::Mat outer;
+      cv::dilate(interior, outer, cv::getStructuringElement(cv::MORPH_RECT, cv::Size(5, 5)));
+      outer &= window;
+      double sw = 0, sx = 0, sy = 0;
+      for (int y = 0; y < patch.rows; ++y) {
+        const unsigned char* in = interior.ptr<unsigned char>(y);
+        const unsigned char* out = outer.ptr<unsigned char>(y);
+        const unsigned char* v = patch.ptr<unsigned char>(y);
+        for (int x = 0; x < patch.cols; ++x) {
+          double w = 0;
+          if (in[x]) w = 1;
+          else if (out[x]) w = std::min(1.0, std::max(0.0, (white - v[x]) / (white - black)));
+          sw += w;
+          sx += w * x;
+          sy += w * y;
+        }
+      }
+      if (sw > 0) lattice[cell] = cv::Point2d(sx / sw + box.x, sy / sw + box.y);
+      if (iteration == 0 || sw <= 0 || !params_.refine_edges) continue;
+      // Last pass: the cell's four edges, each at half of its own nearby darkness. A centroid is
+      // pulled towards the finder L, because blur leaves the timing pattern's isolated modules
+      // (even after the opening) less dark than the solid L; edges at their own half-maximum are not.
+      const cv::Point2d here = lattice[cell] - cv::Point2d(box.x, box.y);
+      const double det = cross2(x_axis, y_axis);
+      const double pitch_axis[2] = {cv::norm(x_axis), cv::norm(y_axis)};
+      const double cell_half = 0.5 * model_.cell_size / model_.cell_pitch;  // pitch units
+      const double module = model_.moduleSize() / model_.cell_pitch;          // pitch units
+      double shift[2] = {0, 0};
+      bool ok = true;
+      for (int axis = 0; axis < 2 && ok; ++axis) {
+        // Mean darkness in bins of a quarter pixel along this axis, over the central half of the
+        // cell across it.
+        const double bin = 0.5 / pitch_axis[axis];
+        const int bins = static_cast<int>(std::ceil(2 * half / bin)) + 1;
+        std::vector<double> sum(bins, 0), count(bins, 0);
+        for (int y = 0; y < patch.rows; ++y) {
+          const unsigned char* v = patch.ptr<unsigned char>(y);
+          const unsigned char* win = window.ptr<unsigned char>(y);
+          for (int x = 0; x < patch.cols; ++x) {
+            if (!win[x]) continue;
+            const cv::Point2d d(x - here.x, y - here.y);
+            const double a = cross2(d, y_axis) / det, b = cross2(x_axis, d) / det;
+            const double along = axis == 0 ? a : b, across = axis == 0 ? b : a;
+            if (std::abs(across) > 0.8 * cell_half) continue;
+            // Linear splatting onto the two nearest bins: no empty bins when the grid is aligned
+            // with the pixel rows.
+            const double u = (along + half) / bin - 0.5;
+            const int i = static_cast<int>(std::floor(u));
+            const double f = u - i;
+            const double darkness = std::min(1.0, std::max(0.0, (white - v[x]) / (white - black)));
+            if (i >= 0 && i < bins) sum[i] += (1 - f) * darkness, count[i] += 1 - f;
+            if (i + 1 >= 0 && i + 1 < bins) sum[i + 1] += f * darkness, count[i + 1] += f;
+          }
+        }
+        auto profile = [&](int i) { return count[i] > 0.05 ? sum[i] / count[i] : -1.0; };
+        auto position = [&](double i) { return (i + 0.5) * bin - half; };
+        double edges[2];
+        for (int side = 0; side < 2 && ok; ++side) {
+          const int sign = side == 0 ? -1 : 1;
+          // The darkest bin of the outermost module (the L, or the timing pattern, which can be
+          // lighter than the data modules next to it), then outwards to half of it.
+          const double edge_guess = sign * cell_half;
+          int peak = -1;
+          double peak_value = 0;
+          for (int i = 0; i < bins; ++i) {
+            const double p = position(i);
+            const double inside = sign * (edge_guess - p);  // > 0 inside the cell
+            if (inside < -0.3 * module || inside > 1.0 * module || profile(i) < 0) continue;
+            if (profile(i) > peak_value) peak_value = profile(i), peak = i;
+          }
+          if (peak < 0 || peak_value < 0.15) {
+            ok = false;
+            break;
+          }
+          const double level = 0.5 * peak_value;
+          int i = peak;
+          while (i + sign >= 0 && i + sign < bins && (profile(i + sign) < 0 || profile(i + sign) > level)) i += sign;
+          const int j = i + sign;
+          if (j < 0 || j >= bins || profile(i) < 0 || profile(j) < 0) {
+            ok = false;
+            break;
+          }
+          const double fi = profile(i), fj = profile(j);
+          const double t = fi != fj ? (fi - level) / (fi - fj) : 0.5;
+          edges[side] = position(i) + sign * t * bin;
+        }
+        if (ok) shift[axis] = 0.5 * (edges[0] + edges[1]);
+      }
+      if (ok && std::abs(shift[0]) < 0.1 && std::abs(shift[1]) < 0.1)
+        lattice[cell] += shift[0] * x_axis + shift[1] * y_axis;
+    }
+    latticeAxes(lattice, &x_axis, &y_axis);
+  }
+}
+
+NodeGrid GridFinder::find(const cv::Mat& image, const NodeRoi& roi, const CameraModel& camera) const {
+  NodeGrid result;
+  Stopwatch lap;
+  auto fail = [&](FailureReason reason, const std::string& detail, const char*) {
+    result.found = false;
+    result.reason = reason;
+    result.detail = detail;
+    result.times.push_back({"grid", lap.lapMs()});
+    return result;
+  };
+  if (image.empty() || image.type() != CV_8UC1) return fail(FailureReason::kBadImage, "need mono8", "grid");
+  if (!camera.valid()) return fail(FailureReason::kBadCalibration, "no valid camera model", "grid");
+  const cv::Rect rect = clipToImage(roi.rect, image.size());
+  if (rect.width < 8 || rect.height < 8) return fail(FailureReason::kNoGrid, "region of interest too small", "grid");
+  const cv::Mat view = image(rect);
+
+  // ---------------------------------------------------------------- grid
+  const double pitch_per_code = model_.cell_pitch / model_.cell_size;
+  double code_estimate = roi.sticker_px > 0 ? roi.sticker_px * model_.cell_size / model_.sticker_size
+                                            : std::sqrt(std::max(1.0f, roi.min_code_px) * std::max(1.0f, roi.max_code_px));
+  const double code_lo = roi.min_code_px > 0 ? roi.min_code_px : 0.5 * code_estimate;
+  const double code_hi = roi.max_code_px > 0 ? roi.max_code_px : 2.0 * code_estimate;
+  // Hypotheses: the estimate first, then alternately smaller and larger by a factor 1.3 (one
+  // hypothesis covers about +/-15 % of code size: the kernel and the lattice tolerance absorb it).
+  std::vector<double> hypotheses;
+  for (int i = 0; static_cast<int>(hypotheses.size()) < params_.code_size_hypotheses && i < 16; ++i) {
+    const int step = (i + 1) / 2;
+    const double factor = std::pow(1.3, i % 2 ? -step : step);
+    const double h = code_estimate * factor;
+    if (h >= 0.8 * code_lo && h <= 1.2 * code_hi) hypotheses.push_back(h);
+  }
+  if (hypotheses.empty()) hypotheses.push_back(std::min(code_hi, std::max(code_lo, code_estimate)));
+
+  Lattice lattice;
+  bool found = false;
+  cv::Mat small, opened, normalized, response;
+  for (double code_px : hypotheses) {
+    const double scale = std::min(1.0, params_.work_code_px / code_px);
+    const double work_code = code_px * scale;
+    cv::resize(view, small, cv::Size(), scale, scale, scale < 1 ? cv::INTER_AREA : cv::INTER_LINEAR);
+    if (small.cols < 8 || small.rows < 8) continue;
+    // Opening: the codes' light modules vanish, each cell becomes one dark blob.
+    if (params_.opening_iterations > 0)
+      cv::morphologyEx(small, opened, cv::MORPH_OPEN, cv::Mat(), cv::Point(-1, -1), params_.opening_iterations);
+    else
+      opened = small;
+    // Rescale to +0.5 (black) .. -0.5 (white) between robust extremes (2nd and 98th percentile).
+    int histogram[256] = {0};
+    for (int y = 0; y < opened.rows; ++y) {
+      const unsigned char* row = opened.ptr<unsigned char>(y);
+      for (int x = 0; x < opened.cols; ++x) ++histogram[row[x]];
+    }
+    const int total = opened.rows * opened.cols;
+    int lo = 0, hi = 255, acc = 0;
+    for (int v = 0; v < 256; ++v) {
+      acc += histogram[v];
+      if (acc >= 0.02 * total) {
+        lo = v;
+        break;
+      }
+    }
+    acc = 0;
+    for (int v = 255; v >= 0; --v) {
+      acc += histogram[v];
+      if (acc >= 0.02 * total) {
+        hi = v;
+        break;
+      }
+    }
+    if (hi - lo < 8) continue;  // flat region: no contrast to find cells in
+    opened.convertTo(normalized, CV_32F, -1.0 / (hi - lo), static_cast<double>(hi) / (hi - lo) - 0.5);
+    cv::min(normalized, 0.5, normalized);
+    cv::max(normalized, -0.5, normalized);
+    // Double kernel: dark ellipse (positive) in a white ring (negative), zero mean, so a flat area
+    // answers 0 and a dark cell in white surroundings answers about 1.
+    const double major = work_code;
+    const double minor = params_.kernel_aspect * work_code;
+    const int half = static_cast<int>(std::ceil(params_.kernel_ring_ratio * major / 2.0)) + 1;
+    cv::Mat kernel(2 * half + 1, 2 * half + 1, CV_32F, cv::Scalar(0));
+    int inner = 0, ring = 0;
+    for (int pass = 0; pass < 2; ++pass) {
+      for (int y = -half; y <= half; ++y) {
+        for (int x = -half; x <= half; ++x) {
+          const double r_inner = std::pow(x / (major / 2.0), 2) + std::pow(y / (minor / 2.0), 2);
+          const double r_outer = std::pow(x / (params_.kernel_ring_ratio * major / 2.0), 2) +
+                                 std::pow(y / (params_.kernel_ring_ratio * minor / 2.0), 2);
+          const bool in_inner = r_inner <= 1.0;
+          const bool in_ring = !in_inner && r_outer <= 1.0;
+          if (pass == 0) {
+            inner += in_inner;
+            ring += in_ring;
+          } else {
+            kernel.at<float>(y + half, x + half) =
+                in_inner ? static_cast<float>(1.0 / inner) : in_ring ? static_cast<float>(-1.0 / ring) : 0.0f;
+          }
+        }
+      }
+    }
+    if (!inner || !ring) continue;
+    cv::filter2D(normalized, response, CV_32F, kernel, cv::Point(-1, -1), 0, cv::BORDER_REPLICATE);
+    double max_response = 0;
+    cv::minMaxLoc(response, nullptr, &max_response);
+    if (max_response <= 0.2) continue;  // nothing resembles a dark cell in white surroundings
+    const std::vector<Peak> peaks = findPeaks(response, params_.peak_threshold * max_response, params_.max_peaks);
+    if (peaks.size() < 9) continue;
+    auto to_raw = [&](const cv::Point2d& p) {
+      return cv::Point2d((p.x + 0.5) / scale - 0.5 + rect.x, (p.y + 0.5) / scale - 0.5 + rect.y);
+    };
+    result.peaks_px.clear();
+    for (const auto& p : peaks) result.peaks_px.push_back(cv::Point2f(to_raw(p.centre)));
+    const double expected_pitch = work_code * pitch_per_code;
+    bool got = false;
+    Lattice candidate;
+    if (params_.use_find_circles_grid) {
+      std::vector<cv::Point2f> centres;
+      for (const auto& p : peaks) centres.push_back(cv::Point2f(p.centre));
+      std::vector<cv::Point2f> grid;
+      bool ok = false;
+      try {
+        ok = cv::findCirclesGrid(centres, cv::Size(3, 3), grid, cv::CALIB_CB_SYMMETRIC_GRID, cv::Ptr<cv::FeatureDetector>());
+      } catch (const cv::Exception&) {
+        ok = false;
+      }
+      if (ok && grid.size() == 9) {
+        std::vector<cv::Point2d> g(grid.begin(), grid.end());
+        candidate = makeHanded(g);
+        // Accept only a lattice-like answer (findCirclesGrid can return a skewed set).
+        cv::Point2d xa, ya;
+        latticeAxes(candidate, &xa, &ya);
+        double worst = 0;
+        for (int cell = 0; cell < 9; ++cell) {
+          const cv::Point ab = cellOffset(cell);
+          worst = std::max(worst, cv::norm(candidate[cell] - (candidate[4] + ab.x * xa + ab.y * ya)));
+        }
+        got = worst <= params_.lattice_tolerance * std::min(cv::norm(xa), cv::norm(ya)) &&
+              cv::norm(xa) > 0.4 * expected_pitch && cv::norm(xa) < 2.0 * expected_pitch;
+        if (got) result.by_find_circles_grid = true;
+      }
+    }
+    if (!got && params_.lattice_fallback) {
+      got = latticeSearch(peaks, expected_pitch, params_.lattice_tolerance, &candidate);
+      if (got) result.by_find_circles_grid = false;
+    }
+    if (got) {
+      for (auto& p : candidate) p = to_raw(p);
+      lattice = candidate;
+      result.code_px = code_px;
+      found = true;
+      break;
+    }
+  }
+  if (!found) {
+    return fail(roi.at_border ? FailureReason::kNodeAtBorder : FailureReason::kNoGrid,
+                roi.at_border ? "no 3 x 3 grid; the region of interest is cut by the image border"
+                              : "no 3 x 3 grid of cells in the region of interest",
+                "grid");
+  }
+
+  refineCentres(image, &lattice);
+  // The whole grid must lie inside the image with a half-cell margin (else a cell is cut).
+  {
+    cv::Point2d x_axis, y_axis;
+    latticeAxes(lattice, &x_axis, &y_axis);
+    const double margin = 0.5 * std::max(cv::norm(x_axis), cv::norm(y_axis));
+    for (const auto& p : lattice)
+      if (p.x < margin || p.y < margin || p.x > image.cols - 1 - margin || p.y > image.rows - 1 - margin)
+        return fail(FailureReason::kNodeAtBorder, "the grid touches the image border", "grid");
+  }
+  for (int cell = 0; cell < 9; ++cell) result.lattice_px[cell] = cv::Point2f(lattice[cell]);
+  result.found = true;
+  result.times.push_back({"grid", lap.lapMs()});
+  return result;
+}
+
+}  // namespace ground_node_localization

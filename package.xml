@@ -18,35 +18,38 @@
   <build_export_depend>message_runtime</build_export_depend>
   <exec_depend>message_runtime</exec_depend>
 
-  <!-- C++: the nodelets, localize_bag and the tests -->
-  <depend>roscpp</depend>
-  <depend>roslib</depend>               <!-- ros/package.h: localize_bag finds the default params -->
-  <depend>nodelet</depend>
-  <depend>pluginlib</depend>
-  <depend>message_filters</depend>
+  <!-- Exported: the messages, the generated dynamic_reconfigure configs and the core's headers
+       (OpenCV) are what a downstream package builds against -->
   <depend>std_msgs</depend>
   <depend>sensor_msgs</depend>
   <depend>geometry_msgs</depend>
-  <depend>nav_msgs</depend>
-  <depend>visualization_msgs</depend>
-  <depend>diagnostic_msgs</depend>
-  <depend>diagnostic_updater</depend>
-  <depend>rosgraph_msgs</depend>        <!-- localize_bag publishes /clock -->
-  <depend>tf2</depend>
-  <depend>tf2_ros</depend>
-  <depend>tf2_msgs</depend>
-  <depend>cv_bridge</depend>
-  <depend>image_transport</depend>
   <depend>dynamic_reconfigure</depend>
-  <depend>rosbag</depend>
-  <depend>xmlrpcpp</depend>             <!-- localize_bag: parameters from its YAML files -->
-  <depend>boost</depend>
-  <depend>libopencv-dev</depend>        <!-- also in the core's public headers -->
-  <depend>yaml-cpp</depend>
-  <depend>libdmtx-dev</depend>
+  <depend>libopencv-dev</depend>
+
+  <!-- Private: the nodelets, localize_bag, the core's implementation -->
+  <build_depend>roscpp</build_depend>                <exec_depend>roscpp</exec_depend>
+  <build_depend>roslib</build_depend>                <exec_depend>roslib</exec_depend>  <!-- ros/package.h -->
+  <build_depend>nodelet</build_depend>               <exec_depend>nodelet</exec_depend>
+  <build_depend>pluginlib</build_depend>             <exec_depend>pluginlib</exec_depend>
+  <build_depend>message_filters</build_depend>       <exec_depend>message_filters</exec_depend>
+  <build_depend>nav_msgs</build_depend>              <exec_depend>nav_msgs</exec_depend>
+  <build_depend>visualization_msgs</build_depend>    <exec_depend>visualization_msgs</exec_depend>
+  <build_depend>diagnostic_msgs</build_depend>       <exec_depend>diagnostic_msgs</exec_depend>
+  <build_depend>diagnostic_updater</build_depend>    <exec_depend>diagnostic_updater</exec_depend>
+  <build_depend>rosgraph_msgs</build_depend>         <exec_depend>rosgraph_msgs</exec_depend>  <!-- /clock -->
+  <build_depend>tf2</build_depend>                   <exec_depend>tf2</exec_depend>
+  <build_depend>tf2_ros</build_depend>               <exec_depend>tf2_ros</exec_depend>
+  <build_depend>tf2_msgs</build_depend>              <exec_depend>tf2_msgs</exec_depend>
+  <build_depend>cv_bridge</build_depend>             <exec_depend>cv_bridge</exec_depend>
+  <build_depend>image_transport</build_depend>       <exec_depend>image_transport</exec_depend>
+  <build_depend>rosbag</build_depend>                <exec_depend>rosbag</exec_depend>
+  <build_depend>xmlrpcpp</build_depend>              <exec_depend>xmlrpcpp</exec_depend>
+  <build_depend>boost</build_depend>                 <exec_depend>boost</exec_depend>
+  <build_depend>yaml-cpp</build_depend>              <exec_depend>yaml-cpp</exec_depend>
+  <build_depend>libdmtx-dev</build_depend>           <exec_depend>libdmtx-dev</exec_depend>
   <!-- the default DataMatrix decoder (CodeReader decoder_backend zxing); optional at build time:
        -DGROUND_NODE_LOCALIZATION_WITH_ZXING=OFF builds without it (libdmtx only) -->
-  <depend>libzxing-dev</depend>
+  <build_depend>libzxing-dev</build_depend>          <exec_depend>libzxing-dev</exec_depend>
 
   <!-- Python tools and the run-time programs the tools start -->
   <exec_depend>rospy</exec_depend>
@@ -57,6 +60,7 @@
   <exec_depend>rviz</exec_depend>
 
   <test_depend>rostest</test_depend>
+  <test_depend>roslaunch</test_depend>  <!-- roslaunch_add_file_check -->
   <test_depend>rosunit</test_depend>
   <test_depend>gtest</test_depend>
   <test_depend>rosgraph</test_depend>

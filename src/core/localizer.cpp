@@ -239,7 +239,9 @@ KeepOut Localizer::keepOut(double now_s, bool have_odometry, double odometry_sta
       } else {
         have = true;
         x = p.base_in_map.x, y = p.base_in_map.y;
-        sigma = p.position_sigma_m() + params_.speed_bound_m_s * std::max(0.0, odometry_age_s);
+        // The zone is stamped now_s but centred at the odometry's stamp: the wearer may have walked
+        // the difference either way (odometry newer than the clock's now happens under load).
+        sigma = p.position_sigma_m() + params_.speed_bound_m_s * std::abs(odometry_age_s);
         if (!trusted_bound_.valid || odometry_stamp_s >= trusted_bound_.stamp_s)
           trusted_bound_ = {true, odometry_stamp_s, x, y, p.position_sigma_m()};
       }

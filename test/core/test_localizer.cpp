@@ -623,6 +623,11 @@ TEST(Localizer, KeepOutSigmaCountsTheOdometryAge) {
   const KeepOut aged = localizer.keepOut(last->t + 0.15, true, last->t, last->base_in_odom);
   ASSERT_TRUE(fresh.valid && aged.valid);
   EXPECT_NEAR(aged.sigma_m - fresh.sigma_m, 2.0 * 0.15, 1e-9);
+  // Odometry newer than the zone's stamp (the tf timer read the clock before the transform arrived):
+  // the wearer may be that far back along the walk, so the sigma grows just the same.
+  const KeepOut ahead = localizer.keepOut(last->t - 0.1, true, last->t, last->base_in_odom);
+  ASSERT_TRUE(ahead.valid);
+  EXPECT_NEAR(ahead.sigma_m - fresh.sigma_m, 2.0 * 0.1, 1e-9);
   EXPECT_EQ(localizer.keepOut(last->t + 0.25, true, last->t, last->base_in_odom).reason, "odometry_silent");
 }
 

@@ -169,7 +169,7 @@ if in_install "export ROS_MASTER_URI=http://localhost:$port; roscore -p $port >\
     for i in \$(seq 50); do rosparam list >/dev/null 2>&1 && break; sleep 0.2; done;
     rosparam set /use_sim_time true;
     roslaunch ground_node_localization localization.launch node_map:=\"\$GNL_DATA/walk_nodes.yaml\" params:=\"\$GNL_DATA/params.yaml\" >\"\$GNL_DATA/launch.log\" 2>&1 & launch=\$!;
-    rosbag play --clock --wait-for-subscribers --quiet -d 3 \"\$GNL_DATA/walk.bag\" >/dev/null 2>&1 & play=\$!;
+    rosbag play --clock --wait-for-subscribers --quiet -d 2 \"\$GNL_DATA/walk.bag\" --topics /camera/image_raw /camera/camera_info /tf /tf_static /ground_truth/pose >/dev/null 2>&1 & play=\$!;
     python3 \"\$GNL_DATA/check_live_poses.py\" --min-poses 20 --max-error-m 0.15 --timeout 120" \
     > "$data/check.log" 2>>"$log" < /dev/null; then
   record roslaunch_localization 1 "$(tail -n 1 "$data/check.log")"

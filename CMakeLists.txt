@@ -8,6 +8,9 @@ if(NOT CMAKE_BUILD_TYPE)
 endif()
 add_compile_options(-Wall -Wextra -Wno-unused-parameter)
 # scripts/test --sanitize address,undefined | thread builds a tree of its own with these (issue 11).
+# Cache variables are named GNL_* and GROUND_NODE_LOCALIZATION_* (upper case, the CMake custom);
+# catkin_lint wants the lower-case project name in them.
+#catkin_lint: ignore global_var_collision
 set(GNL_SANITIZE "" CACHE STRING "Sanitizers to build everything with, e.g. address,undefined or thread")
 if(GNL_SANITIZE)
   add_compile_options(-fsanitize=${GNL_SANITIZE} -fno-omit-frame-pointer -fno-sanitize-recover=all -g)
@@ -15,18 +18,19 @@ if(GNL_SANITIZE)
 endif()
 
 find_package(catkin REQUIRED COMPONENTS
-  roscpp roslib nodelet pluginlib message_generation message_filters std_msgs sensor_msgs geometry_msgs
-  nav_msgs visualization_msgs diagnostic_msgs diagnostic_updater rosgraph_msgs tf2 tf2_ros tf2_msgs
-  cv_bridge image_transport dynamic_reconfigure rosbag xmlrpcpp)
-find_package(Boost REQUIRED COMPONENTS thread)
+  cv_bridge diagnostic_msgs diagnostic_updater dynamic_reconfigure geometry_msgs image_transport message_filters
+  message_generation nav_msgs nodelet pluginlib rosbag roscpp rosgraph_msgs roslib sensor_msgs std_msgs tf2
+  tf2_msgs tf2_ros visualization_msgs xmlrpcpp)
+find_package(Boost REQUIRED COMPONENTS program_options thread)  # program_options: the tools' arguments
+find_package(nlohmann_json 3 REQUIRED)  # the tools' JSON
 find_package(OpenCV 4 REQUIRED COMPONENTS core imgproc imgcodecs features2d calib3d flann)
 find_package(yaml-cpp REQUIRED)
 find_package(PkgConfig REQUIRED)
 pkg_check_modules(DMTX REQUIRED IMPORTED_TARGET libdmtx)
 
-add_message_files(FILES NodeDetection.msg NodeRegion.msg Code.msg CodeReading.msg)
-generate_messages(DEPENDENCIES std_msgs geometry_msgs sensor_msgs)
-generate_dynamic_reconfigure_options(cfg/NodeDetector.cfg cfg/CodeReader.cfg cfg/PoseEstimator.cfg)
+add_message_files(FILES Code.msg CodeReading.msg KeepOut.msg KeepOutArray.msg NodeDetection.msg NodeRegion.msg)
+generate_messages(DEPENDENCIES geometry_msgs sensor_msgs std_msgs)
+generate_dynamic_reconfigure_options(cfg/CodeReader.cfg cfg/NodeDetector.cfg cfg/PoseEstimator.cfg)
 
 # Downstream packages get the core and the simulator (ROS-free C++, OpenCV in their headers), the
 # messages and the generated configs. The core's zxing choice is decided inside the library
@@ -34,8 +38,11 @@ generate_dynamic_reconfigure_options(cfg/NodeDetector.cfg cfg/CodeReader.cfg cfg
 catkin_package(
   INCLUDE_DIRS include
   LIBRARIES ${PROJECT_NAME}_core ${PROJECT_NAME}_sim
-  CATKIN_DEPENDS message_runtime std_msgs sensor_msgs geometry_msgs
+  CATKIN_DEPENDS dynamic_reconfigure geometry_msgs message_runtime sensor_msgs std_msgs
   DEPENDS OpenCV)
+# The scripts/ that are not installed are the developer's (setup, test, fuzz, soak, results, ...):
+# they run from the source tree, never from an install space.
+#catkin_lint: ignore uninstalled_script
 
 # Every target carries the project name, so that none clashes with another package's in a shared
 # workspace; executables keep their short file names (rosrun ground_node_localization simulate).
@@ -53,23 +60,23 @@ endmacro()
 
 # --- Core: every algorithm, ROS-free (std, OpenCV, libdmtx, yaml-cpp) ---------------------------
 add_library(${PROJECT_NAME}_core
-  src/core/node_model.cpp
-  src/core/spatial_index.cpp
-  src/core/node_map.cpp
-  src/core/pose_covariance.cpp
-  src/core/wearer_pose.cpp
-  src/core/odometry_fusion.cpp
-  src/core/localizer.cpp
-  src/core/pipeline_types.cpp
   src/core/camera_model.cpp
-  src/core/datamatrix_encoder.cpp
-  src/core/node_detector.cpp
   src/core/code_reader.cpp
+  src/core/datamatrix_encoder.cpp
   src/core/grid_finder.cpp
-  src/core/pose_estimator.cpp
+  src/core/localizer.cpp
+  src/core/node_detector.cpp
+  src/core/node_map.cpp
+  src/core/node_model.cpp
+  src/core/odometry_fusion.cpp
   src/core/pipeline.cpp
+  src/core/pipeline_types.cpp
+  src/core/pose_covariance.cpp
+  src/core/pose_estimator.cpp
+  src/core/spatial_index.cpp
+  src/core/wearer_pose.cpp
 )
-target_include_directories(${PROJECT_NAME}_core PUBLIC include ${OpenCV_INCLUDE_DIRS})
+target_include_directories(${PROJECT_NAME}_core PUBLIC include)  # OpenCV's come with its targets
 target_include_directories(${PROJECT_NAME}_core PRIVATE src/core)
 target_link_libraries(${PROJECT_NAME}_core PUBLIC ${OpenCV_LIBS} yaml-cpp PkgConfig::DMTX)
 
@@ -90,13 +97,13 @@ endif()
 
 # --- Simulator: ROS-free renderer of warehouse walks (src/sim/), a library over the core -----------
 add_library(${PROJECT_NAME}_sim
-  src/sim/geometry.cpp
   src/sim/datamatrix.cpp
-  src/sim/warehouse.cpp
+  src/sim/geometry.cpp
   src/sim/renderer.cpp
+  src/sim/statistics.cpp
   src/sim/still.cpp
   src/sim/walker.cpp
-  src/sim/statistics.cpp
+  src/sim/warehouse.cpp
 )
 target_link_libraries(${PROJECT_NAME}_sim PUBLIC ${PROJECT_NAME}_core)
 set(GNL_SIMULATE ${PROJECT_NAME}_simulate)  # the simulate tool's target (test bags render with it)
@@ -119,51 +126,54 @@ endif()
 # --- Nodelets: thin ROS layers over the core ----------------------------------------------------
 include_directories(include ${catkin_INCLUDE_DIRS})
 add_library(${PROJECT_NAME}_nodelets
+  src/nodelets/code_reader_nodelet.cpp
+  src/nodelets/image_address_probe.cpp
+  src/nodelets/keep_out_aggregator_nodelet.cpp
+  src/nodelets/node_detector_nodelet.cpp
+  src/nodelets/node_map_publisher.cpp
+  src/nodelets/nodelet_startup.cpp
+  src/nodelets/pose_estimator_nodelet.cpp
   src/nodelets/ros_conversions.cpp
   src/nodelets/stage_diagnostics.cpp
   src/nodelets/stage_params.cpp
-  src/nodelets/nodelet_startup.cpp
-  src/nodelets/node_map_publisher.cpp
-  src/nodelets/node_detector_nodelet.cpp
-  src/nodelets/code_reader_nodelet.cpp
-  src/nodelets/pose_estimator_nodelet.cpp
-  src/nodelets/image_address_probe.cpp
+  src/nodelets/tf_demultiplexer_nodelet.cpp
 )
 add_dependencies(${PROJECT_NAME}_nodelets ${PROJECT_NAME}_generate_messages_cpp ${PROJECT_NAME}_gencfg
                  ${catkin_EXPORTED_TARGETS})
 target_link_libraries(${PROJECT_NAME}_nodelets ${PROJECT_NAME}_core ${catkin_LIBRARIES} Boost::thread)
 
 # --- Tools (rosrun ground_node_localization TOOL) ------------------------------------------------
-function(gnl_add_tool name source)
-  add_executable(${PROJECT_NAME}_${name} ${source})
-  gnl_short_output_name(${PROJECT_NAME}_${name} ${name})
-endfunction()
-gnl_add_tool(benchmark_node_map src/tools/benchmark_node_map.cpp)
+add_executable(${PROJECT_NAME}_benchmark_node_map src/tools/benchmark_node_map.cpp)
+gnl_short_output_name(${PROJECT_NAME}_benchmark_node_map benchmark_node_map)
 target_link_libraries(${PROJECT_NAME}_benchmark_node_map ${PROJECT_NAME}_core)
-gnl_add_tool(detect_image src/tools/detect_image.cpp)
+add_executable(${PROJECT_NAME}_detect_image src/tools/detect_image.cpp)
+gnl_short_output_name(${PROJECT_NAME}_detect_image detect_image)
 target_link_libraries(${PROJECT_NAME}_detect_image ${PROJECT_NAME}_core)
-gnl_add_tool(benchmark_pipeline src/tools/benchmark_pipeline.cpp)
+add_executable(${PROJECT_NAME}_benchmark_pipeline src/tools/benchmark_pipeline.cpp)
+gnl_short_output_name(${PROJECT_NAME}_benchmark_pipeline benchmark_pipeline)
 target_link_libraries(${PROJECT_NAME}_benchmark_pipeline ${PROJECT_NAME}_sim ${PROJECT_NAME}_core)
 # benchmark_peers: ratios against peers on the same frames (libdmtx whole frame, zxing-cpp, paper literal)
-gnl_add_tool(benchmark_peers src/tools/benchmark_peers.cpp)
+add_executable(${PROJECT_NAME}_benchmark_peers src/tools/benchmark_peers.cpp)
+gnl_short_output_name(${PROJECT_NAME}_benchmark_peers benchmark_peers)
 target_link_libraries(${PROJECT_NAME}_benchmark_peers ${PROJECT_NAME}_sim ${PROJECT_NAME}_core PkgConfig::DMTX)
-gnl_add_tool(benchmark_nodelets src/tools/benchmark_nodelets.cpp)
+add_executable(${PROJECT_NAME}_benchmark_nodelets src/tools/benchmark_nodelets.cpp)
+gnl_short_output_name(${PROJECT_NAME}_benchmark_nodelets benchmark_nodelets)
 add_dependencies(${PROJECT_NAME}_benchmark_nodelets ${PROJECT_NAME}_generate_messages_cpp)
 target_link_libraries(${PROJECT_NAME}_benchmark_nodelets ${catkin_LIBRARIES})
 
 # --- Install space: everything the README tells users to run, load or include ---------------------
-install(TARGETS ${PROJECT_NAME}_core ${PROJECT_NAME}_sim ${PROJECT_NAME}_nodelets
+install(TARGETS ${PROJECT_NAME}_core ${PROJECT_NAME}_nodelets ${PROJECT_NAME}_sim
   ARCHIVE DESTINATION ${CATKIN_PACKAGE_LIB_DESTINATION}
   LIBRARY DESTINATION ${CATKIN_PACKAGE_LIB_DESTINATION}
   RUNTIME DESTINATION ${CATKIN_GLOBAL_BIN_DESTINATION})
-install(TARGETS ${GNL_SIMULATE} ${PROJECT_NAME}_detect_image ${PROJECT_NAME}_benchmark_node_map
-        ${PROJECT_NAME}_benchmark_pipeline ${PROJECT_NAME}_benchmark_peers ${PROJECT_NAME}_benchmark_nodelets
+install(TARGETS ${PROJECT_NAME}_benchmark_node_map ${PROJECT_NAME}_benchmark_nodelets ${PROJECT_NAME}_benchmark_peers
+        ${PROJECT_NAME}_benchmark_pipeline ${PROJECT_NAME}_detect_image ${PROJECT_NAME}_simulate
   RUNTIME DESTINATION ${CATKIN_PACKAGE_BIN_DESTINATION})
 catkin_install_python(PROGRAMS scripts/run_summary DESTINATION ${CATKIN_PACKAGE_BIN_DESTINATION})
 install(PROGRAMS scripts/demo_walk DESTINATION ${CATKIN_PACKAGE_BIN_DESTINATION})
 install(DIRECTORY include/${PROJECT_NAME}/ DESTINATION ${CATKIN_PACKAGE_INCLUDE_DESTINATION})
 install(FILES nodelet_plugins.xml DESTINATION ${CATKIN_PACKAGE_SHARE_DESTINATION})
-install(DIRECTORY launch cfg config DESTINATION ${CATKIN_PACKAGE_SHARE_DESTINATION})
+install(DIRECTORY cfg config launch DESTINATION ${CATKIN_PACKAGE_SHARE_DESTINATION})
 
 # --- Tests ---------------------------------------------------------------------------------------
 if(CATKIN_ENABLE_TESTING)
@@ -303,7 +313,8 @@ endif()
 
 # --- localize_bag and evaluate (issue 7): the nodelets over a bag in one process; scored reports ---
 set(GNL_LOCALIZE_BAG ${PROJECT_NAME}_localize_bag)
-gnl_add_tool(localize_bag src/tools/localize_bag.cpp)
+add_executable(${PROJECT_NAME}_localize_bag src/tools/localize_bag.cpp)
+gnl_short_output_name(${PROJECT_NAME}_localize_bag localize_bag)
 add_dependencies(${GNL_LOCALIZE_BAG} ${PROJECT_NAME}_generate_messages_cpp ${PROJECT_NAME}_nodelets)
 target_link_libraries(${GNL_LOCALIZE_BAG} ${PROJECT_NAME}_core ${catkin_LIBRARIES} yaml-cpp)
 install(TARGETS ${GNL_LOCALIZE_BAG} RUNTIME DESTINATION ${CATKIN_PACKAGE_BIN_DESTINATION})
@@ -326,4 +337,80 @@ option(GNL_FULL_TESTS "Also build and run the long fault-injection and sanitizer
 if(CATKIN_ENABLE_TESTING)
   include(test/faults/faults.cmake OPTIONAL)
   include(test/fuzz/regressions.cmake OPTIONAL)
+endif()
+
+# --- Fleet (issue 12) ---
+# Several workers in one ROS graph: the tf demultiplexer and the keep-out aggregator (core classes here,
+# nodelets in the nodelets library above), simulate --workers N, the 3-worker bag rostest and
+# benchmark_fleet (README "Fleet").
+target_sources(${PROJECT_NAME}_core PRIVATE src/core/keep_out_fleet.cpp src/core/tf_router.cpp)
+target_sources(${PROJECT_NAME}_sim PRIVATE src/sim/fleet.cpp)
+target_sources(${GNL_SIMULATE} PRIVATE src/tools/simulate_fleet.cpp)
+catkin_install_python(PROGRAMS scripts/benchmark_fleet DESTINATION ${CATKIN_PACKAGE_BIN_DESTINATION})
+if(CATKIN_ENABLE_TESTING)
+  gnl_add_gtest(test_keep_out_fleet test/core/test_keep_out_fleet.cpp)
+  target_link_libraries(${PROJECT_NAME}_test_keep_out_fleet ${PROJECT_NAME}_core gtest_main)
+  gnl_add_gtest(test_tf_router test/core/test_tf_router.cpp)
+  target_link_libraries(${PROJECT_NAME}_test_tf_router ${PROJECT_NAME}_core gtest_main)
+  gnl_add_gtest(test_sim_fleet test/core/test_sim_fleet.cpp)
+  target_link_libraries(${PROJECT_NAME}_test_sim_fleet ${PROJECT_NAME}_sim gtest_main)
+  roslaunch_add_file_check(launch/fleet.launch node_map:=${CMAKE_CURRENT_SOURCE_DIR}/test/data/small_nodes.yaml count:=3)
+
+  # The 3-worker bag: rendered in this tree even when GNL_TEST_BAG_DIR names another tree's bags
+  # (those hold the single-worker walks only). 10 s of slow walk at 5 Hz, 150 frames in all.
+  set(GNL_FLEET_BAG ${CMAKE_CURRENT_BINARY_DIR}/test_bags_fleet/fleet3.bag)
+  add_custom_command(OUTPUT ${GNL_FLEET_BAG}
+    COMMAND ${CMAKE_COMMAND} -E make_directory ${CMAKE_CURRENT_BINARY_DIR}/test_bags_fleet
+    COMMAND $<TARGET_FILE:${GNL_SIMULATE}> --scenario slow --seed 12 --duration 10 --rate 5 --workers 3
+            --out ${GNL_FLEET_BAG} --quiet --no-decode-stats
+    DEPENDS ${GNL_SIMULATE}
+    COMMENT "Rendering test bag fleet3 (3 workers, slow, seed 12, 10 s at 5 Hz)" VERBATIM)
+  add_custom_target(${PROJECT_NAME}_fleet_test_bag DEPENDS ${GNL_FLEET_BAG})
+  add_dependencies(tests ${PROJECT_NAME}_fleet_test_bag)
+  add_bag_rostest(fleet_bag test/fleet_bag.test DEPENDENCIES ${PROJECT_NAME}_fleet_test_bag
+    ARGS bag:=${GNL_FLEET_BAG} node_map:=${CMAKE_CURRENT_BINARY_DIR}/test_bags_fleet/fleet3_nodes.yaml)
+endif()
+
+# --- Compressed recordings (issue 12) ---
+# Every C++ tool parses its arguments with boost::program_options (src/tools/tool_options.h) and writes
+# JSON with nlohmann-json. localize_bag reads sensor_msgs/CompressedImage; its checks of the recording
+# (compressed_image) are compiled in from the nodelets' conversions (the plugin library is loaded by
+# pluginlib, never linked).
+foreach(gnl_tool localize_bag detect_image benchmark_node_map benchmark_pipeline benchmark_peers benchmark_nodelets
+                 simulate)
+  target_link_libraries(${PROJECT_NAME}_${gnl_tool} Boost::program_options nlohmann_json::nlohmann_json)
+endforeach()
+target_sources(${GNL_LOCALIZE_BAG} PRIVATE src/nodelets/ros_conversions.cpp)
+if(CATKIN_ENABLE_TESTING)
+  # The standing walk again as simulate --compressed writes it (the same seed: the same pixels), PNG and
+  # JPEG at quality 95; rendered in this tree even when GNL_TEST_BAG_DIR names another tree's bags.
+  set(GNL_COMPRESSED_BAG_DIR ${CMAKE_CURRENT_BINARY_DIR}/test_bags_compressed)
+  set(GNL_COMPRESSED_BAGS)
+  foreach(variant png:png jpeg95:jpeg:95)
+    string(FIND "${variant}" ":" _colon)
+    string(SUBSTRING "${variant}" 0 ${_colon} _name)
+    math(EXPR _colon "${_colon} + 1")
+    string(SUBSTRING "${variant}" ${_colon} -1 _format)
+    set(_bag ${GNL_COMPRESSED_BAG_DIR}/standing_${_name}.bag)
+    add_custom_command(OUTPUT ${_bag}
+      COMMAND ${CMAKE_COMMAND} -E make_directory ${GNL_COMPRESSED_BAG_DIR}
+      COMMAND $<TARGET_FILE:${GNL_SIMULATE}> --scenario standing --seed 3 --duration 12 --compressed ${_format}
+              --out ${_bag} --quiet --no-decode-stats
+      DEPENDS ${GNL_SIMULATE}
+      COMMENT "Rendering test bag standing_${_name} (standing, seed 3, 12 s, --compressed ${_format})" VERBATIM)
+    list(APPEND GNL_COMPRESSED_BAGS ${_bag})
+  endforeach()
+  add_custom_target(${PROJECT_NAME}_compressed_test_bags DEPENDS ${GNL_COMPRESSED_BAGS})
+  add_dependencies(tests ${PROJECT_NAME}_compressed_test_bags)
+  # localize_bag on the raw, PNG and JPEG-95 versions of one walk: PNG gives the raw fixes exactly, JPEG 95
+  # keeps at least 95 % of them and none is wrong (> 15 cm or 10 deg off the truth).
+  catkin_run_tests_target(compressed_bag standalone compressed_bag_standalone.xml
+    COMMAND "/usr/bin/python3 ${CMAKE_CURRENT_SOURCE_DIR}/test/ros/test_compressed_bag.py --raw ${TEST_BAG_DIR}/standing.bag --png ${GNL_COMPRESSED_BAG_DIR}/standing_png.bag --jpeg ${GNL_COMPRESSED_BAG_DIR}/standing_jpeg95.bag --node-map ${TEST_BAG_DIR}/standing_nodes.yaml --localize-bag $<TARGET_FILE:${GNL_LOCALIZE_BAG}> --params ${CMAKE_CURRENT_SOURCE_DIR}/test/data/trust_first_decoded_node.yaml --min-jpeg-fraction 0.95 --gtest_output=xml:${CATKIN_TEST_RESULTS_DIR}/${PROJECT_NAME}/compressed_bag_standalone.xml"
+    DEPENDENCIES ${GNL_LOCALIZE_BAG} ${PROJECT_NAME}_compressed_test_bags test_bags)
+  # localize_bag beside a running roscore of the test's own: that master's parameters and topics stay as
+  # they were, with and without --master; bad arguments, a corrupt bag, a full disk and signals end with
+  # one line, a non-zero status and no private master left behind.
+  catkin_run_tests_target(localize_bag live_master localize_bag_live_master.xml
+    COMMAND "/usr/bin/python3 ${CMAKE_CURRENT_SOURCE_DIR}/test/ros/test_localize_bag_master.py --bag ${TEST_BAG_DIR}/standing.bag --node-map ${TEST_BAG_DIR}/standing_nodes.yaml --localize-bag $<TARGET_FILE:${GNL_LOCALIZE_BAG}> --gtest_output=xml:${CATKIN_TEST_RESULTS_DIR}/${PROJECT_NAME}/localize_bag_live_master.xml"
+    DEPENDENCIES ${GNL_LOCALIZE_BAG} test_bags)
 endif()

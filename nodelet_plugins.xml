@@ -24,4 +24,14 @@
          base_class_type="nodelet::Nodelet">
     <description>Diagnostic: load it into the pipeline's manager to check that NodeDetector and CodeReader see the camera driver's own image buffer (zero copy); publishes a latched verdict on zero_copy_result.</description>
   </class>
+  <class name="ground_node_localization/TfDemultiplexer"
+         type="ground_node_localization::TfDemultiplexerNodelet"
+         base_class_type="nodelet::Nodelet">
+    <description>Fleet: subscribes the shared /tf and /tf_static once and republishes each worker's transforms (by child frame prefix) on that worker's own &lt;worker&gt;/tf and &lt;worker&gt;/tf_static, so that no pipeline receives the other workers' tf traffic.</description>
+  </class>
+  <class name="ground_node_localization/KeepOutAggregator"
+         type="ground_node_localization::KeepOutAggregatorNodelet"
+         base_class_type="nodelet::Nodelet">
+    <description>Planner side: every expected worker's keep-out zone in one KeepOutArray (VALID, EMPTY with the reason, or UNKNOWN when silent or never heard), and rviz markers coloured by state.</description>
+  </class>
 </library>

@@ -44,12 +44,14 @@
   <build_depend>image_transport</build_depend>       <exec_depend>image_transport</exec_depend>
   <build_depend>rosbag</build_depend>                <exec_depend>rosbag</exec_depend>
   <build_depend>xmlrpcpp</build_depend>              <exec_depend>xmlrpcpp</exec_depend>
-  <build_depend>boost</build_depend>                 <exec_depend>boost</exec_depend>
+  <build_depend>boost</build_depend>                 <exec_depend>boost</exec_depend>  <!-- thread, program_options (the tools' arguments) -->
   <build_depend>yaml-cpp</build_depend>              <exec_depend>yaml-cpp</exec_depend>
   <build_depend>libdmtx-dev</build_depend>           <exec_depend>libdmtx-dev</exec_depend>
   <!-- the default DataMatrix decoder (CodeReader decoder_backend zxing); optional at build time:
        -DGROUND_NODE_LOCALIZATION_WITH_ZXING=OFF builds without it (libdmtx only) -->
   <build_depend>libzxing-dev</build_depend>          <exec_depend>libzxing-dev</exec_depend>
+  <!-- the tools' JSON (detect_image, the summary JSON of localize_bag): header-only -->
+  <build_depend>nlohmann-json-dev</build_depend>
 
   <!-- Python tools and the run-time programs the tools start -->
   <exec_depend>rospy</exec_depend>

@@ -6,7 +6,11 @@
 // also when the frame is refused or holds no node, so that the next stage never waits.
 // The image is published for every frame, before its region, so that the later stages can pair the
 // two by exact stamp (for a refused frame it is the input as received; they do not look at it).
-// Subscribes to the camera only while someone listens (the rectify nodelet's lazy pattern).
+// Subscribes to the camera only while someone listens (the rectify nodelet's lazy pattern), through
+// image_transport (parameter ~image_transport: raw, compressed, ... with the plugin installed). Debian ships
+// no compressed plugin: with ~image_transport compressed and none installed, this nodelet subscribes to
+// <image topic>/compressed (sensor_msgs/CompressedImage) itself and decodes JPEG/PNG to mono8
+// (ros_conversions.h) into the same path; raw images stay zero-copy.
 #include <dynamic_reconfigure/server.h>
 #include <image_transport/camera_common.h>
 #include <image_transport/image_transport.h>
@@ -39,6 +43,7 @@ class NodeDetectorNodelet : public nodelet::Nodelet {
     diagnostics_.stop();
     std::lock_guard<std::mutex> lock(connect_mutex_);
     image_sub_.shutdown();
+    compressed_sub_.shutdown();
     info_sub_.shutdown();
   }
 
@@ -49,6 +54,7 @@ class NodeDetectorNodelet : public nodelet::Nodelet {
   void connectCb();
   void onCameraInfo(const sensor_msgs::CameraInfoConstPtr& info);
   void onImage(const sensor_msgs::ImageConstPtr& image);
+  void onCompressedImage(const sensor_msgs::CompressedImageConstPtr& compressed);
   void image(const sensor_msgs::ImageConstPtr& image, const Stopwatch& total);
   void onReconfigure(Config& config, uint32_t level);
   void publishRefused(const sensor_msgs::ImageConstPtr& image, const std::string& reason, const std::string& kind,
@@ -74,6 +80,7 @@ class NodeDetectorNodelet : public nodelet::Nodelet {
   std::mutex connect_mutex_;
   std::shared_ptr<image_transport::ImageTransport> it_;
   image_transport::Subscriber image_sub_;
+  ros::Subscriber compressed_sub_;  // compressed without the image_transport plugin: decoded here
   ros::Subscriber info_sub_;
   std::string image_topic_;
   ros::WallTime first_image_at_;  // since (re)subscribing; a missing camera_info is an error 2 s after it
@@ -125,16 +132,33 @@ void NodeDetectorNodelet::connectCb() {
     const bool wanted = region_pub_.getNumSubscribers() > 0 || image_pub_.getNumSubscribers() > 0;
     if (!wanted) {
       image_sub_.shutdown();
+      compressed_sub_.shutdown();
       info_sub_.shutdown();
-    } else if (!image_sub_) {
+    } else if (!image_sub_ && !compressed_sub_) {
       ros::NodeHandle& nh = getNodeHandle();
       const image_transport::TransportHints hints("raw", ros::TransportHints(), getPrivateNodeHandle());
-      image_sub_ = it_->subscribe("camera/image_raw", 2, &NodeDetectorNodelet::onImage, this, hints);
+      const std::string& transport = hints.getTransport();
+      std::string how = "transport " + transport;
+      // The resolved name: a plugin appends its suffix (/compressed) to what it is given, and a remapping of
+      // camera/image_raw would not apply to camera/image_raw/compressed.
+      try {
+        image_sub_ = it_->subscribe(image_topic_, 2, &NodeDetectorNodelet::onImage, this, hints);
+      } catch (const image_transport::TransportLoadException& e) {
+        if (transport != "compressed") {
+          const std::string message = "image_transport '" + transport + "' is not installed (" + e.what() +
+                                      "): install its plugin or set image_transport:=raw; no image is subscribed";
+          NODELET_ERROR("%s", message.c_str());
+          diagnostics_.refuse("transport_unavailable", message);
+          return;
+        }
+        compressed_sub_ = nh.subscribe(image_topic_ + "/compressed", 2, &NodeDetectorNodelet::onCompressedImage, this);
+        how = "sensor_msgs/CompressedImage on " + image_topic_ + "/compressed, decoded here: no compressed "
+              "image_transport plugin is installed";
+      }
       const std::string info_topic = image_transport::getCameraInfoTopic(image_topic_);
       info_sub_ = nh.subscribe(info_topic, 2, &NodeDetectorNodelet::onCameraInfo, this);
       first_image_at_ = ros::WallTime();
-      NODELET_INFO("Subscribed to %s (transport %s) and %s", image_topic_.c_str(), hints.getTransport().c_str(),
-                   info_topic.c_str());
+      NODELET_INFO("Subscribed to %s (%s) and %s", image_topic_.c_str(), how.c_str(), info_topic.c_str());
     }
   });
 }
@@ -184,6 +208,32 @@ void NodeDetectorNodelet::onImage(const sensor_msgs::ImageConstPtr& msg) {
   // The later stages still get this frame, refused, so that none of them waits for it.
   guarded(getName(), "image", &diagnostics_, [&]() {
     publishRefused(msg, "internal_error", "", "", total.elapsedMs());
+  });
+}
+
+// Decoded to a mono8 image with the compressed message's header, then the raw path. A frame that does not
+// decode still goes on refused (an empty image of its stamp), so that the later stages never wait for it.
+void NodeDetectorNodelet::onCompressedImage(const sensor_msgs::CompressedImageConstPtr& compressed) {
+  const Stopwatch total;
+  sensor_msgs::ImageConstPtr decoded;
+  std::string error;
+  const bool ok = guarded(getName(), "compressed_image", &diagnostics_, [&]() {
+    decoded = compressedToMono8Image(*compressed, &error, &mono16_bits_);
+  });
+  if (decoded) {
+    onImage(decoded);
+    return;
+  }
+  guarded(getName(), "compressed_image", &diagnostics_, [&]() {
+    sensor_msgs::ImagePtr refused(new sensor_msgs::Image);
+    refused->header = compressed->header;
+    refused->encoding = sensor_msgs::image_encodings::MONO8;
+    if (ok)
+      publishRefused(refused, "bad_image", "bad_compressed_image",
+                     "Compressed image refused: " + error + " (topic " + image_topic_ + "/compressed)",
+                     total.elapsedMs());
+    else
+      publishRefused(refused, "internal_error", "", "", total.elapsedMs());
   });
 }
 

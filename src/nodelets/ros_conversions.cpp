@@ -6,6 +6,7 @@
 #include <cmath>
 #include <cstdint>
 #include <limits>
+#include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
 
 namespace ground_node_localization {
@@ -56,6 +57,18 @@ std::string imageLayoutError(const sensor_msgs::Image& image) {
   return "";
 }
 
+// 10- and 12-bit sensors publish mono16 with the high bits empty: scaled by the bit depth the stream
+// uses (the largest value seen so far, rounded up to whole bits; it only grows, so the brightness does
+// not jump between frames). mono16_bits null: 16 bits.
+void scaleMono16(const cv::Mat& mono16, cv::Mat* mono8, int* mono16_bits) {
+  double max_value = 0.0;
+  cv::minMaxLoc(mono16, nullptr, &max_value);
+  int bits = mono16_bits ? std::max(8, std::min(16, *mono16_bits)) : 16;
+  while (bits < 16 && max_value >= static_cast<double>(1 << bits)) ++bits;
+  if (mono16_bits) *mono16_bits = bits;
+  mono16.convertTo(*mono8, CV_8U, 255.0 / ((1 << bits) - 1));
+}
+
 }  // namespace
 
 std::string toMono8(const sensor_msgs::ImageConstPtr& image, cv_bridge::CvImageConstPtr* holder, cv::Mat* mono8,
@@ -94,15 +107,7 @@ std::string toMono8(const sensor_msgs::ImageConstPtr& image, cv_bridge::CvImageC
     if (image->encoding == enc::MONO8) {
       *mono8 = view;
     } else if (image->encoding == enc::MONO16) {
-      // 10- and 12-bit sensors publish mono16 with the high bits empty: scale by the bit depth the
-      // stream uses (the largest value seen so far, rounded up to whole bits; it only grows, so the
-      // brightness does not jump between frames).
-      double max_value = 0.0;
-      cv::minMaxLoc(view, nullptr, &max_value);
-      int bits = mono16_bits ? std::max(8, std::min(16, *mono16_bits)) : 16;
-      while (bits < 16 && max_value >= static_cast<double>(1 << bits)) ++bits;
-      if (mono16_bits) *mono16_bits = bits;
-      view.convertTo(*mono8, CV_8U, 255.0 / ((1 << bits) - 1));
+      scaleMono16(view, mono8, mono16_bits);
     } else if (image->encoding == enc::BGR8) {
       cv::cvtColor(view, *mono8, cv::COLOR_BGR2GRAY);
     } else if (image->encoding == enc::RGB8) {
@@ -131,6 +136,168 @@ std::string toMono8(const sensor_msgs::ImageConstPtr& image, cv_bridge::CvImageC
     return std::string("the image could not be converted: ") + e.what();
   }
   return "";
+}
+
+// ---- compressed images ---------------------------------------------------------------------------
+
+namespace {
+
+enum class Codec { kJpeg, kPng };
+
+struct CompressedHeader {
+  Codec codec = Codec::kJpeg;
+  std::uint32_t width = 0, height = 0;
+};
+
+std::uint32_t bigEndian16(const std::uint8_t* p) { return static_cast<std::uint32_t>(p[0]) << 8 | p[1]; }
+std::uint32_t bigEndian32(const std::uint8_t* p) { return bigEndian16(p) << 16 | bigEndian16(p + 2); }
+
+// The codec by its signature and the frame size from its header (PNG's IHDR, JPEG's SOF segment), without
+// decoding anything. Empty string when both were found.
+std::string readCompressedHeader(const std::vector<std::uint8_t>& data, CompressedHeader* header) {
+  static const std::uint8_t kPngSignature[8] = {0x89, 'P', 'N', 'G', '\r', '\n', 0x1a, '\n'};
+  if (data.size() >= 8 && std::equal(kPngSignature, kPngSignature + 8, data.begin())) {
+    header->codec = Codec::kPng;
+    // signature, IHDR length (4), "IHDR", width (4), height (4), bit depth, colour type
+    if (data.size() < 26 || std::string(data.begin() + 12, data.begin() + 16) != "IHDR")
+      return "PNG data of " + std::to_string(data.size()) + " bytes has no IHDR header: truncated or corrupt";
+    header->width = bigEndian32(&data[16]);
+    header->height = bigEndian32(&data[20]);
+    return "";
+  }
+  if (data.size() >= 3 && data[0] == 0xff && data[1] == 0xd8 && data[2] == 0xff) {
+    header->codec = Codec::kJpeg;
+    std::size_t i = 2;
+    while (i + 4 <= data.size()) {
+      if (data[i] != 0xff) return "JPEG data is corrupt (no marker at byte " + std::to_string(i) + ")";
+      const std::uint8_t marker = data[i + 1];
+      if (marker == 0xff) {  // fill byte
+        ++i;
+        continue;
+      }
+      if (marker == 0x01 || (marker >= 0xd0 && marker <= 0xd7)) {  // no length
+        i += 2;
+        continue;
+      }
+      const std::size_t length = bigEndian16(&data[i + 2]);
+      if (length < 2) return "JPEG data is corrupt (segment of length " + std::to_string(length) + ")";
+      const bool start_of_frame = marker >= 0xc0 && marker <= 0xcf && marker != 0xc4 && marker != 0xc8 && marker != 0xcc;
+      if (start_of_frame) {
+        if (i + 9 > data.size() || length < 8) break;
+        header->height = bigEndian16(&data[i + 5]);
+        header->width = bigEndian16(&data[i + 7]);
+        return "";
+      }
+      if (marker == 0xda || marker == 0xd9) return "JPEG data has no frame header (SOF) before its scan: corrupt";
+      i += 2 + length;
+    }
+    return "JPEG data of " + std::to_string(data.size()) + " bytes ends before its frame header: truncated";
+  }
+  if (data.empty()) return "empty compressed image: the driver's message is malformed";
+  return "compressed data is neither JPEG nor PNG (first bytes do not match either signature)";
+}
+
+}  // namespace
+
+std::string decodeCompressedToMono8(const sensor_msgs::CompressedImage& compressed, cv::Mat* mono8, int* mono16_bits) {
+  *mono8 = cv::Mat();
+  // compressed_image_transport writes "jpeg", "png" or "<encoding>; jpeg compressed <encoding>";
+  // compressedDepth ("16UC1; compressedDepth png") prefixes the PNG with a depth header: not an image.
+  const std::string& format = compressed.format;
+  if (format.find("compressedDepth") != std::string::npos)
+    return "compressed format '" + format + "' is a depth image (compressedDepth): publish the camera's images";
+  CompressedHeader header;
+  const std::string header_error = readCompressedHeader(compressed.data, &header);
+  if (!header_error.empty()) return header_error + " (format '" + format + "'): publish JPEG or PNG images";
+  const char* codec = header.codec == Codec::kPng ? "PNG" : "JPEG";
+  if (header.width == 0 || header.height == 0 || header.width > kMaxImageSidePx || header.height > kMaxImageSidePx ||
+      static_cast<std::uint64_t>(header.width) * header.height > kMaxImagePixels)
+    return std::string(codec) + " header says " + std::to_string(header.width) + " x " + std::to_string(header.height) +
+           " px: empty or over the limit of " + std::to_string(kMaxImageSidePx) +
+           " px a side and 64 Mpx; the data is corrupt";
+  if (header.codec == Codec::kJpeg) {
+    // libjpeg decodes a truncated file into a frame with a grey bottom, and only warns: the end marker
+    // (FF D9, maybe followed by a few padding bytes) says that the data is whole.
+    const auto& d = compressed.data;
+    bool whole = false;
+    for (std::size_t i = d.size() >= 10 ? d.size() - 10 : 0; i + 1 < d.size() && !whole; ++i)
+      whole = d[i] == 0xff && d[i + 1] == 0xd9;
+    if (!whole)
+      return "JPEG data of " + std::to_string(d.size()) + " bytes ends without its end marker: truncated";
+  }
+  // Never throws (see toMono8): whatever OpenCV refuses becomes the reason.
+  try {
+    const cv::Mat encoded(1, static_cast<int>(compressed.data.size()), CV_8UC1,
+                          const_cast<std::uint8_t*>(compressed.data.data()));
+    const cv::Mat decoded = cv::imdecode(encoded, cv::IMREAD_UNCHANGED);
+    if (decoded.empty())
+      return std::string(codec) + " data of " + std::to_string(compressed.data.size()) +
+             " bytes does not decode: truncated or corrupt";
+    if (decoded.cols != static_cast<int>(header.width) || decoded.rows != static_cast<int>(header.height))
+      return std::string(codec) + " decoded to " + std::to_string(decoded.cols) + " x " + std::to_string(decoded.rows) +
+             " px, its header says " + std::to_string(header.width) + " x " + std::to_string(header.height) +
+             ": corrupt data";
+    cv::Mat depth8;
+    if (decoded.depth() == CV_8U) {
+      depth8 = decoded;
+    } else if (decoded.depth() == CV_16U && decoded.channels() == 1) {
+      scaleMono16(decoded, &depth8, mono16_bits);
+    } else if (decoded.depth() == CV_16U) {
+      decoded.convertTo(depth8, CV_8U, 1.0 / 256.0);
+    } else {
+      return std::string(codec) + " of pixel depth " + std::to_string(decoded.elemSize1() * 8) +
+             " bits is not an 8- or 16-bit camera image";
+    }
+    if (depth8.channels() == 1) *mono8 = depth8;
+    else if (depth8.channels() == 3) cv::cvtColor(depth8, *mono8, cv::COLOR_BGR2GRAY);  // imdecode gives BGR
+    else if (depth8.channels() == 4) cv::cvtColor(depth8, *mono8, cv::COLOR_BGRA2GRAY);
+    else if (depth8.channels() == 2) cv::extractChannel(depth8, *mono8, 0);  // grey + alpha
+    else return std::string(codec) + " with " + std::to_string(depth8.channels()) + " channels is not a camera image";
+  } catch (const cv::Exception& e) {
+    *mono8 = cv::Mat();
+    return std::string("OpenCV refused the ") + codec + " data: " + e.what();
+  } catch (const std::exception& e) {
+    *mono8 = cv::Mat();
+    return std::string("the ") + codec + " data could not be decoded: " + e.what();
+  }
+  if (mono8->type() != CV_8UC1) {
+    *mono8 = cv::Mat();
+    return std::string("the ") + codec + " image did not convert to a mono8 frame";
+  }
+  return "";
+}
+
+sensor_msgs::ImagePtr compressedToMono8Image(const sensor_msgs::CompressedImage& compressed, std::string* error,
+                                             int* mono16_bits) {
+  cv::Mat mono8;
+  std::string why = decodeCompressedToMono8(compressed, &mono8, mono16_bits);
+  sensor_msgs::ImagePtr image;
+  if (why.empty()) {
+    try {
+      image.reset(new sensor_msgs::Image);
+      image->header = compressed.header;
+      image->encoding = enc::MONO8;
+      image->is_bigendian = 0;
+      image->width = static_cast<std::uint32_t>(mono8.cols);
+      image->height = static_cast<std::uint32_t>(mono8.rows);
+      image->step = image->width;
+      image->data.resize(static_cast<std::size_t>(image->step) * image->height);
+      cv::Mat view(mono8.rows, mono8.cols, CV_8UC1, image->data.data(), image->step);
+      mono8.copyTo(view);  // the one copy: imdecode cannot write into the message's buffer
+    } catch (const std::exception& e) {
+      image.reset();
+      why = std::string("the decoded image could not be copied: ") + e.what();
+    }
+  }
+  if (error) *error = why;
+  return image;
+}
+
+std::string baseImageTopic(const std::string& topic) {
+  const std::string suffix = "/compressed";
+  if (topic.size() > suffix.size() && topic.compare(topic.size() - suffix.size(), suffix.size(), suffix) == 0)
+    return topic.substr(0, topic.size() - suffix.size());
+  return topic;
 }
 
 CameraCalibration calibrationFromCameraInfo(const sensor_msgs::CameraInfo& info) {

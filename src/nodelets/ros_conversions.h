@@ -6,6 +6,7 @@
 #include <geometry_msgs/Pose.h>
 #include <geometry_msgs/Transform.h>
 #include <sensor_msgs/CameraInfo.h>
+#include <sensor_msgs/CompressedImage.h>
 #include <sensor_msgs/Image.h>
 #include <sensor_msgs/image_encodings.h>
 
@@ -30,6 +31,24 @@ bool isSupportedEncoding(const std::string& encoding);
 /// string on success, else what is wrong and what to do about it.
 std::string toMono8(const sensor_msgs::ImageConstPtr& image, cv_bridge::CvImageConstPtr* holder, cv::Mat* mono8,
                     int* mono16_bits = nullptr);
+
+/// The grey frame of a sensor_msgs/CompressedImage (compressed_image_transport's "jpeg"/"png" formats,
+/// or any driver's JPEG or PNG: mono or colour, 8 or 16 bits), decoded with cv::imdecode; 16-bit PNG is
+/// scaled as toMono8 scales mono16 (*mono16_bits). The codec is told by the data's signature, and the
+/// size read from its header is checked against the limits of raw images before anything is decoded (a
+/// corrupt header never makes a huge allocation). Refused: compressedDepth, other codecs, truncated or
+/// corrupt data. Empty string on success, else what is wrong and what to do about it.
+std::string decodeCompressedToMono8(const sensor_msgs::CompressedImage& compressed, cv::Mat* mono8,
+                                    int* mono16_bits = nullptr);
+
+/// The same frame as a mono8 sensor_msgs/Image with the compressed message's header: what the raw path
+/// (toMono8, the later stages) takes. Null, with the reason in *error, when it does not decode.
+sensor_msgs::ImagePtr compressedToMono8Image(const sensor_msgs::CompressedImage& compressed, std::string* error,
+                                             int* mono16_bits = nullptr);
+
+/// The image topic a compressed topic carries (`/camera/image_raw/compressed` -> `/camera/image_raw`;
+/// any other name is returned as it is).
+std::string baseImageTopic(const std::string& topic);
 
 CameraCalibration calibrationFromCameraInfo(const sensor_msgs::CameraInfo& info);
 

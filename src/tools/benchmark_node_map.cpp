@@ -12,6 +12,7 @@
 #include <vector>
 
 #include "ground_node_localization/node_map.h"
+#include "tool_options.h"
 
 using namespace ground_node_localization;
 using Clock = std::chrono::steady_clock;
@@ -22,20 +23,20 @@ static double median(std::vector<double> v) {
 }
 
 int main(int argc, char** argv) {
-  int node_count = 100000;
-  int repeat = 5;
-  for (int i = 1; i < argc; ++i) {
-    if (!std::strcmp(argv[i], "--nodes") && i + 1 < argc) node_count = std::atoi(argv[++i]);
-    else if (!std::strcmp(argv[i], "--repeat") && i + 1 < argc) repeat = std::atoi(argv[++i]);
-    else {
-      std::fprintf(stderr, "usage: benchmark_node_map [--nodes N] [--repeat R]\n");
-      return 2;
-    }
-  }
-  if (node_count < 1 || repeat < 1) {
-    std::fprintf(stderr, "benchmark_node_map: --nodes and --repeat must be >= 1\n");
-    return 2;
-  }
+  namespace po = tool_options::po;
+  long long nodes_option = 100000, repeat_option = 5;
+  po::options_description options("options", 120);
+  options.add_options()
+      ("nodes",
+       tool_options::rangedInteger(&nodes_option, 1, 10000000, "nodes")->value_name("N")->default_value(100000),
+       "nodes of the generated map")
+      ("repeat", tool_options::rangedInteger(&repeat_option, 1, 1000, "repeat")->value_name("R")->default_value(5),
+       "loads timed");
+  tool_options::parseOrExit("benchmark_node_map", argc, argv, options,
+                            "usage: benchmark_node_map [--nodes N] [--repeat R]\n\n"
+                            "Load time of a generated node map and the median nearest-node query.\n");
+  const int node_count = static_cast<int>(nodes_option);
+  const int repeat = static_cast<int>(repeat_option);
 
   // A warehouse-like grid: 1.2 m spacing with placement error, shuffled non-sequential ids.
   std::mt19937 rng(42);

@@ -9,6 +9,8 @@
 // stages serializes the image, as the paper's prototype did. Latency is measured from the
 // camera's publish to the arrival of the frame's NodeDetection; transport is that latency minus
 // the time the stages report having worked on the frame. Needs a running roscore.
+#include "tool_options.h"
+
 #include <nodelet/loader.h>
 #include <ros/ros.h>
 #include <rosbag/bag.h>
@@ -175,27 +177,27 @@ pid_t spawn(const std::vector<std::string>& args) {
 }  // namespace
 
 int main(int argc, char** argv) {
+  namespace po = ground_node_localization::tool_options::po;
   std::string bag_path, node_map;
-  int frames_per_run = 90;
+  long long frames_option = 90;
   bool one_core = false;
-  for (int i = 1; i < argc; ++i) {
-    const std::string a = argv[i];
-    if (a == "--bag" && i + 1 < argc) bag_path = argv[++i];
-    else if (a == "--node-map" && i + 1 < argc) node_map = argv[++i];
-    else if (a == "--frames" && i + 1 < argc) frames_per_run = std::atoi(argv[++i]);
-    else if (a == "--one-core") one_core = true;
-    else if (a == "--help" || a == "-h") {
-      std::printf("usage: benchmark_nodelets --bag FILE.bag --node-map NODES.yaml [--frames N] [--one-core]\n");
-      return 0;
-    } else if (a.rfind("__", 0) != 0) {
-      std::fprintf(stderr, "benchmark_nodelets: unknown argument '%s' (see --help)\n", a.c_str());
-      return 2;
-    }
-  }
-  if (bag_path.empty() || node_map.empty() || frames_per_run < 10) {
-    std::fprintf(stderr, "benchmark_nodelets: --bag and --node-map are required, --frames >= 10\n");
-    return 2;
-  }
+  po::options_description options("options", 120);
+  options.add_options()
+      ("bag", po::value(&bag_path)->value_name("FILE"), "a bag of the interface.md layout (required)")
+      ("node-map", po::value(&node_map)->value_name("FILE"), "its node map (required)")
+      ("frames", ground_node_localization::tool_options::rangedInteger(&frames_option, 10, 1000000, "frames")
+                     ->value_name("N")->default_value(90),
+       "frames per run")
+      ("one-core", po::bool_switch(&one_core), "pin everything to one core");
+  ground_node_localization::tool_options::parseOrExit(
+      "benchmark_nodelets", argc, argv, options,
+      "usage: benchmark_nodelets --bag FILE.bag --node-map NODES.yaml [--frames N] [--one-core]\n\n"
+      "The pipeline's nodelets in one manager against the same stages as separate nodes, on frames of a bag.\n"
+      "Needs a running roscore.\n",
+      "", true);
+  if (bag_path.empty() || node_map.empty())
+    ground_node_localization::tool_options::refuse("benchmark_nodelets", "--bag and --node-map are required");
+  const int frames_per_run = static_cast<int>(frames_option);
   if (one_core) {
     cpu_set_t set;
     CPU_ZERO(&set);

@@ -47,6 +47,7 @@
 #include "ground_node_localization/sim/walker.h"
 #include "ground_node_localization/sim/warehouse.h"
 #include "ground_node_localization/zxing_decoder.h"
+#include "tool_options.h"
 
 using namespace ground_node_localization;
 namespace sim = ground_node_localization::sim;
@@ -70,75 +71,44 @@ struct Options {
   std::string markdown;
 };
 
-[[noreturn]] void badArgument(const std::string& why) {
-  std::fprintf(stderr, "benchmark_peers: %s (--help for usage)\n", why.c_str());
-  std::exit(2);
-}
-
-bool parseInt(const std::string& s, long long lo, long long hi, long long* out) {
-  char* end = nullptr;
-  errno = 0;
-  const long long v = std::strtoll(s.c_str(), &end, 10);
-  if (s.empty() || *end || errno || v < lo || v > hi) return false;
-  *out = v;
-  return true;
-}
+[[noreturn]] void badArgument(const std::string& why) { tool_options::refuse("benchmark_peers", why); }
 
 Options parseArguments(int argc, char** argv) {
+  namespace po = tool_options::po;
   Options o;
-  for (int i = 1; i < argc; ++i) {
-    const std::string arg = argv[i];
-    if (arg == "--help" || arg == "-h") {
-      std::printf("%s\n"
-                  "  --frames N          frames of the walk (default %d, about 0.4 s each on one core)\n"
-                  "  --seed S            warehouse, walk, calibration and noise seed (default %llu)\n"
-                  "  --scenario NAME     walk scenario (default %s; %s)\n"
-                  "  --dmtx-budget-ms B  libdmtx's wall budget on the whole frame (default %.0f)\n"
-                  "  --decoder zxing     also run the full pipeline with decoder_backend zxing (figure 4;\n"
-                  "                      libdmtx: the default, no figure 4)\n"
-                  "  --markdown FILE     also write the table as Markdown\n",
-                  kUsage, o.frames, static_cast<unsigned long long>(o.seed), o.scenario.c_str(),
-                  [] {
-                    std::string names;
-                    for (const auto& n : sim::scenarioNames()) names += (names.empty() ? "" : ", ") + n;
-                    return names;
-                  }().c_str(),
-                  o.dmtx_budget_ms);
-      std::exit(0);
-    }
-    if (i + 1 >= argc) badArgument("missing value after " + arg);
-    const std::string value = argv[++i];
-    long long n = 0;
-    if (arg == "--frames") {
-      if (!parseInt(value, 1, 100000, &n)) badArgument("--frames must be an integer in [1, 100000], got '" + value + "'");
-      o.frames = static_cast<int>(n);
-    } else if (arg == "--seed") {
-      if (!parseInt(value, 0, (1LL << 62), &n)) badArgument("--seed must be a non-negative integer, got '" + value + "'");
-      o.seed = static_cast<std::uint64_t>(n);
-    } else if (arg == "--scenario") {
-      try {
-        sim::scenarioByName(value);
-      } catch (const std::exception& e) {
-        badArgument(std::string("--scenario: ") + e.what());
-      }
-      o.scenario = value;
-    } else if (arg == "--dmtx-budget-ms") {
-      if (!parseInt(value, 1, 10000, &n)) badArgument("--dmtx-budget-ms must be an integer in [1, 10000], got '" + value + "'");
-      o.dmtx_budget_ms = static_cast<double>(n);
-    } else if (arg == "--decoder") {
-      if (value == "zxing") {
-        if (!zxingAvailable()) badArgument("--decoder zxing: this build has no zxing-cpp (libzxing-dev)");
-        o.zxing_pipeline = true;
-      } else if (value == "libdmtx") {
-        o.zxing_pipeline = false;
-      } else {
-        badArgument("--decoder must be libdmtx or zxing, got '" + value + "'");
-      }
-    } else if (arg == "--markdown") {
-      o.markdown = value;
-    } else {
-      badArgument("unknown argument " + arg);
-    }
+  long long frames = o.frames, seed = static_cast<long long>(o.seed);
+  long long budget_ms = static_cast<long long>(o.dmtx_budget_ms);
+  std::string decoder = "libdmtx";
+  std::string scenarios;
+  for (const auto& n : sim::scenarioNames()) scenarios += (scenarios.empty() ? "" : ", ") + n;
+  po::options_description options("options", 120);
+  options.add_options()
+      ("frames", tool_options::rangedInteger(&frames, 1, 100000, "frames")->value_name("N")->default_value(frames),
+       "frames of the walk (about 0.4 s each on one core)")
+      ("seed", tool_options::rangedInteger(&seed, 0, 1LL << 62, "seed")->value_name("S")->default_value(seed),
+       "warehouse, walk, calibration and noise seed")
+      ("scenario", po::value(&o.scenario)->value_name("NAME")->default_value(o.scenario),
+       ("walk scenario (" + scenarios + ")").c_str())
+      ("dmtx-budget-ms", tool_options::rangedInteger(&budget_ms, 1, 10000, "dmtx-budget-ms")->value_name("B")
+                             ->default_value(budget_ms),
+       "libdmtx's wall budget on the whole frame")
+      ("decoder", po::value(&decoder)->value_name("NAME")->default_value(decoder),
+       "zxing: also run the full pipeline with decoder_backend zxing (figure 4); libdmtx: the default, no figure 4")
+      ("markdown", po::value(&o.markdown)->value_name("FILE"), "also write the table as Markdown");
+  tool_options::parseOrExit("benchmark_peers", argc, argv, options, std::string(kUsage) + "\n");
+  o.frames = static_cast<int>(frames);
+  o.seed = static_cast<std::uint64_t>(seed);
+  o.dmtx_budget_ms = static_cast<double>(budget_ms);
+  try {
+    sim::scenarioByName(o.scenario);
+  } catch (const std::exception& e) {
+    badArgument(std::string("--scenario: ") + e.what());
+  }
+  if (decoder == "zxing") {
+    if (!zxingAvailable()) badArgument("--decoder zxing: this build has no zxing-cpp (libzxing-dev)");
+    o.zxing_pipeline = true;
+  } else if (decoder != "libdmtx") {
+    badArgument("--decoder must be libdmtx or zxing, got '" + decoder + "'");
   }
   return o;
 }

@@ -22,6 +22,7 @@
 #include "ground_node_localization/sim/still.h"
 #include "ground_node_localization/sim/renderer.h"
 #include "ground_node_localization/sim/warehouse.h"
+#include "tool_options.h"
 
 using namespace ground_node_localization;
 namespace sim = ground_node_localization::sim;
@@ -115,21 +116,24 @@ sim::Pose rotationZ(double a) { return sim::Pose::fromXyzRpy(0, 0, 0, 0, 0, a); 
 }  // namespace
 
 int main(int argc, char** argv) {
-  int frames = 400;
-  std::uint64_t seed = 7;
-  bool literal = true;
-  bool calibrate_blur = false;
-  for (int i = 1; i < argc; ++i) {
-    const std::string arg = argv[i];
-    if (arg == "--frames" && i + 1 < argc) frames = std::atoi(argv[++i]);
-    else if (arg == "--seed" && i + 1 < argc) seed = std::strtoull(argv[++i], nullptr, 10);
-    else if (arg == "--no-literal") literal = false;
-    else if (arg == "--calibrate-blur") calibrate_blur = true;
-    else {
-      std::fprintf(stderr, "usage: benchmark_pipeline [--frames N] [--seed S] [--no-literal] [--calibrate-blur]\n");
-      return arg == "--help" ? 0 : 2;
-    }
-  }
+  namespace po = tool_options::po;
+  long long frames_option = 400, seed_option = 7;
+  bool no_literal = false, calibrate_blur = false;
+  po::options_description arguments("options", 120);
+  arguments.add_options()
+      ("frames", tool_options::rangedInteger(&frames_option, 1, 1000000, "frames")->value_name("N")->default_value(400),
+       "frames of the walk")
+      ("seed", tool_options::rangedInteger(&seed_option, 0, 1LL << 62, "seed")->value_name("S")->default_value(7),
+       "warehouse, walk, calibration and noise seed")
+      ("no-literal", po::bool_switch(&no_literal), "skip the paper's literal variant")
+      ("calibrate-blur", po::bool_switch(&calibrate_blur), "calibrate the blur gate instead (see the source)");
+  tool_options::parseOrExit("benchmark_pipeline", argc, argv, arguments,
+                            "usage: benchmark_pipeline [--frames N] [--seed S] [--no-literal] [--calibrate-blur]\n\n"
+                            "Times the core pipeline on one core over a simulated 1280 x 1024 walk, ours against the "
+                            "paper's literal variant\non the same frames, and scores accuracy on sharp frames.\n");
+  const int frames = static_cast<int>(frames_option);
+  const std::uint64_t seed = static_cast<std::uint64_t>(seed_option);
+  const bool literal = !no_literal;
   cv::setNumThreads(1);
   const NodeModel model;
   if (calibrate_blur) return calibrateBlur(model, frames, seed);

@@ -21,17 +21,20 @@
 
 #include <geometry_msgs/PoseStamped.h>
 #include <nav_msgs/Odometry.h>
+#include <nlohmann/json.hpp>
 #include <opencv2/core.hpp>
 #include <opencv2/imgcodecs.hpp>
 #include <ros/time.h>
 #include <rosbag/bag.h>
 #include <sensor_msgs/CameraInfo.h>
+#include <sensor_msgs/CompressedImage.h>
 #include <sensor_msgs/Image.h>
 #include <tf2_msgs/TFMessage.h>
 
 #include "ground_node_localization/sim/statistics.h"
 #include "ground_node_localization/sim/still.h"
 #include "ground_node_localization/sim/walker.h"
+#include "simulate_fleet.h"
 
 namespace sim = ground_node_localization::sim;
 using ground_node_localization::NodeMap;
@@ -73,6 +76,9 @@ const char* kUsage =
     "  --vo-scale-error R         |VO distance / true distance - 1| [0.02]\n"
     "  --vo-heading-rw-deg D      VO heading random walk, deg/sqrt(s) [0.3]\n"
     "  --exact                    every error amount above 0 (unit tests)\n"
+    "  --compressed png|jpeg[:Q]  (bag mode) the images as sensor_msgs/CompressedImage on\n"
+    "                             /camera/image_raw/compressed instead of raw (format as compressed_image_transport\n"
+    "                             writes it; JPEG quality Q 1..100 [80]; PNG is lossless) [raw]\n"
     "  --plant-misreads K         K real stickers print, in all 8 codes, the well-formed id of another\n"
     "                             node of the map at least 5 m away, while the node map lists them\n"
     "                             under their true id and place (wrong but valid reads). Bag mode:\n"
@@ -87,6 +93,9 @@ const char* kUsage =
     "                             that they agree with each other on one wrong relocation\n"
     "  --plant-start              (bag mode) the node the walk starts over (the first seen whole) prints\n"
     "                             the id of a node at least 5 m away; listed first in FILE_planted.csv\n"
+    "  --workers N                (bag mode) N workers walk the warehouse at once, each in its namespace with\n"
+    "                             prefixed frames (worker_01/...) and FILE_worker_01_truth.csv (simulate_fleet.h);\n"
+    "                             without it one worker in the plain layout [0]\n"
     "  --no-decode-stats          skip the libdmtx pass of the statistics\n"
     "  --quiet                    no progress line\n"
     "  --help\n";
@@ -109,10 +118,13 @@ struct Options {
   bool decode_stats = true;
   sim::FloorStyle floor;
   bool quiet = false;
+  std::string compressed;  // --compressed: "png", "jpeg" or empty (raw images)
+  int jpeg_quality = 80;   // compressed_image_transport's default
   int plant_misreads = 0;
   bool plant_offset = false;  // --plant-offset given
   double plant_offset_x_m = 0, plant_offset_y_m = 0;
   bool plant_start = false;
+  int workers = 0;  // --workers N >= 1: a fleet bag (simulate_fleet.h); 0: the plain layout
 };
 
 struct UsageError : std::runtime_error {
@@ -194,7 +206,20 @@ Options parse(int argc, char** argv) {
     else if (flag == "--mount-error-deg") o.mount_error_rad = non_negative() * kDeg;
     else if (flag == "--vo-scale-error") o.odometry.scale_error = non_negative();
     else if (flag == "--vo-heading-rw-deg") o.odometry.heading_random_walk = non_negative() * kDeg;
-    else if (flag == "--plant-misreads") {
+    else if (flag == "--compressed") {
+      const std::size_t colon = value.find(':');
+      o.compressed = value.substr(0, colon);
+      if (o.compressed == "jpg") o.compressed = "jpeg";
+      if (o.compressed != "png" && o.compressed != "jpeg")
+        throw UsageError("--compressed must be png or jpeg[:QUALITY], not '" + value + "'");
+      if (colon != std::string::npos) {
+        if (o.compressed != "jpeg") throw UsageError("--compressed png takes no quality, not '" + value + "'");
+        const double q = parseNumber(flag, value.substr(colon + 1));
+        if (q < 1 || q > 100 || q != std::floor(q))
+          throw UsageError("--compressed jpeg:QUALITY wants a whole number 1..100, not '" + value + "'");
+        o.jpeg_quality = static_cast<int>(q);
+      }
+    } else if (flag == "--plant-misreads") {
       const double v = non_negative();
       if (v != std::floor(v) || v > 10000) throw UsageError("--plant-misreads must be a whole number, not " + value);
       o.plant_misreads = static_cast<int>(v);
@@ -206,6 +231,10 @@ Options parse(int argc, char** argv) {
       o.plant_offset_y_m = parseNumber(flag, value.substr(comma + 1));
       if (std::hypot(o.plant_offset_x_m, o.plant_offset_y_m) < 0.5)
         throw UsageError("--plant-offset must move the stickers at least 0.5 m, not " + value);
+    } else if (flag == "--workers") {
+      const double v = positive();
+      if (v != std::floor(v) || v > 99) throw UsageError("--workers must be a whole number 1..99, not " + value);
+      o.workers = static_cast<int>(v);
     }
     else throw UsageError("unknown option " + flag + " (see --help)");
   }
@@ -218,10 +247,16 @@ Options parse(int argc, char** argv) {
   if (o.out.empty() == o.stills_dir.empty()) throw UsageError("give exactly one of --out FILE.bag and --stills DIR");
   if (!o.out.empty() && (o.out.size() < 5 || o.out.substr(o.out.size() - 4) != ".bag"))
     throw UsageError("--out must name a .bag file, not '" + o.out + "'");
+  if (!o.compressed.empty() && !o.stills_dir.empty())
+    throw UsageError("--compressed is for bag mode (--out); stills are PNG files");
+  if (!o.compressed.empty() && o.workers > 0)
+    throw UsageError("--compressed is for the single-worker bag; the fleet bag (--workers) writes raw images");
   if (o.plant_offset && o.plant_misreads <= 0)
     throw UsageError("--plant-offset needs --plant-misreads K (how many stickers agree on the offset)");
   if ((o.plant_offset || o.plant_start) && !o.stills_dir.empty())
     throw UsageError("--plant-offset and --plant-start are for bag mode (--out)");
+  if (o.workers > 0 && (!o.stills_dir.empty() || o.plant_misreads > 0 || o.plant_start))
+    throw UsageError("--workers is for bag mode (--out) without planted stickers");
   if (o.width < 64 || o.height < 64 || o.width > 8192 || o.height > 8192)
     throw UsageError("image size must be 64..8192 px");
   sim::scenarioByName(o.scenario);  // throws std::invalid_argument naming the known ones
@@ -271,14 +306,12 @@ sensor_msgs::CameraInfo cameraInfoMsg(const sim::CameraIntrinsics& k) {
 
 std::string baseName(const std::string& bag_path) { return bag_path.substr(0, bag_path.size() - 4); }
 
-std::string jsonPose(const sim::Pose& p) {
+// truth.json through nlohmann-json: keys in the order written, NaN as null.
+using Json = nlohmann::ordered_json;
+
+Json jsonPose(const sim::Pose& p) {
   const auto q = p.quaternion();
-  char buffer[256];
-  std::snprintf(buffer, sizeof(buffer),
-                "{\"x\": %.6f, \"y\": %.6f, \"z\": %.6f, "
-                "\"qx\": %.8f, \"qy\": %.8f, \"qz\": %.8f, \"qw\": %.8f}",
-                p.t[0], p.t[1], p.t[2], q[0], q[1], q[2], q[3]);
-  return buffer;
+  return {{"x", p.t[0]}, {"y", p.t[1]}, {"z", p.t[2]}, {"qx", q[0]}, {"qy", q[1]}, {"qz", q[2]}, {"qw", q[3]}};
 }
 
 void writeCameraYaml(const std::string& path, const sim::CameraIntrinsics& k) {
@@ -488,7 +521,21 @@ void runBag(RunContext& run) {
     image.is_bigendian = 0;
     image.step = frame.image.cols;
     image.data.assign(frame.image.data, frame.image.data + frame.image.total());
-    bag.write("/camera/image_raw", stamp, image);
+    if (o.compressed.empty()) {
+      bag.write("/camera/image_raw", stamp, image);
+    } else {
+      // As compressed_image_transport publishes it: <image topic>/compressed, format "<encoding>; <codec>
+      // compressed <encoding>".
+      sensor_msgs::CompressedImage compressed;
+      compressed.header = image.header;
+      compressed.format = "mono8; " + o.compressed + " compressed mono8";
+      const std::vector<int> params = o.compressed == "jpeg"
+                                          ? std::vector<int>{cv::IMWRITE_JPEG_QUALITY, o.jpeg_quality}
+                                          : std::vector<int>{cv::IMWRITE_PNG_COMPRESSION, 3};
+      if (!cv::imencode(o.compressed == "jpeg" ? ".jpg" : ".png", frame.image, compressed.data, params))
+        throw std::runtime_error("cannot encode frame " + std::to_string(k) + " as " + o.compressed);
+      bag.write("/camera/image_raw/compressed", stamp, compressed);
+    }
     sensor_msgs::CameraInfo info = info_template;
     info.header = image.header;
     bag.write("/camera/camera_info", stamp, info);
@@ -506,6 +553,32 @@ void runBag(RunContext& run) {
   while (next_odometry < odometry.size()) writeOdometry(odometry[next_odometry++]);  // after the last image
   bag.close();
   if (!csv) throw std::runtime_error("cannot write " + base + "_truth.csv");
+}
+
+// --workers N: the fleet's bag (simulate_fleet.cpp), rendered and counted by this run.
+void runFleetBag(RunContext& run) {
+  const Options& o = run.options;
+  ground_node_localization::FleetBagRequest request;
+  request.out_path = o.out;
+  request.seed = o.seed;
+  request.duration_s = o.duration_s;
+  request.rate_hz = o.rate_hz;
+  request.scenario = run.scenario;
+  request.warehouse = run.warehouse.get();
+  request.optics = run.optics;
+  request.calibration = o.calibration;
+  request.mount_error_m = o.mount_error_m;
+  request.mount_error_rad = o.mount_error_rad;
+  request.odometry = o.odometry;
+  request.fleet.workers = o.workers;
+  request.quiet = o.quiet;
+  request.render = [&run](const sim::ExposurePath& path, std::uint64_t frame_seed) {
+    return renderCounted(run, path, frame_seed);
+  };
+  request.frame_done = [&run](const sim::RenderedFrame& frame, const std::vector<sim::NodeInView>& whole) {
+    addStatistics(run, frame, whole);
+  };
+  ground_node_localization::writeFleetBag(request);
 }
 
 void runStills(RunContext& run) {
@@ -585,7 +658,7 @@ void runStills(RunContext& run) {
     }
     writePlantedCsv(o.stills_dir + "/planted.csv", run.warehouse->plantedMisreads(), order);
   }
-  json << "[\n";
+  Json entries = Json::array();
   Progress progress(o.quiet, o.count);
   for (int i = 0; i < o.count; ++i) {
     const sim::Pose& camera = views[i].camera;
@@ -600,25 +673,25 @@ void runStills(RunContext& run) {
     for (const sim::NodeInView& n : whole)
       if (target && n.id == target->id) view = &n;
     if (!view && !whole.empty()) view = &whole.front();
-    json << "  {\"image\": \"" << name << "\", \"camera_in_map\": " << jsonPose(camera);
+    Json entry = {{"image", name}, {"camera_in_map", jsonPose(camera)}};
     if (view) {
-      json << ", \"node_id\": " << view->id;
-      if (view->shown_id != view->id) json << ", \"shown_id\": " << view->shown_id;  // a planted misread
-      json << ", \"camera_in_node\": " << jsonPose(view->camera_in_node)
-           << ", \"rotation\": " << view->rotation << ", \"code_px\": " << view->code_px
-           << ", \"blur_px\": " << view->blur_px << ", \"points\": [";
-      for (int c = 0; c < 9; ++c)
-        json << (c ? ", " : "") << "[" << view->cell_centres[c][0] << ", " << view->cell_centres[c][1] << "]";
-      json << "]";
+      entry["node_id"] = view->id;
+      if (view->shown_id != view->id) entry["shown_id"] = view->shown_id;  // a planted misread
+      entry["camera_in_node"] = jsonPose(view->camera_in_node);
+      entry["rotation"] = view->rotation;
+      entry["code_px"] = view->code_px;
+      entry["blur_px"] = view->blur_px;
+      entry["points"] = Json::array();
+      for (int c = 0; c < 9; ++c) entry["points"].push_back({view->cell_centres[c][0], view->cell_centres[c][1]});
     } else {
-      json << ", \"node_id\": null, \"camera_in_node\": null, \"rotation\": null, \"code_px\": null, "
-              "\"blur_px\": null, \"points\": null";
+      for (const char* key : {"node_id", "camera_in_node", "rotation", "code_px", "blur_px", "points"}) entry[key] = nullptr;
     }
-    json << ", \"nodes_partly_in_view\": " << frame.nodes.size() << "}" << (i + 1 < o.count ? "," : "") << "\n";
+    entry["nodes_partly_in_view"] = frame.nodes.size();
+    entries.push_back(entry);
     addStatistics(run, frame, whole);
     progress.update(i + 1);
   }
-  json << "]\n";
+  json << entries.dump(2) << "\n";
   if (!json) throw std::runtime_error("cannot write truth.json");
 }
 
@@ -646,7 +719,8 @@ int main(int argc, char** argv) {
     run.optics = sim::CameraIntrinsics::referenceDevice(o.width, o.height, o.focal_px);
     run.calibrated = sim::perturbCalibration(run.optics, o.calibration, o.seed);
     run.renderer = std::make_unique<sim::Renderer>(run.warehouse, run.optics, o.floor);
-    if (!o.out.empty()) runBag(run);
+    if (!o.out.empty() && o.workers > 0) runFleetBag(run);
+    else if (!o.out.empty()) runBag(run);
     else runStills(run);
   } catch (const std::exception& e) {
     std::fprintf(stderr, "simulate: %s\n", e.what());

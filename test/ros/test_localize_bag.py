@@ -3,8 +3,8 @@
 stamps), every ground_node/pose within max_position_error_m of /ground_truth/pose at the same stamp,
 and at least min_pose_fraction * live_poses poses (live playback of the standing test bag gives 146).
 
-rostest node (test/localize_bag.test: parameters ~bag, ~node_map, ...; localize_bag uses rostest's
-master), or without rostest:
+rostest node (test/localize_bag.test: parameters ~bag, ~node_map, ...; localize_bag runs with --master on
+rostest's master, in its private namespace), or without rostest (localize_bag starts a private master):
   test_localize_bag.py --bag B --node-map N [--localize-bag EXE] [--private-master]
                        [--max-position-error-m 0.05] [--live-poses 146] [--min-pose-fraction 0.9]
                        [--gtest_output=xml:FILE]
@@ -46,6 +46,8 @@ class LocalizeBag(unittest.TestCase):
             cmd[1:1] = ["--params", CONFIG["params"]]
         if CONFIG.get("private_master"):
             cmd.insert(1, "--private-master")
+        if CONFIG.get("master"):
+            cmd.insert(1, "--master")
         run = subprocess.run(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, universal_newlines=True,
                              timeout=280)
         cls.log = run.stdout
@@ -122,7 +124,7 @@ def main():
         import rospy
         import rostest
         rospy.init_node("test_localize_bag")
-        CONFIG.update(bag=rospy.get_param("~bag"), node_map=rospy.get_param("~node_map"),
+        CONFIG.update(bag=rospy.get_param("~bag"), node_map=rospy.get_param("~node_map"), master=True,
                       params=rospy.get_param("~params", ""),
                       max_position_error_m=float(rospy.get_param("~max_position_error_m", 0.05)),
                       live_poses=int(rospy.get_param("~live_poses", 146)),

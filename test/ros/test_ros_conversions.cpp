@@ -3,6 +3,7 @@
 #include <sensor_msgs/image_encodings.h>
 
 #include <cstring>
+#include <opencv2/imgcodecs.hpp>
 
 #include "../../src/nodelets/ros_conversions.h"
 
@@ -211,4 +212,156 @@ TEST(ToMono8, BigEndianMono16IsReadInItsByteOrder) {
   ASSERT_EQ(toMono8(image, &holder, &mono, &bits), "");
   EXPECT_EQ(mono.at<uint8_t>(3, 7), 255);
   EXPECT_EQ(mono.at<uint8_t>(0, 0), 0);
+}
+
+// --- Issue 12: sensor_msgs/CompressedImage (JPEG, PNG) decoded to the pipeline's mono8 frame ---
+
+namespace {
+// A frame with structure (a gradient and a bright square), so that a JPEG of it is not trivially exact.
+cv::Mat testFrame(int width = 64, int height = 48) {
+  cv::Mat frame(height, width, CV_8UC1);
+  for (int r = 0; r < height; ++r)
+    for (int c = 0; c < width; ++c) frame.at<uint8_t>(r, c) = static_cast<uint8_t>((r * 3 + c * 2) % 200);
+  frame(cv::Rect(10, 10, 16, 16)).setTo(250);
+  return frame;
+}
+sensor_msgs::CompressedImage compress(const cv::Mat& image, const std::string& extension, const std::string& format,
+                                      std::vector<int> params = {}) {
+  sensor_msgs::CompressedImage msg;
+  msg.header.stamp = ros::Time(1700000000, 123);
+  msg.header.frame_id = "down_camera_optical";
+  msg.format = format;
+  EXPECT_TRUE(cv::imencode(extension, image, msg.data, params));
+  return msg;
+}
+std::string decode(const sensor_msgs::CompressedImage& msg, cv::Mat* mono = nullptr, int* bits = nullptr) {
+  cv::Mat local;
+  std::string why;
+  EXPECT_NO_THROW(why = decodeCompressedToMono8(msg, mono ? mono : &local, bits));
+  return why;
+}
+}  // namespace
+
+TEST(Compressed, PngMono8IsExact) {
+  const cv::Mat frame = testFrame();
+  cv::Mat mono;
+  ASSERT_EQ(decode(compress(frame, ".png", "mono8; png compressed mono8"), &mono), "");
+  ASSERT_EQ(mono.type(), CV_8UC1);
+  EXPECT_EQ(cv::norm(mono, frame, cv::NORM_INF), 0.0);
+}
+
+TEST(Compressed, JpegMonoAndColourDecodeToGrey) {
+  const cv::Mat frame = testFrame();
+  cv::Mat mono;
+  ASSERT_EQ(decode(compress(frame, ".jpg", "jpeg", {cv::IMWRITE_JPEG_QUALITY, 95}), &mono), "");
+  ASSERT_EQ(mono.type(), CV_8UC1);
+  ASSERT_EQ(mono.size(), frame.size());
+  EXPECT_LT(cv::norm(mono, frame, cv::NORM_L1) / frame.total(), 3.0);  // mean |difference| < 3 DN at quality 95
+  cv::Mat colour;  // pure green on the same structure: grey 0.587 * 255 = 150 where the frame is 255
+  cv::Mat planes[3] = {cv::Mat::zeros(frame.size(), CV_8UC1), cv::Mat(frame.size(), CV_8UC1, cv::Scalar(255)),
+                       cv::Mat::zeros(frame.size(), CV_8UC1)};
+  cv::merge(planes, 3, colour);
+  ASSERT_EQ(decode(compress(colour, ".jpg", "bgr8; jpeg compressed bgr8", {cv::IMWRITE_JPEG_QUALITY, 95}), &mono), "");
+  ASSERT_EQ(mono.type(), CV_8UC1);
+  EXPECT_NEAR(mono.at<uint8_t>(20, 30), 150, 4);
+  ASSERT_EQ(decode(compress(colour, ".png", "bgr8; png compressed bgr8"), &mono), "");
+  EXPECT_NEAR(mono.at<uint8_t>(20, 30), 150, 1);
+}
+
+TEST(Compressed, SixteenBitPngIsScaledAsMono16) {
+  cv::Mat frame(8, 8, CV_16UC1, cv::Scalar(0));
+  frame.at<uint16_t>(0, 0) = 4095;  // a 12-bit sensor
+  frame.at<uint16_t>(0, 1) = 2048;
+  int bits = 8;
+  cv::Mat mono;
+  ASSERT_EQ(decode(compress(frame, ".png", "mono16; png compressed mono16"), &mono, &bits), "");
+  EXPECT_EQ(bits, 12);
+  EXPECT_EQ(mono.at<uint8_t>(0, 0), 255);
+  EXPECT_NEAR(mono.at<uint8_t>(0, 1), 128, 1);
+}
+
+TEST(Compressed, AsImageMessageKeepsTheHeader) {
+  const cv::Mat frame = testFrame(40, 30);
+  const sensor_msgs::CompressedImage msg = compress(frame, ".png", "png");
+  std::string error = "not set";
+  const sensor_msgs::ImagePtr image = compressedToMono8Image(msg, &error);
+  ASSERT_TRUE(image) << error;
+  EXPECT_EQ(error, "");
+  EXPECT_EQ(image->header.stamp, msg.header.stamp);
+  EXPECT_EQ(image->header.frame_id, "down_camera_optical");
+  EXPECT_EQ(image->encoding, "mono8");
+  EXPECT_EQ(image->width, 40u);
+  EXPECT_EQ(image->height, 30u);
+  EXPECT_EQ(image->step, 40u);
+  ASSERT_EQ(image->data.size(), 40u * 30u);
+  EXPECT_EQ(std::memcmp(image->data.data(), frame.data, frame.total()), 0);
+  // The raw path takes it as it takes a camera's mono8 image: zero copy from here on.
+  cv_bridge::CvImageConstPtr holder;
+  cv::Mat mono;
+  ASSERT_EQ(toMono8(image, &holder, &mono), "");
+  EXPECT_EQ(mono.data, image->data.data());
+}
+
+TEST(Compressed, CorruptDataIsRefusedWithAReason) {
+  const cv::Mat frame = testFrame();
+  sensor_msgs::CompressedImage empty;
+  EXPECT_NE(decode(empty).find("empty compressed image"), std::string::npos);
+  sensor_msgs::CompressedImage noise;
+  noise.format = "jpeg";
+  noise.data.assign(500, 0x5a);
+  EXPECT_NE(decode(noise).find("neither JPEG nor PNG"), std::string::npos) << decode(noise);
+
+  sensor_msgs::CompressedImage jpeg = compress(frame, ".jpg", "jpeg");
+  sensor_msgs::CompressedImage truncated = jpeg;
+  truncated.data.resize(jpeg.data.size() / 2);
+  EXPECT_NE(decode(truncated).find("truncated"), std::string::npos) << decode(truncated);
+  truncated.data.resize(40);  // inside the headers
+  EXPECT_NE(decode(truncated).find("JPEG"), std::string::npos) << decode(truncated);
+
+  sensor_msgs::CompressedImage png = compress(frame, ".png", "png");
+  truncated = png;
+  truncated.data.resize(png.data.size() / 2);
+  EXPECT_NE(decode(truncated).find("does not decode"), std::string::npos) << decode(truncated);
+  truncated.data.resize(20);
+  EXPECT_NE(decode(truncated).find("no IHDR"), std::string::npos) << decode(truncated);
+
+  // A header claiming a huge frame is refused before anything is allocated.
+  sensor_msgs::CompressedImage huge = png;
+  huge.data[16] = huge.data[17] = 0x7f;  // width 2^31-ish
+  EXPECT_NE(decode(huge).find("over the limit"), std::string::npos) << decode(huge);
+  huge = png;
+  huge.data[16] = huge.data[17] = huge.data[18] = huge.data[19] = 0;  // width 0
+  EXPECT_NE(decode(huge).find("empty or over the limit"), std::string::npos) << decode(huge);
+
+  sensor_msgs::CompressedImage depth = png;
+  depth.format = "16UC1; compressedDepth png";
+  EXPECT_NE(decode(depth).find("compressedDepth"), std::string::npos);
+  std::string error;
+  EXPECT_FALSE(compressedToMono8Image(depth, &error));
+  EXPECT_NE(error.find("compressedDepth"), std::string::npos);
+}
+
+// Flipped bytes anywhere in a JPEG or a PNG: a reason or a frame of the header's size, never a throw.
+TEST(Compressed, FlippedBytesNeverThrow) {
+  const cv::Mat frame = testFrame();
+  for (const std::string extension : {".jpg", ".png"}) {
+    const sensor_msgs::CompressedImage good = compress(frame, extension, "");
+    for (std::size_t i = 0; i < good.data.size(); i += 7) {
+      sensor_msgs::CompressedImage bad = good;
+      bad.data[i] ^= 0xa5;
+      cv::Mat mono;
+      const std::string why = decode(bad, &mono);
+      if (why.empty()) {
+        EXPECT_EQ(mono.type(), CV_8UC1) << extension << " byte " << i;
+      } else {
+        EXPECT_TRUE(mono.empty()) << extension << " byte " << i;
+      }
+    }
+  }
+}
+
+TEST(Compressed, BaseImageTopic) {
+  EXPECT_EQ(baseImageTopic("/camera/image_raw/compressed"), "/camera/image_raw");
+  EXPECT_EQ(baseImageTopic("/camera/image_raw"), "/camera/image_raw");
+  EXPECT_EQ(baseImageTopic("/compressed"), "/compressed");
 }

@@ -49,13 +49,11 @@ catkin_package(
 function(gnl_short_output_name target short_name)
   set_target_properties(${target} PROPERTIES OUTPUT_NAME ${short_name})
 endfunction()
-# catkin_add_gtest under the prefixed target name, the binary named NAME (scripts/test runs it by
-# that name from devel/lib/ground_node_localization/).
+# catkin_add_gtest under the prefixed target name. The binary keeps that name
+# (devel/lib/ground_node_localization/ground_node_localization_NAME): catkin's run_tests calls the
+# gtest by its target name, so an OUTPUT_NAME would leave it unfound.
 macro(gnl_add_gtest name)
   catkin_add_gtest(${PROJECT_NAME}_${name} ${ARGN})
-  if(TARGET ${PROJECT_NAME}_${name})
-    gnl_short_output_name(${PROJECT_NAME}_${name} ${name})
-  endif()
 endmacro()
 
 # --- Core: every algorithm, ROS-free (std, OpenCV, libdmtx, yaml-cpp) ---------------------------

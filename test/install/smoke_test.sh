@@ -123,8 +123,8 @@ fi
 # ---- From here on only the install space: a clean environment, nothing of the source or devel space.
 data=$base/data
 mkdir -p "$data"
-in_install() {  # runs "$@" with only the install space sourced
-  env -i HOME="$HOME" PATH=/usr/bin:/bin:/usr/sbin:/sbin LANG=C.UTF-8 ROS_HOME="$base/ros_home" \
+in_install() {  # runs "$@" with only the install space sourced (10 minutes at most: a hang fails the check)
+  timeout --kill-after=10 600 env -i HOME="$HOME" PATH=/usr/bin:/bin:/usr/sbin:/sbin LANG=C.UTF-8 ROS_HOME="$base/ros_home" \
       GNL_INSTALL="$install_space" GNL_DATA="$data" \
       bash -c 'source "$GNL_INSTALL/setup.bash" && '"$*"
 }

@@ -34,6 +34,7 @@
 #include "ground_node_localization/sim/statistics.h"
 #include "ground_node_localization/sim/still.h"
 #include "ground_node_localization/sim/walker.h"
+#include "sim_bag_messages.h"
 #include "simulate_fleet.h"
 
 namespace sim = ground_node_localization::sim;
@@ -43,7 +44,6 @@ using ground_node_localization::NodeModel;
 namespace {
 
 constexpr double kDeg = M_PI / 180.0;
-constexpr std::uint32_t kBagStartSec = 1700000000;  // fixed, so that a seed gives the same bytes
 
 const char* kUsage =
     "usage: simulate --scenario NAME --seed N --duration S --out FILE.bag [options]\n"
@@ -263,46 +263,8 @@ Options parse(int argc, char** argv) {
   return o;
 }
 
-ros::Time stampAt(double t_s) {
-  const double whole = std::floor(t_s);
-  std::uint32_t nsec = static_cast<std::uint32_t>(std::llround((t_s - whole) * 1e9));
-  std::uint32_t sec = kBagStartSec + static_cast<std::uint32_t>(whole);
-  if (nsec >= 1000000000u) ++sec, nsec -= 1000000000u;
-  return ros::Time(sec, nsec);
-}
-
-geometry_msgs::Pose poseMsg(const sim::Pose& p) {
-  geometry_msgs::Pose m;
-  m.position.x = p.t[0], m.position.y = p.t[1], m.position.z = p.t[2];
-  const auto q = p.quaternion();
-  m.orientation.x = q[0], m.orientation.y = q[1], m.orientation.z = q[2], m.orientation.w = q[3];
-  return m;
-}
-
-geometry_msgs::TransformStamped transformMsg(const sim::Pose& p, const ros::Time& stamp, const std::string& parent,
-                                             const std::string& child) {
-  geometry_msgs::TransformStamped m;
-  m.header.stamp = stamp;
-  m.header.frame_id = parent;
-  m.child_frame_id = child;
-  m.transform.translation.x = p.t[0], m.transform.translation.y = p.t[1], m.transform.translation.z = p.t[2];
-  const auto q = p.quaternion();
-  m.transform.rotation.x = q[0], m.transform.rotation.y = q[1];
-  m.transform.rotation.z = q[2], m.transform.rotation.w = q[3];
-  return m;
-}
-
-sensor_msgs::CameraInfo cameraInfoMsg(const sim::CameraIntrinsics& k) {
-  sensor_msgs::CameraInfo info;
-  info.width = k.width;
-  info.height = k.height;
-  info.distortion_model = "plumb_bob";
-  info.D.assign(k.distortion.begin(), k.distortion.end());
-  info.K = {k.fx, 0, k.cx, 0, k.fy, k.cy, 0, 0, 1};
-  info.R = {1, 0, 0, 0, 1, 0, 0, 0, 1};
-  info.P = {k.fx, 0, k.cx, 0, 0, k.fy, k.cy, 0, 0, 0, 1, 0};
-  return info;
-}
+// stampAt, poseMsg, transformMsg, cameraInfoMsg: shared with the fleet writer.
+using namespace ground_node_localization::sim_bag;
 
 std::string baseName(const std::string& bag_path) { return bag_path.substr(0, bag_path.size() - 4); }
 

@@ -79,17 +79,26 @@ target_include_directories(${PROJECT_NAME}_core PRIVATE src/core)
 target_link_libraries(${PROJECT_NAME}_core PUBLIC ${OpenCV_LIBS} yaml-cpp PkgConfig::DMTX)
 
 # --- zxing-cpp DataMatrix decoder in the core (optional; benchmark_peers compares it with libdmtx) ---
-option(GROUND_NODE_LOCALIZATION_WITH_ZXING "Build the zxing-cpp decoder (zxing_decoder.h) into the core" ON)
+option(GROUND_NODE_LOCALIZATION_WITH_ZXING "Build the zxing-cpp decoder (zxing_decoder.h) into the core when zxing-cpp is found" ON)
 target_sources(${PROJECT_NAME}_core PRIVATE src/core/zxing_decoder.cpp)
+set(GNL_ZXING_USED OFF)
 if(GROUND_NODE_LOCALIZATION_WITH_ZXING)
-  find_package(ZXing REQUIRED)  # the default decoder (libzxing-dev); -DGROUND_NODE_LOCALIZATION_WITH_ZXING=OFF: libdmtx only
+  # The API used (ReadBarcodes, Result::bytes) is zxing-cpp 1.4 to 2.x (Debian 12: libzxing-dev). Without
+  # it (Ubuntu 20.04 has none) the build goes on with libdmtx only, and says so.
+  find_package(ZXing 1.4 QUIET)
+  if(ZXing_FOUND AND ZXing_VERSION VERSION_LESS 3)
+    set(GNL_ZXING_USED ON)
+  else()
+    message(WARNING "zxing-cpp 1.4 to 2.x not found (libzxing-dev; found: '${ZXing_VERSION}'): building with libdmtx "
+                    "only, which names fewer nodes (README). -DGROUND_NODE_LOCALIZATION_WITH_ZXING=OFF silences this.")
+  endif()
 endif()
-if(GROUND_NODE_LOCALIZATION_WITH_ZXING AND ZXing_FOUND)
+if(GNL_ZXING_USED)
   message(STATUS "zxing-cpp ${ZXing_VERSION} found: ZXingCodeDecoder is built")
   target_link_libraries(${PROJECT_NAME}_core PRIVATE ZXing::ZXing)
   target_compile_definitions(${PROJECT_NAME}_core PRIVATE GROUND_NODE_LOCALIZATION_HAVE_ZXING=1)
 else()
-  message(STATUS "zxing-cpp not used (libzxing-dev missing or GROUND_NODE_LOCALIZATION_WITH_ZXING=OFF): zxingAvailable() is false")
+  message(STATUS "zxing-cpp not used: zxingAvailable() is false, CodeReader decodes with libdmtx")
 endif()
 # --- end zxing-cpp --------------------------------------------------------------------------------
 
@@ -253,7 +262,7 @@ if(CATKIN_ENABLE_TESTING)
     add_custom_command(OUTPUT ${TEST_BAG_DIR}/${name}.bag
       COMMAND ${CMAKE_COMMAND} -E make_directory ${TEST_BAG_DIR}
       COMMAND $<TARGET_FILE:${GNL_SIMULATE}> --scenario ${scenario} --seed ${seed} --duration ${duration_s}
-              --out ${TEST_BAG_DIR}/${name}.bag --quiet ${ARGN}
+              --out ${TEST_BAG_DIR}/${name}.bag --quiet --no-decode-stats ${ARGN}
       DEPENDS ${GNL_SIMULATE}
       COMMENT "Rendering test bag ${name} (${scenario}, seed ${seed}, ${duration_s} s)" VERBATIM)
     set(TEST_BAGS ${TEST_BAGS} ${TEST_BAG_DIR}/${name}.bag PARENT_SCOPE)

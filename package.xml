@@ -47,9 +47,10 @@
   <build_depend>boost</build_depend>                 <exec_depend>boost</exec_depend>  <!-- thread, program_options (the tools' arguments) -->
   <build_depend>yaml-cpp</build_depend>              <exec_depend>yaml-cpp</exec_depend>
   <build_depend>libdmtx-dev</build_depend>           <exec_depend>libdmtx-dev</exec_depend>
-  <!-- the default DataMatrix decoder (CodeReader decoder_backend zxing); optional at build time:
-       -DGROUND_NODE_LOCALIZATION_WITH_ZXING=OFF builds without it (libdmtx only) -->
-  <build_depend>libzxing-dev</build_depend>          <exec_depend>libzxing-dev</exec_depend>
+  <!-- the default DataMatrix decoder (CodeReader decoder_backend zxing), zxing-cpp 1.4 to 2.x; optional
+       at build time: without it (Noetic's Ubuntu 20.04 has none) the build uses libdmtx only -->
+  <build_depend condition="$ROS_DISTRO != noetic">libzxing-dev</build_depend>
+  <exec_depend condition="$ROS_DISTRO != noetic">libzxing-dev</exec_depend>
   <!-- the tools' JSON (detect_image, the summary JSON of localize_bag): header-only -->
   <build_depend>nlohmann-json-dev</build_depend>
 
@@ -67,6 +68,8 @@
   <test_depend>gtest</test_depend>
   <test_depend>rosgraph</test_depend>
   <test_depend>python3-yaml</test_depend>
+  <test_depend>python3-numpy</test_depend>   <!-- test/ros/test_compressed_bag.py -->
+  <test_depend>python3-opencv</test_depend>  <!-- test/ros/test_compressed_bag.py -->
 
   <export>
     <nodelet plugin="${prefix}/nodelet_plugins.xml"/>

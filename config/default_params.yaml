@@ -42,7 +42,7 @@ code_reader:
   square_deviation_deg: 40  # libdmtx: largest deviation from a right angle, degrees [0, 89]
   grid_module_px: 4.0  # pixels per module of the cell patches libdmtx decodes once the grid is known [2.0, 12.0]
   edge_threshold: 10  # libdmtx edge threshold [1, 100]
-  decoder_backend: 1  # DataMatrix decoder (the same payload checks for both; zxing refused at start-up in a build without it; scan_gap_px, square_deviation_deg, edge_threshold, grid_module_px are libdmtx's; zxing: 1.7-1.9x the identified fixes of libdmtx, no misreads, README): 0 = libdmtx (libdmtx, under the time budget); 1 = zxing (zxing-cpp, only in a build with libzxing-dev) [0, 1]
+  decoder_backend: 1  # DataMatrix decoder (the same payload checks for both; a build without zxing-cpp starts with libdmtx and warns, and refuses zxing at run time; scan_gap_px, square_deviation_deg, edge_threshold, grid_module_px are libdmtx's; zxing: 1.7-1.9x the identified fixes of libdmtx, no misreads, README): 0 = libdmtx (libdmtx, under the time budget); 1 = zxing (zxing-cpp, only in a build with libzxing-dev) [0, 1]
   zxing_module_px: 8.0  # pixels per module of the cell patches decoded with decoder_backend zxing [2.0, 16.0]
   # --- grid
   work_code_px: 12.0  # the ROI is resized so that a code spans this many pixels [5.0, 40.0]

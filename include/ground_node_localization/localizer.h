@@ -112,7 +112,7 @@ struct LocalizerResult {
 };
 
 /// The keep-out zone of the planner (interface.md `ground_node/keep_out`, "The keep-out contract").
-struct KeepOut {
+struct KeepOutCircle {
   bool valid = false;                  ///< false: publish an empty polygon
   std::string reason;                  ///< why not valid: "no_absolute_pose", "start_unconfirmed",
                                        ///< "relocation_unconfirmed", "odometry_jump", "odometry_silent",
@@ -170,7 +170,7 @@ class Localizer {
   /// Whether the estimate may be trusted: initialised, its start confirmed (a second decoded node agreed
   /// through the odometry, or initialpose / start node), no unconfirmed relocation, no odometry reset.
   bool trusted() const { return fusion_.initialised() && untrusted_reason_.empty(); }
-  /// Why not trusted() ("" when it is): the KeepOut reasons.
+  /// Why not trusted() ("" when it is): the KeepOutCircle reasons.
   std::string untrustedReason() const;
   /// The correction map -> odom (planar from the fusion, plus the height offset); false while the
   /// estimate is not trusted (no pose, a reset, an unconfirmed start or relocation).
@@ -178,7 +178,7 @@ class Localizer {
   /// The keep-out zone at `now_s`, the time it describes. `have_odometry`: the latest odometry, stamped
   /// `odometry_stamp_s` (<= now_s), reads `base_in_odom`; sigma grows at speed_bound from that stamp to
   /// now_s, and past odometry_timeout the zone is empty unless a later trusted fix bounds the position.
-  KeepOut keepOut(double now_s, bool have_odometry, double odometry_stamp_s, const Pose& base_in_odom);
+  KeepOutCircle keepOut(double now_s, bool have_odometry, double odometry_stamp_s, const Pose& base_in_odom);
   /// The predicted planar pose at `stamp_s` (odometry reading `base_in_odom`).
   Prediction predict(double stamp_s, const Pose& base_in_odom) const;
   double lastFixStamp() const { return last_fix_stamp_s_; }
@@ -193,7 +193,7 @@ class Localizer {
     long long node_id = -1;
     double grownSigma(double t, double speed) const { return sigma_m + speed * std::max(0.0, t - stamp_s); }
   };
-  KeepOut circle(double x, double y, double sigma) const;
+  KeepOutCircle circle(double x, double y, double sigma) const;
   // Forgets the estimate (not the bounds): the odometry jumped, fell silent or went back in time.
   void invalidate(const std::string& reason);
   // Whether a fix at (x, y, sigma) lies within keep_out_sigmas of `bound` grown to `stamp_s`.

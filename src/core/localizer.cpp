@@ -202,8 +202,8 @@ bool Localizer::mapToOdom(Pose* map_to_odom) const {
   return true;
 }
 
-KeepOut Localizer::circle(double x, double y, double sigma) const {
-  KeepOut out;
+KeepOutCircle Localizer::circle(double x, double y, double sigma) const {
+  KeepOutCircle out;
   out.valid = true;
   out.centre_x = x;
   out.centre_y = y;
@@ -222,7 +222,7 @@ bool Localizer::consistent(const Bound& bound, double stamp_s, double x, double 
   return std::hypot(x - bound.x, y - bound.y) <= allowed;
 }
 
-KeepOut Localizer::keepOut(double now_s, bool have_odometry, double odometry_stamp_s, const Pose& base_in_odom) {
+KeepOutCircle Localizer::keepOut(double now_s, bool have_odometry, double odometry_stamp_s, const Pose& base_in_odom) {
   // Two bounds may hold the wearer: the odometry's prediction (while the estimate is trusted and the
   // odometry fresh), and the latest trusted fix made without odometry; the tighter one is the zone.
   std::string reason = untrustedReason();
@@ -257,12 +257,12 @@ KeepOut Localizer::keepOut(double now_s, bool have_odometry, double odometry_sta
     reason = "fix_too_old";
   }
   if (!have) {
-    KeepOut none;
+    KeepOutCircle none;
     none.reason = reason;
     return none;
   }
   if (!(sigma <= params_.fusion.max_position_sigma_m)) {
-    KeepOut none;
+    KeepOutCircle none;
     // A fix's bound grown past use while the odometry is silent: the silence is the cause to name.
     none.reason = reason == "odometry_silent" ? reason : "too_uncertain";
     none.sigma_m = sigma;

@@ -7,6 +7,7 @@
 #include <cmath>
 #include <cstring>
 #include <cstdio>
+#include <cstdlib>
 #include <fstream>
 #include <set>
 #include <sstream>
@@ -209,6 +210,43 @@ bool isBlankOrComment(const char* begin, const char* end) {
 // Parses one flow-style node line "  - {id: 1, x: 0.5, y: 2, yaw: 0}  # comment" strictly.
 // False on anything else; the caller then falls back to the full YAML parser, whose messages
 // name the problem.
+// A plain decimal number ([-]digits[.digits][e[+-]digits], no sign '+', no hex, inf or nan) in
+// [begin, end). std::from_chars for double needs libstdc++ 11; before it (gcc 9, Noetic's platform)
+// strtod reads the checked text. Under a locale whose decimal point is not '.' strtod stops early:
+// false, and the caller takes the full YAML path.
+bool parsePlainDouble(const char* begin, const char* end, double* out) {
+#if defined(__cpp_lib_to_chars) && __cpp_lib_to_chars >= 201611L
+  const auto r = std::from_chars(begin, end, *out);
+  return r.ec == std::errc() && r.ptr == end;
+#else
+  const char* p = begin;
+  if (p < end && *p == '-') ++p;
+  const char* digits = p;
+  while (p < end && *p >= '0' && *p <= '9') ++p;
+  bool any = p > digits;
+  if (p < end && *p == '.') {
+    const char* fraction = ++p;
+    while (p < end && *p >= '0' && *p <= '9') ++p;
+    any = any || p > fraction;
+  }
+  if (!any) return false;
+  if (p < end && (*p == 'e' || *p == 'E')) {
+    ++p;
+    if (p < end && (*p == '+' || *p == '-')) ++p;
+    const char* exponent = p;
+    while (p < end && *p >= '0' && *p <= '9') ++p;
+    if (p == exponent) return false;
+  }
+  if (p != end || end - begin > 63) return false;
+  char text[64];
+  std::memcpy(text, begin, static_cast<std::size_t>(end - begin));
+  text[end - begin] = '\0';
+  char* parsed_end = nullptr;
+  *out = std::strtod(text, &parsed_end);
+  return parsed_end == text + (end - begin);
+#endif
+}
+
 bool parseFlowNodeLine(const char* p, const char* end, GroundNode* node) {
   auto skipSpace = [&] {
     while (p < end && (*p == ' ' || *p == '\t')) ++p;
@@ -238,8 +276,7 @@ bool parseFlowNodeLine(const char* p, const char* end, GroundNode* node) {
       bit = 1;
     } else {
       double number = 0.0;
-      const auto r = std::from_chars(value, value_end, number);
-      if (r.ec != std::errc() || r.ptr != value_end || !std::isfinite(number)) return false;
+      if (!parsePlainDouble(value, value_end, &number) || !std::isfinite(number)) return false;
       // Out of bounds: the full path names it.
       if (key_len == 1 && key[0] == 'x' && withinBound(number, kMaxCoordinateM)) node->x = number, bit = 2;
       else if (key_len == 1 && key[0] == 'y' && withinBound(number, kMaxCoordinateM)) node->y = number, bit = 4;

@@ -23,6 +23,7 @@
 #include "ground_node_localization/code_reader.h"
 #include "ground_node_localization/grid_finder.h"
 #include "ground_node_localization/node_map.h"
+#include "ground_node_localization/zxing_decoder.h"
 #include "callback_guard.h"
 #include "ros_conversions.h"
 #include "nodelet_startup.h"
@@ -81,6 +82,17 @@ void CodeReaderNodelet::onInit() {
   ros::NodeHandle& nh = getNodeHandle();
   ros::NodeHandle& pnh = getPrivateNodeHandle();
   node_map_.reset(new NodeMap(loadNodeMapParam(pnh, getName())));
+  // The shipped defaults (cfg, config/default_params.yaml) ask for zxing. A build without zxing-cpp
+  // (Noetic's platform has none) starts with libdmtx instead of refusing every launch; a reconfigure
+  // to zxing at run time is still refused.
+  int requested_backend = Config::__getDefault__().decoder_backend;
+  pnh.getParam("decoder_backend", requested_backend);
+  if (requested_backend == CodeReader_zxing && !zxingAvailable()) {
+    NODELET_WARN("decoder_backend 1 (zxing) asked for, but this build has no zxing-cpp: decoding with libdmtx "
+                 "(decoder_backend 0), which identifies fewer nodes (README, decoders). Install libzxing-dev and "
+                 "rebuild with GROUND_NODE_LOCALIZATION_WITH_ZXING=ON, or set decoder_backend: 0 to silence this.");
+    pnh.setParam("decoder_backend", static_cast<int>(CodeReader_libdmtx));
+  }
   const Config config = startupConfig<Config>(pnh, getName(), "cfg/CodeReader.cfg");
   pending_params_ = toParams(config);
   pending_grid_params_ = gridParams(config);

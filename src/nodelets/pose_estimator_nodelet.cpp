@@ -431,7 +431,7 @@ void PoseEstimatorNodelet::publishKeepOut(bool have_odometry, const Pose& base_i
   msg.header.frame_id = map_frame_;
   // The zone describes now: the latest odometry carried to now by the speed bound (keep-out contract).
   msg.header.stamp = ros::Time::now();
-  KeepOut zone;
+  KeepOutCircle zone;
   {
     std::lock_guard<std::mutex> lock(state_mutex_);
     zone = localizer_->keepOut(msg.header.stamp.toSec(), have_odometry, odom_stamp.toSec(), base_in_odom);

@@ -18,6 +18,7 @@
 #include "ground_node_localization/node_map.h"
 #include "ground_node_localization/pipeline.h"
 #include "tool_options.h"
+#include "tool_json.h"
 
 using namespace ground_node_localization;
 
@@ -47,7 +48,7 @@ std::string baseName(const std::string& path) {
 }
 
 // Keys in the order of interface.md.
-using Json = nlohmann::ordered_json;
+using Json = ground_node_localization::OrderedJson;
 
 // A number with `digits` significant digits (the output stays short), null when it is not finite.
 Json number(double v, int digits) {

@@ -358,7 +358,7 @@ TEST(Localizer, KeepOutGrowsThenEmpties) {
   for (const Frame& f : frames) {
     if (f.t <= fix_t) continue;
     localizer.observeOdometry(f.t, f.base_in_odom);
-    const KeepOut k = localizer.keepOut(f.t, true, f.t, f.base_in_odom);
+    const KeepOutCircle k = localizer.keepOut(f.t, true, f.t, f.base_in_odom);
     if (!k.valid) {
       EXPECT_EQ(k.reason, "too_uncertain");
       EXPECT_GT(k.sigma_m, 0.3);
@@ -419,8 +419,8 @@ TEST(Localizer, WorksWithoutOdometry) {
   EXPECT_GT(poses, 10);
   EXPECT_GT(refused, 10);
   EXPECT_TRUE(confirmed);
-  const KeepOut at_fix = localizer.keepOut(last_fix, false, 0.0, Pose());
-  const KeepOut k = localizer.keepOut(last_fix + 0.1, false, 0.0, Pose());
+  const KeepOutCircle at_fix = localizer.keepOut(last_fix, false, 0.0, Pose());
+  const KeepOutCircle k = localizer.keepOut(last_fix + 0.1, false, 0.0, Pose());
   ASSERT_TRUE(k.valid);
   EXPECT_GT(at_fix.sigma_m, 0.005);
   EXPECT_NEAR(k.sigma_m - at_fix.sigma_m, 2.0 * 0.1, 1e-9);  // the default speed bound, 2 m/s
@@ -544,7 +544,7 @@ FaultRun runWithOdometryFault(unsigned seed, double fault_t, OdometryFn odometry
       score(f, r, &s);
       run.wrong += s.wrong;
     }
-    const KeepOut k = localizer.keepOut(f.t, last_odometry_t >= 0, last_odometry_t, last_odometry);
+    const KeepOutCircle k = localizer.keepOut(f.t, last_odometry_t >= 0, last_odometry_t, last_odometry);
     run.t.push_back(f.t);
     run.reasons.push_back(k.valid ? "" : k.reason);
     if (k.valid) {
@@ -619,13 +619,13 @@ TEST(Localizer, KeepOutSigmaCountsTheOdometryAge) {
     if (localizer.trusted() && f.t > 5) break;
   }
   ASSERT_TRUE(localizer.trusted());
-  const KeepOut fresh = localizer.keepOut(last->t, true, last->t, last->base_in_odom);
-  const KeepOut aged = localizer.keepOut(last->t + 0.15, true, last->t, last->base_in_odom);
+  const KeepOutCircle fresh = localizer.keepOut(last->t, true, last->t, last->base_in_odom);
+  const KeepOutCircle aged = localizer.keepOut(last->t + 0.15, true, last->t, last->base_in_odom);
   ASSERT_TRUE(fresh.valid && aged.valid);
   EXPECT_NEAR(aged.sigma_m - fresh.sigma_m, 2.0 * 0.15, 1e-9);
   // Odometry newer than the zone's stamp (the tf timer read the clock before the transform arrived):
   // the wearer may be that far back along the walk, so the sigma grows just the same.
-  const KeepOut ahead = localizer.keepOut(last->t - 0.1, true, last->t, last->base_in_odom);
+  const KeepOutCircle ahead = localizer.keepOut(last->t - 0.1, true, last->t, last->base_in_odom);
   ASSERT_TRUE(ahead.valid);
   EXPECT_NEAR(ahead.sigma_m - fresh.sigma_m, 2.0 * 0.1, 1e-9);
   EXPECT_EQ(localizer.keepOut(last->t + 0.25, true, last->t, last->base_in_odom).reason, "odometry_silent");

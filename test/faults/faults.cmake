@@ -14,7 +14,7 @@ function(add_fault_walk name scenario seed duration_s)
   add_custom_command(OUTPUT ${FAULT_BAG_DIR}/${name}.bag
     COMMAND ${CMAKE_COMMAND} -E make_directory ${FAULT_BAG_DIR}
     COMMAND $<TARGET_FILE:${GNL_SIMULATE}> --scenario ${scenario} --seed ${seed} --duration ${duration_s}
-            --out ${FAULT_BAG_DIR}/${name}.bag --quiet ${ARGN}
+            --out ${FAULT_BAG_DIR}/${name}.bag --quiet --no-decode-stats ${ARGN}
     DEPENDS ${GNL_SIMULATE}
     COMMENT "Rendering fault walk ${name} (${scenario}, seed ${seed}, ${duration_s} s)" VERBATIM)
 endfunction()

@@ -36,6 +36,8 @@
 #include "ground_node_localization/sim/walker.h"
 #include "sim_bag_messages.h"
 #include "simulate_fleet.h"
+#include "tool_json.h"
+#include "tool_options.h"
 
 namespace sim = ground_node_localization::sim;
 using ground_node_localization::NodeMap;
@@ -54,51 +56,9 @@ const char* kUsage =
     "map) and FILE_truth.csv; stills mode writes DIR/still_NNNN.png, camera.yaml, nodes.yaml and\n"
     "truth.json. A statistics line ends every run.\n"
     "\n"
-    "scenarios: slow fast backward crouch standing lowlight mixed\n"
-    "\n"
-    "options (defaults in brackets):\n"
-    "  --scenario NAME            kind of walk and light [slow]\n"
-    "  --seed N                   everything random derives from it [1]\n"
-    "  --duration S               seconds of walk (bag mode) [30]\n"
-    "  --rate HZ                  camera frame rate, 5..30 [15]\n"
-    "  --width PX --height PX     image size [1280 1024]\n"
-    "  --focal PX                 true focal length [2400]\n"
-    "  --lux L --exposure-ms MS --gain G   override the scenario's light (gain <= 0: auto)\n"
-    "  --warehouse-length M --warehouse-width M --node-spacing M   [24 18 1.2]\n"
-    "  --no-rack-shadows          racks cast no shadows (and ceiling lights are even)\n"
-    "  --no-racks                 an open floor: no rack blocks, lane lines or shadows\n"
-    "  --survey-error-m M         per-axis std of surveyed node positions [0.002]\n"
-    "  --survey-error-deg D       std of surveyed node headings [0.2]\n"
-    "  --calib-focal-error R      |fx_cal/fx - 1| of camera_info [0.003]\n"
-    "  --calib-pp-error-px P      principal point offset of camera_info [1.5]\n"
-    "  --calib-distortion-error K |k1_cal - k1|, |k2_cal - k2| [0.004]\n"
-    "  --mount-error-m M --mount-error-deg D   /tf_static mount vs the true one [0.005 0.3]\n"
-    "  --vo-scale-error R         |VO distance / true distance - 1| [0.02]\n"
-    "  --vo-heading-rw-deg D      VO heading random walk, deg/sqrt(s) [0.3]\n"
-    "  --exact                    every error amount above 0 (unit tests)\n"
-    "  --compressed png|jpeg[:Q]  (bag mode) the images as sensor_msgs/CompressedImage on\n"
-    "                             /camera/image_raw/compressed instead of raw (format as compressed_image_transport\n"
-    "                             writes it; JPEG quality Q 1..100 [80]; PNG is lossless) [raw]\n"
-    "  --plant-misreads K         K real stickers print, in all 8 codes, the well-formed id of another\n"
-    "                             node of the map at least 5 m away, while the node map lists them\n"
-    "                             under their true id and place (wrong but valid reads). Bag mode:\n"
-    "                             K nodes the camera sees whole, spread over the walk, none seen\n"
-    "                             whole in its first 3 s; listed in FILE_planted.csv (true_id,shown_id).\n"
-    "                             Stills mode: the nodes of K stills, spread over them; listed in\n"
-    "                             DIR/planted.csv and as \"shown_id\" in their truth.json entries.\n"
-    "                             _truth.csv and truth.json keep the true ids. Chosen from the seed [0]\n"
-    "  --plant-offset DX,DY       with --plant-misreads K (bag mode): the K planted stickers are K nodes\n"
-    "                             seen whole one after another (from a third into the walk), each printing\n"
-    "                             the id of the node found DX, DY metres (map x, y) from its true place, so\n"
-    "                             that they agree with each other on one wrong relocation\n"
-    "  --plant-start              (bag mode) the node the walk starts over (the first seen whole) prints\n"
-    "                             the id of a node at least 5 m away; listed first in FILE_planted.csv\n"
-    "  --workers N                (bag mode) N workers walk the warehouse at once, each in its namespace with\n"
-    "                             prefixed frames (worker_01/...) and FILE_worker_01_truth.csv (simulate_fleet.h);\n"
-    "                             without it one worker in the plain layout [0]\n"
-    "  --no-decode-stats          skip the libdmtx pass of the statistics\n"
-    "  --quiet                    no progress line\n"
-    "  --help\n";
+    "scenarios: slow fast backward crouch standing lowlight mixed\n";
+
+const char* kEpilog = "\nExit status: 0 done, 1 a render or write failure, 2 bad arguments.\n";
 
 struct Options {
   std::string scenario = "slow";
@@ -127,116 +87,167 @@ struct Options {
   int workers = 0;  // --workers N >= 1: a fleet bag (simulate_fleet.h); 0: the plain layout
 };
 
-struct UsageError : std::runtime_error {
-  using std::runtime_error::runtime_error;
-};
+namespace po = ground_node_localization::tool_options::po;
+using ground_node_localization::tool_options::formatNumber;
+using ground_node_localization::tool_options::ranged;
+using ground_node_localization::tool_options::rangedInteger;
 
-double parseNumber(const std::string& flag, const std::string& text) {
+[[noreturn]] void refuse(const std::string& reason) {
+  ground_node_localization::tool_options::refuse("simulate", reason);
+}
+
+enum class Bound { kAny, kNonNegative, kPositive };
+
+// A finite number bounded below only (ranged() wants both ends); lexical_cast alone takes "inf" and "nan".
+po::typed_value<double>* number(double* target, const char* name, Bound bound) {
+  return po::value<double>(target)->notifier([name, bound](double v) {
+    const std::string flag = std::string("--") + name;
+    if (!std::isfinite(v)) throw po::error(flag + " must be a finite number, not " + formatNumber(v));
+    if (bound == Bound::kPositive && !(v > 0)) throw po::error(flag + " must be > 0, not " + formatNumber(v));
+    if (bound == Bound::kNonNegative && v < 0) throw po::error(flag + " must be >= 0, not " + formatNumber(v));
+  });
+}
+
+// The same with the current value as the default; shown as "0.002", not in lexical_cast's 17 digits.
+po::typed_value<double>* numberOr(double* target, const char* name, Bound bound) {
+  return number(target, name, bound)->default_value(*target, formatNumber(*target));
+}
+
+// The numbers inside --compressed jpeg:Q and --plant-offset DX,DY: finite, nothing after them, read by std::stod.
+bool readNumber(const std::string& text, double* value) {
   std::size_t used = 0;
-  double value = 0;
   try {
-    value = std::stod(text, &used);
+    *value = std::stod(text, &used);
   } catch (const std::exception&) {
-    used = 0;
+    return false;
   }
-  if (used != text.size() || !std::isfinite(value)) throw UsageError("bad value for " + flag + ": '" + text + "'");
-  return value;
+  return used == text.size() && std::isfinite(*value);
 }
 
 Options parse(int argc, char** argv) {
   Options o;
-  bool exact = false;
-  std::map<std::string, std::string> seen;
-  for (int i = 1; i < argc; ++i) {
-    const std::string flag = argv[i];
-    if (flag == "--help" || flag == "-h") {
-      std::cout << kUsage;
-      std::exit(0);
+  bool exact = false, no_decode_stats = false, no_rack_shadows = false, no_racks = false;
+  long long seed = static_cast<long long>(o.seed), count = o.count, width = o.width, height = o.height;
+  long long plant_misreads = o.plant_misreads, workers = 0;
+  // Degrees on the command line, radians in the options: converted below when given.
+  double survey_deg = o.warehouse.survey_yaw_sigma_rad / kDeg, mount_deg = o.mount_error_rad / kDeg;
+  double vo_heading_deg = o.odometry.heading_random_walk / kDeg;
+  std::string plant_offset;
+  po::options_description options("options", 120);
+  options.add_options()
+      ("scenario", po::value(&o.scenario)->value_name("NAME")->default_value(o.scenario), "kind of walk and light")
+      ("seed", rangedInteger(&seed, 0, 9000000000000000LL, "seed")->value_name("N")->default_value(seed),
+       "everything random derives from it")
+      ("duration", numberOr(&o.duration_s, "duration", Bound::kPositive)->value_name("S"),
+       "seconds of walk (bag mode)")
+      ("out", po::value(&o.out)->value_name("FILE.bag"), "bag mode: the bag to write (with FILE_nodes.yaml, "
+       "FILE_truth.csv)")
+      ("stills", po::value(&o.stills_dir)->value_name("DIR"), "stills mode: the directory to write")
+      ("count", rangedInteger(&count, 1, 100000, "count")->value_name("N")->default_value(count),
+       "stills to render (stills mode)")
+      ("rate", ranged(&o.rate_hz, 5.0, 30.0, "rate")->value_name("HZ")->default_value(o.rate_hz),
+       "camera frame rate, 5..30 (ground-node.md)")
+      ("width", rangedInteger(&width, 64, 8192, "width")->value_name("PX")->default_value(width), "image width")
+      ("height", rangedInteger(&height, 64, 8192, "height")->value_name("PX")->default_value(height), "image height")
+      ("focal", numberOr(&o.focal_px, "focal", Bound::kPositive)->value_name("PX"), "true focal length")
+      ("lux", number(&o.lux, "lux", Bound::kPositive)->value_name("L"), "override the scenario's light")
+      ("exposure-ms", number(&o.exposure_ms, "exposure-ms", Bound::kPositive)->value_name("MS"),
+       "override the scenario's exposure")
+      ("gain", number(&o.gain, "gain", Bound::kAny)->value_name("G"), "override the scenario's gain (<= 0: auto)")
+      ("warehouse-length", numberOr(&o.warehouse.length_m, "warehouse-length", Bound::kPositive)->value_name("M"),
+       "warehouse length")
+      ("warehouse-width", numberOr(&o.warehouse.width_m, "warehouse-width", Bound::kPositive)->value_name("M"),
+       "warehouse width")
+      ("node-spacing", numberOr(&o.warehouse.node_spacing_m, "node-spacing", Bound::kPositive)->value_name("M"),
+       "distance between ground nodes")
+      ("no-rack-shadows", po::bool_switch(&no_rack_shadows), "racks cast no shadows (and ceiling lights are even)")
+      ("no-racks", po::bool_switch(&no_racks), "an open floor: no rack blocks, lane lines or shadows")
+      ("survey-error-m",
+       numberOr(&o.warehouse.survey_position_sigma_m, "survey-error-m", Bound::kNonNegative)->value_name("M"),
+       "per-axis std of surveyed node positions")
+      ("survey-error-deg", numberOr(&survey_deg, "survey-error-deg", Bound::kNonNegative)->value_name("D"),
+       "std of surveyed node headings")
+      ("calib-focal-error",
+       numberOr(&o.calibration.focal_relative, "calib-focal-error", Bound::kNonNegative)->value_name("R"),
+       "|fx_cal/fx - 1| of camera_info")
+      ("calib-pp-error-px",
+       numberOr(&o.calibration.principal_point_px, "calib-pp-error-px", Bound::kNonNegative)->value_name("P"),
+       "principal point offset of camera_info")
+      ("calib-distortion-error",
+       numberOr(&o.calibration.distortion, "calib-distortion-error", Bound::kNonNegative)->value_name("K"),
+       "|k1_cal - k1|, |k2_cal - k2|")
+      ("mount-error-m", numberOr(&o.mount_error_m, "mount-error-m", Bound::kNonNegative)->value_name("M"),
+       "/tf_static mount position vs the true one")
+      ("mount-error-deg", numberOr(&mount_deg, "mount-error-deg", Bound::kNonNegative)->value_name("D"),
+       "/tf_static mount rotation vs the true one")
+      ("vo-scale-error", numberOr(&o.odometry.scale_error, "vo-scale-error", Bound::kNonNegative)->value_name("R"),
+       "|VO distance / true distance - 1|")
+      ("vo-heading-rw-deg", numberOr(&vo_heading_deg, "vo-heading-rw-deg", Bound::kNonNegative)->value_name("D"),
+       "VO heading random walk, deg/sqrt(s)")
+      ("exact", po::bool_switch(&exact), "every error amount above 0 (unit tests)")
+      ("compressed", po::value(&o.compressed)->value_name("png|jpeg[:Q]"),
+       "(bag mode) the images as sensor_msgs/CompressedImage on /camera/image_raw/compressed instead of raw (format "
+       "as compressed_image_transport writes it; JPEG quality Q 1..100 [80]; PNG is lossless) [raw]")
+      ("plant-misreads", rangedInteger(&plant_misreads, 0, 10000, "plant-misreads")->value_name("K")->default_value(0),
+       "K real stickers print, in all 8 codes, the well-formed id of another node of the map at least 5 m away, "
+       "while the node map lists them under their true id and place (wrong but valid reads). Bag mode: K nodes the "
+       "camera sees whole, spread over the walk, none seen whole in its first 3 s; listed in FILE_planted.csv "
+       "(true_id,shown_id). Stills mode: the nodes of K stills, spread over them; listed in DIR/planted.csv and as "
+       "\"shown_id\" in their truth.json entries. _truth.csv and truth.json keep the true ids. Chosen from the seed")
+      ("plant-offset", po::value(&plant_offset)->value_name("DX,DY"),
+       "with --plant-misreads K (bag mode): the K planted stickers are K nodes seen whole one after another (from a "
+       "third into the walk), each printing the id of the node found DX, DY metres (map x, y) from its true place, so "
+       "that they agree with each other on one wrong relocation")
+      ("plant-start", po::bool_switch(&o.plant_start),
+       "(bag mode) the node the walk starts over (the first seen whole) prints the id of a node at least 5 m away; "
+       "listed first in FILE_planted.csv")
+      ("workers", rangedInteger(&workers, 1, 99, "workers")->value_name("N"),
+       "(bag mode) N workers walk the warehouse at once, each in its namespace with prefixed frames (worker_01/...) "
+       "and FILE_worker_01_truth.csv (simulate_fleet.h); without it one worker in the plain layout")
+      ("no-decode-stats", po::bool_switch(&no_decode_stats), "skip the libdmtx pass of the statistics")
+      ("quiet", po::bool_switch(&o.quiet), "no progress line");
+  const po::variables_map values =
+      ground_node_localization::tool_options::parseOrExit("simulate", argc, argv, options, kUsage, kEpilog).values;
+  const auto given = [&values](const char* name) { return values.count(name) && !values[name].defaulted(); };
+  o.seed = static_cast<std::uint64_t>(seed);
+  o.count = static_cast<int>(count);
+  o.width = static_cast<int>(width);
+  o.height = static_cast<int>(height);
+  o.plant_misreads = static_cast<int>(plant_misreads);
+  o.workers = static_cast<int>(workers);
+  o.decode_stats = !no_decode_stats;
+  o.floor.shadows = !no_rack_shadows;
+  o.warehouse.racks = !no_racks;
+  // Only when given: the defaults stay the library's radians, unrounded by a trip through degrees.
+  if (given("survey-error-deg")) o.warehouse.survey_yaw_sigma_rad = survey_deg * kDeg;
+  if (given("mount-error-deg")) o.mount_error_rad = mount_deg * kDeg;
+  if (given("vo-heading-rw-deg")) o.odometry.heading_random_walk = vo_heading_deg * kDeg;
+  if (given("compressed")) {
+    const std::string value = o.compressed;
+    const std::size_t colon = value.find(':');
+    o.compressed = value.substr(0, colon);
+    if (o.compressed == "jpg") o.compressed = "jpeg";
+    if (o.compressed != "png" && o.compressed != "jpeg")
+      refuse("--compressed must be png or jpeg[:QUALITY], not '" + value + "'");
+    if (colon != std::string::npos) {
+      if (o.compressed != "jpeg") refuse("--compressed png takes no quality, not '" + value + "'");
+      double q = 0;
+      const std::string quality = value.substr(colon + 1);
+      if (!readNumber(quality, &q)) refuse("bad value for --compressed: '" + quality + "'");
+      if (q < 1 || q > 100 || q != std::floor(q))
+        refuse("--compressed jpeg:QUALITY wants a whole number 1..100, not '" + value + "'");
+      o.jpeg_quality = static_cast<int>(q);
     }
-    if (flag == "--exact") { exact = true; continue; }
-    if (flag == "--no-decode-stats") { o.decode_stats = false; continue; }
-    if (flag == "--quiet") { o.quiet = true; continue; }
-    if (flag == "--no-rack-shadows") { o.floor.shadows = false; continue; }
-    if (flag == "--no-racks") { o.warehouse.racks = false; continue; }
-    if (flag == "--plant-start") { o.plant_start = true; continue; }
-    if (i + 1 >= argc) throw UsageError("missing value after " + flag);
-    const std::string value = argv[++i];
-    const auto number = [&]() { return parseNumber(flag, value); };
-    const auto positive = [&]() {
-      const double v = number();
-      if (!(v > 0)) throw UsageError(flag + " must be > 0, not " + value);
-      return v;
-    };
-    const auto non_negative = [&]() {
-      const double v = number();
-      if (v < 0) throw UsageError(flag + " must be >= 0, not " + value);
-      return v;
-    };
-    if (flag == "--scenario") o.scenario = value;
-    else if (flag == "--seed") {
-      const double v = number();
-      if (v < 0 || v != std::floor(v) || v > 9e15)
-        throw UsageError("--seed must be a non-negative integer, not " + value);
-      o.seed = static_cast<std::uint64_t>(v);
-    } else if (flag == "--duration") o.duration_s = positive();
-    else if (flag == "--out") o.out = value;
-    else if (flag == "--stills") o.stills_dir = value;
-    else if (flag == "--count") {
-      const double v = positive();
-      if (v != std::floor(v) || v > 100000) throw UsageError("--count must be a whole number, not " + value);
-      o.count = static_cast<int>(v);
-    } else if (flag == "--rate") {
-      o.rate_hz = positive();
-      if (o.rate_hz < 5 || o.rate_hz > 30) throw UsageError("--rate must be 5..30 Hz (ground-node.md), not " + value);
-    } else if (flag == "--width") o.width = static_cast<int>(positive());
-    else if (flag == "--height") o.height = static_cast<int>(positive());
-    else if (flag == "--focal") o.focal_px = positive();
-    else if (flag == "--lux") o.lux = positive();
-    else if (flag == "--exposure-ms") o.exposure_ms = positive();
-    else if (flag == "--gain") o.gain = number();
-    else if (flag == "--warehouse-length") o.warehouse.length_m = positive();
-    else if (flag == "--warehouse-width") o.warehouse.width_m = positive();
-    else if (flag == "--node-spacing") o.warehouse.node_spacing_m = positive();
-    else if (flag == "--survey-error-m") o.warehouse.survey_position_sigma_m = non_negative();
-    else if (flag == "--survey-error-deg") o.warehouse.survey_yaw_sigma_rad = non_negative() * kDeg;
-    else if (flag == "--calib-focal-error") o.calibration.focal_relative = non_negative();
-    else if (flag == "--calib-pp-error-px") o.calibration.principal_point_px = non_negative();
-    else if (flag == "--calib-distortion-error") o.calibration.distortion = non_negative();
-    else if (flag == "--mount-error-m") o.mount_error_m = non_negative();
-    else if (flag == "--mount-error-deg") o.mount_error_rad = non_negative() * kDeg;
-    else if (flag == "--vo-scale-error") o.odometry.scale_error = non_negative();
-    else if (flag == "--vo-heading-rw-deg") o.odometry.heading_random_walk = non_negative() * kDeg;
-    else if (flag == "--compressed") {
-      const std::size_t colon = value.find(':');
-      o.compressed = value.substr(0, colon);
-      if (o.compressed == "jpg") o.compressed = "jpeg";
-      if (o.compressed != "png" && o.compressed != "jpeg")
-        throw UsageError("--compressed must be png or jpeg[:QUALITY], not '" + value + "'");
-      if (colon != std::string::npos) {
-        if (o.compressed != "jpeg") throw UsageError("--compressed png takes no quality, not '" + value + "'");
-        const double q = parseNumber(flag, value.substr(colon + 1));
-        if (q < 1 || q > 100 || q != std::floor(q))
-          throw UsageError("--compressed jpeg:QUALITY wants a whole number 1..100, not '" + value + "'");
-        o.jpeg_quality = static_cast<int>(q);
-      }
-    } else if (flag == "--plant-misreads") {
-      const double v = non_negative();
-      if (v != std::floor(v) || v > 10000) throw UsageError("--plant-misreads must be a whole number, not " + value);
-      o.plant_misreads = static_cast<int>(v);
-    } else if (flag == "--plant-offset") {
-      const std::size_t comma = value.find(',');
-      if (comma == std::string::npos) throw UsageError("--plant-offset wants DX,DY in metres, not '" + value + "'");
-      o.plant_offset = true;
-      o.plant_offset_x_m = parseNumber(flag, value.substr(0, comma));
-      o.plant_offset_y_m = parseNumber(flag, value.substr(comma + 1));
-      if (std::hypot(o.plant_offset_x_m, o.plant_offset_y_m) < 0.5)
-        throw UsageError("--plant-offset must move the stickers at least 0.5 m, not " + value);
-    } else if (flag == "--workers") {
-      const double v = positive();
-      if (v != std::floor(v) || v > 99) throw UsageError("--workers must be a whole number 1..99, not " + value);
-      o.workers = static_cast<int>(v);
-    }
-    else throw UsageError("unknown option " + flag + " (see --help)");
+  }
+  if (given("plant-offset")) {
+    const std::size_t comma = plant_offset.find(',');
+    if (comma == std::string::npos) refuse("--plant-offset wants DX,DY in metres, not '" + plant_offset + "'");
+    o.plant_offset = true;
+    const std::string dx = plant_offset.substr(0, comma), dy = plant_offset.substr(comma + 1);
+    if (!readNumber(dx, &o.plant_offset_x_m)) refuse("bad value for --plant-offset: '" + dx + "'");
+    if (!readNumber(dy, &o.plant_offset_y_m)) refuse("bad value for --plant-offset: '" + dy + "'");
+    if (std::hypot(o.plant_offset_x_m, o.plant_offset_y_m) < 0.5)
+      refuse("--plant-offset must move the stickers at least 0.5 m, not " + plant_offset);
   }
   if (exact) {
     o.warehouse.survey_position_sigma_m = o.warehouse.survey_yaw_sigma_rad = 0;
@@ -244,22 +255,24 @@ Options parse(int argc, char** argv) {
     o.mount_error_m = o.mount_error_rad = 0;
     o.odometry.scale_error = o.odometry.heading_random_walk = 0;
   }
-  if (o.out.empty() == o.stills_dir.empty()) throw UsageError("give exactly one of --out FILE.bag and --stills DIR");
+  if (o.out.empty() == o.stills_dir.empty()) refuse("give exactly one of --out FILE.bag and --stills DIR");
   if (!o.out.empty() && (o.out.size() < 5 || o.out.substr(o.out.size() - 4) != ".bag"))
-    throw UsageError("--out must name a .bag file, not '" + o.out + "'");
+    refuse("--out must name a .bag file, not '" + o.out + "'");
   if (!o.compressed.empty() && !o.stills_dir.empty())
-    throw UsageError("--compressed is for bag mode (--out); stills are PNG files");
+    refuse("--compressed is for bag mode (--out); stills are PNG files");
   if (!o.compressed.empty() && o.workers > 0)
-    throw UsageError("--compressed is for the single-worker bag; the fleet bag (--workers) writes raw images");
+    refuse("--compressed is for the single-worker bag; the fleet bag (--workers) writes raw images");
   if (o.plant_offset && o.plant_misreads <= 0)
-    throw UsageError("--plant-offset needs --plant-misreads K (how many stickers agree on the offset)");
+    refuse("--plant-offset needs --plant-misreads K (how many stickers agree on the offset)");
   if ((o.plant_offset || o.plant_start) && !o.stills_dir.empty())
-    throw UsageError("--plant-offset and --plant-start are for bag mode (--out)");
+    refuse("--plant-offset and --plant-start are for bag mode (--out)");
   if (o.workers > 0 && (!o.stills_dir.empty() || o.plant_misreads > 0 || o.plant_start))
-    throw UsageError("--workers is for bag mode (--out) without planted stickers");
-  if (o.width < 64 || o.height < 64 || o.width > 8192 || o.height > 8192)
-    throw UsageError("image size must be 64..8192 px");
-  sim::scenarioByName(o.scenario);  // throws std::invalid_argument naming the known ones
+    refuse("--workers is for bag mode (--out) without planted stickers");
+  try {
+    sim::scenarioByName(o.scenario);  // throws std::invalid_argument naming the known ones
+  } catch (const std::invalid_argument& e) {
+    refuse(e.what());
+  }
   return o;
 }
 
@@ -269,7 +282,7 @@ using namespace ground_node_localization::sim_bag;
 std::string baseName(const std::string& bag_path) { return bag_path.substr(0, bag_path.size() - 4); }
 
 // truth.json through nlohmann-json: keys in the order written, NaN as null.
-using Json = nlohmann::ordered_json;
+using Json = ground_node_localization::OrderedJson;
 
 Json jsonPose(const sim::Pose& p) {
   const auto q = p.quaternion();
@@ -665,12 +678,7 @@ int main(int argc, char** argv) {
   mallopt(M_TRIM_THRESHOLD, 1 << 30);
   cv::setNumThreads(1);  // the speed figure is per core; bytes do not depend on it
   RunContext run;
-  try {
-    run.options = parse(argc, argv);
-  } catch (const std::exception& e) {
-    std::fprintf(stderr, "simulate: %s\n", e.what());
-    return 2;
-  }
+  run.options = parse(argc, argv);  // a bad argument ends here: one line, exit 2
   try {
     const Options& o = run.options;
     run.scenario = sim::scenarioByName(o.scenario);

@@ -187,12 +187,15 @@ if(CATKIN_ENABLE_TESTING)
   find_package(rostest REQUIRED)
   find_package(roslaunch REQUIRED)
   # Every launch file parses with its arguments unset; the user-facing ones also with real values.
+  # The values are package-relative: the check only parses them (node_map and bag are parameter
+  # values there), and catkin names the check's target after them, where an absolute path of a deep
+  # workspace makes a file name longer than 255 bytes.
   roslaunch_add_file_check(launch/include IGNORE_UNSET_ARGS)
   roslaunch_add_file_check(launch/manager.launch)
-  roslaunch_add_file_check(launch/localization.launch node_map:=${CMAKE_CURRENT_SOURCE_DIR}/test/data/small_nodes.yaml)
+  roslaunch_add_file_check(launch/localization.launch node_map:=test/data/small_nodes.yaml)
   # With bag:= given, demo.launch renders nothing while it is read.
-  roslaunch_add_file_check(launch/demo.launch bag:=${CMAKE_CURRENT_SOURCE_DIR}/test/data/demo.bag)
-  roslaunch_add_file_check(launch/node_map.launch node_map:=${CMAKE_CURRENT_SOURCE_DIR}/test/data/small_nodes.yaml)
+  roslaunch_add_file_check(launch/demo.launch bag:=test/data/demo.bag)
+  roslaunch_add_file_check(launch/node_map.launch node_map:=test/data/small_nodes.yaml)
 
   gnl_add_gtest(test_node_map test/core/test_node_map.cpp)
   target_link_libraries(${PROJECT_NAME}_test_node_map ${PROJECT_NAME}_core gtest_main)
@@ -361,7 +364,7 @@ if(CATKIN_ENABLE_TESTING)
   target_link_libraries(${PROJECT_NAME}_test_tf_router ${PROJECT_NAME}_core gtest_main)
   gnl_add_gtest(test_sim_fleet test/core/test_sim_fleet.cpp)
   target_link_libraries(${PROJECT_NAME}_test_sim_fleet ${PROJECT_NAME}_sim gtest_main)
-  roslaunch_add_file_check(launch/fleet.launch node_map:=${CMAKE_CURRENT_SOURCE_DIR}/test/data/small_nodes.yaml count:=3)
+  roslaunch_add_file_check(launch/fleet.launch node_map:=test/data/small_nodes.yaml count:=3)
 
   # The 3-worker bag: rendered in this tree even when GNL_TEST_BAG_DIR names another tree's bags
   # (those hold the single-worker walks only). 10 s of slow walk at 5 Hz, 150 frames in all.
@@ -414,6 +417,12 @@ if(CATKIN_ENABLE_TESTING)
   catkin_run_tests_target(compressed_bag standalone compressed_bag_standalone.xml
     COMMAND "/usr/bin/python3 ${CMAKE_CURRENT_SOURCE_DIR}/test/ros/test_compressed_bag.py --raw ${TEST_BAG_DIR}/standing.bag --png ${GNL_COMPRESSED_BAG_DIR}/standing_png.bag --jpeg ${GNL_COMPRESSED_BAG_DIR}/standing_jpeg95.bag --node-map ${TEST_BAG_DIR}/standing_nodes.yaml --localize-bag $<TARGET_FILE:${GNL_LOCALIZE_BAG}> --params ${CMAKE_CURRENT_SOURCE_DIR}/test/data/trust_first_decoded_node.yaml --min-jpeg-fraction 0.95 --gtest_output=xml:${CATKIN_TEST_RESULTS_DIR}/${PROJECT_NAME}/compressed_bag_standalone.xml"
     DEPENDENCIES ${GNL_LOCALIZE_BAG} ${PROJECT_NAME}_compressed_test_bags test_bags)
+  # Live: the production launch with image_transport:=compressed on the PNG bag, the accuracy checks of
+  # localization_bag (Debian has no compressed plugin: the NodeDetector's own decoding of /compressed).
+  add_bag_rostest(localization_bag_compressed test/localization_bag.test
+    DEPENDENCIES ${GNL_TEST_LOCALIZATION_BAG} ${PROJECT_NAME}_compressed_test_bags test_bags
+    ARGS bag:=${GNL_COMPRESSED_BAG_DIR}/standing_png.bag node_map:=${TEST_BAG_DIR}/standing_nodes.yaml
+         image_transport:=compressed test_name:=localization_bag_compressed_accuracy)
   # localize_bag beside a running roscore of the test's own: that master's parameters and topics stay as
   # they were, with and without --master; bad arguments, a corrupt bag, a full disk and signals end with
   # one line, a non-zero status and no private master left behind.

@@ -15,6 +15,7 @@
 #include <rosbag/bag.h>
 #include <rosbag/view.h>
 #include <nav_msgs/Odometry.h>
+#include <sensor_msgs/CompressedImage.h>
 #include <sensor_msgs/Image.h>
 #include <tf2_ros/buffer.h>
 #include <tf2_ros/transform_listener.h>
@@ -51,9 +52,11 @@ class BagRun {
       const auto truth = m.instantiate<geometry_msgs::PoseStamped>();
       if (truth) truth_[truth->header.stamp.toNSec()] = truth->pose;
     }
-    for (const rosbag::MessageInstance& m : rosbag::View(bag, rosbag::TopicQuery(std::string("/camera/image_raw")))) {
-      const auto image = m.instantiate<sensor_msgs::Image>();
-      if (image) image_stamps_.push_back(image->header.stamp);
+    // Raw images, or a recording's CompressedImage (image_transport:=compressed).
+    const std::vector<std::string> image_topics = {"/camera/image_raw", "/camera/image_raw/compressed"};
+    for (const rosbag::MessageInstance& m : rosbag::View(bag, rosbag::TopicQuery(image_topics))) {
+      if (const auto image = m.instantiate<sensor_msgs::Image>()) image_stamps_.push_back(image->header.stamp);
+      if (const auto image = m.instantiate<sensor_msgs::CompressedImage>()) image_stamps_.push_back(image->header.stamp);
     }
     for (const rosbag::MessageInstance& m : rosbag::View(bag, rosbag::TopicQuery(std::string("/vo/odom")))) {
       const auto odom = m.instantiate<nav_msgs::Odometry>();

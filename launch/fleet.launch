@@ -47,13 +47,16 @@
     <arg name="tf_demux" value="$(arg tf_demux)"/>
   </include>
 
-  <!-- Standalone, not in a worker's manager: a worker's crash must not take the fleet's tf with it. -->
+  <!-- Standalone, not in a worker's manager: a worker's crash must not take the fleet's tf with it.
+       GNL_LAUNCH_PREFIX: a sanitizer run preloads its runtime into Debian's (uninstrumented) nodelet. -->
   <node if="$(arg tf_demux)" pkg="nodelet" type="nodelet" name="tf_demultiplexer" output="screen"
-        args="standalone ground_node_localization/TfDemultiplexer" required="true">
+        args="standalone ground_node_localization/TfDemultiplexer" required="true"
+        launch-prefix="$(optenv GNL_LAUNCH_PREFIX)">
     <param name="workers" value="$(eval tf_workers if tf_workers.strip() else worker_list)"/>
   </node>
   <node if="$(arg aggregator)" pkg="nodelet" type="nodelet" name="keep_out_aggregator" output="screen"
-        args="standalone ground_node_localization/KeepOutAggregator" required="true">
+        args="standalone ground_node_localization/KeepOutAggregator" required="true"
+        launch-prefix="$(optenv GNL_LAUNCH_PREFIX)">
     <param name="workers" value="$(arg worker_list)"/>
     <param name="map_frame" value="$(arg map_frame)"/>
     <param name="tf_rate" value="$(arg tf_rate)"/>

@@ -66,6 +66,7 @@ add_library(${PROJECT_NAME}_core
   src/core/node_detector.cpp
   src/core/node_map.cpp
   src/core/node_model.cpp
+  src/core/node_tracker.cpp
   src/core/odometry_fusion.cpp
   src/core/pipeline.cpp
   src/core/pipeline_types.cpp
@@ -123,6 +124,8 @@ if(CATKIN_ENABLE_TESTING)
   target_link_libraries(${PROJECT_NAME}_test_sim_still ${PROJECT_NAME}_sim gtest_main)
   gnl_add_gtest(test_sim_walk test/core/test_sim_walk.cpp)
   target_link_libraries(${PROJECT_NAME}_test_sim_walk ${PROJECT_NAME}_sim gtest_main)
+  gnl_add_gtest(test_node_tracker test/core/test_node_tracker.cpp)
+  target_link_libraries(${PROJECT_NAME}_test_node_tracker ${PROJECT_NAME}_sim gtest_main)
   gnl_add_gtest(test_sim_bag test/core/test_sim_bag.cpp)
   target_include_directories(${PROJECT_NAME}_test_sim_bag PRIVATE ${catkin_INCLUDE_DIRS})
   target_link_libraries(${PROJECT_NAME}_test_sim_bag ${PROJECT_NAME}_sim ${catkin_LIBRARIES} yaml-cpp gtest_main)
@@ -156,7 +159,7 @@ target_link_libraries(${PROJECT_NAME}_benchmark_node_map ${PROJECT_NAME}_core)
 add_executable(${PROJECT_NAME}_detect_image src/tools/detect_image.cpp)
 gnl_short_output_name(${PROJECT_NAME}_detect_image detect_image)
 target_link_libraries(${PROJECT_NAME}_detect_image ${PROJECT_NAME}_core)
-add_executable(${PROJECT_NAME}_benchmark_pipeline src/tools/benchmark_pipeline.cpp)
+add_executable(${PROJECT_NAME}_benchmark_pipeline src/tools/benchmark_pipeline.cpp src/tools/tracking_benchmark.cpp)
 gnl_short_output_name(${PROJECT_NAME}_benchmark_pipeline benchmark_pipeline)
 target_link_libraries(${PROJECT_NAME}_benchmark_pipeline ${PROJECT_NAME}_sim ${PROJECT_NAME}_core)
 # benchmark_peers: ratios against peers on the same frames (libdmtx whole frame, zxing-cpp, paper literal)

@@ -43,6 +43,16 @@ struct GridFinderParams {
   std::string validate() const;
 };
 
+/// What verification (GridFinder::verify) is seeded with: a node predicted by the tracker (node_tracker.h).
+struct GridPrediction {
+  std::array<cv::Point2f, 9> cells_px{};  ///< predicted cell centres, raw pixels, the node's cell order 0..8
+  cv::Rect window;                        ///< where the cells must be, raw pixels (unclipped)
+  double code_px = 0.0;                   ///< predicted code side, raw pixels
+  double search_radius_px = 0.0;          ///< how far the grid may lie from the prediction, raw pixels
+  cv::Vec2d blur_px{0.0, 0.0};            ///< expected travel of a cell during the exposure, raw pixels
+  int min_cells = 9;                      ///< cells to find (fewer than 9: a node cut by the border or occluded)
+};
+
 class GridFinder {
  public:
   /// Throws std::invalid_argument on bad params.
@@ -51,10 +61,18 @@ class GridFinder {
   /// The 3 x 3 grid in the ROI. `image`: mono8 raw frame (any step, not copied). Thread-safe (const).
   NodeGrid find(const cv::Mat& image, const NodeRoi& roi, const CameraModel& camera) const;
 
+  /// Verification instead of search: the predicted lattice is matched against the cells' response in
+  /// the window (the best shift within search_radius_px, a lattice one pitch away clearly worse), each
+  /// cell is then refined to sub-pixel as in find(). The result is labelled (cell order = the node's)
+  /// and may be partial (cell_found); found when at least min_cells cells are. Thread-safe (const).
+  NodeGrid verify(const cv::Mat& image, const GridPrediction& prediction, const CameraModel& camera) const;
+
   const GridFinderParams& params() const { return params_; }
 
  private:
   void refineCentres(const cv::Mat& image, std::array<cv::Point2d, 9>* lattice) const;
+  bool cellResponse(const cv::Mat& view, double code_px, const cv::Vec2d& blur_px, cv::Mat* response,
+                    double* scale) const;
 
   NodeModel model_;
   GridFinderParams params_;

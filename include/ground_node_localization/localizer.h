@@ -24,6 +24,7 @@
 #include <opencv2/core.hpp>
 
 #include "ground_node_localization/node_map.h"
+#include "ground_node_localization/node_tracker.h"
 #include "ground_node_localization/odometry_fusion.h"
 #include "ground_node_localization/pose_estimator.h"
 #include "ground_node_localization/wearer_pose.h"
@@ -69,7 +70,8 @@ struct LocalizerParams {
                                          ///< (an operator's word: it confirms the start)
   bool start_yaw_known = false;          ///< with a start node: the wearer's heading at start is known
   double start_yaw_rad = 0.0;            ///< that heading (map frame), chooses the candidate within 45 degrees
-  double height_filter_gain = 0.2;       ///< [0, 1] low-pass gain of the map -> odom height offset per fix
+  double height_filter_gain = 0.2;       ///< [0, 1] low-pass gain of the map -> odom height offset (map z of the
+                                         ///< odom origin) per accepted fix; the first fix sets it
 
   std::string validate() const;
 };
@@ -179,6 +181,8 @@ class Localizer {
   /// `odometry_stamp_s` (<= now_s), reads `base_in_odom`; sigma grows at speed_bound from that stamp to
   /// now_s, and past odometry_timeout the zone is empty unless a later trusted fix bounds the position.
   KeepOutCircle keepOut(double now_s, bool have_odometry, double odometry_stamp_s, const Pose& base_in_odom);
+  /// What the next frame's prediction starts from (node_tracker.h), after the frame at `stamp_s`.
+  TrackState trackState(double stamp_s) const;
   /// The predicted planar pose at `stamp_s` (odometry reading `base_in_odom`).
   Prediction predict(double stamp_s, const Pose& base_in_odom) const;
   double lastFixStamp() const { return last_fix_stamp_s_; }
@@ -224,6 +228,7 @@ class Localizer {
   Pose2D last_odometry_;
   bool have_height_offset_ = false;
   double height_offset_m_ = 0.0;      // map z of the odom origin
+  double anchor_odom_z_m_ = 0.0;      // the odometry's z at the latest fix that set it
   Bound trusted_bound_;                // the latest trusted position (a zone or a fix): confirms fixes
   Bound fix_without_odometry_;         // the latest trusted fix made without odometry: a zone of its own
   Bound pending_without_odometry_;     // an unconfirmed decoded fix without odometry

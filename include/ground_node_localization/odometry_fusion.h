@@ -126,6 +126,8 @@ class OdometryFusion {
   /// The anchor: the fused pose at the latest accepted fix (or start pose) and its covariance.
   const Pose2D& anchorPose() const { return anchor_base_in_map_; }
   const cv::Matx33d& anchorCovariance() const { return anchor_covariance_; }
+  /// The odometry's planar pose at the anchor.
+  const Pose2D& anchorOdometry() const { return anchor_base_in_odom_; }
   const OdometryFusionParams& params() const { return params_; }
   void setParams(const OdometryFusionParams& params) { params_ = params; }
 

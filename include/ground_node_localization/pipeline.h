@@ -13,6 +13,7 @@
 #include "ground_node_localization/grid_finder.h"
 #include "ground_node_localization/node_detector.h"
 #include "ground_node_localization/node_map.h"
+#include "ground_node_localization/node_tracker.h"
 #include "ground_node_localization/pose_estimator.h"
 
 namespace ground_node_localization {
@@ -22,6 +23,7 @@ struct PipelineParams {
   GridFinderParams grid;
   CodeReaderParams reader;
   PoseEstimatorParams estimator;
+  TrackerParams tracker;              ///< predict-then-verify, when process() is given a prediction
   bool undistort_full_frame = false;  ///< [bool] the paper's literal variant: remap the whole frame first
   bool decode_without_grid = false;   ///< [bool] search the whole ROI for codes when no grid was found (costs up
                                       ///< to reader.time_budget_ms on frames that cannot give a fix)
@@ -34,15 +36,23 @@ struct PipelineParams {
   std::string validate() const;
 };
 
+/// Which path found the node (NodeDetection's FOUND_BY_* numbering).
+enum class FoundBy { kNone = 0, kSearch = 1, kTracking = 2 };
+const char* foundByName(FoundBy found_by);  ///< "none", "search", "tracking"
+
 struct PipelineResult {
   bool fix = false;                    ///< pose.fix
+  FoundBy found_by = FoundBy::kNone;   ///< the path that gave the region (and the fix, if any)
+  long long predicted_node_id = -1;    ///< the node the prediction named (tracked frames)
+  std::string tracking_reason;         ///< why the frame was not tracked ("" when it was): the prediction's
+                                       ///< reason, or "verification_failed: ..." before a search
   FailureReason reason = FailureReason::kNone;
   std::string detail;
   NodeDetectorResult detection;
   CodeReadResult codes;
   PoseResult pose;                     ///< image_points always in raw pixels, also in the literal variant
-  StageTimes times;                    ///< "undistort" (literal only), "detect", "decode", "grid", "orientation",
-                                       ///< "pnp", then "total"
+  StageTimes times;                    ///< "undistort" (literal only), "predict_roi" and "verify" (tracked), "detect"
+                                       ///< and "grid" (searched), "decode", "orientation", "pnp", then "total"
   double total_ms = 0.0;
 };
 
@@ -52,8 +62,10 @@ class Pipeline {
   Pipeline(const NodeMap& node_map, const CameraModel& camera, const PipelineParams& params,
            const cv::Mat& reference_mono8 = cv::Mat());
 
-  /// `image`: mono8 (bgr8 is converted); the camera's size.
-  PipelineResult process(const cv::Mat& image);
+  /// `image`: mono8 (bgr8 is converted); the camera's size. With a valid `prediction` (predictNodes on
+  /// this frame) the predicted node is verified in its window instead of searching the frame (ORB); a
+  /// failed verification searches when tracker.search_on_miss. Not with the literal variant.
+  PipelineResult process(const cv::Mat& image, const TrackPrediction* prediction = nullptr);
 
   const NodeMap& nodeMap() const { return node_map_; }
   const CameraModel& camera() const { return camera_; }

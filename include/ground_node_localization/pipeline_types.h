@@ -64,7 +64,16 @@ struct NodeGrid {
   double code_px = 0.0;                         ///< code side hypothesis that found it, raw pixels
   bool by_find_circles_grid = false;            ///< false: the lattice fallback found it
   std::vector<cv::Point2f> peaks_px;            ///< correlation peak centroids, raw pixels (annotation)
-  StageTimes times;                             ///< "grid"
+  /// Verified against a prediction (GridFinder::verify): lattice_px is in the node's own cell order, and
+  /// only the cells with cell_found hold measured centres (the others are predicted).
+  bool labelled = false;
+  std::array<bool, 9> cell_found{{true, true, true, true, true, true, true, true, true}};
+  int cellsFound() const {
+    int n = 0;
+    for (bool f : cell_found) n += f;
+    return n;
+  }
+  StageTimes times;                             ///< "grid" (search) or "verify"
 };
 
 /// Unit quaternion (x, y, z, w), w >= 0, of a rotation matrix (Shepperd's method: stable near 180 deg).

@@ -57,9 +57,10 @@ struct PoseEstimatorParams {
   std::string validate() const;
 };
 
-enum class OrientationSource { kAmbiguous = 0, kCode = 1, kCorner = 2 };
+/// kPrediction: the grid was verified against the tracker's prediction (its cell order is the node's).
+enum class OrientationSource { kAmbiguous = 0, kCode = 1, kCorner = 2, kPrediction = 3 };
 enum class IdentificationSource { kNone = 0, kDecoded = 1 };
-const char* orientationName(OrientationSource source);      ///< "ambiguous", "code", "corner"
+const char* orientationName(OrientationSource source);      ///< "ambiguous", "code", "corner", "prediction"
 const char* identificationName(IdentificationSource source);  ///< "none", "decoded"
 
 /// What the grid search saw (annotation, debugging).
@@ -89,7 +90,7 @@ struct PoseResult {
   /// Covariance of camera_in_node[0]: position (m) then rotation (rad, small angles about the node
   /// frame's x, y, z), 6 x 6, the ROS PoseWithCovariance order.
   cv::Matx66d covariance = cv::Matx66d::zeros();
-  float reprojection_error_px = 0.0f;      ///< RMS over the 9 points
+  float reprojection_error_px = 0.0f;      ///< RMS over the measured points (9, fewer for a partial node)
   float flip_error_ratio = 0.0f;           ///< RMS of the rejected IPPE solution / RMS of the chosen one
   std::vector<DecodedCode> accepted_codes;
   std::vector<DecodedCode> refused_codes;  ///< including those refused here for their grid position

@@ -335,6 +335,96 @@ void GridFinder::refineCentres(const cv::Mat& image, std::array<cv::Point2d, 9>*
   }
 }
 
+// The cells' matched-filter response in `view` resized so that a code spans work_code_px: opened (the
+// codes' light modules vanish, each cell one dark blob), rescaled to +0.5 (black) .. -0.5 (white),
+// correlated with the double kernel, smeared along `blur_px` (raw pixels; zero: none) when the motion
+// blur is known. False when the view is too small or flat.
+bool GridFinder::cellResponse(const cv::Mat& view, double code_px, const cv::Vec2d& blur_px, cv::Mat* response,
+                              double* scale_out) const {
+  cv::Mat small, opened, normalized;
+  const double scale = std::min(1.0, params_.work_code_px / code_px);
+  *scale_out = scale;
+  const double work_code = code_px * scale;
+  cv::resize(view, small, cv::Size(), scale, scale, scale < 1 ? cv::INTER_AREA : cv::INTER_LINEAR);
+  if (small.cols < 8 || small.rows < 8) return false;
+  // Opening: the codes' light modules vanish, each cell becomes one dark blob.
+  if (params_.opening_iterations > 0)
+    cv::morphologyEx(small, opened, cv::MORPH_OPEN, cv::Mat(), cv::Point(-1, -1), params_.opening_iterations);
+  else
+    opened = small;
+  // Rescale to +0.5 (black) .. -0.5 (white) between robust extremes (2nd and 98th percentile).
+  int histogram[256] = {0};
+  for (int y = 0; y < opened.rows; ++y) {
+    const unsigned char* row = opened.ptr<unsigned char>(y);
+    for (int x = 0; x < opened.cols; ++x) ++histogram[row[x]];
+  }
+  const int total = opened.rows * opened.cols;
+  int lo = 0, hi = 255, acc = 0;
+  for (int v = 0; v < 256; ++v) {
+    acc += histogram[v];
+    if (acc >= 0.02 * total) {
+      lo = v;
+      break;
+    }
+  }
+  acc = 0;
+  for (int v = 255; v >= 0; --v) {
+    acc += histogram[v];
+    if (acc >= 0.02 * total) {
+      hi = v;
+      break;
+    }
+  }
+  if (hi - lo < 8) return false;  // flat region: no contrast to find cells in
+  opened.convertTo(normalized, CV_32F, -1.0 / (hi - lo), static_cast<double>(hi) / (hi - lo) - 0.5);
+  cv::min(normalized, 0.5, normalized);
+  cv::max(normalized, -0.5, normalized);
+  // Double kernel: dark ellipse (positive) in a white ring (negative), zero mean, so a flat area
+  // answers 0 and a dark cell in white surroundings answers about 1.
+  const double major = work_code;
+  const double minor = params_.kernel_aspect * work_code;
+  const int half = static_cast<int>(std::ceil(params_.kernel_ring_ratio * major / 2.0)) + 1;
+  cv::Mat kernel(2 * half + 1, 2 * half + 1, CV_32F, cv::Scalar(0));
+  int inner = 0, ring = 0;
+  for (int pass = 0; pass < 2; ++pass) {
+    for (int y = -half; y <= half; ++y) {
+      for (int x = -half; x <= half; ++x) {
+        const double r_inner = std::pow(x / (major / 2.0), 2) + std::pow(y / (minor / 2.0), 2);
+        const double r_outer = std::pow(x / (params_.kernel_ring_ratio * major / 2.0), 2) +
+                               std::pow(y / (params_.kernel_ring_ratio * minor / 2.0), 2);
+        const bool in_inner = r_inner <= 1.0;
+        const bool in_ring = !in_inner && r_outer <= 1.0;
+        if (pass == 0) {
+          inner += in_inner;
+          ring += in_ring;
+        } else {
+          kernel.at<float>(y + half, x + half) =
+              in_inner ? static_cast<float>(1.0 / inner) : in_ring ? static_cast<float>(-1.0 / ring) : 0.0f;
+        }
+      }
+    }
+  }
+  if (!inner || !ring) return false;
+  const double blur_work = cv::norm(blur_px) * scale;
+  if (blur_work >= 1.5) {
+    // The kernel smeared by the blur: a box along the travel, as the exposure smears a cell.
+    const int length = static_cast<int>(std::ceil(blur_work));
+    cv::Mat line(2 * length + 1, 2 * length + 1, CV_32F, cv::Scalar(0));
+    const cv::Point2d dir = cv::Point2d(blur_px[0], blur_px[1]) * (1.0 / cv::norm(blur_px));
+    const cv::Point2d mid(length, length);
+    cv::line(line, cv::Point(mid - dir * (blur_work / 2)), cv::Point(mid + dir * (blur_work / 2)), cv::Scalar(1.0), 1,
+             cv::LINE_8);
+    line /= std::max(1e-9, cv::sum(line)[0]);
+    // Padded first, so that no weight leaves it: the smeared kernel keeps its zero sum.
+    cv::Mat padded, smeared;
+    cv::copyMakeBorder(kernel, padded, length, length, length, length, cv::BORDER_CONSTANT, cv::Scalar(0));
+    cv::filter2D(padded, smeared, CV_32F, line, cv::Point(-1, -1), 0, cv::BORDER_CONSTANT);
+    kernel = smeared;
+  }
+  cv::filter2D(normalized, *response, CV_32F, kernel, cv::Point(-1, -1), 0, cv::BORDER_REPLICATE);
+  return true;
+}
+
 NodeGrid GridFinder::find(const cv::Mat& image, const NodeRoi& roi, const CameraModel& camera) const {
   NodeGrid result;
   Stopwatch lap;
@@ -370,71 +460,11 @@ NodeGrid GridFinder::find(const cv::Mat& image, const NodeRoi& roi, const Camera
 
   Lattice lattice;
   bool found = false;
-  cv::Mat small, opened, normalized, response;
+  cv::Mat response;
   for (double code_px : hypotheses) {
-    const double scale = std::min(1.0, params_.work_code_px / code_px);
+    double scale = 1.0;
+    if (!cellResponse(view, code_px, cv::Vec2d(0, 0), &response, &scale)) continue;
     const double work_code = code_px * scale;
-    cv::resize(view, small, cv::Size(), scale, scale, scale < 1 ? cv::INTER_AREA : cv::INTER_LINEAR);
-    if (small.cols < 8 || small.rows < 8) continue;
-    // Opening: the codes' light modules vanish, each cell becomes one dark blob.
-    if (params_.opening_iterations > 0)
-      cv::morphologyEx(small, opened, cv::MORPH_OPEN, cv::Mat(), cv::Point(-1, -1), params_.opening_iterations);
-    else
-      opened = small;
-    // Rescale to +0.5 (black) .. -0.5 (white) between robust extremes (2nd and 98th percentile).
-    int histogram[256] = {0};
-    for (int y = 0; y < opened.rows; ++y) {
-      const unsigned char* row = opened.ptr<unsigned char>(y);
-      for (int x = 0; x < opened.cols; ++x) ++histogram[row[x]];
-    }
-    const int total = opened.rows * opened.cols;
-    int lo = 0, hi = 255, acc = 0;
-    for (int v = 0; v < 256; ++v) {
-      acc += histogram[v];
-      if (acc >= 0.02 * total) {
-        lo = v;
-        break;
-      }
-    }
-    acc = 0;
-    for (int v = 255; v >= 0; --v) {
-      acc += histogram[v];
-      if (acc >= 0.02 * total) {
-        hi = v;
-        break;
-      }
-    }
-    if (hi - lo < 8) continue;  // flat region: no contrast to find cells in
-    opened.convertTo(normalized, CV_32F, -1.0 / (hi - lo), static_cast<double>(hi) / (hi - lo) - 0.5);
-    cv::min(normalized, 0.5, normalized);
-    cv::max(normalized, -0.5, normalized);
-    // Double kernel: dark ellipse (positive) in a white ring (negative), zero mean, so a flat area
-    // answers 0 and a dark cell in white surroundings answers about 1.
-    const double major = work_code;
-    const double minor = params_.kernel_aspect * work_code;
-    const int half = static_cast<int>(std::ceil(params_.kernel_ring_ratio * major / 2.0)) + 1;
-    cv::Mat kernel(2 * half + 1, 2 * half + 1, CV_32F, cv::Scalar(0));
-    int inner = 0, ring = 0;
-    for (int pass = 0; pass < 2; ++pass) {
-      for (int y = -half; y <= half; ++y) {
-        for (int x = -half; x <= half; ++x) {
-          const double r_inner = std::pow(x / (major / 2.0), 2) + std::pow(y / (minor / 2.0), 2);
-          const double r_outer = std::pow(x / (params_.kernel_ring_ratio * major / 2.0), 2) +
-                                 std::pow(y / (params_.kernel_ring_ratio * minor / 2.0), 2);
-          const bool in_inner = r_inner <= 1.0;
-          const bool in_ring = !in_inner && r_outer <= 1.0;
-          if (pass == 0) {
-            inner += in_inner;
-            ring += in_ring;
-          } else {
-            kernel.at<float>(y + half, x + half) =
-                in_inner ? static_cast<float>(1.0 / inner) : in_ring ? static_cast<float>(-1.0 / ring) : 0.0f;
-          }
-        }
-      }
-    }
-    if (!inner || !ring) continue;
-    cv::filter2D(normalized, response, CV_32F, kernel, cv::Point(-1, -1), 0, cv::BORDER_REPLICATE);
     double max_response = 0;
     cv::minMaxLoc(response, nullptr, &max_response);
     if (max_response <= 0.2) continue;  // nothing resembles a dark cell in white surroundings
@@ -506,6 +536,140 @@ NodeGrid GridFinder::find(const cv::Mat& image, const NodeRoi& roi, const Camera
   for (int cell = 0; cell < 9; ++cell) result.lattice_px[cell] = cv::Point2f(lattice[cell]);
   result.found = true;
   result.times.push_back({"grid", lap.lapMs()});
+  return result;
+}
+
+NodeGrid GridFinder::verify(const cv::Mat& image, const GridPrediction& prediction, const CameraModel& camera) const {
+  NodeGrid result;
+  result.labelled = true;
+  result.cell_found.fill(false);
+  Stopwatch lap;
+  auto fail = [&](FailureReason reason, const std::string& detail) {
+    result.found = false;
+    result.reason = reason;
+    result.detail = detail;
+    result.times.push_back({"verify", lap.lapMs()});
+    return result;
+  };
+  if (image.empty() || image.type() != CV_8UC1) return fail(FailureReason::kBadImage, "need mono8");
+  if (!camera.valid()) return fail(FailureReason::kBadCalibration, "no valid camera model");
+  if (!(prediction.code_px > 1.0) || !std::isfinite(prediction.code_px))
+    return fail(FailureReason::kNoGrid, "no usable predicted code size");
+  for (const auto& c : prediction.cells_px)
+    if (!std::isfinite(c.x) || !std::isfinite(c.y)) return fail(FailureReason::kNoGrid, "predicted cells not finite");
+  const cv::Rect rect = clipToImage(prediction.window, image.size());
+  if (rect.width < 8 || rect.height < 8) return fail(FailureReason::kNodeAtBorder, "the predicted window is outside the image");
+
+  // The predicted pitch (raw pixels) and the cells the image can show whole.
+  std::array<cv::Point2d, 9> seed;
+  for (int k = 0; k < 9; ++k) seed[k] = cv::Point2d(prediction.cells_px[k]);
+  const double pitch_raw = 0.25 * (cv::norm(seed[3] - seed[4]) + cv::norm(seed[5] - seed[4]) + cv::norm(seed[1] - seed[4]) +
+                                   cv::norm(seed[7] - seed[4]));
+  const double margin = 0.6 * prediction.code_px;
+  std::array<bool, 9> visible{};
+  int visible_count = 0;
+  for (int k = 0; k < 9; ++k) {
+    visible[k] = seed[k].x >= margin && seed[k].y >= margin && seed[k].x <= image.cols - 1 - margin &&
+                 seed[k].y <= image.rows - 1 - margin;
+    visible_count += visible[k];
+  }
+  const int min_cells = std::max(4, std::min(9, prediction.min_cells));
+  if (visible_count < min_cells)
+    return fail(FailureReason::kNodeAtBorder, std::to_string(visible_count) + " of the 9 cells are in view, " +
+                                                  std::to_string(min_cells) + " needed");
+
+  cv::Mat response;
+  double scale = 1.0;
+  if (!cellResponse(image(rect), prediction.code_px, prediction.blur_px, &response, &scale))
+    return fail(FailureReason::kNoGrid, "the predicted window is flat (no contrast)");
+  std::array<cv::Point2d, 9> q;
+  for (int k = 0; k < 9; ++k)
+    q[k] = cv::Point2d((seed[k].x - rect.x + 0.5) * scale - 0.5, (seed[k].y - rect.y + 0.5) * scale - 0.5);
+  auto sample = [&](double x, double y) {
+    const int ix = static_cast<int>(std::lround(x)), iy = static_cast<int>(std::lround(y));
+    if (ix < 0 || iy < 0 || ix >= response.cols || iy >= response.rows) return 0.0f;
+    return response.at<float>(iy, ix);
+  };
+  // The lattice shifted over the search disc: the shift whose visible cells answer most.
+  const double pitch_work = pitch_raw * scale;
+  const int radius = static_cast<int>(std::ceil(std::min(std::max(1.0, prediction.search_radius_px * scale),
+                                                         static_cast<double>(std::max(response.cols, response.rows)))));
+  struct Shift {
+    int dx, dy;
+    double score;
+  };
+  std::vector<Shift> shifts;
+  shifts.reserve(static_cast<std::size_t>((2 * radius + 1) * (2 * radius + 1)));
+  Shift best{0, 0, -1e9};
+  for (int dy = -radius; dy <= radius; ++dy)
+    for (int dx = -radius; dx <= radius; ++dx) {
+      if (dx * dx + dy * dy > radius * radius) continue;
+      double score = 0.0;
+      for (int k = 0; k < 9; ++k)
+        if (visible[k]) score += sample(q[k].x + dx, q[k].y + dy);
+      shifts.push_back({dx, dy, score});
+      if (score > best.score) best = shifts.back();
+    }
+  const double mean_response = best.score / visible_count;
+  if (mean_response < 0.2)
+    return fail(FailureReason::kNoGrid, "no lattice of cells near the prediction (mean response " +
+                                            std::to_string(mean_response) + ")");
+  // A periodic grid also answers one pitch off (six of nine cells): the best must stand out from every
+  // shift half a pitch or more away.
+  double runner_up = -1e9;
+  for (const Shift& sh : shifts)
+    if (std::hypot(sh.dx - best.dx, sh.dy - best.dy) >= 0.5 * pitch_work) runner_up = std::max(runner_up, sh.score);
+  if (runner_up > 0.8 * best.score)
+    return fail(FailureReason::kNoGrid, "the lattice is ambiguous within the prediction's uncertainty (best " +
+                                            std::to_string(best.score) + ", one pitch off " + std::to_string(runner_up) + ")");
+
+  // Each cell: the strongest response near its shifted place.
+  const int local = std::max(1, static_cast<int>(std::lround(0.2 * pitch_work)));
+  std::array<double, 9> cell_response{};
+  std::array<cv::Point2d, 9> lattice;
+  std::vector<double> visible_responses;
+  for (int k = 0; k < 9; ++k) {
+    const cv::Point2d centre(q[k].x + best.dx, q[k].y + best.dy);
+    cv::Point2d at = centre;
+    double strongest = -1e9;
+    if (visible[k]) {
+      for (int dy = -local; dy <= local; ++dy)
+        for (int dx = -local; dx <= local; ++dx) {
+          const double r = sample(centre.x + dx, centre.y + dy);
+          if (r > strongest) {
+            strongest = r;
+            at = cv::Point2d(std::lround(centre.x) + dx, std::lround(centre.y) + dy);
+          }
+        }
+      visible_responses.push_back(strongest);
+    }
+    cell_response[k] = strongest;
+    lattice[k] = cv::Point2d((at.x + 0.5) / scale - 0.5 + rect.x, (at.y + 0.5) / scale - 0.5 + rect.y);
+  }
+  std::nth_element(visible_responses.begin(), visible_responses.begin() + visible_responses.size() / 2,
+                   visible_responses.end());
+  const double median = visible_responses[visible_responses.size() / 2];
+  const double cell_threshold = std::max(0.15, 0.4 * median);
+  const std::array<cv::Point2d, 9> before_refinement = lattice;
+  refineCentres(image, &lattice);
+  int found = 0;
+  for (int k = 0; k < 9; ++k) {
+    result.cell_found[k] = visible[k] && cell_response[k] >= cell_threshold &&
+                           cv::norm(lattice[k] - before_refinement[k]) <= 0.35 * pitch_raw;
+    if (!result.cell_found[k]) lattice[k] = before_refinement[k];  // predicted (shifted): not a measurement
+    found += result.cell_found[k];
+  }
+  if (found < min_cells)
+    return fail(visible_count < 9 ? FailureReason::kNodeAtBorder : FailureReason::kNoGrid,
+                std::to_string(found) + " cells verified, " + std::to_string(min_cells) + " needed");
+  for (int k = 0; k < 9; ++k) {
+    result.lattice_px[k] = cv::Point2f(lattice[k]);
+    if (result.cell_found[k]) result.peaks_px.push_back(result.lattice_px[k]);
+  }
+  result.code_px = prediction.code_px;
+  result.by_find_circles_grid = false;
+  result.found = true;
+  result.times.push_back({"verify", lap.lapMs()});
   return result;
 }
 

@@ -188,6 +188,22 @@ void Localizer::setInitialPose(double stamp_s, const Pose2D& base_in_map, const 
                     largestPositionSigma(covariance(0, 0), covariance(0, 1), covariance(1, 1))};
 }
 
+TrackState Localizer::trackState(double stamp_s) const {
+  TrackState state;
+  state.stamp_s = stamp_s;
+  state.reason = untrustedReason();
+  if (state.reason.empty() && !have_height_offset_) state.reason = "no_height";
+  state.trusted = state.reason.empty();
+  state.anchor_stamp_s = fusion_.lastFixStamp();
+  state.anchor_base_in_map = fusion_.anchorPose();
+  state.anchor_covariance = fusion_.anchorCovariance();
+  state.anchor_base_in_odom = fusion_.anchorOdometry();
+  state.odom_origin_z_m = height_offset_m_;
+  state.anchor_odom_z_m = anchor_odom_z_m_;
+  state.fusion = params_.fusion;
+  return state;
+}
+
 Prediction Localizer::predict(double stamp_s, const Pose& base_in_odom) const {
   const Pose2D odom = planar(base_in_odom);
   return fusion_.predict(stamp_s, odom, odometer_.at(stamp_s, odom));
@@ -564,6 +580,15 @@ LocalizerResult Localizer::process(const LocalizerFrame& frame) {
     if (out.verdict == FixVerdict::kDoubtful) {
       out.reason = "doubtful_fix";
       return out;
+    }
+    // map z of the odom origin: the fix's height minus the odometry's, low-passed (a VO's z origin is
+    // its own; the tracker needs the camera's height above the floor).
+    const double offset = out.base_in_map.translation[2] - frame.base_in_odom.translation[2];
+    if (std::isfinite(offset)) {
+      height_offset_m_ = have_height_offset_ ? height_offset_m_ + params_.height_filter_gain * (offset - height_offset_m_)
+                                             : offset;
+      have_height_offset_ = true;
+      anchor_odom_z_m_ = frame.base_in_odom.translation[2];
     }
     if (out.identified_by == NodeSource::kDecoded) {  // a decoded node the main estimate accepts
       challenger_.reset();

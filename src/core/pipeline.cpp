@@ -63,6 +63,14 @@ std::string jsonStrings(const std::vector<std::string>& values) {
 
 }  // namespace
 
+const char* foundByName(FoundBy found_by) {
+  switch (found_by) {
+    case FoundBy::kSearch: return "search";
+    case FoundBy::kTracking: return "tracking";
+    default: return "none";
+  }
+}
+
 PipelineParams PipelineParams::paperLiteral() {
   PipelineParams params;
   params.undistort_full_frame = true;
@@ -84,6 +92,8 @@ std::string PipelineParams::validate() const {
   if (!why.empty()) return "reader." + why;
   why = estimator.validate();
   if (!why.empty()) return "estimator." + why;
+  why = tracker.validate();
+  if (!why.empty()) return "tracker." + why;
   return "";
 }
 
@@ -102,7 +112,7 @@ Pipeline::Pipeline(const NodeMap& node_map, const CameraModel& camera, const Pip
   working_camera_ = params.undistort_full_frame ? camera_.undistortedModel() : camera_;
 }
 
-PipelineResult Pipeline::process(const cv::Mat& input) {
+PipelineResult Pipeline::process(const cv::Mat& input, const TrackPrediction* prediction) {
   PipelineResult result;
   Stopwatch total;
   Stopwatch lap;
@@ -122,14 +132,51 @@ PipelineResult Pipeline::process(const cv::Mat& input) {
     frame = &undistorted_;
     result.times.push_back({"undistort", lap.lapMs()});
   }
-  result.detection = detector_.detect(*frame, working_camera_);
-  result.times.push_back({"detect", lap.lapMs()});
+  NodeGrid grid;
+  bool tracked = false;
+  if (prediction && params_.undistort_full_frame) {
+    result.tracking_reason = "literal_variant";
+  } else if (prediction && !prediction->valid) {
+    result.tracking_reason = prediction->reason;
+  } else if (prediction && !params_.tracker.enabled) {
+    result.tracking_reason = "disabled";
+  } else if (prediction) {
+    // Verification instead of search: the predicted node, in its window, seeded with its lattice.
+    const PredictedNode& target = *prediction->targetNode();
+    result.predicted_node_id = target.node_id;
+    result.detection.found = true;
+    result.detection.roi = roiFromPrediction(*frame, target, node_map_.model(), params_.detector, params_.tracker);
+    result.times.push_back({"predict_roi", lap.lapMs()});
+    grid = grid_finder_.verify(*frame, gridPredictionOf(target, params_.tracker), working_camera_);
+    double distance_sigmas = 0.0;
+    tracked = grid.found && gridMatchesPrediction(grid, target, params_.tracker, &distance_sigmas);
+    result.times.push_back({"verify", lap.lapMs()});
+    if (!tracked) {
+      result.tracking_reason = "verification_failed: " +
+                               (grid.found ? "the grid lies " + std::to_string(distance_sigmas) + " sigma off the prediction"
+                                           : std::string(reasonName(grid.reason)) + " (" + grid.detail + ")");
+      if (grid.found) {
+        grid.found = false;
+        grid.reason = FailureReason::kNoGrid;
+        grid.detail = "the verified grid is not where the prediction puts the node";
+      }
+    }
+  }
+  if (tracked) {
+    result.found_by = FoundBy::kTracking;
+  } else if (!prediction || result.tracking_reason.rfind("verification_failed", 0) != 0 || params_.tracker.search_on_miss) {
+    result.detection = detector_.detect(*frame, working_camera_);
+    result.times.push_back({"detect", lap.lapMs()});
+    if (result.detection.found) {
+      result.found_by = FoundBy::kSearch;
+      grid = grid_finder_.find(*frame, result.detection.roi, working_camera_);
+      result.times.push_back({"grid", lap.lapMs()});
+    }
+  }
   if (result.detection.found) {
     // Grid first, so that the codes are decoded cell by cell. Without a grid there is no fix and
     // a payload could not be checked against its position, so the ROI-wide search (the nodelets'
     // CodeReader without a grid) is skipped unless decode_without_grid asks for it.
-    const NodeGrid grid = grid_finder_.find(*frame, result.detection.roi, working_camera_);
-    result.times.push_back({"grid", lap.lapMs()});
     if (grid.found || params_.decode_without_grid) {
       result.codes = reader_.read(*frame, result.detection.roi, grid.found ? &grid : nullptr);
     } else {

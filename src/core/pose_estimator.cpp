@@ -26,6 +26,7 @@ const char* orientationName(OrientationSource source) {
   switch (source) {
     case OrientationSource::kCode: return "code";
     case OrientationSource::kCorner: return "corner";
+    case OrientationSource::kPrediction: return "prediction";
     default: return "ambiguous";
   }
 }
@@ -194,6 +195,11 @@ PoseResult PoseEstimator::estimate(const cv::Mat& image, const CameraModel& came
     chosen_k = code_votes.begin()->first;
     result.oriented_by = OrientationSource::kCode;
     result.candidate_margin = static_cast<float>(code_votes.begin()->second + 1);
+  } else if (grid.labelled) {
+    // Verified against a prediction: the lattice order is the node's own cell order.
+    chosen_k = 0;
+    result.oriented_by = OrientationSource::kPrediction;
+    result.candidate_margin = 1.0f;
   } else {
     chosen_k = labelForCorner(order[0]);
     result.oriented_by = corner_ratio < params_.corner_std_ratio ? OrientationSource::kCorner
@@ -213,13 +219,17 @@ PoseResult PoseEstimator::estimate(const cv::Mat& image, const CameraModel& came
   result.times.push_back({"orientation", lap.lapMs()});
 
   // ---------------------------------------------------------------- pose
-  std::vector<cv::Point3d> object_points(9);
-  std::vector<cv::Point2d> image_points(9);
+  // The cells measured (all nine, but for a partial node verified against a prediction).
+  std::vector<cv::Point3d> object_points;
+  std::vector<cv::Point2d> image_points;
   for (int cell = 0; cell < 9; ++cell) {  // lattice labeling
+    if (!grid.cell_found[cell]) continue;
     const auto xy = model_.cellCentre(cell);
-    object_points[cell] = cv::Point3d(xy[0], xy[1], 0.0);
-    image_points[cell] = lattice[cell];
+    object_points.emplace_back(xy[0], xy[1], 0.0);
+    image_points.push_back(lattice[cell]);
   }
+  const int n_points = static_cast<int>(object_points.size());
+  if (n_points < 4) return fail(FailureReason::kBadGeometry, "fewer than 4 cells to solve the pose from", "pnp");
   const std::vector<cv::Point2d> normalized_points = camera.undistortToNormalized(image_points);
   std::vector<cv::Mat> rvecs, tvecs;
   try {
@@ -244,8 +254,8 @@ PoseResult PoseEstimator::estimate(const cv::Mat& image, const CameraModel& came
     std::vector<cv::Point2d> projected;
     cv::projectPoints(object_points, s.rvec, s.tvec, camera.cameraMatrix(), camera.distortion(), projected);
     double sum = 0;
-    for (int j = 0; j < 9; ++j) sum += std::pow(cv::norm(projected[j] - image_points[j]), 2);
-    s.rms = std::sqrt(sum / 9);
+    for (int j = 0; j < n_points; ++j) sum += std::pow(cv::norm(projected[j] - image_points[j]), 2);
+    s.rms = std::sqrt(sum / n_points);
     cv::Matx33d r;
     cv::Rodrigues(s.rvec, r);
     const cv::Vec3d normal(r(0, 2), r(1, 2), r(2, 2));
@@ -298,9 +308,9 @@ PoseResult PoseEstimator::estimate(const cv::Mat& image, const CameraModel& came
   // Columns: rvec(3), tvec(3), f(2), c(2), distortion.
   cv::Mat j_pose = jacobian.colRange(0, 6).clone();
   cv::Mat j_cal = jacobian.colRange(6, 10).clone();
-  const double dof = 2.0 * 9 - 6;
+  const double dof = std::max(1.0, 2.0 * n_points - 6);
   const double sigma2 = std::max(params_.min_pixel_sigma_px * params_.min_pixel_sigma_px,
-                                 best.rms * best.rms * 9.0 / dof);
+                                 best.rms * best.rms * n_points / dof);
   cv::Mat jtj_inv = (j_pose.t() * j_pose).inv(cv::DECOMP_SVD);
   cv::Mat cov_params = sigma2 * jtj_inv;
   cv::Mat cal_cov = cv::Mat::zeros(4, 4, CV_64F);

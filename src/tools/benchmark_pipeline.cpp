@@ -21,8 +21,10 @@
 #include "ground_node_localization/pipeline.h"
 #include "ground_node_localization/sim/still.h"
 #include "ground_node_localization/sim/renderer.h"
+#include "ground_node_localization/sim/walker.h"
 #include "ground_node_localization/sim/warehouse.h"
 #include "tool_options.h"
+#include "tracking_benchmark.h"
 
 using namespace ground_node_localization;
 namespace sim = ground_node_localization::sim;
@@ -118,7 +120,9 @@ sim::Pose rotationZ(double a) { return sim::Pose::fromXyzRpy(0, 0, 0, 0, 0, a); 
 int main(int argc, char** argv) {
   namespace po = tool_options::po;
   long long frames_option = 400, seed_option = 7;
-  bool no_literal = false, calibrate_blur = false;
+  bool no_literal = false, calibrate_blur = false, tracking = false;
+  std::string scenarios_option;
+  double duration_option = 20.0;
   po::options_description arguments("options", 120);
   arguments.add_options()
       ("frames", tool_options::rangedInteger(&frames_option, 1, 1000000, "frames")->value_name("N")->default_value(400),
@@ -126,9 +130,15 @@ int main(int argc, char** argv) {
       ("seed", tool_options::rangedInteger(&seed_option, 0, 1LL << 62, "seed")->value_name("S")->default_value(7),
        "warehouse, walk, calibration and noise seed")
       ("no-literal", po::bool_switch(&no_literal), "skip the paper's literal variant")
-      ("calibrate-blur", po::bool_switch(&calibrate_blur), "calibrate the blur gate instead (see the source)");
+      ("calibrate-blur", po::bool_switch(&calibrate_blur), "calibrate the blur gate instead (see the source)")
+      ("tracking", po::bool_switch(&tracking),
+       "search only, predict-then-verify and both combined on the simulator's scenario walks instead")
+      ("scenarios", po::value(&scenarios_option)->value_name("A,B,..."),
+       "with --tracking: the scenarios (default: slow,fast,backward,crouch,standing,lowlight,mixed)")
+      ("duration", po::value(&duration_option)->value_name("S")->default_value(20.0), "with --tracking: seconds per scenario");
   tool_options::parseOrExit("benchmark_pipeline", argc, argv, arguments,
-                            "usage: benchmark_pipeline [--frames N] [--seed S] [--no-literal] [--calibrate-blur]\n\n"
+                            "usage: benchmark_pipeline [--frames N] [--seed S] [--no-literal] [--calibrate-blur]\n"
+                            "       benchmark_pipeline --tracking [--scenarios A,B] [--duration S] [--seed S] [--no-literal]\n\n"
                             "Times the core pipeline on one core over a simulated 1280 x 1024 walk, ours against the "
                             "paper's literal variant\non the same frames, and scores accuracy on sharp frames.\n");
   const int frames = static_cast<int>(frames_option);
@@ -137,6 +147,34 @@ int main(int argc, char** argv) {
   cv::setNumThreads(1);
   const NodeModel model;
   if (calibrate_blur) return calibrateBlur(model, frames, seed);
+  if (tracking) {
+    TrackingBenchmarkOptions t;
+    t.seed = seed;
+    t.literal = literal;
+    if (!(duration_option >= 1.0 && duration_option <= 3600.0)) {
+      std::fprintf(stderr, "benchmark_pipeline: --duration must be in [1, 3600] s\n");
+      return 2;
+    }
+    t.duration_s = duration_option;
+    if (!scenarios_option.empty()) {
+      t.scenarios.clear();
+      std::size_t from = 0;
+      while (from <= scenarios_option.size()) {
+        const std::size_t comma = scenarios_option.find(',', from);
+        const std::string name = scenarios_option.substr(from, comma == std::string::npos ? std::string::npos : comma - from);
+        try {
+          sim::scenarioByName(name);
+        } catch (const std::exception& e) {
+          std::fprintf(stderr, "benchmark_pipeline: --scenarios: %s\n", e.what());
+          return 2;
+        }
+        t.scenarios.push_back(name);
+        if (comma == std::string::npos) break;
+        from = comma + 1;
+      }
+    }
+    return runTrackingBenchmark(t);
+  }
   sim::WarehouseOptions options;
   auto warehouse = std::make_shared<sim::Warehouse>(options, model, seed);
   const NodeMap surveyed = warehouse->surveyedMap();

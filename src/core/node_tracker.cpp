@@ -1,0 +1,336 @@
+#include "ground_node_localization/node_tracker.h"
+
+#include <algorithm>
+#include <cmath>
+#include <sstream>
+
+namespace ground_node_localization {
+
+namespace {
+
+// Roll and pitch of `pose` (its rotation with the heading taken out): gravity, which the odometry knows.
+cv::Matx33d tiltOf(const Pose& pose) {
+  const double yaw = std::atan2(pose.rotation(1, 0), pose.rotation(0, 0));
+  return Pose::rotationZ(-yaw).rotation * pose.rotation;
+}
+
+// The base in the map for a planar pose, with the odometry's tilt and the given height.
+Pose baseInMap(const Pose2D& planar, const cv::Matx33d& tilt, double z) {
+  Pose base = Pose::rotationZ(planar.yaw);
+  base.rotation = base.rotation * tilt;
+  base.translation = {planar.x, planar.y, z};
+  return base;
+}
+
+// A small rotation about the base's x (axis 0) or y (axis 1).
+cv::Matx33d smallRotation(int axis, double angle_rad) {
+  const double c = std::cos(angle_rad), s = std::sin(angle_rad);
+  return axis == 0 ? cv::Matx33d(1, 0, 0, 0, c, -s, 0, s, c) : cv::Matx33d(c, 0, s, 0, 1, 0, -s, 0, c);
+}
+
+struct Projection {
+  bool in_front = false;
+  std::array<cv::Point2d, 4> corners;  // the sticker's
+  std::array<cv::Point2d, 4> grid;     // the grid's: the cells with half a cell around them
+  std::array<cv::Point2d, 9> cells;
+  cv::Point2d centre;
+  double depth_m = 0.0;
+};
+
+// Corners, cell centres and centre of `node` in raw pixels, the camera at `camera_in_map`.
+Projection projectNode(const GroundNode& node, double floor_height, const NodeModel& model, const Pose& camera_in_map,
+                       const CameraModel& camera) {
+  Projection out;
+  Pose node_in_map = Pose::rotationZ(node.yaw);
+  node_in_map.translation = {node.x, node.y, floor_height};
+  const Pose node_in_camera = camera_in_map.inverse() * node_in_map;
+  const double h = model.sticker_size / 2.0;
+  std::vector<cv::Point3d> points = {{-h, -h, 0}, {h, -h, 0}, {h, h, 0}, {-h, h, 0}, {0, 0, 0}};
+  for (int k = 0; k < 9; ++k) {
+    const auto c = model.cellCentre(k);
+    points.emplace_back(c[0], c[1], 0.0);
+  }
+  const double g = model.cell_pitch + 0.75 * model.cell_size;
+  for (const cv::Point3d& q : std::vector<cv::Point3d>{{-g, -g, 0}, {g, -g, 0}, {g, g, 0}, {-g, g, 0}}) points.push_back(q);
+  // Every corner well in front of the camera, or the projection is meaningless.
+  for (int i = 0; i < 4; ++i)
+    if (node_in_camera.apply(cv::Vec3d(points[i].x, points[i].y, 0.0))[2] < 0.05) return out;
+  const std::vector<cv::Point2d> px = camera.project(points, node_in_camera);
+  for (int i = 0; i < 4; ++i) out.corners[i] = px[i];
+  out.centre = px[4];
+  for (int k = 0; k < 9; ++k) out.cells[k] = px[5 + k];
+  for (int i = 0; i < 4; ++i) out.grid[i] = px[14 + i];
+  out.depth_m = cv::norm(node_in_camera.translation);
+  out.in_front = true;
+  for (const auto& p : px)
+    if (!std::isfinite(p.x) || !std::isfinite(p.y)) out.in_front = false;
+  return out;
+}
+
+double polygonSide(const std::array<cv::Point2d, 4>& corners) {
+  double sum = 0.0;
+  for (int i = 0; i < 4; ++i) sum += cv::norm(corners[i] - corners[(i + 1) % 4]);
+  return sum / 4.0;
+}
+
+}  // namespace
+
+std::string TrackerParams::validate() const {
+  std::ostringstream why;
+  auto range = [&](const char* name, double v, double lo, double hi) {
+    if (!(v >= lo && v <= hi) && why.str().empty()) why << name << " = " << v << ": must be in [" << lo << ", " << hi << "]";
+  };
+  range("window_sigmas", window_sigmas, 1.0, 10.0);
+  range("window_margin_px", window_margin_px, 0.0, 200.0);
+  range("max_window_fraction", max_window_fraction, 0.001, 1.0);
+  range("exposure_s", exposure_s, 0.0, 0.1);
+  range("code_px_tolerance", code_px_tolerance, 0.05, 1.0);
+  range("max_footprint_m", max_footprint_m, 0.5, 50.0);
+  range("height_sigma_m", height_sigma_m, 0.0, 1.0);
+  range("tilt_sigma_rad", tilt_sigma_rad, 0.0, 0.2);
+  range("min_cells", min_cells, 4, 9);
+  return why.str();
+}
+
+TrackPrediction predictNodes(const TrackState& state, double stamp_s, const Pose& base_in_odom,
+                             const Pose* base_in_odom_before, double before_dt_s, const Pose& camera_in_base,
+                             const CameraModel& camera, const NodeMap& map, const TrackerParams& params) {
+  TrackPrediction out;
+  if (!params.enabled) {
+    out.reason = "disabled";
+    return out;
+  }
+  if (!state.trusted) {
+    out.reason = "untrusted: " + (state.reason.empty() ? std::string("no_absolute_pose") : state.reason);
+    return out;
+  }
+  if (!camera.valid()) {
+    out.reason = "bad_calibration";
+    return out;
+  }
+  const Pose2D odom = Pose2D::fromPose(base_in_odom);
+  if (!std::isfinite(odom.x) || !std::isfinite(odom.y) || !std::isfinite(odom.yaw) ||
+      !std::isfinite(base_in_odom.translation[2])) {
+    out.reason = "odometry_not_finite";
+    return out;
+  }
+  // The anchor carried forward. The detector has no odometer: the path since the anchor is taken as the
+  // straight displacement, which the window margin covers between fixes a fraction of a second apart.
+  OdometryFusion fusion(state.fusion);
+  fusion.setPose(state.anchor_stamp_s, state.anchor_base_in_map, state.anchor_covariance, state.anchor_base_in_odom);
+  const Pose2D motion = state.anchor_base_in_odom.inverse().compose(odom);
+  out.wearer = fusion.predict(stamp_s, odom, std::hypot(motion.x, motion.y));
+  if (!out.wearer.valid) {
+    out.reason = "fix_too_old";
+    return out;
+  }
+  if (3.0 * out.wearer.position_sigma_m() > state.fusion.projection_max_distance_m) {
+    out.reason = "too_uncertain";
+    return out;
+  }
+  const double z = base_in_odom.translation[2] + state.odom_origin_z_m;
+  const cv::Matx33d tilt = tiltOf(base_in_odom);
+  const Pose camera_in_map = baseInMap(out.wearer.base_in_map, tilt, z) * camera_in_base;
+
+  // The earlier camera, for the blur: the same correction map -> odom applied to the earlier odometry.
+  bool have_before = base_in_odom_before != nullptr && before_dt_s > 0;
+  Pose camera_before;
+  if (have_before) {
+    const Pose2D correction = out.wearer.base_in_map.compose(odom.inverse());
+    const Pose2D before = correction.compose(Pose2D::fromPose(*base_in_odom_before));
+    const double z_before = z + (base_in_odom_before->translation[2] - base_in_odom.translation[2]);
+    camera_before = baseInMap(before, tiltOf(*base_in_odom_before), z_before) * camera_in_base;
+    have_before = std::isfinite(before.x) && std::isfinite(before.y) && std::isfinite(z_before);
+  }
+
+  // Candidates: the map's nodes within max_footprint_m of the camera's floor point below it.
+  const cv::Vec3d eye = camera_in_map.translation;
+  const NodeModel& model = map.model();
+  const cv::Size size = camera.imageSize();
+  const cv::Rect frame(0, 0, size.width, size.height);
+  // The uncertainty the window spans: x, y, yaw from the prediction; the height (the fix's and the
+  // odometry's scale error on the height change since the anchor) and the odometry's tilt.
+  cv::Matx<double, 6, 6> sigma = cv::Matx<double, 6, 6>::zeros();
+  for (int r = 0; r < 3; ++r)
+    for (int c = 0; c < 3; ++c) sigma(r, c) = out.wearer.covariance(r, c);
+  const double height_change = std::fabs(base_in_odom.translation[2] - state.anchor_odom_z_m);
+  sigma(3, 3) = params.height_sigma_m * params.height_sigma_m +
+                std::pow(state.fusion.vo_scale_error * height_change, 2);
+  sigma(4, 4) = sigma(5, 5) = params.tilt_sigma_rad * params.tilt_sigma_rad;
+  const double step[6] = {1e-3, 1e-3, 1e-3, 1e-3, 1e-3, 1e-3};  // metres and radians: finite-difference steps
+  struct Raw {
+    const GroundNode* node;
+    Projection mean;
+  };
+  std::vector<Raw> seen;
+  for (const GroundNode* node : map.withinRadius(eye[0], eye[1], params.max_footprint_m)) {
+    Projection p = projectNode(*node, map.floorHeight(), model, camera_in_map, camera);
+    if (!p.in_front) continue;
+    cv::Rect2d box(p.corners[0], p.corners[0]);
+    for (const auto& c : p.corners) box |= cv::Rect2d(c, cv::Size2d(0, 0));
+    if (box.x > size.width || box.y > size.height || box.x + box.width < 0 || box.y + box.height < 0) continue;
+    seen.push_back({node, p});
+  }
+  if (seen.empty()) {
+    out.reason = "no_node_in_view";
+    return out;
+  }
+  std::sort(seen.begin(), seen.end(), [](const Raw& a, const Raw& b) { return a.mean.depth_m < b.mean.depth_m; });
+
+  for (const Raw& raw : seen) {
+    PredictedNode pn;
+    pn.node_id = raw.node->id;
+    const Projection& p = raw.mean;
+    for (int i = 0; i < 4; ++i) pn.corners_px[i] = cv::Point2f(p.corners[i]);
+    for (int k = 0; k < 9; ++k) pn.cells_px[k] = cv::Point2f(p.cells[k]);
+    pn.centre_px = cv::Point2f(p.centre);
+    pn.distance_m = p.depth_m;
+    pn.whole_in_view = true;
+    for (const auto& c : p.corners)
+      if (c.x < 0 || c.y < 0 || c.x > size.width - 1 || c.y > size.height - 1) pn.whole_in_view = false;
+    pn.code_px = polygonSide(p.corners) * model.cell_size / model.sticker_size;
+    const double cell_margin = 0.6 * pn.code_px;
+    for (const auto& c : p.cells)
+      pn.cells_in_view += c.x >= cell_margin && c.y >= cell_margin && c.x <= size.width - 1 - cell_margin &&
+                          c.y <= size.height - 1 - cell_margin;
+    // Jacobians of the five points (corners, centre) in the wearer's x, y, yaw: finite differences.
+    std::array<cv::Matx<double, 2, 6>, 5> jac;
+    bool jacobian_ok = true;
+    for (int d = 0; d < 6 && jacobian_ok; ++d) {
+      Pose2D shifted = out.wearer.base_in_map;
+      if (d < 3) (d == 0 ? shifted.x : d == 1 ? shifted.y : shifted.yaw) += step[d];
+      Pose base = baseInMap(shifted, tilt, d == 3 ? z + step[d] : z);
+      if (d >= 4) base.rotation = base.rotation * smallRotation(d - 4, step[d]);
+      const Projection q = projectNode(*raw.node, map.floorHeight(), model, base * camera_in_base, camera);
+      if (!q.in_front) {
+        jacobian_ok = false;
+        break;
+      }
+      for (int i = 0; i < 5; ++i) {
+        const cv::Point2d a = i < 4 ? p.grid[i] : p.centre, b = i < 4 ? q.grid[i] : q.centre;
+        jac[i](0, d) = (b.x - a.x) / step[d];
+        jac[i](1, d) = (b.y - a.y) / step[d];
+      }
+    }
+    if (!jacobian_ok) continue;
+    double lo_u = 1e18, lo_v = 1e18, hi_u = -1e18, hi_v = -1e18;
+    for (int i = 0; i < 4; ++i) {
+      const cv::Matx22d c = jac[i] * sigma * jac[i].t();
+      const double du = params.window_sigmas * std::sqrt(std::max(0.0, c(0, 0))) + params.window_margin_px;
+      const double dv = params.window_sigmas * std::sqrt(std::max(0.0, c(1, 1))) + params.window_margin_px;
+      lo_u = std::min(lo_u, p.grid[i].x - du), hi_u = std::max(hi_u, p.grid[i].x + du);
+      lo_v = std::min(lo_v, p.grid[i].y - dv), hi_v = std::max(hi_v, p.grid[i].y + dv);
+    }
+    pn.centre_covariance = jac[4] * sigma * jac[4].t();
+    const double clamp = 4.0 * (size.width + size.height);  // keeps an absurd window representable
+    lo_u = std::max(lo_u, -clamp), lo_v = std::max(lo_v, -clamp), hi_u = std::min(hi_u, clamp), hi_v = std::min(hi_v, clamp);
+    pn.window = cv::Rect(static_cast<int>(std::floor(lo_u)), static_cast<int>(std::floor(lo_v)),
+                         static_cast<int>(std::ceil(hi_u - lo_u)) + 1, static_cast<int>(std::ceil(hi_v - lo_v)) + 1);
+    // The homography node plane -> ideal pixels: K [r1 r2 t].
+    Pose node_in_map = Pose::rotationZ(raw.node->yaw);
+    node_in_map.translation = {raw.node->x, raw.node->y, map.floorHeight()};
+    const Pose node_in_camera = camera_in_map.inverse() * node_in_map;
+    const cv::Matx33d& k = camera.cameraMatrix();
+    const cv::Matx33d rt(node_in_camera.rotation(0, 0), node_in_camera.rotation(0, 1), node_in_camera.translation[0],
+                         node_in_camera.rotation(1, 0), node_in_camera.rotation(1, 1), node_in_camera.translation[1],
+                         node_in_camera.rotation(2, 0), node_in_camera.rotation(2, 1), node_in_camera.translation[2]);
+    pn.homography = k * rt;
+    if (have_before) {
+      const Projection b = projectNode(*raw.node, map.floorHeight(), model, camera_before, camera);
+      if (b.in_front) pn.blur_px = cv::Vec2d(p.centre.x - b.centre.x, p.centre.y - b.centre.y) * (params.exposure_s / before_dt_s);
+    }
+    out.nodes.push_back(pn);
+  }
+  if (out.nodes.empty()) {
+    out.reason = "no_node_in_view";
+    return out;
+  }
+  // Ambiguity: another node's centre (at the mean) inside a window.
+  for (PredictedNode& a : out.nodes) {
+    a.unambiguous = true;
+    for (const PredictedNode& b : out.nodes)
+      if (&a != &b && a.window.contains(cv::Point(cvRound(b.centre_px.x), cvRound(b.centre_px.y)))) a.unambiguous = false;
+  }
+  // The target: the nearest node wholly in view (its codes are the largest), else the nearest partial one.
+  for (std::size_t i = 0; i < out.nodes.size() && out.target < 0; ++i)
+    if (out.nodes[i].whole_in_view) out.target = static_cast<int>(i);
+  for (std::size_t i = 0; i < out.nodes.size() && out.target < 0; ++i)
+    if (out.nodes[i].cells_in_view >= params.min_cells) out.target = static_cast<int>(i);
+  if (out.target < 0) {
+    out.reason = "no_node_in_view";
+    return out;
+  }
+  const PredictedNode& target = out.nodes[static_cast<std::size_t>(out.target)];
+  const double clipped = static_cast<double>(clipToImage(target.window, size).area());
+  out.window_fraction = clipped / (static_cast<double>(size.width) * size.height);
+  if (!target.unambiguous) {
+    out.reason = "ambiguous_window";
+    out.target = -1;
+    return out;
+  }
+  if (out.window_fraction > params.max_window_fraction) {
+    out.reason = "window_too_large";
+    out.target = -1;
+    return out;
+  }
+  (void)frame;
+  out.valid = true;
+  return out;
+}
+
+NodeRoi roiFromPrediction(const cv::Mat& image, const PredictedNode& node, const NodeModel& model,
+                          const NodeDetectorParams& detector, const TrackerParams& params) {
+  NodeRoi roi;
+  roi.rect = clipToImage(node.window, image.size());
+  roi.at_border = roi.rect != node.window;
+  roi.centre = node.centre_px;
+  roi.sticker_px = static_cast<float>(node.code_px * model.sticker_size / model.cell_size);
+  roi.min_code_px = static_cast<float>(node.code_px * (1.0 - params.code_px_tolerance));
+  roi.max_code_px = static_cast<float>(node.code_px * (1.0 + params.code_px_tolerance));
+  roi.feature_count = 0;
+  // Focus on the sticker-sized centre, as the search detector measures it.
+  const int side = std::max(4, static_cast<int>(std::lround(roi.sticker_px)));
+  const cv::Rect focus_rect =
+      clipToImage(cv::Rect(static_cast<int>(std::lround(node.centre_px.x - side / 2.0)),
+                           static_cast<int>(std::lround(node.centre_px.y - side / 2.0)), side, side),
+                  image.size()) &
+      roi.rect;
+  const cv::Rect measured = focus_rect.area() > 0 ? focus_rect : roi.rect;
+  if (measured.area() > 0 && !image.empty()) {
+    double mean = 0.0;
+    const double focus = NodeDetector::focusMeasure(image(measured), detector.blur_gaussian_sigma_px, &mean);
+    roi.focus_measure = static_cast<float>(focus);
+    roi.mean_intensity = static_cast<float>(mean);
+    roi.sharp = focus > detector.blur_alpha * mean;
+  }
+  return roi;
+}
+
+GridPrediction gridPredictionOf(const PredictedNode& node, const TrackerParams& params) {
+  GridPrediction out;
+  out.cells_px = node.cells_px;
+  out.window = node.window;
+  out.code_px = node.code_px;
+  const cv::Matx22d& c = node.centre_covariance;
+  const double largest = 0.5 * (c(0, 0) + c(1, 1)) + std::sqrt(0.25 * std::pow(c(0, 0) - c(1, 1), 2) + c(0, 1) * c(0, 1));
+  out.search_radius_px = params.window_sigmas * std::sqrt(std::max(0.0, largest)) + params.window_margin_px;
+  out.blur_px = node.blur_px;
+  out.min_cells = params.min_cells;
+  return out;
+}
+
+bool gridMatchesPrediction(const NodeGrid& grid, const PredictedNode& node, const TrackerParams& params,
+                           double* distance_sigmas) {
+  if (!grid.found) return false;
+  const cv::Point2f d = grid.lattice_px[4] - node.centre_px;
+  const double floor = params.window_margin_px * params.window_margin_px / (params.window_sigmas * params.window_sigmas);
+  cv::Matx22d c = node.centre_covariance;
+  c(0, 0) += floor, c(1, 1) += floor;
+  const cv::Vec2d r(d.x, d.y);
+  const double m2 = (r.t() * c.inv() * r)(0);
+  const double m = std::sqrt(std::max(0.0, m2));
+  if (distance_sigmas) *distance_sigmas = m;
+  return std::isfinite(m) && m <= params.window_sigmas;
+}
+
+}  // namespace ground_node_localization

@@ -1,0 +1,241 @@
+#include "tracking_benchmark.h"
+
+#include <algorithm>
+#include <cmath>
+#include <cstdio>
+#include <map>
+#include <memory>
+
+#include <opencv2/calib3d.hpp>
+#include <opencv2/core.hpp>
+
+#include "ground_node_localization/localizer.h"
+#include "ground_node_localization/node_tracker.h"
+#include "ground_node_localization/pipeline.h"
+#include "ground_node_localization/sim/renderer.h"
+#include "ground_node_localization/sim/walker.h"
+#include "ground_node_localization/sim/warehouse.h"
+
+namespace ground_node_localization {
+
+namespace {
+
+double percentile(std::vector<double> v, double q) {
+  if (v.empty()) return NAN;
+  std::sort(v.begin(), v.end());
+  const std::size_t i = std::min(v.size() - 1, static_cast<std::size_t>(std::ceil(q * v.size())) - (q > 0 ? 1 : 0));
+  return v[i];
+}
+
+Pose corePose(const sim::Pose& p) {
+  Pose out;
+  out.rotation = p.R;
+  out.translation = p.t;
+  return out;
+}
+
+// The odometry at `t_s` between its samples (tf's interpolation: linear, and the rotation along its axis).
+Pose odometryAt(const std::vector<sim::OdometrySample>& vo, double t_s) {
+  auto after = std::lower_bound(vo.begin(), vo.end(), t_s,
+                                [](const sim::OdometrySample& s, double t) { return s.t_s < t; });
+  if (after == vo.begin()) return corePose(vo.front().odom_to_vest);
+  if (after == vo.end()) return corePose(vo.back().odom_to_vest);
+  const sim::OdometrySample& b = *after;
+  const sim::OdometrySample& a = *(after - 1);
+  const double f = (t_s - a.t_s) / std::max(1e-9, b.t_s - a.t_s);
+  Pose out;
+  out.translation = a.odom_to_vest.t + f * (b.odom_to_vest.t - a.odom_to_vest.t);
+  cv::Vec3d r;
+  cv::Rodrigues(cv::Matx33d(b.odom_to_vest.R * a.odom_to_vest.R.t()), r);
+  cv::Matx33d step;
+  cv::Rodrigues(r * f, step);
+  out.rotation = step * a.odom_to_vest.R;
+  return out;
+}
+
+enum class Variant { kSearch, kTracking, kCombined };
+const char* variantName(Variant v) {
+  switch (v) {
+    case Variant::kSearch: return "search only";
+    case Variant::kTracking: return "predict-then-verify";
+    default: return "combined";
+  }
+}
+
+struct Score {
+  int whole_frames = 0, whole_fixes = 0;      // frames with a node wholly in view, and published poses on them
+  int partial_frames = 0, partial_fixes = 0;  // no whole node, one with >= 5 cells in view
+  int published = 0, wrong = 0, tracked = 0, tracked_with_orb = 0;
+  std::vector<double> errors_m, nees2, ms_with_node, ms_all;
+  void merge(const Score& o) {
+    whole_frames += o.whole_frames, whole_fixes += o.whole_fixes, partial_frames += o.partial_frames;
+    partial_fixes += o.partial_fixes, published += o.published, wrong += o.wrong, tracked += o.tracked;
+    tracked_with_orb += o.tracked_with_orb;
+    auto append = [](std::vector<double>* to, const std::vector<double>& from) { to->insert(to->end(), from.begin(), from.end()); };
+    append(&errors_m, o.errors_m);
+    append(&nees2, o.nees2);
+    append(&ms_with_node, o.ms_with_node);
+    append(&ms_all, o.ms_all);
+  }
+};
+
+void printScore(const char* label, const Score& s, double literal_median_ms, double literal_p99_ms) {
+  double nees_mean = 0;
+  for (double v : s.nees2) nees_mean += v;
+  if (!s.nees2.empty()) nees_mean /= s.nees2.size();
+  const double median = percentile(s.ms_with_node, 0.5), p99 = percentile(s.ms_with_node, 0.99);
+  std::printf("  %-20s whole %5.1f %% (%d / %d)  partial>=5 cells %5.1f %% (%d / %d)  wrong %d  error median %.2f cm "
+              "max %.2f cm  NEES/2 %.2f  ms with a node median %.2f p99 %.2f",
+              label, s.whole_frames ? 100.0 * s.whole_fixes / s.whole_frames : 0.0, s.whole_fixes, s.whole_frames,
+              s.partial_frames ? 100.0 * s.partial_fixes / s.partial_frames : 0.0, s.partial_fixes, s.partial_frames,
+              s.wrong, 100 * percentile(s.errors_m, 0.5),
+              s.errors_m.empty() ? NAN : 100 * *std::max_element(s.errors_m.begin(), s.errors_m.end()), nees_mean / 2.0,
+              median, p99);
+  if (literal_median_ms > 0)
+    std::printf(" (x%.2f, x%.2f of the literal variant)", median / literal_median_ms, p99 / literal_p99_ms);
+  std::printf("  tracked %d (ORB on %d)\n", s.tracked, s.tracked_with_orb);
+}
+
+bool hasStage(const PipelineResult& r, const std::string& prefix) {
+  for (const auto& t : r.times)
+    if (t.name.rfind(prefix, 0) == 0) return true;
+  for (const auto& t : r.detection.times)
+    if (("detect." + t.name).rfind(prefix, 0) == 0) return true;
+  return false;
+}
+
+}  // namespace
+
+int runTrackingBenchmark(const TrackingBenchmarkOptions& options) {
+  cv::setNumThreads(1);
+  const NodeModel model;
+  const Variant variants[3] = {Variant::kSearch, Variant::kTracking, Variant::kCombined};
+  std::map<int, Score> totals;
+  std::vector<double> literal_all;
+  std::printf("benchmark_pipeline --tracking: %zu scenarios x %.0f s at 15 frames/s, 1280 x 1024, one core, seed %llu\n",
+              options.scenarios.size(), options.duration_s, static_cast<unsigned long long>(options.seed));
+  std::printf("  (a fix = a published pose; every variant starts from the same initial pose and runs its own "
+              "Localizer)\n");
+  for (const std::string& name : options.scenarios) {
+    const sim::Scenario scenario = sim::scenarioByName(name);
+    auto warehouse = std::make_shared<sim::Warehouse>(sim::WarehouseOptions(), model, options.seed);
+    const NodeMap surveyed = warehouse->surveyedMap();
+    const sim::CameraIntrinsics optics = sim::CameraIntrinsics::referenceDevice();
+    const CameraModel camera(sim::toCalibration(sim::perturbCalibration(optics, sim::CalibrationError(), options.seed)));
+    sim::Renderer renderer(warehouse, optics);
+    sim::WalkOptions walk_options;
+    walk_options.duration_s = options.duration_s;
+    const sim::Walk walk(*warehouse, scenario, walk_options, options.seed);
+    const std::vector<sim::OdometrySample> vo = sim::simulateOdometry(walk, sim::OdometryOptions(), options.seed);
+    const Pose camera_in_base = corePose(walk_options.mount);
+    const double exposure_s = scenario.conditions.exposure_ms * 1e-3;
+
+    PipelineParams params[3];
+    std::unique_ptr<Pipeline> pipelines[3];
+    std::unique_ptr<Localizer> localizers[3];
+    for (int v = 0; v < 3; ++v) {
+      params[v].tracker.exposure_s = exposure_s;
+      params[v].tracker.search_on_miss = variants[v] == Variant::kCombined;
+      pipelines[v] = std::make_unique<Pipeline>(surveyed, camera, params[v]);
+      localizers[v] = std::make_unique<Localizer>(surveyed, LocalizerParams());
+    }
+    std::unique_ptr<Pipeline> literal;
+    if (options.literal) literal = std::make_unique<Pipeline>(surveyed, camera, PipelineParams::paperLiteral());
+    Score scores[3];
+    std::vector<double> literal_ms;
+    std::size_t next_vo = 0;
+    bool initialised = false;
+    double previous_stamp = -1.0;
+    const int frames = static_cast<int>(std::floor((options.duration_s - exposure_s) * 15.0)) + 1;
+    for (int k = 0; k < frames; ++k) {
+      const double start = k / 15.0, mid = start + 0.5 * exposure_s;
+      const sim::ExposurePath path = [&](double f) { return walk.cameraInMap(start + f * exposure_s); };
+      const sim::RenderedFrame frame = renderer.render(path, scenario.conditions, sim::mixSeed(options.seed, 0xbe7c, k));
+      const Pose odom = odometryAt(vo, mid);
+      const Pose odom_before = odometryAt(vo, mid - 1.0 / 30.0);
+      for (; next_vo < vo.size() && vo[next_vo].t_s <= mid; ++next_vo)
+        for (auto& l : localizers) l->observeOdometry(vo[next_vo].t_s, corePose(vo[next_vo].odom_to_vest));
+      if (!initialised) {
+        // An operator's initial pose at the first frame, for every variant alike.
+        const sim::Pose vest = walk.vestInMap(mid);
+        const Pose2D truth{vest.t[0], vest.t[1], vest.yaw()};
+        for (auto& l : localizers) l->setInitialPose(mid, truth, cv::Matx33d::diag({1e-4, 1e-4, 1e-4}), odom);
+        initialised = true;
+      }
+      // Truth: a node wholly in view, else one with at least five codes in view.
+      const sim::NodeInView* whole = nullptr;
+      bool partial = false;
+      for (const auto& n : frame.nodes) {
+        if (n.whole && !whole) whole = &n;
+        int cells = 0;
+        for (const auto& c : n.cell_centres)
+          cells += c[0] >= 0.6 * n.code_px && c[1] >= 0.6 * n.code_px && c[0] <= optics.width - 1 - 0.6 * n.code_px &&
+                   c[1] <= optics.height - 1 - 0.6 * n.code_px;
+        partial = partial || (!n.whole && cells >= 5);
+      }
+      if (whole) partial = false;
+      const sim::Pose vest_truth = walk.vestInMap(mid);
+      if (literal) {
+        const PipelineResult r = literal->process(frame.image);
+        if (!frame.nodes.empty()) literal_ms.push_back(r.total_ms);
+      }
+      for (int v = 0; v < 3; ++v) {
+        Score& s = scores[v];
+        Localizer& localizer = *localizers[v];
+        Stopwatch watch;
+        TrackPrediction prediction;
+        const bool use_tracking = variants[v] != Variant::kSearch;
+        if (use_tracking)
+          prediction = predictNodes(localizer.trackState(previous_stamp), mid, odom, &odom_before, 1.0 / 30.0,
+                                    camera_in_base, camera, surveyed, params[v].tracker);
+        PipelineResult r;
+        // Predict-then-verify alone searches only to acquire (no trusted track yet); with a track it
+        // verifies the predicted node or gives nothing.
+        const bool acquiring = prediction.reason.rfind("untrusted", 0) == 0;
+        const bool run = variants[v] != Variant::kTracking || prediction.valid || acquiring;
+        if (run) r = pipelines[v]->process(frame.image, use_tracking && !acquiring ? &prediction : nullptr);
+        const double ms = watch.elapsedMs();
+        s.ms_all.push_back(ms);
+        if (!frame.nodes.empty()) s.ms_with_node.push_back(ms);
+        if (r.found_by == FoundBy::kTracking) {
+          ++s.tracked;
+          s.tracked_with_orb += hasStage(r, "detect.orb");
+        }
+        if (whole) ++s.whole_frames;
+        if (partial) ++s.partial_frames;
+        if (!r.fix) continue;
+        const LocalizerResult out = localizer.process({mid, &r.pose, camera_in_base, true, odom});
+        if (!out.reason.empty()) continue;
+        ++s.published;
+        if (whole) ++s.whole_fixes;
+        if (partial) ++s.partial_fixes;
+        const double dx = out.base_in_map.translation[0] - vest_truth.t[0];
+        const double dy = out.base_in_map.translation[1] - vest_truth.t[1];
+        const double error = std::hypot(dx, dy);
+        bool in_view = false;
+        for (const auto& n : frame.nodes) in_view = in_view || n.id == out.node_id;
+        if (!in_view || error > 0.1) ++s.wrong;
+        s.errors_m.push_back(error);
+        const cv::Matx22d c(out.covariance(0, 0), out.covariance(0, 1), out.covariance(1, 0), out.covariance(1, 1));
+        const cv::Vec2d e(dx, dy);
+        s.nees2.push_back((e.t() * c.inv() * e)(0));
+      }
+      previous_stamp = mid;
+    }
+    const double lit_median = percentile(literal_ms, 0.5), lit_p99 = percentile(literal_ms, 0.99);
+    std::printf("%s (%d frames)%s\n", name.c_str(), frames,
+                literal ? (" literal variant with a node: median " + std::to_string(lit_median) + " ms").c_str() : "");
+    for (int v = 0; v < 3; ++v) {
+      printScore(variantName(variants[v]), scores[v], literal ? lit_median : 0, lit_p99);
+      totals[v].merge(scores[v]);
+    }
+    literal_all.insert(literal_all.end(), literal_ms.begin(), literal_ms.end());
+  }
+  std::printf("all scenarios:\n");
+  const double lit_median = percentile(literal_all, 0.5), lit_p99 = percentile(literal_all, 0.99);
+  if (options.literal) std::printf("  literal variant with a node: median %.2f ms p99 %.2f ms\n", lit_median, lit_p99);
+  for (int v = 0; v < 3; ++v) printScore(variantName(variants[v]), totals[v], options.literal ? lit_median : 0, lit_p99);
+  return 0;
+}
+
+}  // namespace ground_node_localization

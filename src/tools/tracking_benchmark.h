@@ -1,0 +1,22 @@
+// benchmark_pipeline --tracking: search only, predict-then-verify and both combined on the same
+// simulated walk frames, in one run, each with its own Localizer (the fixes they feed it differ).
+#pragma once
+
+#include <cstdint>
+#include <string>
+#include <vector>
+
+namespace ground_node_localization {
+
+struct TrackingBenchmarkOptions {
+  std::vector<std::string> scenarios{"slow", "fast", "backward", "crouch", "standing", "lowlight", "mixed"};
+  double duration_s = 20.0;  ///< per scenario
+  std::uint64_t seed = 7;
+  bool literal = true;       ///< also time the paper's literal variant on the same frames
+  bool occluders = false;    ///< render feet and pallet edges over some nodes (partial nodes)
+};
+
+/// Prints the figures; returns a process exit code.
+int runTrackingBenchmark(const TrackingBenchmarkOptions& options);
+
+}  // namespace ground_node_localization

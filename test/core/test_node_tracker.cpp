@@ -1,0 +1,179 @@
+// Predict-then-verify tracking (node_tracker.h) on the simulator's walks, geometry only (no render):
+// after a fix whose error is drawn from its own covariance, the odometry (2 % scale error, heading
+// random walk) carries it forward; the predicted window must hold the true node's cells, half a code
+// around each (the renderer's, true map, not the surveyed one), on at least 99.9 % of the predicted frames, and
+// the median window must stay under 5 % of the frame.
+#include <gtest/gtest.h>
+
+#include <algorithm>
+#include <cmath>
+#include <cstdio>
+#include <memory>
+#include <random>
+
+#include "ground_node_localization/node_tracker.h"
+#include "ground_node_localization/sim/renderer.h"
+#include "ground_node_localization/sim/walker.h"
+#include "ground_node_localization/sim/warehouse.h"
+
+using namespace ground_node_localization;
+
+namespace {
+
+constexpr double kDeg = M_PI / 180.0;
+
+Pose corePose(const sim::Pose& p) {
+  Pose out;
+  out.rotation = p.R;
+  out.translation = p.t;
+  return out;
+}
+
+struct WindowScore {
+  int frames_with_whole_node = 0;  // truth: a node wholly in view
+  int predicted = 0;               // a valid prediction
+  int predicted_with_truth = 0;    // ... whose target is wholly in view in truth
+  int contained = 0;               // ... whose window holds all four true corners
+  int wrong_target = 0;            // a valid prediction whose node is not in view at all
+  std::vector<double> fractions;   // window area / frame area
+};
+
+// One scenario: a fix every `fix_every_s` (on the frames with a whole node), the prediction on every
+// frame between.
+void scoreScenario(const std::string& scenario, std::uint64_t seed, double fix_every_s, WindowScore* score) {
+  const NodeModel model;
+  auto warehouse = std::make_shared<sim::Warehouse>(sim::WarehouseOptions(), model, seed);
+  const NodeMap surveyed = warehouse->surveyedMap();
+  const sim::CameraIntrinsics optics = sim::CameraIntrinsics::referenceDevice();
+  const CameraModel camera(sim::toCalibration(optics));
+  const sim::Renderer renderer(warehouse, optics);
+  sim::WalkOptions options;
+  options.duration_s = 30.0;
+  const sim::Walk walk(*warehouse, sim::scenarioByName(scenario), options, seed);
+  const std::vector<sim::OdometrySample> vo = sim::simulateOdometry(walk, sim::OdometryOptions(), seed);
+  const Pose camera_in_base = corePose(options.mount);
+  TrackerParams params;
+
+  std::mt19937 rng(static_cast<unsigned>(seed));
+  std::normal_distribution<double> n01;
+  // The fix's covariance (what the Localizer anchors with after a fused fix) and an error drawn from it.
+  const double fix_sigma_m = 0.004, fix_yaw_sigma = 0.4 * kDeg;
+  TrackState state;
+  bool anchored = false;
+  double last_fix = -1e9;
+  for (std::size_t i = 1; i < vo.size(); i += 2) {  // 15 frames/s of a 30 Hz odometry
+    const double t = vo[i].t_s;
+    const sim::Pose camera_true = walk.cameraInMap(t);
+    const std::vector<sim::NodeInView> views = renderer.nodesInView([&](double) { return camera_true; });
+    const sim::NodeInView* whole = nullptr;
+    for (const auto& v : views)
+      if (v.whole && (!whole || v.distance_m < whole->distance_m)) whole = &v;
+    const Pose base_in_odom = corePose(vo[i].odom_to_vest);
+    if (anchored) {
+      const Pose before = corePose(vo[i - 1].odom_to_vest);
+      const TrackPrediction p = predictNodes(state, t, base_in_odom, &before, t - vo[i - 1].t_s, camera_in_base,
+                                             camera, surveyed, params);
+      if (whole) ++score->frames_with_whole_node;
+      if (p.valid) {
+        ++score->predicted;
+        score->fractions.push_back(p.window_fraction);
+        const PredictedNode& target = *p.targetNode();
+        const sim::NodeInView* truth = nullptr;
+        for (const auto& v : views)
+          if (v.id == target.node_id) truth = &v;
+        if (!truth) {
+          ++score->wrong_target;
+        } else if (truth->whole) {
+          ++score->predicted_with_truth;
+          // Every true cell, with half a code around it, inside the window.
+          bool inside = true;
+          const double half = 0.5 * truth->code_px;
+          for (const auto& c : truth->cell_centres)
+            for (const cv::Point2d& corner : {cv::Point2d(c[0] - half, c[1] - half), cv::Point2d(c[0] + half, c[1] + half)})
+              inside = inside && target.window.contains(cv::Point(static_cast<int>(std::floor(corner.x)),
+                                                                  static_cast<int>(std::floor(corner.y))));
+          score->contained += inside;
+          if (!inside) {
+            const sim::Pose vest = walk.vestInMap(t);
+            const cv::Matx33d& c = p.wearer.covariance;
+            std::printf("  %s t=%.2f: node %lld outside its window (%d,%d %dx%d), centre sigma %.1f px, centre error "
+                        "%.1f %.1f px; wearer error x %.1f y %.1f mm yaw %.2f deg (sigma %.1f %.1f mm %.2f deg), "
+                        "height error %.1f mm, fix age %.2f s\n",
+                        scenario.c_str(), t, target.node_id, target.window.x, target.window.y, target.window.width,
+                        target.window.height, std::sqrt(target.centre_covariance(0, 0) + target.centre_covariance(1, 1)),
+                        truth->centre[0] - target.centre_px.x, truth->centre[1] - target.centre_px.y,
+                        1e3 * (p.wearer.base_in_map.x - vest.t[0]), 1e3 * (p.wearer.base_in_map.y - vest.t[1]),
+                        std::remainder(p.wearer.base_in_map.yaw - vest.yaw(), 2 * M_PI) / kDeg, 1e3 * std::sqrt(c(0, 0)),
+                        1e3 * std::sqrt(c(1, 1)), std::sqrt(c(2, 2)) / kDeg,
+                        1e3 * (base_in_odom.translation[2] + state.odom_origin_z_m - vest.t[2]), p.wearer.fix_age_s);
+          }
+        }
+      }
+    }
+    // A fix: on a frame with a whole node, every fix_every_s.
+    if (whole && t - last_fix >= fix_every_s) {
+      const sim::Pose vest = walk.vestInMap(t);
+      state.trusted = true;
+      state.anchor_stamp_s = t;
+      state.anchor_base_in_map = {vest.t[0] + fix_sigma_m * n01(rng), vest.t[1] + fix_sigma_m * n01(rng),
+                                  vest.yaw() + fix_yaw_sigma * n01(rng)};
+      state.anchor_covariance = cv::Matx33d::diag({fix_sigma_m * fix_sigma_m, fix_sigma_m * fix_sigma_m,
+                                                   fix_yaw_sigma * fix_yaw_sigma});
+      state.anchor_base_in_odom = Pose2D::fromPose(base_in_odom);
+      state.odom_origin_z_m = vest.t[2] - base_in_odom.translation[2] + 0.003 * n01(rng);
+      state.anchor_odom_z_m = base_in_odom.translation[2];
+      anchored = true;
+      last_fix = t;
+    }
+  }
+}
+
+}  // namespace
+
+TEST(NodeTracker, WindowHoldsTheTrueNodeAndStaysSmall) {
+  WindowScore total;
+  for (const char* scenario : {"slow", "fast", "backward", "crouch", "mixed"}) {
+    for (double fix_every_s : {0.0, 1.0}) {  // every frame with a node, and after a second of odometry alone
+      WindowScore s;
+      scoreScenario(scenario, 21, fix_every_s, &s);
+      std::printf("%-8s fix every %.1f s: frames with a whole node %d, predicted %d (truth whole %d, contained %d, "
+                  "wrong target %d)\n",
+                  scenario, fix_every_s, s.frames_with_whole_node, s.predicted, s.predicted_with_truth,
+                  s.contained, s.wrong_target);
+      total.frames_with_whole_node += s.frames_with_whole_node;
+      total.predicted += s.predicted;
+      total.predicted_with_truth += s.predicted_with_truth;
+      total.contained += s.contained;
+      total.wrong_target += s.wrong_target;
+      total.fractions.insert(total.fractions.end(), s.fractions.begin(), s.fractions.end());
+    }
+  }
+  ASSERT_GT(total.predicted_with_truth, 1000);
+  const double contained = static_cast<double>(total.contained) / total.predicted_with_truth;
+  std::nth_element(total.fractions.begin(), total.fractions.begin() + total.fractions.size() / 2, total.fractions.end());
+  const double median = total.fractions[total.fractions.size() / 2];
+  std::printf("all: predicted %d, contained %.4f, median window %.4f of the frame, wrong target %d\n", total.predicted,
+              contained, median, total.wrong_target);
+  EXPECT_GE(contained, 0.999);
+  EXPECT_LT(median, 0.05);
+  EXPECT_EQ(total.wrong_target, 0);
+}
+
+TEST(NodeTracker, NoPredictionWhileUntrustedOrDisabled) {
+  const NodeModel model;
+  const NodeMap map("map", 0.0, model, {{1, 0.0, 0.0, 0.0}});
+  const CameraModel camera(sim::toCalibration(sim::CameraIntrinsics::referenceDevice()));
+  TrackState state;
+  state.trusted = false;
+  state.reason = "odometry_jump";
+  TrackerParams params;
+  const Pose identity;
+  TrackPrediction p = predictNodes(state, 1.0, identity, nullptr, 0.0, identity, camera, map, params);
+  EXPECT_FALSE(p.valid);
+  EXPECT_EQ(p.reason, "untrusted: odometry_jump");
+  state.trusted = true;
+  params.enabled = false;
+  p = predictNodes(state, 1.0, identity, nullptr, 0.0, identity, camera, map, params);
+  EXPECT_FALSE(p.valid);
+  EXPECT_EQ(p.reason, "disabled");
+}

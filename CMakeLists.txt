@@ -28,7 +28,8 @@ find_package(yaml-cpp REQUIRED)
 find_package(PkgConfig REQUIRED)
 pkg_check_modules(DMTX REQUIRED IMPORTED_TARGET libdmtx)
 
-add_message_files(FILES Code.msg CodeReading.msg KeepOut.msg KeepOutArray.msg NodeDetection.msg NodeRegion.msg)
+add_message_files(FILES Code.msg CodeReading.msg KeepOut.msg KeepOutArray.msg NodeDetection.msg NodeRegion.msg
+                  TrackingState.msg)
 generate_messages(DEPENDENCIES geometry_msgs sensor_msgs std_msgs)
 generate_dynamic_reconfigure_options(cfg/CodeReader.cfg cfg/NodeDetector.cfg cfg/PoseEstimator.cfg)
 

@@ -11,6 +11,8 @@ float32[18] grid_lattice_px            # u0 v0 .. u8 v8: cell centres in lattice
                                        # node's four turns; PoseEstimator fixes the orientation)
 float32 grid_code_px                   # code side that found it, raw pixels
 bool grid_by_find_circles_grid         # false: the lattice fallback found it
+bool grid_labelled                     # verified against a prediction: grid_lattice_px in the node's cell order
+bool[9] grid_cell_found                # which cells were measured (all for a searched grid; fewer: a partial node)
 float32[] grid_peaks_px                # u v pairs: correlation peaks (annotation)
 bool attempted                         # false: skipped (see skipped_because)
 string skipped_because                 # blurred, no_roi, disabled

@@ -25,3 +25,19 @@ bool at_border                         # the unclipped ROI left the image
 string[] stage_names
 float32[] stage_ms
 uint64 image_address                   # address of the pixel buffer processed (zero-copy check)
+# Predict-then-verify (node_tracker.h): found_by FOUND_BY_TRACKING when the region is a predicted node's
+# window (no ORB ran); CodeReader then verifies the predicted lattice instead of searching the region.
+uint8 FOUND_BY_NONE=0
+uint8 FOUND_BY_SEARCH=1
+uint8 FOUND_BY_TRACKING=2
+uint8 found_by
+string tracking_reason                 # why the frame was searched, not tracked ("" when tracked)
+int64 predicted_node_id                # -1 when not tracked
+float32[18] predicted_cells_px         # u0 v0 .. u8 v8: predicted cell centres, raw pixels, the node's cell order
+float32 predicted_code_px
+float32[4] predicted_centre_covariance # pixels^2, row-major 2 x 2
+float32 search_radius_px               # how far the grid may lie from the prediction
+float32[2] blur_px                     # expected travel of a cell during the exposure, raw pixels
+float32 gate_sigmas                    # the verified centre must lie within this many sigmas ...
+float32 gate_floor_px                  # ... with this floor on the spread (window_margin_px)
+int32 min_cells                        # cells a verified grid needs

@@ -117,7 +117,7 @@ struct LocalizerResult {
 struct KeepOutCircle {
   bool valid = false;                  ///< false: publish an empty polygon
   std::string reason;                  ///< why not valid: "no_absolute_pose", "start_unconfirmed",
-                                       ///< "relocation_unconfirmed", "odometry_jump", "odometry_silent",
+                                       ///< "relocation_unconfirmed", "decoded_disagreement", "odometry_jump", "odometry_silent",
                                        ///< "time_jumped_back", "fix_too_old", "too_uncertain"
   double centre_x = 0.0, centre_y = 0.0;
   double sigma_m = 0.0;

@@ -300,7 +300,9 @@ void Localizer::afterAcceptedFix(double stamp_s, const LocalizerResult& out, boo
       start_node_id_ = out.node_id;
     }
   } else if (out.verdict == FixVerdict::kFused && decoded) {
-    if (untrusted_reason_ == "start_unconfirmed" && out.node_id != start_node_id_) {
+    if (untrusted_reason_ == "decoded_disagreement") {
+      untrusted_reason_.clear();  // a decoded node agrees with the estimate: the other one was the sticker's fault
+    } else if (untrusted_reason_ == "start_unconfirmed" && out.node_id != start_node_id_) {
       untrusted_reason_.clear();  // a second decoded node agreed through the odometry
     } else if (untrusted_reason_ == "relocation_unconfirmed" &&
                std::find(relocation_nodes_.begin(), relocation_nodes_.end(), out.node_id) == relocation_nodes_.end()) {
@@ -454,7 +456,7 @@ LocalizerResult Localizer::process(const LocalizerFrame& frame) {
     }
     if (static_cast<int>(challenger_nodes_.size()) >= std::max(2, params_.fusion.recovery_nodes)) {
       // A relocation: trusted only once a third node agrees (the zone is empty until then).
-      if (untrusted_reason_.empty()) before_relocation_ = fusion_;
+      if (untrusted_reason_.empty() || untrusted_reason_ == "decoded_disagreement") before_relocation_ = fusion_;
       for (long long id : challenger_nodes_)
         if (std::find(relocation_nodes_.begin(), relocation_nodes_.end(), id) == relocation_nodes_.end())
           relocation_nodes_.push_back(id);
@@ -468,6 +470,12 @@ LocalizerResult Localizer::process(const LocalizerFrame& frame) {
     }
   };
   if (out.disagreement) challenge();
+  // A node read (two agreeing codes) that the estimate contradicts, and the challenger did not settle:
+  // either the sticker is wrong or the estimate is (an undetected odometry error of one node pitch looks
+  // right to geometry alone). Until a decoded node agrees with one of the two, nothing is trusted: no
+  // pose from this frame, an empty keep-out zone, no tracking.
+  const bool decoded_disagreement = out.disagreement && decoded && !challenger_won && !restarted;
+  if (decoded_disagreement && untrusted_reason_.empty()) untrusted_reason_ = "decoded_disagreement";
 
   if (!node) {
     out.reason = out.disagreement ? "decoded_disagrees_with_odometry" : "node_unknown";
@@ -565,7 +573,7 @@ LocalizerResult Localizer::process(const LocalizerFrame& frame) {
       if (out.verdict == FixVerdict::kRecovered) {
         // Held-back fixes that agree with each other moved the estimate: a relocation, unconfirmed
         // until a decoded node agrees with it.
-        if (untrusted_reason_.empty()) before_relocation_ = before;
+        if (untrusted_reason_.empty() || untrusted_reason_ == "decoded_disagreement") before_relocation_ = before;
         untrusted_reason_ = "relocation_unconfirmed";
         out.relocated = true;
       }

@@ -22,6 +22,7 @@
 #include "ground_node_localization/CodeReading.h"
 #include "ground_node_localization/code_reader.h"
 #include "ground_node_localization/grid_finder.h"
+#include "ground_node_localization/node_tracker.h"
 #include "ground_node_localization/node_map.h"
 #include "ground_node_localization/zxing_decoder.h"
 #include "callback_guard.h"
@@ -199,8 +200,28 @@ void CodeReaderNodelet::frame(const sensor_msgs::ImageConstPtr& image, const Nod
     if (!image_error.empty()) throw std::invalid_argument(image_error);
     out->image_address = reinterpret_cast<uint64_t>(mono8.data);
     const NodeRoi roi = roiFromMsg(*region);
-    // The grid first: the codes are then decoded cell by cell, and PoseEstimator reuses it.
-    const NodeGrid grid = grid_finder_->find(mono8, roi, *camera);
+    // The grid first: the codes are then decoded cell by cell, and PoseEstimator reuses it. A tracked
+    // region (a predicted node's window) is verified against the predicted lattice, not searched, and
+    // the grid counts only where the prediction puts the node.
+    GridPrediction prediction;
+    PredictedNode gate;
+    TrackerParams gate_params;
+    NodeGrid grid;
+    if (predictionFromMsg(*region, &prediction, &gate, &gate_params)) {
+      grid = grid_finder_->verify(mono8, prediction, *camera);
+      double distance_sigmas = 0.0;
+      if (grid.found && !gridMatchesPrediction(grid, gate, gate_params, &distance_sigmas)) {
+        grid.found = false;
+        grid.reason = FailureReason::kNoGrid;
+        grid.detail = "the verified grid lies " + std::to_string(distance_sigmas) + " sigma off the prediction";
+      }
+    } else if (region->found_by == NodeRegion::FOUND_BY_TRACKING) {
+      grid.reason = FailureReason::kNoGrid;
+      grid.detail = "the region's prediction is not usable (a field is not finite)";
+      diagnostics_.refuse("bad_prediction", grid.detail);
+    } else {
+      grid = grid_finder_->find(mono8, roi, *camera);
+    }
     fillGridMsg(grid, out.get());
     if (!enabled_) {
       out->skipped_because = "disabled";

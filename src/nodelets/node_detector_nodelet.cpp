@@ -11,12 +11,21 @@
 // no compressed plugin: with ~image_transport compressed and none installed, this nodelet subscribes to
 // <image topic>/compressed (sensor_msgs/CompressedImage) itself and decodes JPEG/PNG to mono8
 // (ros_conversions.h) into the same path; raw images stay zero-copy.
+//
+// Predict-then-verify (node_tracker.h): while PoseEstimator's latest ground_node/tracking_state is
+// trusted, the frame is predicted at its stamp (the odometry odom -> base from tf, waited for at most
+// odometry_timeout, and the mount) and, when the prediction names one node, the region is that node's
+// window: no ORB runs, CodeReader verifies the predicted lattice. Otherwise (no state, untrusted, the
+// odometry missing, no node or an ambiguous window, or max_track_misses tracked frames in a row without
+// a fix) the frame is searched as before; the region's tracking_reason says why.
 #include <dynamic_reconfigure/server.h>
 #include <image_transport/camera_common.h>
 #include <image_transport/image_transport.h>
 #include <nodelet/nodelet.h>
 #include <pluginlib/class_list_macros.hpp>
 #include <ros/ros.h>
+#include <tf2_ros/buffer.h>
+#include <tf2_ros/transform_listener.h>
 #include <opencv2/imgcodecs.hpp>
 
 #include <boost/thread/recursive_mutex.hpp>
@@ -26,8 +35,10 @@
 
 #include "ground_node_localization/NodeDetectorConfig.h"
 #include "ground_node_localization/NodeRegion.h"
+#include "ground_node_localization/TrackingState.h"
 #include "ground_node_localization/node_detector.h"
 #include "ground_node_localization/node_map.h"
+#include "ground_node_localization/node_tracker.h"
 #include "callback_guard.h"
 #include "ros_conversions.h"
 #include "nodelet_startup.h"
@@ -45,6 +56,8 @@ class NodeDetectorNodelet : public nodelet::Nodelet {
     image_sub_.shutdown();
     compressed_sub_.shutdown();
     info_sub_.shutdown();
+    tracking_sub_.shutdown();
+    tf_listener_.reset();  // joins the listener's thread
   }
 
  private:
@@ -53,6 +66,10 @@ class NodeDetectorNodelet : public nodelet::Nodelet {
   void onInit() override;
   void connectCb();
   void onCameraInfo(const sensor_msgs::CameraInfoConstPtr& info);
+  void onTrackingState(const TrackingStateConstPtr& state);
+  // The prediction for this frame, or false with `reason` (the frame is then searched).
+  bool predict(const std_msgs::Header& header, const CameraModel& camera, TrackPrediction* prediction,
+               std::string* reason);
   void onImage(const sensor_msgs::ImageConstPtr& image);
   void onCompressedImage(const sensor_msgs::CompressedImageConstPtr& compressed);
   void image(const sensor_msgs::ImageConstPtr& image, const Stopwatch& total);
@@ -61,12 +78,17 @@ class NodeDetectorNodelet : public nodelet::Nodelet {
                       const std::string& message, double ms);
 
   NodeModel model_;
+  std::shared_ptr<const NodeMap> node_map_;  // the nodes to predict
   cv::Mat reference_image_;
   std::unique_ptr<NodeDetector> detector_;  // frame path only
 
   std::mutex params_mutex_;  // guards pending_params_ and params_changed_
   NodeDetectorParams pending_params_;
+  TrackerParams pending_tracker_params_;
+  int pending_max_track_misses_ = 1;
   bool params_changed_ = true;
+  TrackerParams tracker_params_;  // frame path only
+  int max_track_misses_ = 1;      // frame path only
   boost::recursive_mutex config_mutex_;
   std::unique_ptr<dynamic_reconfigure::Server<Config>> reconfigure_server_;
   Config accepted_config_;  // what a refused reconfigure goes back to
@@ -87,6 +109,12 @@ class NodeDetectorNodelet : public nodelet::Nodelet {
   ros::Publisher region_pub_;
   ros::Publisher image_pub_;
 
+  std::mutex tracking_mutex_;
+  TrackingStateConstPtr latest_tracking_;
+  ros::Subscriber tracking_sub_;
+  std::unique_ptr<tf2_ros::Buffer> tf_buffer_;
+  std::unique_ptr<tf2_ros::TransformListener> tf_listener_;
+
   std::map<std::string, ros::WallTime> last_logged_;  // frame path only: per-kind error throttle
   StageDiagnostics diagnostics_;
 };
@@ -95,7 +123,8 @@ void NodeDetectorNodelet::onInit() {
   ros::NodeHandle& nh = getNodeHandle();
   ros::NodeHandle& pnh = getPrivateNodeHandle();
 
-  model_ = loadNodeMapParam(pnh, getName()).model();
+  node_map_ = std::make_shared<const NodeMap>(loadNodeMapParam(pnh, getName()));
+  model_ = node_map_->model();
   std::string reference_path;
   pnh.param("reference_image", reference_path, std::string());
   if (!reference_path.empty()) {
@@ -109,6 +138,8 @@ void NodeDetectorNodelet::onInit() {
 
   accepted_config_ = startupConfig<Config>(pnh, getName(), "cfg/NodeDetector.cfg");
   pending_params_ = toParams(accepted_config_);
+  pending_tracker_params_ = trackerParams(accepted_config_);
+  pending_max_track_misses_ = accepted_config_.max_track_misses;
   reconfigure_server_.reset(new dynamic_reconfigure::Server<Config>(config_mutex_, pnh));
   reconfigure_server_->setCallback(
       boost::bind(&NodeDetectorNodelet::onReconfigure, this, boost::placeholders::_1, boost::placeholders::_2));
@@ -117,6 +148,12 @@ void NodeDetectorNodelet::onInit() {
 
   it_.reset(new image_transport::ImageTransport(nh));
   image_topic_ = nh.resolveName("camera/image_raw");
+  // Tracking: PoseEstimator's state after each frame, and tf for the odometry and the mount (the
+  // listener spins its own thread, so that a frame may wait for the odometry).
+  tf_buffer_.reset(new tf2_ros::Buffer(ros::Duration(10.0)));
+  tf_listener_.reset(new tf2_ros::TransformListener(*tf_buffer_, nh));
+  tracking_sub_ = nh.subscribe("ground_node/tracking_state", 2, &NodeDetectorNodelet::onTrackingState, this);
+
   std::lock_guard<std::mutex> lock(connect_mutex_);
   const ros::SubscriberStatusCallback connect = boost::bind(&NodeDetectorNodelet::connectCb, this);
   region_pub_ = nh.advertise<NodeRegion>("ground_node/region", 5, connect, connect);
@@ -170,7 +207,11 @@ void NodeDetectorNodelet::onReconfigure(Config& config, uint32_t) {
     const NodeDetectorParams params = toParams(config);
     if (!acceptReconfigure(params, getName())) return false;
     std::lock_guard<std::mutex> lock(params_mutex_);
+    const TrackerParams tracker = trackerParams(config);
+    if (!acceptReconfigure(tracker, getName())) return false;
     pending_params_ = params;
+    pending_tracker_params_ = tracker;
+    pending_max_track_misses_ = config.max_track_misses;
     params_changed_ = true;
     return true;
   });
@@ -179,6 +220,78 @@ void NodeDetectorNodelet::onReconfigure(Config& config, uint32_t) {
 void NodeDetectorNodelet::onCameraInfo(const sensor_msgs::CameraInfoConstPtr& info) {
   std::lock_guard<std::mutex> lock(info_mutex_);
   latest_info_ = info;
+}
+
+void NodeDetectorNodelet::onTrackingState(const TrackingStateConstPtr& state) {
+  guarded(getName(), "tracking_state", &diagnostics_, [&]() {
+    std::lock_guard<std::mutex> lock(tracking_mutex_);
+    latest_tracking_ = state;
+  });
+}
+
+bool NodeDetectorNodelet::predict(const std_msgs::Header& header, const CameraModel& camera,
+                                  TrackPrediction* prediction, std::string* reason) {
+  if (!tracker_params_.enabled) {
+    *reason = "disabled";
+    return false;
+  }
+  TrackingStateConstPtr msg;
+  {
+    std::lock_guard<std::mutex> lock(tracking_mutex_);
+    msg = latest_tracking_;
+  }
+  if (!msg) {
+    *reason = "no_tracking_state";
+    return false;
+  }
+  if (msg->header.stamp > header.stamp) {  // a state from the future: time went back (bag loop)
+    *reason = "tracking_state_newer_than_frame";
+    return false;
+  }
+  if (!msg->trusted) {
+    *reason = "untrusted: " + msg->reason;
+    return false;
+  }
+  if (static_cast<int>(msg->track_misses) >= max_track_misses_) {
+    *reason = "track_lost";
+    return false;
+  }
+  TrackState state;
+  if (!trackStateFromMsg(*msg, &state, reason)) return false;
+  // The odometry at the image stamp: visual odometry may trail the image; wait for it, at most
+  // odometry_timeout (wall time: in a bag replay the clock may not move while this waits).
+  const ros::WallTime deadline = ros::WallTime::now() + ros::WallDuration(std::max(0.0, msg->odometry_timeout));
+  std::string error;
+  while (!tf_buffer_->canTransform(msg->odom_frame, msg->base_frame, header.stamp, &error)) {
+    if (ros::WallTime::now() >= deadline) {
+      *reason = "odometry_missing";
+      return false;
+    }
+    ros::WallDuration(0.001).sleep();
+  }
+  try {
+    const Pose base_in_odom =
+        fromTransformMsg(tf_buffer_->lookupTransform(msg->odom_frame, msg->base_frame, header.stamp).transform);
+    const Pose camera_in_base =
+        fromTransformMsg(tf_buffer_->lookupTransform(msg->base_frame, header.frame_id, ros::Time(0)).transform);
+    // The odometry a little earlier, for the blur vector (none when it is not in the buffer).
+    const double before_dt_s = 1.0 / 30.0;
+    Pose before;
+    const ros::Time before_stamp = header.stamp - ros::Duration(before_dt_s);
+    const bool have_before = tf_buffer_->canTransform(msg->odom_frame, msg->base_frame, before_stamp);
+    if (have_before)
+      before = fromTransformMsg(tf_buffer_->lookupTransform(msg->odom_frame, msg->base_frame, before_stamp).transform);
+    *prediction = predictNodes(state, header.stamp.toSec(), base_in_odom, have_before ? &before : nullptr, before_dt_s,
+                               camera_in_base, camera, *node_map_, tracker_params_);
+  } catch (const tf2::TransformException& e) {
+    *reason = std::string("no_transform: ") + e.what();
+    return false;
+  }
+  if (!prediction->valid) {
+    *reason = prediction->reason;
+    return false;
+  }
+  return true;
 }
 
 void NodeDetectorNodelet::publishRefused(const sensor_msgs::ImageConstPtr& image, const std::string& reason,
@@ -289,15 +402,39 @@ void NodeDetectorNodelet::image(const sensor_msgs::ImageConstPtr& image, const S
     std::lock_guard<std::mutex> lock(params_mutex_);
     if (params_changed_ || !detector_) {
       detector_.reset(new NodeDetector(model_, pending_params_, reference_image_));
+      tracker_params_ = pending_tracker_params_;
+      max_track_misses_ = pending_max_track_misses_;
       params_changed_ = false;
     }
   }
-  const NodeDetectorResult result = detector_->detect(mono8, *camera);
+  TrackPrediction prediction;
+  std::string tracking_reason;
+  Stopwatch lap;
+  const bool tracked = predict(image->header, *camera, &prediction, &tracking_reason);
+  NodeDetectorResult result;
+  if (tracked) {
+    // The predicted node's window: CodeReader verifies its lattice there, no search.
+    result.found = true;
+    result.roi = roiFromPrediction(mono8, *prediction.targetNode(), model_, detector_->params(), tracker_params_);
+    result.times.push_back({"predict", lap.lapMs()});
+  } else {
+    const double predict_ms = lap.lapMs();
+    result = detector_->detect(mono8, *camera);
+    result.times.insert(result.times.begin(), StageTime{"predict", predict_ms});
+  }
 
   NodeRegionPtr region(new NodeRegion);
   region->header = image->header;
   region->camera_info = *info;
   fillRegionMsg(result, region.get());
+  region->predicted_node_id = -1;
+  if (tracked) {
+    fillPredictionMsg(*prediction.targetNode(), tracker_params_, region.get());
+  } else {
+    region->found_by = result.found ? NodeRegion::FOUND_BY_SEARCH : NodeRegion::FOUND_BY_NONE;
+    region->tracking_reason = tracking_reason;
+  }
+  diagnostics_.set("tracking", tracked ? "tracked" : tracking_reason);
   region->image_address = reinterpret_cast<uint64_t>(mono8.data);
   // The later stages pair this image with the region by stamp; for mono8 it is the camera's
   // own message (the same pointer, no copy).

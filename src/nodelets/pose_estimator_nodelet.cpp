@@ -39,6 +39,7 @@
 #include "ground_node_localization/CodeReading.h"
 #include "ground_node_localization/NodeDetection.h"
 #include "ground_node_localization/PoseEstimatorConfig.h"
+#include "ground_node_localization/TrackingState.h"
 #include "ground_node_localization/localizer.h"
 #include "ground_node_localization/odometry_wait_queue.h"
 #include "ground_node_localization/pipeline.h"
@@ -147,9 +148,11 @@ class PoseEstimatorNodelet : public nodelet::Nodelet {
   message_filters::Subscriber<CodeReading> codes_sub_;
   std::unique_ptr<message_filters::TimeSynchronizer<sensor_msgs::Image, CodeReading>> sync_;
   ros::Subscriber initial_pose_sub_;
-  ros::Publisher pose_pub_, candidates_pub_, detections_pub_, debug_pub_, keep_out_pub_;
+  ros::Publisher pose_pub_, candidates_pub_, detections_pub_, debug_pub_, keep_out_pub_, tracking_pub_;
 
   long frames_with_node_ = 0, fixes_ = 0;  // finishJob only (under the queue's lock)
+  unsigned track_misses_ = 0;             // finishJob only: consecutive tracked frames without a pose
+  std::atomic<double> odometry_timeout_s_{0.2};  // for NodeDetector's wait (tracking state)
   ros::Time last_observed_odometry_;      // under state_mutex_
   bool keep_out_valid_ = false;           // tf timer only
   std::atomic<bool> shutting_down_{false};
@@ -209,6 +212,7 @@ void PoseEstimatorNodelet::onInit() {
   max_stamp_ahead_s_ = pending_max_stamp_ahead_s_ = config.max_stamp_ahead;
   pending_max_queued_frames_ = config.max_queued_frames;
   queue_.setLimits(static_cast<std::size_t>(config.max_queued_frames), config.odometry_timeout);
+  odometry_timeout_s_ = config.odometry_timeout;
   localizer_.reset(new Localizer(*node_map_, localizer_params));
   reconfigure_server_.reset(new dynamic_reconfigure::Server<Config>(config_mutex_, pnh));
   reconfigure_server_->setCallback(
@@ -223,6 +227,7 @@ void PoseEstimatorNodelet::onInit() {
   pose_pub_ = nh.advertise<geometry_msgs::PoseWithCovarianceStamped>("ground_node/pose", 10);
   candidates_pub_ = nh.advertise<geometry_msgs::PoseArray>("ground_node/pose_candidates", 10);
   detections_pub_ = nh.advertise<NodeDetection>("ground_node/detections", 10);
+  tracking_pub_ = nh.advertise<TrackingState>("ground_node/tracking_state", 2);
   debug_pub_ = nh.advertise<sensor_msgs::Image>("ground_node/debug_image", 2);
   keep_out_pub_ = nh.advertise<geometry_msgs::PolygonStamped>("ground_node/keep_out", 5);
   tf_timer_ = nh.createTimer(ros::Duration(1.0 / tf_rate_hz_), &PoseEstimatorNodelet::onTfTimer, this);
@@ -271,6 +276,7 @@ void PoseEstimatorNodelet::applyFusionParams() {
   std::lock_guard<std::mutex> lock(params_mutex_);
   if (!fusion_params_changed_) return;
   queue_.setLimits(static_cast<std::size_t>(pending_max_queued_frames_), pending_odometry_timeout_s_);
+  odometry_timeout_s_ = pending_odometry_timeout_s_;
   max_stamp_ahead_s_ = pending_max_stamp_ahead_s_;
   std::lock_guard<std::mutex> state_lock(state_mutex_);
   localizer_->setParams(pending_localizer_params_);
@@ -521,6 +527,9 @@ void PoseEstimatorNodelet::frame(const sensor_msgs::ImageConstPtr& image, const 
   detection.sharp = codes->region.sharp;
   detection.stage_names = codes->region.stage_names;
   detection.stage_ms = codes->region.stage_ms;
+  detection.found_by = codes->region.found_by;
+  detection.predicted_node_id = static_cast<int32_t>(codes->region.predicted_node_id);
+  detection.tracking_reason = codes->region.tracking_reason;
   detection.stage_names.insert(detection.stage_names.end(), codes->stage_names.begin(), codes->stage_names.end());
   detection.stage_ms.insert(detection.stage_ms.end(), codes->stage_ms.begin(), codes->stage_ms.end());
   for (const Code& c : codes->codes) (c.accepted ? detection.payloads : detection.rejected_payloads).push_back(c.payload);
@@ -580,6 +589,7 @@ void PoseEstimatorNodelet::frame(const sensor_msgs::ImageConstPtr& image, const 
     detection.image_points.push_back(point);
   }
   detection.reprojection_error_px = pose.reprojection_error_px;
+  detection.cells_used = static_cast<uint8_t>(grid.cellsFound());
   detection.candidate_margin = pose.candidate_margin;
   detection.oriented_by = static_cast<uint8_t>(pose.oriented_by);  // same numbering as NodeDetection
   detection.node_id = pose.node_id;
@@ -635,7 +645,30 @@ void PoseEstimatorNodelet::leaveQueue(Job& job, bool have_odometry, const Pose& 
 // Under the queue's lock.
 void PoseEstimatorNodelet::finishJob(Job& job, bool have_odometry, const Pose& base_in_odom) {
   NodeDetection& detection = *job.detection;
+  bool pose_published = false;
   auto publish = [&]() {
+    // The state the next frame is predicted from, before this frame's detection (interface: frame k
+    // uses the state after the last published NodeDetection).
+    if (detection.found_by == NodeDetection::FOUND_BY_TRACKING)
+      track_misses_ = pose_published ? 0 : track_misses_ + 1;
+    else
+      track_misses_ = 0;
+    TrackingStatePtr tracking(new TrackingState);
+    tracking->header.stamp = detection.header.stamp;
+    tracking->header.frame_id = map_frame_;
+    {
+      std::lock_guard<std::mutex> lock(state_mutex_);
+      fillTrackingStateMsg(localizer_->trackState(detection.header.stamp.toSec()), tracking.get());
+    }
+    if (tf_mode_ != TfMode::kMapToOdom) {  // the prediction carries the estimate with the odometry
+      tracking->trusted = false;
+      tracking->reason = "no_odometry_mode";
+    }
+    tracking->odometry_timeout = odometry_timeout_s_;
+    tracking->track_misses = track_misses_;
+    tracking->odom_frame = odom_frame_;
+    tracking->base_frame = base_frame_;
+    tracking_pub_.publish(tracking);
     detection.stage_names.push_back("pose_total");
     detection.stage_ms.push_back(static_cast<float>(job.vision_ms));
     detection.stage_names.push_back("odometry_wait");
@@ -705,6 +738,7 @@ void PoseEstimatorNodelet::finishJob(Job& job, bool have_odometry, const Pose& b
     }
   }
   pose_pub_.publish(out);
+  pose_published = true;
   ++fixes_;
   diagnostics_.count("fix");
   diagnostics_.markFix();

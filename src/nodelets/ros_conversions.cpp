@@ -408,6 +408,92 @@ NodeRoi roiFromMsg(const NodeRegion& msg) {
   return roi;
 }
 
+void fillPredictionMsg(const PredictedNode& node, const TrackerParams& params, NodeRegion* msg) {
+  const GridPrediction grid = gridPredictionOf(node, params);
+  msg->found_by = NodeRegion::FOUND_BY_TRACKING;
+  msg->tracking_reason.clear();
+  msg->predicted_node_id = node.node_id;
+  for (int k = 0; k < 9; ++k) {
+    msg->predicted_cells_px[2 * k] = node.cells_px[k].x;
+    msg->predicted_cells_px[2 * k + 1] = node.cells_px[k].y;
+  }
+  msg->predicted_code_px = static_cast<float>(node.code_px);
+  for (int i = 0; i < 4; ++i) msg->predicted_centre_covariance[i] = static_cast<float>(node.centre_covariance(i / 2, i % 2));
+  msg->search_radius_px = static_cast<float>(grid.search_radius_px);
+  msg->blur_px[0] = static_cast<float>(node.blur_px[0]);
+  msg->blur_px[1] = static_cast<float>(node.blur_px[1]);
+  msg->gate_sigmas = static_cast<float>(params.window_sigmas);
+  msg->gate_floor_px = static_cast<float>(params.window_margin_px);
+  msg->min_cells = params.min_cells;
+}
+
+bool predictionFromMsg(const NodeRegion& msg, GridPrediction* prediction, PredictedNode* gate, TrackerParams* params) {
+  if (msg.found_by != NodeRegion::FOUND_BY_TRACKING) return false;
+  auto finite = [](float v) { return std::isfinite(v); };
+  for (float v : msg.predicted_cells_px)
+    if (!finite(v)) return false;
+  for (float v : msg.predicted_centre_covariance)
+    if (!finite(v)) return false;
+  if (!finite(msg.predicted_code_px) || !finite(msg.search_radius_px) || !finite(msg.blur_px[0]) ||
+      !finite(msg.blur_px[1]) || !(msg.gate_sigmas > 0) || !finite(msg.gate_sigmas) || !finite(msg.gate_floor_px))
+    return false;
+  for (int k = 0; k < 9; ++k) prediction->cells_px[k] = {msg.predicted_cells_px[2 * k], msg.predicted_cells_px[2 * k + 1]};
+  prediction->window = roiFromMsg(msg).rect;
+  prediction->code_px = msg.predicted_code_px;
+  prediction->search_radius_px = msg.search_radius_px;
+  prediction->blur_px = {msg.blur_px[0], msg.blur_px[1]};
+  prediction->min_cells = msg.min_cells;
+  gate->node_id = msg.predicted_node_id;
+  gate->centre_px = prediction->cells_px[4];
+  gate->centre_covariance = cv::Matx22d(msg.predicted_centre_covariance[0], msg.predicted_centre_covariance[1],
+                                        msg.predicted_centre_covariance[2], msg.predicted_centre_covariance[3]);
+  params->window_sigmas = msg.gate_sigmas;
+  params->window_margin_px = msg.gate_floor_px;
+  return true;
+}
+
+void fillTrackingStateMsg(const TrackState& state, TrackingState* msg) {
+  msg->trusted = state.trusted;
+  msg->reason = state.reason;
+  msg->anchor_stamp = state.anchor_stamp_s;
+  msg->anchor_base_in_map = {state.anchor_base_in_map.x, state.anchor_base_in_map.y, state.anchor_base_in_map.yaw};
+  for (int i = 0; i < 9; ++i) msg->anchor_covariance[i] = state.anchor_covariance(i / 3, i % 3);
+  msg->anchor_base_in_odom = {state.anchor_base_in_odom.x, state.anchor_base_in_odom.y, state.anchor_base_in_odom.yaw};
+  msg->odom_origin_z = state.odom_origin_z_m;
+  msg->anchor_odom_z = state.anchor_odom_z_m;
+  msg->vo_scale_error = state.fusion.vo_scale_error;
+  msg->vo_heading_rw_deg_per_sqrt_s = state.fusion.vo_heading_rw_deg_per_sqrt_s;
+  msg->max_fix_age = state.fusion.max_fix_age_s;
+  msg->projection_max_distance = state.fusion.projection_max_distance_m;
+}
+
+bool trackStateFromMsg(const TrackingState& msg, TrackState* state, std::string* error) {
+  std::vector<double> values = {msg.anchor_stamp, msg.odom_origin_z, msg.anchor_odom_z, msg.vo_scale_error,
+                                msg.vo_heading_rw_deg_per_sqrt_s, msg.max_fix_age, msg.projection_max_distance};
+  values.insert(values.end(), msg.anchor_base_in_map.begin(), msg.anchor_base_in_map.end());
+  values.insert(values.end(), msg.anchor_covariance.begin(), msg.anchor_covariance.end());
+  values.insert(values.end(), msg.anchor_base_in_odom.begin(), msg.anchor_base_in_odom.end());
+  for (double v : values)
+    if (!std::isfinite(v)) {
+      *error = "a tracking state field is not finite";
+      return false;
+    }
+  state->stamp_s = msg.header.stamp.toSec();
+  state->trusted = msg.trusted;
+  state->reason = msg.reason;
+  state->anchor_stamp_s = msg.anchor_stamp;
+  state->anchor_base_in_map = {msg.anchor_base_in_map[0], msg.anchor_base_in_map[1], msg.anchor_base_in_map[2]};
+  for (int i = 0; i < 9; ++i) state->anchor_covariance(i / 3, i % 3) = msg.anchor_covariance[i];
+  state->anchor_base_in_odom = {msg.anchor_base_in_odom[0], msg.anchor_base_in_odom[1], msg.anchor_base_in_odom[2]};
+  state->odom_origin_z_m = msg.odom_origin_z;
+  state->anchor_odom_z_m = msg.anchor_odom_z;
+  state->fusion.vo_scale_error = msg.vo_scale_error;
+  state->fusion.vo_heading_rw_deg_per_sqrt_s = msg.vo_heading_rw_deg_per_sqrt_s;
+  state->fusion.max_fix_age_s = msg.max_fix_age;
+  state->fusion.projection_max_distance_m = msg.projection_max_distance;
+  return true;
+}
+
 void fillCodeReadingMsg(const CodeReadResult& result, CodeReading* msg) {
   msg->attempted = result.attempted;
   msg->skipped_because = result.skipped_because;
@@ -439,6 +525,8 @@ void fillGridMsg(const NodeGrid& grid, CodeReading* msg) {
   }
   msg->grid_code_px = static_cast<float>(grid.code_px);
   msg->grid_by_find_circles_grid = grid.by_find_circles_grid;
+  msg->grid_labelled = grid.labelled;
+  for (int k = 0; k < 9; ++k) msg->grid_cell_found[k] = grid.cell_found[k];
   for (const cv::Point2f& p : grid.peaks_px) {
     msg->grid_peaks_px.push_back(p.x);
     msg->grid_peaks_px.push_back(p.y);
@@ -456,6 +544,9 @@ NodeGrid gridFromMsg(const CodeReading& msg) {
   for (int k = 0; k < 9; ++k) grid.lattice_px[k] = {msg.grid_lattice_px[2 * k], msg.grid_lattice_px[2 * k + 1]};
   grid.code_px = msg.grid_code_px;
   grid.by_find_circles_grid = msg.grid_by_find_circles_grid;
+  grid.labelled = msg.grid_labelled;
+  // A searched grid is whole (a message that leaves the mask at its default says nothing else).
+  for (int k = 0; k < 9; ++k) grid.cell_found[k] = !msg.grid_labelled || msg.grid_cell_found[k];
   for (std::size_t i = 0; i + 1 < msg.grid_peaks_px.size(); i += 2)
     grid.peaks_px.emplace_back(msg.grid_peaks_px[i], msg.grid_peaks_px[i + 1]);
   return grid;

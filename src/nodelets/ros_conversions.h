@@ -15,9 +15,11 @@
 
 #include "ground_node_localization/CodeReading.h"
 #include "ground_node_localization/NodeRegion.h"
+#include "ground_node_localization/TrackingState.h"
 #include "ground_node_localization/camera_model.h"
 #include "ground_node_localization/code_reader.h"
 #include "ground_node_localization/node_detector.h"
+#include "ground_node_localization/node_tracker.h"
 
 namespace ground_node_localization {
 
@@ -80,6 +82,15 @@ class TimeJumpDetector {
 
 void fillRegionMsg(const NodeDetectorResult& result, NodeRegion* msg);
 NodeRoi roiFromMsg(const NodeRegion& msg);
+/// A predicted node's region (found_by FOUND_BY_TRACKING) and what CodeReader verifies it with.
+void fillPredictionMsg(const PredictedNode& node, const TrackerParams& params, NodeRegion* msg);
+/// What GridFinder::verify is seeded with, and the gate (node: centre and its covariance; params:
+/// window_sigmas and window_margin_px), from a tracked region. False when the region is not tracked or
+/// holds a value that cannot be used (not finite).
+bool predictionFromMsg(const NodeRegion& msg, GridPrediction* prediction, PredictedNode* gate, TrackerParams* params);
+void fillTrackingStateMsg(const TrackState& state, TrackingState* msg);
+/// False (and `error` says why) when a field is not finite.
+bool trackStateFromMsg(const TrackingState& msg, TrackState* state, std::string* error);
 void fillCodeReadingMsg(const CodeReadResult& result, CodeReading* msg);
 void fillGridMsg(const NodeGrid& grid, CodeReading* msg);
 NodeGrid gridFromMsg(const CodeReading& msg);

@@ -26,6 +26,22 @@ NodeDetectorParams toParams(const NodeDetectorConfig& c) {
   return p;
 }
 
+TrackerParams trackerParams(const NodeDetectorConfig& c) {
+  TrackerParams p;
+  p.enabled = c.tracking_enabled;
+  p.window_sigmas = c.window_sigmas;
+  p.window_margin_px = c.window_margin_px;
+  p.max_window_fraction = c.max_window_fraction;
+  p.exposure_s = c.exposure_s;
+  p.code_px_tolerance = c.code_px_tolerance;
+  p.min_cells = c.min_cells;
+  p.max_footprint_m = c.max_footprint_m;
+  p.height_sigma_m = c.height_sigma_m;
+  p.tilt_sigma_rad = c.tilt_sigma_rad;
+  p.search_on_miss = false;
+  return p;
+}
+
 CodeReaderParams toParams(const CodeReaderConfig& c) {
   CodeReaderParams p;
   p.time_budget_ms = c.time_budget_ms;

@@ -9,11 +9,15 @@
 #include "ground_node_localization/grid_finder.h"
 #include "ground_node_localization/localizer.h"
 #include "ground_node_localization/node_detector.h"
+#include "ground_node_localization/node_tracker.h"
 #include "ground_node_localization/pose_estimator.h"
 
 namespace ground_node_localization {
 
 NodeDetectorParams toParams(const NodeDetectorConfig& config);
+/// The tracking group of NodeDetector's config (search_on_miss is the Pipeline's: the nodelets search the
+/// next frame instead, after max_track_misses).
+TrackerParams trackerParams(const NodeDetectorConfig& config);
 CodeReaderParams toParams(const CodeReaderConfig& config);
 /// The orientation, pose and output fields (CodeReader finds the grid).
 PoseEstimatorParams toParams(const PoseEstimatorConfig& config);

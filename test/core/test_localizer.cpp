@@ -7,6 +7,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <cstdlib>
 #include <random>
 
 #include "ground_node_localization/localizer.h"
@@ -687,4 +688,60 @@ TEST(WearerPose, MountUncertaintyMatchesMonteCarlo) {
     const double a = analytic(idx[r], idx[r]);
     EXPECT_NEAR(sample(r, r), a, 0.05 * a) << "diagonal " << r;
   }
+}
+
+// The self-confirming failure: the odometry carries an undetected error of one node pitch (here while
+// no node is in view) and its sigma stays small. On a regular grid of aligned nodes geometry alone
+// cannot see it: the projection names the neighbouring node and the fixes agree with the wrong
+// estimate. A frame whose codes decode never publishes the wrong node; from the first decoded node on
+// nothing wrong is published (the estimate is untrusted until decoded nodes settle it), and the track
+// is right again once the challenger (two decoded nodes agreeing) and a third node have spoken. The
+// fixes published meanwhile and the time to the correction are printed.
+TEST(Localizer, SelfConfirmingOnePitchErrorIsCaughtAtTheFirstDecodedNode) {
+  const NodeMap map = gridMap(4, true);
+  Localizer localizer(map, LocalizerParams());
+  std::mt19937 rng(21);
+  const double pitch = 1.2, error_start = 15.0, error_end = 16.5, first_decoded = 25.0;
+  int wrong_before = 0, wrong_decoded = 0, wrong_after = 0, decoded_frames = 0, right_after = 0;
+  double corrected_at = -1.0;
+  bool started = false, self_confirmed = false;
+  for (Frame f : walk(map, 3, 60.0)) {
+    // The error in the map's +x, expressed in the odometry frame (rotated by the odometry's heading error).
+    const double ramp = std::min(1.0, std::max(0.0, (f.t - error_start) / (error_end - error_start)));
+    const double map_yaw = Pose2D::fromPose(f.base_in_map).yaw, odom_yaw = Pose2D::fromPose(f.base_in_odom).yaw;
+    const double a = odom_yaw - map_yaw;
+    f.base_in_odom.translation += cv::Vec3d(std::cos(a), std::sin(a), 0.0) * (ramp * pitch);
+    localizer.observeOdometry(f.t, f.base_in_odom);
+    if (f.t > error_start && f.t < error_end) continue;  // no node in view while the error builds
+    if (!f.node) continue;
+    // Codes read at the start, and for 0.2 s every 3 s from first_decoded on.
+    const bool decoded = !started || (f.t >= first_decoded && std::fmod(f.t - first_decoded, 3.0) < 0.2);
+    const PoseResult v = vision(f, rng, decoded, decoded ? f.node->id : -1);
+    const LocalizerResult r = localizer.process({f.t, &v, mount(), true, f.base_in_odom});
+    started = started || r.reason.empty();
+    const bool published = r.reason.empty();
+    const bool wrong = published && r.node_id != f.node->id;
+    if (f.t < first_decoded) {
+      wrong_before += wrong;
+      self_confirmed = self_confirmed || (wrong && f.t > error_end);
+    } else {
+      if (decoded) ++decoded_frames, wrong_decoded += wrong;
+      wrong_after += wrong;
+      if (published && !wrong) {
+        ++right_after;
+        if (corrected_at < 0) corrected_at = f.t;
+      }
+    }
+  }
+  std::printf("one-pitch error: %d wrong poses before the first decoded node (%.0f s of walking), %d decoded frames "
+              "after it, wrong on them %d, wrong after it %d; right poses again %.1f s after the first decoded node "
+              "(%d right poses after it)\n",
+              wrong_before, first_decoded - error_end, decoded_frames, wrong_decoded, wrong_after,
+              corrected_at - first_decoded, right_after);
+  EXPECT_TRUE(self_confirmed) << "the injected error did not give the self-confirming failure this test is about";
+  EXPECT_GT(decoded_frames, 3);
+  EXPECT_EQ(wrong_decoded, 0);
+  EXPECT_EQ(wrong_after, 0);
+  EXPECT_GT(corrected_at, 0) << "the track was never corrected";
+  EXPECT_GT(right_after, 30);
 }

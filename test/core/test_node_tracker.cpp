@@ -12,6 +12,7 @@
 #include <random>
 
 #include "ground_node_localization/node_tracker.h"
+#include "ground_node_localization/pipeline.h"
 #include "ground_node_localization/sim/renderer.h"
 #include "ground_node_localization/sim/walker.h"
 #include "ground_node_localization/sim/warehouse.h"
@@ -176,4 +177,98 @@ TEST(NodeTracker, NoPredictionWhileUntrustedOrDisabled) {
   p = predictNodes(state, 1.0, identity, nullptr, 0.0, identity, camera, map, params);
   EXPECT_FALSE(p.valid);
   EXPECT_EQ(p.reason, "disabled");
+}
+
+namespace {
+
+struct VerifyScore {
+  int predicted = 0, tracked_fixes = 0, wrong = 0;
+  double max_error_m = 0.0;
+};
+
+// Rendered frames of a walk; each predicted from an anchor 0.4 s earlier whose error is drawn from its
+// covariance and then shifted by `offset_sigmas` sigmas (x and y); verification only (no search).
+VerifyScore verifyWalk(const std::string& scenario, std::uint64_t seed, double offset_sigmas, int frames) {
+  const NodeModel model;
+  auto warehouse = std::make_shared<sim::Warehouse>(sim::WarehouseOptions(), model, seed);
+  const NodeMap surveyed = warehouse->surveyedMap();
+  const sim::CameraIntrinsics optics = sim::CameraIntrinsics::referenceDevice();
+  const CameraModel camera(sim::toCalibration(sim::perturbCalibration(optics, sim::CalibrationError(), seed)));
+  const sim::Renderer renderer(warehouse, optics);
+  sim::WalkOptions options;
+  options.duration_s = 4.0 + frames / 15.0;
+  const sim::Scenario walk_scenario = sim::scenarioByName(scenario);
+  const sim::Walk walk(*warehouse, walk_scenario, options, seed);
+  const std::vector<sim::OdometrySample> vo = sim::simulateOdometry(walk, sim::OdometryOptions(), seed);
+  PipelineParams params;
+  params.tracker.search_on_miss = false;
+  Pipeline pipeline(surveyed, camera, params);
+  std::mt19937 rng(static_cast<unsigned>(seed));
+  std::normal_distribution<double> n01;
+  const double sigma_m = 0.004, yaw_sigma = 0.4 * kDeg;
+  VerifyScore score;
+  for (int f = 0; f < frames; ++f) {
+    const std::size_t i = 2 * static_cast<std::size_t>(f) + 60;  // from 2 s on, 15 frames/s; anchor 12 samples back
+    if (i >= vo.size()) break;
+    const std::size_t anchor = i - 12;
+    const double t = vo[i].t_s;
+    const sim::Pose vest_anchor = walk.vestInMap(vo[anchor].t_s);
+    TrackState state;
+    state.trusted = true;
+    state.anchor_stamp_s = vo[anchor].t_s;
+    state.anchor_base_in_map = {vest_anchor.t[0] + sigma_m * (n01(rng) + offset_sigmas),
+                                vest_anchor.t[1] + sigma_m * (n01(rng) + offset_sigmas),
+                                vest_anchor.yaw() + yaw_sigma * n01(rng)};
+    state.anchor_covariance = cv::Matx33d::diag({sigma_m * sigma_m, sigma_m * sigma_m, yaw_sigma * yaw_sigma});
+    const Pose odom_anchor = corePose(vo[anchor].odom_to_vest);
+    state.anchor_base_in_odom = Pose2D::fromPose(odom_anchor);
+    state.odom_origin_z_m = vest_anchor.t[2] - odom_anchor.translation[2];
+    state.anchor_odom_z_m = odom_anchor.translation[2];
+    const Pose odom = corePose(vo[i].odom_to_vest), before = corePose(vo[i - 1].odom_to_vest);
+    const TrackPrediction prediction = predictNodes(state, t, odom, &before, t - vo[i - 1].t_s, corePose(options.mount),
+                                                    camera, surveyed, params.tracker);
+    if (!prediction.valid) continue;
+    ++score.predicted;
+    const double exposure_s = walk_scenario.conditions.exposure_ms * 1e-3;
+    const sim::ExposurePath path = [&](double x) { return walk.cameraInMap(t - exposure_s / 2 + x * exposure_s); };
+    const sim::RenderedFrame frame = renderer.render(path, walk_scenario.conditions, 1000 + f);
+    const PipelineResult r = pipeline.process(frame.image, &prediction);
+    if (!r.fix) continue;
+    EXPECT_EQ(r.found_by, FoundBy::kTracking);
+    ++score.tracked_fixes;
+    // The fix names the predicted node: it must be the node the camera sees there.
+    const sim::NodeInView* truth = nullptr;
+    for (const auto& n : frame.nodes)
+      if (n.id == r.predicted_node_id) truth = &n;
+    if (!truth) {
+      ++score.wrong;
+      continue;
+    }
+    const double error = cv::norm(r.pose.camera_in_node[0].translation - truth->camera_in_node.t);
+    score.max_error_m = std::max(score.max_error_m, error);
+    if (error > 0.05) ++score.wrong;
+  }
+  return score;
+}
+
+}  // namespace
+
+// Verification alone, on rendered frames: the predicted node is found where the prediction puts it,
+// with the right pose (candidate 0: the prediction labels the cells), and never a wrong node, also
+// when the prediction is off by 3 sigma.
+TEST(NodeTracker, VerificationFindsThePredictedNodeNeverAWrongOne) {
+  for (double offset : {0.0, 3.0}) {
+    VerifyScore total;
+    for (const char* scenario : {"slow", "fast"}) {
+      const VerifyScore s = verifyWalk(scenario, 31, offset, 45);
+      std::printf("%s, prediction offset %.0f sigma: predicted %d, tracked fixes %d, wrong %d, max error %.1f mm\n",
+                  scenario, offset, s.predicted, s.tracked_fixes, s.wrong, 1e3 * s.max_error_m);
+      total.predicted += s.predicted;
+      total.tracked_fixes += s.tracked_fixes;
+      total.wrong += s.wrong;
+    }
+    ASSERT_GT(total.predicted, 40);
+    EXPECT_EQ(total.wrong, 0) << "offset " << offset;
+    EXPECT_GE(total.tracked_fixes, 0.85 * total.predicted) << "offset " << offset;
+  }
 }

@@ -34,6 +34,23 @@ TEST(StageParams, NodeDetectorDefaultsAgree) {
   EXPECT_EQ(from_cfg.validate(), "");
 }
 
+TEST(StageParams, TrackerDefaultsAgree) {
+  const TrackerParams from_cfg = trackerParams(NodeDetectorConfig::__getDefault__());
+  const TrackerParams core;
+  EXPECT_SAME_DEFAULT(enabled);
+  EXPECT_SAME_DEFAULT(window_sigmas);
+  EXPECT_SAME_DEFAULT(window_margin_px);
+  EXPECT_SAME_DEFAULT(max_window_fraction);
+  EXPECT_SAME_DEFAULT(exposure_s);
+  EXPECT_SAME_DEFAULT(code_px_tolerance);
+  EXPECT_SAME_DEFAULT(min_cells);
+  EXPECT_SAME_DEFAULT(max_footprint_m);
+  EXPECT_SAME_DEFAULT(height_sigma_m);
+  EXPECT_SAME_DEFAULT(tilt_sigma_rad);
+  EXPECT_FALSE(from_cfg.search_on_miss);  // the nodelets search the next frame instead
+  EXPECT_EQ(from_cfg.validate(), "");
+}
+
 TEST(StageParams, CodeReaderDefaultsAgree) {
   const CodeReaderParams from_cfg = toParams(CodeReaderConfig::__getDefault__());
   const CodeReaderParams core;

@@ -1,0 +1,20 @@
+# PoseEstimator's state after a frame (ground_node/tracking_state), internal to the pipeline: what
+# NodeDetector needs to predict where the next frame's node is (node_tracker.h). Published after
+# every frame, before its NodeDetection, so that frame k is predicted from the state after k - 1.
+std_msgs/Header header            # stamp of the frame it follows; frame_id: the map frame
+bool trusted                      # the Localizer trusts its estimate and knows the camera height
+string reason                     # why not ("" when trusted): the keep-out reasons, or no_height
+float64 anchor_stamp              # the fix (or start pose) the prediction is carried from, seconds
+float64[3] anchor_base_in_map     # x, y (metres), yaw (radians)
+float64[9] anchor_covariance      # of x, y, yaw, row-major
+float64[3] anchor_base_in_odom    # the odometry's x, y, yaw at the anchor
+float64 odom_origin_z             # map z of the odom origin, metres
+float64 anchor_odom_z             # the base's odom z at the anchor, metres
+float64 vo_scale_error            # the fusion's drift model (PoseEstimator's parameters)
+float64 vo_heading_rw_deg_per_sqrt_s
+float64 max_fix_age               # seconds
+float64 projection_max_distance   # metres
+float64 odometry_timeout          # seconds: how long NodeDetector waits for the odometry at an image stamp
+uint32 track_misses               # consecutive tracked frames without a fix (NodeDetector searches after max_track_misses)
+string odom_frame
+string base_frame

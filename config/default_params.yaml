@@ -29,6 +29,18 @@ node_detector:
   # --- blur_gate
   blur_alpha: 0.63  # sharp when var(Laplacian) > alpha * mean intensity (README: Blur gate) [0.0, 100.0]
   blur_gaussian_sigma_px: 0.8  # Gaussian before the Laplacian, pixels (0 = none) [0.0, 5.0]
+  # --- tracking
+  tracking_enabled: true  # predict-then-verify: after a trusted fix, verify the predicted node in its window instead of searching the frame (README: Tracking)
+  window_sigmas: 4.0  # the window spans the node's cells over this many sigmas of the prediction; also the gate on the verified centre [1.0, 10.0]
+  window_margin_px: 4.0  # added on every side of the window, raw pixels [0.0, 200.0]
+  max_window_fraction: 0.15  # a window larger than this fraction of the frame: search instead [0.001, 1.0]
+  exposure_s: 0.004  # exposure time, seconds, for the expected motion-blur vector [0.0, 0.1]
+  code_px_tolerance: 0.25  # code sides tried around the predicted one, fraction [0.05, 1.0]
+  min_cells: 5  # cells a verified grid needs (fewer than 9: a node cut by the border or partly occluded) [4, 9]
+  max_footprint_m: 6.0  # nodes farther than this from the camera are not predicted, metres [0.5, 50.0]
+  height_sigma_m: 0.005  # uncertainty of the camera height at the last fix, metres (the odometry's scale error on a height change adds) [0.0, 1.0]
+  tilt_sigma_rad: 0.003  # uncertainty of the odometry's roll and pitch, radians [0.0, 0.2]
+  max_track_misses: 1  # consecutive tracked frames without a fix after which the next frame is searched [1, 100]
 
 code_reader:
   enabled: true  # decode at all (off: every frame is passed on undecoded)

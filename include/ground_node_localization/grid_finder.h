@@ -49,6 +49,9 @@ struct GridPrediction {
   cv::Rect window;                        ///< where the cells must be, raw pixels (unclipped)
   double code_px = 0.0;                   ///< predicted code side, raw pixels
   double search_radius_px = 0.0;          ///< how far the grid may lie from the prediction, raw pixels
+  double centre_sigma_px = 0.0;           ///< 1 sigma of the predicted centre (largest axis), raw pixels: a
+                                          ///< lattice one pitch off is ambiguous only where the prediction
+                                          ///< does not clearly prefer the best one
   cv::Vec2d blur_px{0.0, 0.0};            ///< expected travel of a cell during the exposure, raw pixels
   int min_cells = 9;                      ///< cells to find (fewer than 9: a node cut by the border or occluded)
 };

@@ -37,7 +37,7 @@ struct TrackerParams {
   double window_sigmas = 4.0;        ///< [1, 10] the window spans the sticker over this many sigmas of the
                                      ///< prediction; also the gate on the verified centre
   double window_margin_px = 4.0;     ///< [0, 200] added on every side of the window, raw pixels
-  double max_window_fraction = 0.15; ///< [0.001, 1] a window larger than this fraction of the frame: no
+  double max_window_fraction = 0.35; ///< [0.001, 1] a window larger than this fraction of the frame: no
                                      ///< prediction (the search costs less than a huge window)
   double exposure_s = 0.004;         ///< [0, 0.1] exposure time, for the expected motion-blur vector
   double code_px_tolerance = 0.25;   ///< [0.05, 1] the grid search tries code sides within this fraction of

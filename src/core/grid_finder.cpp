@@ -601,27 +601,68 @@ NodeGrid GridFinder::verify(const cv::Mat& image, const GridPrediction& predicti
   std::vector<Shift> shifts;
   shifts.reserve(static_cast<std::size_t>((2 * radius + 1) * (2 * radius + 1)));
   Shift best{0, 0, -1e9};
+  // The white paper between neighbouring cells (their midpoints) answers negatively at the true place,
+  // and positively where a shifted lattice puts a cell or the dark floor: it sharpens the score.
+  std::vector<cv::Point2d> gaps;
+  for (int k = 0; k < 9; ++k) {
+    const int r = k / 3, c = k % 3;
+    if (c < 2 && visible[k] && visible[k + 1]) gaps.push_back(0.5 * (q[k] + q[k + 1]));
+    if (r < 2 && visible[k] && visible[k + 3]) gaps.push_back(0.5 * (q[k] + q[k + 3]));
+  }
+  auto cellScore = [&](int dx, int dy) {
+    double score = 0.0;
+    for (int k = 0; k < 9; ++k)
+      if (visible[k]) score += sample(q[k].x + dx, q[k].y + dy);
+    return score;
+  };
+  auto gapScore = [&](int dx, int dy) {
+    double score = 0.0;
+    for (const cv::Point2d& g : gaps) score -= sample(g.x + dx, g.y + dy);
+    return score;
+  };
   for (int dy = -radius; dy <= radius; ++dy)
     for (int dx = -radius; dx <= radius; ++dx) {
       if (dx * dx + dy * dy > radius * radius) continue;
-      double score = 0.0;
-      for (int k = 0; k < 9; ++k)
-        if (visible[k]) score += sample(q[k].x + dx, q[k].y + dy);
-      shifts.push_back({dx, dy, score});
-      if (score > best.score) best = shifts.back();
+      shifts.push_back({dx, dy, cellScore(dx, dy) + gapScore(dx, dy)});
+      if (shifts.back().score > best.score) best = shifts.back();
     }
-  const double mean_response = best.score / visible_count;
-  if (mean_response < 0.2)
+  const double mean_response = cellScore(best.dx, best.dy) / visible_count;
+  if (mean_response < 0.1)
     return fail(FailureReason::kNoGrid, "no lattice of cells near the prediction (mean response " +
                                             std::to_string(mean_response) + ")");
-  // A periodic grid also answers one pitch off (six of nine cells): the best must stand out from every
-  // shift half a pitch or more away.
-  double runner_up = -1e9;
-  for (const Shift& sh : shifts)
-    if (std::hypot(sh.dx - best.dx, sh.dy - best.dy) >= 0.5 * pitch_work) runner_up = std::max(runner_up, sh.score);
-  if (runner_up > 0.8 * best.score)
-    return fail(FailureReason::kNoGrid, "the lattice is ambiguous within the prediction's uncertainty (best " +
-                                            std::to_string(best.score) + ", one pitch off " + std::to_string(runner_up) + ")");
+  // A periodic grid also answers one pitch off (six of nine cells dark, three on white paper): every
+  // shift half a pitch or more from the best must show fewer dark cells than the best does.
+  auto cellResponses = [&](int dx, int dy) {
+    std::vector<double> r;
+    for (int k = 0; k < 9; ++k)
+      if (visible[k]) r.push_back(sample(q[k].x + dx, q[k].y + dy));
+    return r;
+  };
+  std::vector<double> best_cells = cellResponses(best.dx, best.dy);
+  std::vector<double> sorted = best_cells;
+  std::nth_element(sorted.begin(), sorted.begin() + sorted.size() / 2, sorted.end());
+  const double dark = std::max(0.08, 0.4 * sorted[sorted.size() / 2]);  // a cell's response, dark enough
+  auto darkCells = [&](const std::vector<double>& r) {
+    return static_cast<int>(std::count_if(r.begin(), r.end(), [&](double v) { return v >= dark; }));
+  };
+  const int best_dark = darkCells(best_cells);
+  std::sort(shifts.begin(), shifts.end(), [](const Shift& a, const Shift& b) { return a.score > b.score; });
+  int far_checked = 0;
+  // The prediction's own preference, in sigmas (work pixels).
+  const double sigma_work = std::max(1.0, prediction.centre_sigma_px * scale);
+  const double best_sigmas = std::hypot(best.dx, best.dy) / sigma_work;
+  for (const Shift& sh : shifts) {
+    if (std::hypot(sh.dx - best.dx, sh.dy - best.dy) < 0.5 * pitch_work) continue;
+    if (sh.score < 0.6 * best.score || ++far_checked > 8) break;
+    if (std::hypot(sh.dx, sh.dy) / sigma_work > best_sigmas + 2.0) continue;  // the prediction rules it out
+    if ((darkCells(cellResponses(sh.dx, sh.dy)) >= best_dark && sh.score > 0.8 * best.score) ||
+        sh.score > 0.9 * best.score)
+      return fail(FailureReason::kNoGrid, "the lattice is ambiguous within the prediction's uncertainty (" +
+                                              std::to_string(best_dark) + " dark cells at the best shift, as many " +
+                                              std::to_string(static_cast<int>(std::lround(std::hypot(sh.dx - best.dx, sh.dy - best.dy) / scale))) +
+                                              " px away; prediction sigma " +
+                                              std::to_string(static_cast<int>(std::lround(prediction.centre_sigma_px))) + " px)");
+  }
 
   // Each cell: the strongest response near its shifted place.
   const int local = std::max(1, static_cast<int>(std::lround(0.2 * pitch_work)));

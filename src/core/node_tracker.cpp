@@ -313,7 +313,8 @@ GridPrediction gridPredictionOf(const PredictedNode& node, const TrackerParams& 
   out.code_px = node.code_px;
   const cv::Matx22d& c = node.centre_covariance;
   const double largest = 0.5 * (c(0, 0) + c(1, 1)) + std::sqrt(0.25 * std::pow(c(0, 0) - c(1, 1), 2) + c(0, 1) * c(0, 1));
-  out.search_radius_px = params.window_sigmas * std::sqrt(std::max(0.0, largest)) + params.window_margin_px;
+  out.centre_sigma_px = std::sqrt(std::max(0.0, largest));
+  out.search_radius_px = params.window_sigmas * out.centre_sigma_px + params.window_margin_px;
   out.blur_px = node.blur_px;
   out.min_cells = params.min_cells;
   return out;

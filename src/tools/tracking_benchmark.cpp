@@ -203,8 +203,14 @@ int runTrackingBenchmark(const TrackingBenchmarkOptions& options) {
         }
         if (whole) ++s.whole_frames;
         if (partial) ++s.partial_frames;
+        LocalizerResult out;
+        if (r.fix) out = localizer.process({mid, &r.pose, camera_in_base, true, odom});
+        if (options.verbose && variants[v] != Variant::kSearch && (whole || partial))
+          std::printf("  frame %s t %.2f %s pred %s tracked %d fix %d reason %s/%s loc %s\n", variantName(variants[v]), mid,
+                      whole ? "whole" : "partial", prediction.valid ? "valid" : prediction.reason.c_str(),
+                      r.found_by == FoundBy::kTracking, r.fix, reasonName(r.reason), r.tracking_reason.c_str(),
+                      out.reason.c_str());
         if (!r.fix) continue;
-        const LocalizerResult out = localizer.process({mid, &r.pose, camera_in_base, true, odom});
         if (!out.reason.empty()) continue;
         ++s.published;
         if (whole) ++s.whole_fixes;

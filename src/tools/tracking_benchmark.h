@@ -13,7 +13,7 @@ struct TrackingBenchmarkOptions {
   double duration_s = 20.0;  ///< per scenario
   std::uint64_t seed = 7;
   bool literal = true;       ///< also time the paper's literal variant on the same frames
-  bool occluders = false;    ///< render feet and pallet edges over some nodes (partial nodes)
+  bool verbose = false;      ///< one line per tracked-variant frame with a node: prediction, verification, Localizer
 };
 
 /// Prints the figures; returns a process exit code.

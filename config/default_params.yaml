@@ -33,7 +33,7 @@ node_detector:
   tracking_enabled: true  # predict-then-verify: after a trusted fix, verify the predicted node in its window instead of searching the frame (README: Tracking)
   window_sigmas: 4.0  # the window spans the node's cells over this many sigmas of the prediction; also the gate on the verified centre [1.0, 10.0]
   window_margin_px: 4.0  # added on every side of the window, raw pixels [0.0, 200.0]
-  max_window_fraction: 0.15  # a window larger than this fraction of the frame: search instead [0.001, 1.0]
+  max_window_fraction: 0.35  # a window larger than this fraction of the frame: search instead [0.001, 1.0]
   exposure_s: 0.004  # exposure time, seconds, for the expected motion-blur vector [0.0, 0.1]
   code_px_tolerance: 0.25  # code sides tried around the predicted one, fraction [0.05, 1.0]
   min_cells: 5  # cells a verified grid needs (fewer than 9: a node cut by the border or partly occluded) [4, 9]

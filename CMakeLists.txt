@@ -309,15 +309,15 @@ if(CATKIN_ENABLE_TESTING)
     string(REPLACE ":" ";" parts ${run})
     list(GET parts 0 scenario)
     list(GET parts 1 fix_fraction)
-    set(planted "")
+    set(extra_args "")
     if(scenario STREQUAL "slow_planted")
-      set(planted planted:=true)
+      set(extra_args planted:=true)
     endif()
     if(scenario STREQUAL "crouch")
-      set(planted min_nees:=0.2)  # measured 0.24: the fix covariance is conservative when crouching
+      set(extra_args min_nees:=0.2)  # measured 0.24: the fix covariance is conservative when crouching
     endif()
     add_bag_rostest(fusion_bag_${scenario} test/fusion_bag.test DEPENDENCIES ${GNL_TEST_LOCALIZATION_BAG} test_bags
-      ARGS scenario:=${scenario} min_fix_fraction:=${fix_fraction} ${planted} dir:=${TEST_BAG_DIR})
+      ARGS scenario:=${scenario} min_fix_fraction:=${fix_fraction} ${extra_args} dir:=${TEST_BAG_DIR})
   endforeach()
   add_bag_rostest(keep_out_bag test/keep_out_bag.test DEPENDENCIES ${GNL_TEST_LOCALIZATION_BAG} test_bags
     ARGS bag:=${TEST_BAG_DIR}/fast.bag node_map:=${TEST_BAG_DIR}/fast_nodes.yaml)

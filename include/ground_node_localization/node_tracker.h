@@ -81,7 +81,7 @@ struct PredictedNode {
   cv::Vec2d blur_px{0.0, 0.0};               ///< expected travel of the centre during the exposure, pixels
   double distance_m = 0.0;                   ///< optical centre to the node origin
   bool whole_in_view = false;                ///< all four corners inside the image (at the mean)
-  int cells_in_view = 0;                     ///< cells whose code lies inside the image (at the mean)
+  int cells_in_view = 0;                     ///< cells inside the image with 0.4 code to spare (at the mean)
   bool unambiguous = false;                  ///< no other map node's centre inside the window
 };
 

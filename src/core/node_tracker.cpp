@@ -166,9 +166,11 @@ TrackPrediction predictNodes(const TrackState& state, double stamp_s, const Pose
   for (const GroundNode* node : map.withinRadius(eye[0], eye[1], params.max_footprint_m)) {
     Projection p = projectNode(*node, map.floorHeight(), model, camera_in_map, camera);
     if (!p.in_front) continue;
-    cv::Rect2d box(p.corners[0], p.corners[0]);
-    for (const auto& c : p.corners) box |= cv::Rect2d(c, cv::Size2d(0, 0));
-    if (box.x > size.width || box.y > size.height || box.x + box.width < 0 || box.y + box.height < 0) continue;
+    // The sticker's bounding box must meet the image (cv::Rect's | ignores empty rectangles: by hand).
+    double lo_x = 1e18, lo_y = 1e18, hi_x = -1e18, hi_y = -1e18;
+    for (const auto& c : p.corners)
+      lo_x = std::min(lo_x, c.x), lo_y = std::min(lo_y, c.y), hi_x = std::max(hi_x, c.x), hi_y = std::max(hi_y, c.y);
+    if (lo_x > size.width || lo_y > size.height || hi_x < 0 || hi_y < 0) continue;
     seen.push_back({node, p});
   }
   if (seen.empty()) {
@@ -189,7 +191,8 @@ TrackPrediction predictNodes(const TrackState& state, double stamp_s, const Pose
     for (const auto& c : p.corners)
       if (c.x < 0 || c.y < 0 || c.x > size.width - 1 || c.y > size.height - 1) pn.whole_in_view = false;
     pn.code_px = polygonSide(p.corners) * model.cell_size / model.sticker_size;
-    const double cell_margin = 0.6 * pn.code_px;
+    // A little looser than verification's own test (0.6 code): the prediction is a few pixels off at the border.
+    const double cell_margin = 0.4 * pn.code_px;
     for (const auto& c : p.cells)
       pn.cells_in_view += c.x >= cell_margin && c.y >= cell_margin && c.x <= size.width - 1 - cell_margin &&
                           c.y <= size.height - 1 - cell_margin;

@@ -206,8 +206,13 @@ int runTrackingBenchmark(const TrackingBenchmarkOptions& options) {
         LocalizerResult out;
         if (r.fix) out = localizer.process({mid, &r.pose, camera_in_base, true, odom});
         if (options.verbose && variants[v] != Variant::kSearch && (whole || partial))
-          std::printf("  frame %s t %.2f %s pred %s tracked %d fix %d reason %s/%s loc %s\n", variantName(variants[v]), mid,
-                      whole ? "whole" : "partial", prediction.valid ? "valid" : prediction.reason.c_str(),
+          std::printf("  frame %s t %.2f %s pred %s (%zu nodes predicted, most cells in view %d) tracked %d fix %d reason %s/%s loc %s\n",
+                      variantName(variants[v]), mid, whole ? "whole" : "partial",
+                      prediction.valid ? "valid" : prediction.reason.c_str(), prediction.nodes.size(),
+                      prediction.nodes.empty() ? 0 : std::max_element(prediction.nodes.begin(), prediction.nodes.end(),
+                                                                      [](const PredictedNode& a, const PredictedNode& b) {
+                                                                        return a.cells_in_view < b.cells_in_view;
+                                                                      })->cells_in_view,
                       r.found_by == FoundBy::kTracking, r.fix, reasonName(r.reason), r.tracking_reason.c_str(),
                       out.reason.c_str());
         if (!r.fix) continue;

@@ -187,8 +187,10 @@ struct VerifyScore {
 };
 
 // Rendered frames of a walk; each predicted from an anchor 0.4 s earlier whose error is drawn from its
-// covariance and then shifted by `offset_sigmas` sigmas (x and y); verification only (no search).
-VerifyScore verifyWalk(const std::string& scenario, std::uint64_t seed, double offset_sigmas, int frames) {
+// covariance and then shifted by each of `offsets_sigmas` sigmas (x and y; one render per frame for
+// all); verification only (no search).
+std::vector<VerifyScore> verifyWalk(const std::string& scenario, std::uint64_t seed,
+                                    const std::vector<double>& offsets_sigmas, int frames) {
   const NodeModel model;
   auto warehouse = std::make_shared<sim::Warehouse>(sim::WarehouseOptions(), model, seed);
   const NodeMap surveyed = warehouse->surveyedMap();
@@ -206,49 +208,55 @@ VerifyScore verifyWalk(const std::string& scenario, std::uint64_t seed, double o
   std::mt19937 rng(static_cast<unsigned>(seed));
   std::normal_distribution<double> n01;
   const double sigma_m = 0.004, yaw_sigma = 0.4 * kDeg;
-  VerifyScore score;
+  std::vector<VerifyScore> scores(offsets_sigmas.size());
   for (int f = 0; f < frames; ++f) {
     const std::size_t i = 2 * static_cast<std::size_t>(f) + 60;  // from 2 s on, 15 frames/s; anchor 12 samples back
     if (i >= vo.size()) break;
     const std::size_t anchor = i - 12;
     const double t = vo[i].t_s;
     const sim::Pose vest_anchor = walk.vestInMap(vo[anchor].t_s);
-    TrackState state;
-    state.trusted = true;
-    state.anchor_stamp_s = vo[anchor].t_s;
-    state.anchor_base_in_map = {vest_anchor.t[0] + sigma_m * (n01(rng) + offset_sigmas),
-                                vest_anchor.t[1] + sigma_m * (n01(rng) + offset_sigmas),
-                                vest_anchor.yaw() + yaw_sigma * n01(rng)};
-    state.anchor_covariance = cv::Matx33d::diag({sigma_m * sigma_m, sigma_m * sigma_m, yaw_sigma * yaw_sigma});
+    const double ex = n01(rng), ey = n01(rng), eyaw = n01(rng);
     const Pose odom_anchor = corePose(vo[anchor].odom_to_vest);
-    state.anchor_base_in_odom = Pose2D::fromPose(odom_anchor);
-    state.odom_origin_z_m = vest_anchor.t[2] - odom_anchor.translation[2];
-    state.anchor_odom_z_m = odom_anchor.translation[2];
     const Pose odom = corePose(vo[i].odom_to_vest), before = corePose(vo[i - 1].odom_to_vest);
-    const TrackPrediction prediction = predictNodes(state, t, odom, &before, t - vo[i - 1].t_s, corePose(options.mount),
-                                                    camera, surveyed, params.tracker);
-    if (!prediction.valid) continue;
-    ++score.predicted;
-    const double exposure_s = walk_scenario.conditions.exposure_ms * 1e-3;
-    const sim::ExposurePath path = [&](double x) { return walk.cameraInMap(t - exposure_s / 2 + x * exposure_s); };
-    const sim::RenderedFrame frame = renderer.render(path, walk_scenario.conditions, 1000 + f);
-    const PipelineResult r = pipeline.process(frame.image, &prediction);
-    if (!r.fix) continue;
-    EXPECT_EQ(r.found_by, FoundBy::kTracking);
-    ++score.tracked_fixes;
-    // The fix names the predicted node: it must be the node the camera sees there.
-    const sim::NodeInView* truth = nullptr;
-    for (const auto& n : frame.nodes)
-      if (n.id == r.predicted_node_id) truth = &n;
-    if (!truth) {
-      ++score.wrong;
-      continue;
+    sim::RenderedFrame frame;
+    for (std::size_t o = 0; o < offsets_sigmas.size(); ++o) {
+      VerifyScore& score = scores[o];
+      TrackState state;
+      state.trusted = true;
+      state.anchor_stamp_s = vo[anchor].t_s;
+      state.anchor_base_in_map = {vest_anchor.t[0] + sigma_m * (ex + offsets_sigmas[o]),
+                                  vest_anchor.t[1] + sigma_m * (ey + offsets_sigmas[o]), vest_anchor.yaw() + yaw_sigma * eyaw};
+      state.anchor_covariance = cv::Matx33d::diag({sigma_m * sigma_m, sigma_m * sigma_m, yaw_sigma * yaw_sigma});
+      state.anchor_base_in_odom = Pose2D::fromPose(odom_anchor);
+      state.odom_origin_z_m = vest_anchor.t[2] - odom_anchor.translation[2];
+      state.anchor_odom_z_m = odom_anchor.translation[2];
+      const TrackPrediction prediction = predictNodes(state, t, odom, &before, t - vo[i - 1].t_s,
+                                                      corePose(options.mount), camera, surveyed, params.tracker);
+      if (!prediction.valid) continue;
+      ++score.predicted;
+      if (frame.image.empty()) {
+        const double exposure_s = walk_scenario.conditions.exposure_ms * 1e-3;
+        const sim::ExposurePath path = [&](double x) { return walk.cameraInMap(t - exposure_s / 2 + x * exposure_s); };
+        frame = renderer.render(path, walk_scenario.conditions, 1000 + f);
+      }
+      const PipelineResult r = pipeline.process(frame.image, &prediction);
+      if (!r.fix) continue;
+      EXPECT_EQ(r.found_by, FoundBy::kTracking);
+      ++score.tracked_fixes;
+      // The fix names the predicted node: it must be the node the camera sees there.
+      const sim::NodeInView* truth = nullptr;
+      for (const auto& n : frame.nodes)
+        if (n.id == r.predicted_node_id) truth = &n;
+      if (!truth) {
+        ++score.wrong;
+        continue;
+      }
+      const double error = cv::norm(r.pose.camera_in_node[0].translation - truth->camera_in_node.t);
+      score.max_error_m = std::max(score.max_error_m, error);
+      if (error > 0.05) ++score.wrong;
     }
-    const double error = cv::norm(r.pose.camera_in_node[0].translation - truth->camera_in_node.t);
-    score.max_error_m = std::max(score.max_error_m, error);
-    if (error > 0.05) ++score.wrong;
   }
-  return score;
+  return scores;
 }
 
 }  // namespace
@@ -257,18 +265,22 @@ VerifyScore verifyWalk(const std::string& scenario, std::uint64_t seed, double o
 // with the right pose (candidate 0: the prediction labels the cells), and never a wrong node, also
 // when the prediction is off by 3 sigma.
 TEST(NodeTracker, VerificationFindsThePredictedNodeNeverAWrongOne) {
-  for (double offset : {0.0, 3.0}) {
-    VerifyScore total;
-    for (const char* scenario : {"slow", "fast"}) {
-      const VerifyScore s = verifyWalk(scenario, 31, offset, 45);
+  const std::vector<double> offsets = {0.0, 3.0};
+  std::vector<VerifyScore> totals(offsets.size());
+  for (const char* scenario : {"slow", "fast"}) {
+    const std::vector<VerifyScore> scores = verifyWalk(scenario, 31, offsets, 45);
+    for (std::size_t o = 0; o < offsets.size(); ++o) {
+      const VerifyScore& s = scores[o];
       std::printf("%s, prediction offset %.0f sigma: predicted %d, tracked fixes %d, wrong %d, max error %.1f mm\n",
-                  scenario, offset, s.predicted, s.tracked_fixes, s.wrong, 1e3 * s.max_error_m);
-      total.predicted += s.predicted;
-      total.tracked_fixes += s.tracked_fixes;
-      total.wrong += s.wrong;
+                  scenario, offsets[o], s.predicted, s.tracked_fixes, s.wrong, 1e3 * s.max_error_m);
+      totals[o].predicted += s.predicted;
+      totals[o].tracked_fixes += s.tracked_fixes;
+      totals[o].wrong += s.wrong;
     }
-    ASSERT_GT(total.predicted, 40);
-    EXPECT_EQ(total.wrong, 0) << "offset " << offset;
-    EXPECT_GE(total.tracked_fixes, 0.85 * total.predicted) << "offset " << offset;
+  }
+  for (std::size_t o = 0; o < offsets.size(); ++o) {
+    ASSERT_GT(totals[o].predicted, 40);
+    EXPECT_EQ(totals[o].wrong, 0) << "offset " << offsets[o];
+    EXPECT_GE(totals[o].tracked_fixes, 0.85 * totals[o].predicted) << "offset " << offsets[o];
   }
 }

@@ -214,8 +214,9 @@ TEST(LocalizationBag, PoseMatchesGroundTruth) {
               run.poses_.empty() ? 0.0 : sum_position / run.poses_.size(), worst_position, worst_yaw);
 }
 
-// Raising NodeDetector's min_cluster_features above what any frame has stops the fixes from the
-// next frame on; lowering it again brings them back.
+// Raising NodeDetector's min_cluster_features above what any frame has (and turning tracking off,
+// which would verify the predicted node without a search) stops the fixes from the next frame on;
+// restoring both brings them back.
 TEST(LocalizationBag, ReconfigureStopsAndRestoresFixes) {
   BagRun run;
   ros::NodeHandle pnh("~");
@@ -229,11 +230,15 @@ TEST(LocalizationBag, ReconfigureStopsAndRestoresFixes) {
   ground_node_localization::NodeDetectorConfig config;
   ASSERT_TRUE(client.getCurrentConfiguration(config, ros::Duration(5.0)));
   const int original = config.min_cluster_features;
+  const bool original_tracking = config.tracking_enabled;
+  // Tracking off as well: a tracked frame runs no search, so the search threshold would not show.
   config.min_cluster_features = 1000;
+  config.tracking_enabled = false;
   ASSERT_TRUE(client.setConfiguration(config));
   const ros::Time raised = ros::Time::now();
   ASSERT_TRUE(run.waitForSimTime(raised + ros::Duration(phase_s), 30.0));
   config.min_cluster_features = original;
+  config.tracking_enabled = original_tracking;
   ASSERT_TRUE(client.setConfiguration(config));
   const ros::Time lowered = ros::Time::now();
   ASSERT_TRUE(run.waitForSimTime(lowered + ros::Duration(phase_s), 30.0));
@@ -532,6 +537,7 @@ TEST(LocalizationBag, KeepOutEmptiesWhenFixesStop) {
   ASSERT_TRUE(client.getCurrentConfiguration(config, ros::Duration(5.0)));
   config.min_cluster_features = 1000;
   config.bright_square_fallback = false;
+  config.tracking_enabled = false;  // a tracked frame would verify the predicted node without a search
   ASSERT_TRUE(client.setConfiguration(config));
   // Once frames are refused, the last fix is known; keep_out must empty max_fix_age after it.
   ros::Time last_fix;

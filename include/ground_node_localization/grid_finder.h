@@ -44,6 +44,10 @@ struct GridFinderParams {
 };
 
 /// What verification (GridFinder::verify) is seeded with: a node predicted by the tracker (node_tracker.h).
+/// Verification counts a cell as in view when its predicted centre lies this many code sides inside the
+/// image: the whole code, a tenth of it to spare.
+constexpr double kCellInViewMarginCodes = 0.6;
+
 struct GridPrediction {
   std::array<cv::Point2f, 9> cells_px{};  ///< predicted cell centres, raw pixels, the node's cell order 0..8
   cv::Rect window;                        ///< where the cells must be, raw pixels (unclipped)

@@ -58,7 +58,7 @@ struct OdometryFusionParams {
 };
 
 /// Square root of the largest eigenvalue of the xy block of a covariance (x, y first): the
-/// position standard deviation along its worst axis, metres.
+/// standard deviation along its worst axis, in the covariance's units (metres; pixels for an image point).
 double largestPositionSigma(double xx, double xy, double yy);
 
 /// What odometry predicts for the wearer at one stamp.

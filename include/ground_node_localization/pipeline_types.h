@@ -100,6 +100,9 @@ struct Pose {
   cv::Vec4d quaternionXyzw() const;
   /// Angle of the rotation between this and other, radians.
   double angleTo(const Pose& other) const;
+  /// The rotation with its heading (yaw about +z) taken out: roll and pitch, which gravity fixes and
+  /// an odometry knows.
+  cv::Matx33d tilt() const;
 };
 
 }  // namespace ground_node_localization

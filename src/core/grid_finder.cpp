@@ -3,6 +3,7 @@
 #include <algorithm>
 #include <cmath>
 #include <limits>
+#include <numeric>
 #include <sstream>
 #include <stdexcept>
 #include <vector>
@@ -565,7 +566,7 @@ NodeGrid GridFinder::verify(const cv::Mat& image, const GridPrediction& predicti
   for (int k = 0; k < 9; ++k) seed[k] = cv::Point2d(prediction.cells_px[k]);
   const double pitch_raw = 0.25 * (cv::norm(seed[3] - seed[4]) + cv::norm(seed[5] - seed[4]) + cv::norm(seed[1] - seed[4]) +
                                    cv::norm(seed[7] - seed[4]));
-  const double margin = 0.6 * prediction.code_px;
+  const double margin = kCellInViewMarginCodes * prediction.code_px;
   std::array<bool, 9> visible{};
   int visible_count = 0;
   for (int k = 0; k < 9; ++k) {
@@ -626,19 +627,19 @@ NodeGrid GridFinder::verify(const cv::Mat& image, const GridPrediction& predicti
       shifts.push_back({dx, dy, cellScore(dx, dy) + gapScore(dx, dy)});
       if (shifts.back().score > best.score) best = shifts.back();
     }
-  const double mean_response = cellScore(best.dx, best.dy) / visible_count;
-  if (mean_response < 0.1)
-    return fail(FailureReason::kNoGrid, "no lattice of cells near the prediction (mean response " +
-                                            std::to_string(mean_response) + ")");
-  // A periodic grid also answers one pitch off (six of nine cells dark, three on white paper): every
-  // shift half a pitch or more from the best must show fewer dark cells than the best does.
   auto cellResponses = [&](int dx, int dy) {
     std::vector<double> r;
     for (int k = 0; k < 9; ++k)
       if (visible[k]) r.push_back(sample(q[k].x + dx, q[k].y + dy));
     return r;
   };
-  std::vector<double> best_cells = cellResponses(best.dx, best.dy);
+  const std::vector<double> best_cells = cellResponses(best.dx, best.dy);
+  const double mean_response = std::accumulate(best_cells.begin(), best_cells.end(), 0.0) / visible_count;
+  if (mean_response < 0.1)
+    return fail(FailureReason::kNoGrid, "no lattice of cells near the prediction (mean response " +
+                                            std::to_string(mean_response) + ")");
+  // A periodic grid also answers one pitch off (six of nine cells dark, three on white paper): every
+  // shift half a pitch or more from the best must show fewer dark cells than the best does.
   std::vector<double> sorted = best_cells;
   std::nth_element(sorted.begin(), sorted.begin() + sorted.size() / 2, sorted.end());
   const double dark = std::max(0.08, 0.4 * sorted[sorted.size() / 2]);  // a cell's response, dark enough

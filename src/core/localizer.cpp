@@ -13,12 +13,6 @@ double wrapAngle(double a) { return std::remainder(a, 2.0 * M_PI); }
 
 Pose2D planar(const Pose& pose) { return Pose2D::fromPose(pose); }
 
-// The pose's rotation without its heading: roll and pitch as the odometry (gravity) sees them.
-cv::Matx33d tiltOf(const Pose& pose) {
-  const double yaw = std::atan2(pose.rotation(1, 0), pose.rotation(0, 0));
-  return Pose::rotationZ(-yaw).rotation * pose.rotation;
-}
-
 // The candidates of `vision` in the map with candidate `first` first, and its covariance.
 WearerPose wearerWithFirst(const PoseResult& vision, int first, const GroundNode& node, double floor_height,
                            const Pose& camera_in_base, const SurveyUncertainty& survey,
@@ -342,7 +336,7 @@ LocalizerResult Localizer::process(const LocalizerFrame& frame) {
     // The camera as the prediction has it: heading from the fusion, tilt from the odometry (gravity),
     // height above the floor from this frame's PnP (the same for all four candidates).
     Pose base = Pose::rotationZ(prediction.base_in_map.yaw);
-    base.rotation = base.rotation * tiltOf(frame.base_in_odom);
+    base.rotation = base.rotation * frame.base_in_odom.tilt();
     base.translation = {prediction.base_in_map.x, prediction.base_in_map.y, 0.0};
     const Pose camera = base * frame.camera_in_base;
     const Pose& camera_in_node = vision.camera_in_node[0];
@@ -617,7 +611,7 @@ LocalizerResult Localizer::process(const LocalizerFrame& frame) {
     // errors recur, so the fused covariance would claim too much (NEES 5 to 10 on the simulator's
     // walks); the fix's covariance bounds the fused pose's error honestly.
     const Pose2D fused = fusion_.anchorPose();
-    const cv::Matx33d tilt = tiltOf(out.base_in_map);
+    const cv::Matx33d tilt = out.base_in_map.tilt();
     out.base_in_map.rotation = Pose::rotationZ(fused.yaw).rotation * tilt;
     out.base_in_map.translation[0] = fused.x;
     out.base_in_map.translation[1] = fused.y;

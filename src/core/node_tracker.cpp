@@ -8,12 +8,6 @@ namespace ground_node_localization {
 
 namespace {
 
-// Roll and pitch of `pose` (its rotation with the heading taken out): gravity, which the odometry knows.
-cv::Matx33d tiltOf(const Pose& pose) {
-  const double yaw = std::atan2(pose.rotation(1, 0), pose.rotation(0, 0));
-  return Pose::rotationZ(-yaw).rotation * pose.rotation;
-}
-
 // The base in the map for a planar pose, with the odometry's tilt and the given height.
 Pose baseInMap(const Pose2D& planar, const cv::Matx33d& tilt, double z) {
   Pose base = Pose::rotationZ(planar.yaw);
@@ -129,7 +123,7 @@ TrackPrediction predictNodes(const TrackState& state, double stamp_s, const Pose
     return out;
   }
   const double z = base_in_odom.translation[2] + state.odom_origin_z_m;
-  const cv::Matx33d tilt = tiltOf(base_in_odom);
+  const cv::Matx33d tilt = base_in_odom.tilt();
   const Pose camera_in_map = baseInMap(out.wearer.base_in_map, tilt, z) * camera_in_base;
 
   // The earlier camera, for the blur: the same correction map -> odom applied to the earlier odometry.
@@ -139,7 +133,7 @@ TrackPrediction predictNodes(const TrackState& state, double stamp_s, const Pose
     const Pose2D correction = out.wearer.base_in_map.compose(odom.inverse());
     const Pose2D before = correction.compose(Pose2D::fromPose(*base_in_odom_before));
     const double z_before = z + (base_in_odom_before->translation[2] - base_in_odom.translation[2]);
-    camera_before = baseInMap(before, tiltOf(*base_in_odom_before), z_before) * camera_in_base;
+    camera_before = baseInMap(before, base_in_odom_before->tilt(), z_before) * camera_in_base;
     have_before = std::isfinite(before.x) && std::isfinite(before.y) && std::isfinite(z_before);
   }
 
@@ -191,8 +185,8 @@ TrackPrediction predictNodes(const TrackState& state, double stamp_s, const Pose
     for (const auto& c : p.corners)
       if (c.x < 0 || c.y < 0 || c.x > size.width - 1 || c.y > size.height - 1) pn.whole_in_view = false;
     pn.code_px = polygonSide(p.corners) * model.cell_size / model.sticker_size;
-    // A little looser than verification's own test (0.6 code): the prediction is a few pixels off at the border.
-    const double cell_margin = 0.4 * pn.code_px;
+    // A fifth of a code looser than verification's own test: the prediction is a few pixels off at the border.
+    const double cell_margin = (kCellInViewMarginCodes - 0.2) * pn.code_px;
     for (const auto& c : p.cells)
       pn.cells_in_view += c.x >= cell_margin && c.y >= cell_margin && c.x <= size.width - 1 - cell_margin &&
                           c.y <= size.height - 1 - cell_margin;
@@ -315,8 +309,7 @@ GridPrediction gridPredictionOf(const PredictedNode& node, const TrackerParams& 
   out.window = node.window;
   out.code_px = node.code_px;
   const cv::Matx22d& c = node.centre_covariance;
-  const double largest = 0.5 * (c(0, 0) + c(1, 1)) + std::sqrt(0.25 * std::pow(c(0, 0) - c(1, 1), 2) + c(0, 1) * c(0, 1));
-  out.centre_sigma_px = std::sqrt(std::max(0.0, largest));
+  out.centre_sigma_px = largestPositionSigma(c(0, 0), c(0, 1), c(1, 1));
   out.search_radius_px = params.window_sigmas * out.centre_sigma_px + params.window_margin_px;
   out.blur_px = node.blur_px;
   out.min_cells = params.min_cells;

@@ -86,6 +86,11 @@ cv::Vec4d quaternionFromRotation(const cv::Matx33d& rotation) {
 
 cv::Vec4d Pose::quaternionXyzw() const { return quaternionFromRotation(rotation); }
 
+cv::Matx33d Pose::tilt() const {
+  const double yaw = std::atan2(rotation(1, 0), rotation(0, 0));
+  return rotationZ(-yaw).rotation * rotation;
+}
+
 double Pose::angleTo(const Pose& other) const {
   const cv::Matx33d delta = rotation.t() * other.rotation;
   const double c = std::max(-1.0, std::min(1.0, 0.5 * (delta(0, 0) + delta(1, 1) + delta(2, 2) - 1.0)));

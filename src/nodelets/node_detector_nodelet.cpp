@@ -29,6 +29,9 @@
 #include <opencv2/imgcodecs.hpp>
 
 #include <boost/thread/recursive_mutex.hpp>
+#include <chrono>
+#include <cmath>
+#include <condition_variable>
 #include <map>
 #include <memory>
 #include <mutex>
@@ -57,7 +60,9 @@ class NodeDetectorNodelet : public nodelet::Nodelet {
     compressed_sub_.shutdown();
     info_sub_.shutdown();
     tracking_sub_.shutdown();
-    tf_listener_.reset();  // joins the listener's thread
+    // Disconnected, then the listener destroyed (joins its thread): no tf callback runs after this.
+    if (tf_buffer_) tf_buffer_->_removeTransformsChangedListener(tf_changed_);
+    tf_listener_.reset();
   }
 
  private:
@@ -67,6 +72,11 @@ class NodeDetectorNodelet : public nodelet::Nodelet {
   void connectCb();
   void onCameraInfo(const sensor_msgs::CameraInfoConstPtr& info);
   void onTrackingState(const TrackingStateConstPtr& state);
+  void onTfChanged();  // the tf listener's thread: wakes a frame waiting for its odometry
+  // Waits until tf can give odom -> base at `stamp`, at most `timeout_s` (wall time: in a bag replay the
+  // clock may not move while this waits). Woken by each tf change, no polling.
+  bool waitForOdometry(const std::string& odom_frame, const std::string& base_frame, const ros::Time& stamp,
+                       double timeout_s);
   // The prediction for this frame, or false with `reason` (the frame is then searched).
   bool predict(const std_msgs::Header& header, const CameraModel& camera, TrackPrediction* prediction,
                std::string* reason);
@@ -114,6 +124,10 @@ class NodeDetectorNodelet : public nodelet::Nodelet {
   ros::Subscriber tracking_sub_;
   std::unique_ptr<tf2_ros::Buffer> tf_buffer_;
   std::unique_ptr<tf2_ros::TransformListener> tf_listener_;
+  boost::signals2::connection tf_changed_;
+  std::mutex tf_wait_mutex_;  // guards tf_changes_
+  std::condition_variable tf_changed_cv_;
+  unsigned long tf_changes_ = 0;  // counts tf changes, so that one between a test and the wait is not missed
 
   std::map<std::string, ros::WallTime> last_logged_;  // frame path only: per-kind error throttle
   StageDiagnostics diagnostics_;
@@ -152,6 +166,7 @@ void NodeDetectorNodelet::onInit() {
   // listener spins its own thread, so that a frame may wait for the odometry).
   tf_buffer_.reset(new tf2_ros::Buffer(ros::Duration(10.0)));
   tf_listener_.reset(new tf2_ros::TransformListener(*tf_buffer_, nh));
+  tf_changed_ = tf_buffer_->_addTransformsChangedListener(boost::bind(&NodeDetectorNodelet::onTfChanged, this));
   tracking_sub_ = nh.subscribe("ground_node/tracking_state", 2, &NodeDetectorNodelet::onTrackingState, this);
 
   std::lock_guard<std::mutex> lock(connect_mutex_);
@@ -229,6 +244,29 @@ void NodeDetectorNodelet::onTrackingState(const TrackingStateConstPtr& state) {
   });
 }
 
+void NodeDetectorNodelet::onTfChanged() {
+  {
+    std::lock_guard<std::mutex> lock(tf_wait_mutex_);
+    ++tf_changes_;
+  }
+  tf_changed_cv_.notify_all();
+}
+
+bool NodeDetectorNodelet::waitForOdometry(const std::string& odom_frame, const std::string& base_frame,
+                                          const ros::Time& stamp, double timeout_s) {
+  const auto deadline = std::chrono::steady_clock::now() +
+                        std::chrono::duration_cast<std::chrono::steady_clock::duration>(
+                            std::chrono::duration<double>(std::isfinite(timeout_s) ? std::max(0.0, timeout_s) : 0.0));
+  std::unique_lock<std::mutex> lock(tf_wait_mutex_);
+  for (;;) {
+    const unsigned long seen = tf_changes_;
+    lock.unlock();
+    if (tf_buffer_->canTransform(odom_frame, base_frame, stamp)) return true;
+    lock.lock();
+    if (!tf_changed_cv_.wait_until(lock, deadline, [&] { return tf_changes_ != seen; })) return false;
+  }
+}
+
 bool NodeDetectorNodelet::predict(const std_msgs::Header& header, const CameraModel& camera,
                                   TrackPrediction* prediction, std::string* reason) {
   if (!tracker_params_.enabled) {
@@ -258,16 +296,10 @@ bool NodeDetectorNodelet::predict(const std_msgs::Header& header, const CameraMo
   }
   TrackState state;
   if (!trackStateFromMsg(*msg, &state, reason)) return false;
-  // The odometry at the image stamp: visual odometry may trail the image; wait for it, at most
-  // odometry_timeout (wall time: in a bag replay the clock may not move while this waits).
-  const ros::WallTime deadline = ros::WallTime::now() + ros::WallDuration(std::max(0.0, msg->odometry_timeout));
-  std::string error;
-  while (!tf_buffer_->canTransform(msg->odom_frame, msg->base_frame, header.stamp, &error)) {
-    if (ros::WallTime::now() >= deadline) {
-      *reason = "odometry_missing";
-      return false;
-    }
-    ros::WallDuration(0.001).sleep();
+  // The odometry at the image stamp: visual odometry may trail the image.
+  if (!waitForOdometry(msg->odom_frame, msg->base_frame, header.stamp, msg->odometry_timeout)) {
+    *reason = "odometry_missing";
+    return false;
   }
   try {
     const Pose base_in_odom =

@@ -443,11 +443,8 @@ bool predictionFromMsg(const NodeRegion& msg, GridPrediction* prediction, Predic
   prediction->search_radius_px = msg.search_radius_px;
   prediction->blur_px = {msg.blur_px[0], msg.blur_px[1]};
   prediction->min_cells = msg.min_cells;
-  {
-    const double a = msg.predicted_centre_covariance[0], b = msg.predicted_centre_covariance[1],
-                 d = msg.predicted_centre_covariance[3];
-    prediction->centre_sigma_px = std::sqrt(std::max(0.0, 0.5 * (a + d) + std::sqrt(0.25 * (a - d) * (a - d) + b * b)));
-  }
+  prediction->centre_sigma_px = largestPositionSigma(
+      msg.predicted_centre_covariance[0], msg.predicted_centre_covariance[1], msg.predicted_centre_covariance[3]);
   gate->node_id = msg.predicted_node_id;
   gate->centre_px = prediction->cells_px[4];
   gate->centre_covariance = cv::Matx22d(msg.predicted_centre_covariance[0], msg.predicted_centre_covariance[1],

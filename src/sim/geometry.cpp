@@ -8,6 +8,13 @@
 namespace ground_node_localization {
 namespace sim {
 
+ground_node_localization::Pose toCorePose(const Pose& pose) {
+  ground_node_localization::Pose out;
+  out.rotation = pose.R;
+  out.translation = pose.t;
+  return out;
+}
+
 CameraCalibration toCalibration(const CameraIntrinsics& c) {
   CameraCalibration k;
   k.width = c.width;

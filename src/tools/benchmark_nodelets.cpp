@@ -34,6 +34,7 @@
 #include <vector>
 
 #include "ground_node_localization/NodeDetection.h"
+#include "tool_stats.h"
 
 namespace {
 
@@ -42,11 +43,7 @@ struct Frame {
   sensor_msgs::CameraInfoPtr info;
 };
 
-double percentile(std::vector<double> v, double p) {
-  if (v.empty()) return 0.0;
-  std::sort(v.begin(), v.end());
-  return v[std::min(v.size() - 1, static_cast<std::size_t>(p / 100.0 * (v.size() - 1) + 0.5))];
-}
+using ground_node_localization::tool_stats::percentile;
 
 double cpuSeconds() {
   rusage usage{};
@@ -147,10 +144,10 @@ RunResult play(ros::Publisher& image_pub, ros::Publisher& info_pub, Probe& probe
   std::lock_guard<std::mutex> lock(probe.mutex_);
   r.sent = count;
   r.received = probe.latency_ms_.size();
-  r.latency_median_ms = percentile(probe.latency_ms_, 50);
-  r.latency_p99_ms = percentile(probe.latency_ms_, 99);
-  r.transport_median_ms = percentile(probe.transport_ms_, 50);
-  r.work_median_ms = percentile(probe.work_ms_, 50);
+  r.latency_median_ms = percentile(probe.latency_ms_, 0.5);
+  r.latency_p99_ms = percentile(probe.latency_ms_, 0.99);
+  r.transport_median_ms = percentile(probe.transport_ms_, 0.5);
+  r.work_median_ms = percentile(probe.work_ms_, 0.5);
   r.cpu_percent = 100.0 * ((cpuSeconds() - cpu0) + (child1 - child0)) / wall;
   return r;
 }

@@ -25,18 +25,14 @@
 #include "ground_node_localization/sim/warehouse.h"
 #include "tool_options.h"
 #include "tracking_benchmark.h"
+#include "tool_stats.h"
 
 using namespace ground_node_localization;
 namespace sim = ground_node_localization::sim;
 
 namespace {
 
-double percentile(std::vector<double> v, double q) {
-  if (v.empty()) return NAN;
-  std::sort(v.begin(), v.end());
-  const std::size_t i = std::min(v.size() - 1, static_cast<std::size_t>(std::ceil(q * v.size())) - (q > 0 ? 1 : 0));
-  return v[i];
-}
+using ground_node_localization::tool_stats::percentile;
 
 struct Timing {
   std::map<std::string, std::vector<double>> per_stage;

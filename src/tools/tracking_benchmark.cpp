@@ -15,31 +15,20 @@
 #include "ground_node_localization/sim/renderer.h"
 #include "ground_node_localization/sim/walker.h"
 #include "ground_node_localization/sim/warehouse.h"
+#include "tool_stats.h"
 
 namespace ground_node_localization {
 
 namespace {
 
-double percentile(std::vector<double> v, double q) {
-  if (v.empty()) return NAN;
-  std::sort(v.begin(), v.end());
-  const std::size_t i = std::min(v.size() - 1, static_cast<std::size_t>(std::ceil(q * v.size())) - (q > 0 ? 1 : 0));
-  return v[i];
-}
-
-Pose corePose(const sim::Pose& p) {
-  Pose out;
-  out.rotation = p.R;
-  out.translation = p.t;
-  return out;
-}
+using ground_node_localization::tool_stats::percentile;
 
 // The odometry at `t_s` between its samples (tf's interpolation: linear, and the rotation along its axis).
 Pose odometryAt(const std::vector<sim::OdometrySample>& vo, double t_s) {
   auto after = std::lower_bound(vo.begin(), vo.end(), t_s,
                                 [](const sim::OdometrySample& s, double t) { return s.t_s < t; });
-  if (after == vo.begin()) return corePose(vo.front().odom_to_vest);
-  if (after == vo.end()) return corePose(vo.back().odom_to_vest);
+  if (after == vo.begin()) return sim::toCorePose(vo.front().odom_to_vest);
+  if (after == vo.end()) return sim::toCorePose(vo.back().odom_to_vest);
   const sim::OdometrySample& b = *after;
   const sim::OdometrySample& a = *(after - 1);
   const double f = (t_s - a.t_s) / std::max(1e-9, b.t_s - a.t_s);
@@ -127,7 +116,7 @@ int runTrackingBenchmark(const TrackingBenchmarkOptions& options) {
     walk_options.duration_s = options.duration_s;
     const sim::Walk walk(*warehouse, scenario, walk_options, options.seed);
     const std::vector<sim::OdometrySample> vo = sim::simulateOdometry(walk, sim::OdometryOptions(), options.seed);
-    const Pose camera_in_base = corePose(walk_options.mount);
+    const Pose camera_in_base = sim::toCorePose(walk_options.mount);
     const double exposure_s = scenario.conditions.exposure_ms * 1e-3;
 
     PipelineParams params[3];
@@ -154,7 +143,7 @@ int runTrackingBenchmark(const TrackingBenchmarkOptions& options) {
       const Pose odom = odometryAt(vo, mid);
       const Pose odom_before = odometryAt(vo, mid - 1.0 / 30.0);
       for (; next_vo < vo.size() && vo[next_vo].t_s <= mid; ++next_vo)
-        for (auto& l : localizers) l->observeOdometry(vo[next_vo].t_s, corePose(vo[next_vo].odom_to_vest));
+        for (auto& l : localizers) l->observeOdometry(vo[next_vo].t_s, sim::toCorePose(vo[next_vo].odom_to_vest));
       if (!initialised) {
         // An operator's initial pose at the first frame, for every variant alike.
         const sim::Pose vest = walk.vestInMap(mid);

@@ -23,13 +23,6 @@ namespace {
 
 constexpr double kDeg = M_PI / 180.0;
 
-Pose corePose(const sim::Pose& p) {
-  Pose out;
-  out.rotation = p.R;
-  out.translation = p.t;
-  return out;
-}
-
 struct WindowScore {
   int frames_with_whole_node = 0;  // truth: a node wholly in view
   int predicted = 0;               // a valid prediction
@@ -52,7 +45,7 @@ void scoreScenario(const std::string& scenario, std::uint64_t seed, double fix_e
   options.duration_s = 30.0;
   const sim::Walk walk(*warehouse, sim::scenarioByName(scenario), options, seed);
   const std::vector<sim::OdometrySample> vo = sim::simulateOdometry(walk, sim::OdometryOptions(), seed);
-  const Pose camera_in_base = corePose(options.mount);
+  const Pose camera_in_base = sim::toCorePose(options.mount);
   TrackerParams params;
 
   std::mt19937 rng(static_cast<unsigned>(seed));
@@ -69,9 +62,9 @@ void scoreScenario(const std::string& scenario, std::uint64_t seed, double fix_e
     const sim::NodeInView* whole = nullptr;
     for (const auto& v : views)
       if (v.whole && (!whole || v.distance_m < whole->distance_m)) whole = &v;
-    const Pose base_in_odom = corePose(vo[i].odom_to_vest);
+    const Pose base_in_odom = sim::toCorePose(vo[i].odom_to_vest);
     if (anchored) {
-      const Pose before = corePose(vo[i - 1].odom_to_vest);
+      const Pose before = sim::toCorePose(vo[i - 1].odom_to_vest);
       const TrackPrediction p = predictNodes(state, t, base_in_odom, &before, t - vo[i - 1].t_s, camera_in_base,
                                              camera, surveyed, params);
       if (whole) ++score->frames_with_whole_node;
@@ -216,8 +209,8 @@ std::vector<VerifyScore> verifyWalk(const std::string& scenario, std::uint64_t s
     const double t = vo[i].t_s;
     const sim::Pose vest_anchor = walk.vestInMap(vo[anchor].t_s);
     const double ex = n01(rng), ey = n01(rng), eyaw = n01(rng);
-    const Pose odom_anchor = corePose(vo[anchor].odom_to_vest);
-    const Pose odom = corePose(vo[i].odom_to_vest), before = corePose(vo[i - 1].odom_to_vest);
+    const Pose odom_anchor = sim::toCorePose(vo[anchor].odom_to_vest);
+    const Pose odom = sim::toCorePose(vo[i].odom_to_vest), before = sim::toCorePose(vo[i - 1].odom_to_vest);
     sim::RenderedFrame frame;
     for (std::size_t o = 0; o < offsets_sigmas.size(); ++o) {
       VerifyScore& score = scores[o];
@@ -231,7 +224,7 @@ std::vector<VerifyScore> verifyWalk(const std::string& scenario, std::uint64_t s
       state.odom_origin_z_m = vest_anchor.t[2] - odom_anchor.translation[2];
       state.anchor_odom_z_m = odom_anchor.translation[2];
       const TrackPrediction prediction = predictNodes(state, t, odom, &before, t - vo[i - 1].t_s,
-                                                      corePose(options.mount), camera, surveyed, params.tracker);
+                                                      sim::toCorePose(options.mount), camera, surveyed, params.tracker);
       if (!prediction.valid) continue;
       ++score.predicted;
       if (frame.image.empty()) {

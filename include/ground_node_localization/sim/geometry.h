@@ -68,6 +68,9 @@ struct CameraIntrinsics {
 /// The same intrinsics as camera_info data (plumb_bob), the pipeline's input.
 CameraCalibration toCalibration(const CameraIntrinsics& intrinsics);
 
+/// The same rigid transform as the pipeline's Pose.
+ground_node_localization::Pose toCorePose(const Pose& pose);
+
 /// How far a "calibrated" camera_info is from the true optics. Each amount is exact in size and
 /// random in sign/direction (drawn from a seed), so that tests can check it.
 struct CalibrationError {

@@ -9,10 +9,15 @@
 // composition, plus the odometry's drift: a heading random walk (variance q * dt, whose lever arm
 // is the distance moved since the anchor) and a scale error proportional to the path length. A
 // new fix is compared with the prediction (Mahalanobis distance, both covariances): consistent,
-// it is fused with it (covariance intersection: the errors of successive fixes are correlated)
-// and becomes the new anchor; too far,
+// it is fused with it (a Kalman update) and becomes the new anchor; too far,
 // it is held back as doubtful, unless several held-back fixes agree with each other, which
 // means that the prediction, not the fixes, went wrong (the fusion then restarts from them).
+//
+// The Kalman update treats successive fixes as independent, which their recurring errors (the
+// node's survey, the mount's calibration: the same on every fix of that node) are not: its own
+// covariance claims too much. The fusion therefore also carries the error covariance of what it
+// estimates (anchorErrorCovariance): the independent part of the fixes, propagated and fused with
+// the filter's own gains, plus the recurring part of the latest fix, which no averaging removes.
 #pragma once
 
 #include <string>
@@ -117,8 +122,11 @@ class OdometryFusion {
 
   /// A fix: fuses it, anchors on it, or holds it back as doubtful (see the file comment).
   /// `node_id`: the node of the fix (-1: unknown, counts as a node of its own).
+  /// `recurring_covariance`: the part of `covariance` that recurs from fix to fix (survey, mount); it
+  /// must be a summand of `covariance` (covariance - recurring_covariance positive semi-definite).
   FixVerdict addFix(double stamp_s, const Pose2D& base_in_map, const cv::Matx33d& covariance,
-                    const Pose2D& base_in_odom, double path_length_m, long long node_id = -1);
+                    const Pose2D& base_in_odom, double path_length_m, long long node_id = -1,
+                    const cv::Matx33d& recurring_covariance = cv::Matx33d::zeros());
 
   /// map -> odom implied by the anchor (planar); identity before the first fix.
   Pose2D mapToOdom() const;
@@ -126,6 +134,9 @@ class OdometryFusion {
   /// The anchor: the fused pose at the latest accepted fix (or start pose) and its covariance.
   const Pose2D& anchorPose() const { return anchor_base_in_map_; }
   const cv::Matx33d& anchorCovariance() const { return anchor_covariance_; }
+  /// The covariance of the anchor's actual error (see the file comment): what a published pose at the
+  /// anchor carries. Never smaller than the latest fix's recurring part.
+  cv::Matx33d anchorErrorCovariance() const { return anchor_independent_covariance_ + anchor_recurring_covariance_; }
   /// The odometry's planar pose at the anchor.
   const Pose2D& anchorOdometry() const { return anchor_base_in_odom_; }
   const OdometryFusionParams& params() const { return params_; }
@@ -139,8 +150,11 @@ class OdometryFusion {
     Pose2D base_in_odom;
     double path_length_m;
     long long node_id;
+    cv::Matx33d recurring_covariance;
   };
-  void anchor(double stamp_s, const Pose2D& base_in_map, const cv::Matx33d& covariance, const Pose2D& base_in_odom,
+  // `covariance`: the filter's; `independent` and `recurring`: the error's two parts (file comment).
+  void anchor(double stamp_s, const Pose2D& base_in_map, const cv::Matx33d& covariance,
+              const cv::Matx33d& independent, const cv::Matx33d& recurring, const Pose2D& base_in_odom,
               double path_length_m);
   bool heldAgree() const;
 
@@ -148,7 +162,9 @@ class OdometryFusion {
   bool have_anchor_ = false;
   double anchor_stamp_ = 0.0;
   Pose2D anchor_base_in_map_;
-  cv::Matx33d anchor_covariance_ = cv::Matx33d::zeros();
+  cv::Matx33d anchor_covariance_ = cv::Matx33d::zeros();             // the filter's
+  cv::Matx33d anchor_independent_covariance_ = cv::Matx33d::zeros();  // the error's fused independent part
+  cv::Matx33d anchor_recurring_covariance_ = cv::Matx33d::zeros();    // the latest fix's recurring part
   Pose2D anchor_base_in_odom_;
   double anchor_path_m_ = 0.0;
   std::vector<Held> held_;  // doubtful fixes since the last accepted one

@@ -22,6 +22,9 @@ Pose nodeInMap(const GroundNode& node, double floor_height);
 struct WearerPose {
   std::vector<Pose> base_in_map;  ///< one per camera candidate, same order
   cv::Matx66d covariance;         ///< of base_in_map[0]; ROS order (x y z, then rotation about map x y z)
+  /// The part of `covariance` that recurs on every fix of this node with this mount (the survey's and,
+  /// once added, the mount's), which fusing fixes cannot average out; a summand of `covariance`.
+  cv::Matx66d recurring_covariance = cv::Matx66d::zeros();
 };
 
 /// base_in_map[k] = node_in_map * camera_in_node[k] * camera_in_base^-1. The covariance combines

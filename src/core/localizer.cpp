@@ -27,7 +27,9 @@ WearerPose wearerWithFirst(const PoseResult& vision, int first, const GroundNode
     for (int c = 0; c < 3; ++c) rotate(r, c) = rotate(r + 3, c + 3) = turn(r, c);
   const cv::Matx66d covariance = rotate * vision.covariance * rotate.t();
   WearerPose out = wearerPoseInMap(reordered, covariance, node, floor_height, camera_in_base, survey);
-  addMountUncertainty(nodeInMap(node, floor_height) * reordered[0], camera_in_base, mount, &out.covariance);
+  const Pose camera_in_map = nodeInMap(node, floor_height) * reordered[0];
+  addMountUncertainty(camera_in_map, camera_in_base, mount, &out.covariance);
+  addMountUncertainty(camera_in_map, camera_in_base, mount, &out.recurring_covariance);
   return out;
 }
 
@@ -38,6 +40,18 @@ cv::Matx33d planarBlock(const cv::Matx66d& c) {
   cv::Matx33d out;
   for (int r = 0; r < 3; ++r)
     for (int k = 0; k < 3; ++k) out(r, k) = c(idx[r], idx[k]);
+  return out;
+}
+
+// `c` with its planar block (x, y, yaw) replaced by `planar`, uncorrelated with the rest (z, roll,
+// pitch): both blocks positive semi-definite, so the whole is.
+cv::Matx66d withPlanarBlock(const cv::Matx66d& c, const cv::Matx33d& planar) {
+  const int idx[3] = {0, 1, 5};
+  cv::Matx66d out = c;
+  for (int r = 0; r < 3; ++r)
+    for (int k = 0; k < 6; ++k) out(idx[r], k) = out(k, idx[r]) = 0.0;
+  for (int r = 0; r < 3; ++r)
+    for (int k = 0; k < 3; ++k) out(idx[r], idx[k]) = planar(r, k);
   return out;
 }
 
@@ -563,7 +577,7 @@ LocalizerResult Localizer::process(const LocalizerFrame& frame) {
     } else {
       const OdometryFusion before = fusion_;
       out.verdict = fusion_.addFix(frame.stamp_s, planar(out.base_in_map), planarBlock(out.covariance), odom, path_m,
-                                   node->id);
+                                   node->id, planarBlock(wearer.recurring_covariance));
       if (out.verdict == FixVerdict::kRecovered) {
         // Held-back fixes that agree with each other moved the estimate: a relocation, unconfirmed
         // until a decoded node agrees with it.
@@ -577,7 +591,7 @@ LocalizerResult Localizer::process(const LocalizerFrame& frame) {
       challenge();
       if (challenger_won) out.verdict = out.relocation_undone ? FixVerdict::kFused : FixVerdict::kRecovered;
       if (restarted) out.verdict = fusion_.addFix(frame.stamp_s, planar(out.base_in_map), planarBlock(out.covariance),
-                                                  odom, path_m, node->id);
+                                                  odom, path_m, node->id, planarBlock(wearer.recurring_covariance));
     }
     if (out.verdict == FixVerdict::kDoubtful) {
       out.reason = "doubtful_fix";
@@ -606,15 +620,17 @@ LocalizerResult Localizer::process(const LocalizerFrame& frame) {
     // An inflated fix is published on purpose, its covariance showing the doubt (low_margin_policy).
     if (out.fix_sigma_m > params_.max_fix_sigma_m && !inflate) out.reason = "fix_imprecise";
     // The published pose is the fix fused with the prediction (x, y, heading; height and tilt from
-    // the fix): steadier than the fix alone. Its covariance stays the fix's own: the Kalman
-    // update treats successive fixes as independent, but their calibration, mount and survey
-    // errors recur, so the fused covariance would claim too much (NEES 5 to 10 on the simulator's
-    // walks); the fix's covariance bounds the fused pose's error honestly.
+    // the fix): steadier than the fix alone. Its planar covariance is the fused error's, not the
+    // filter's: the Kalman update treats successive fixes as independent, but their survey and
+    // mount errors recur (NEES 5 to 10 on the simulator's walks with the filter's), and not the
+    // fix's own either, which ignores what fusing removed (NEES/2 about 0.3 standing).
     const Pose2D fused = fusion_.anchorPose();
     const cv::Matx33d tilt = out.base_in_map.tilt();
     out.base_in_map.rotation = Pose::rotationZ(fused.yaw).rotation * tilt;
     out.base_in_map.translation[0] = fused.x;
     out.base_in_map.translation[1] = fused.y;
+    // An inflated fix keeps its own covariance: the doubt it shows is the point (low_margin_policy).
+    if (!inflate) out.covariance = withPlanarBlock(out.covariance, fusion_.anchorErrorCovariance());
   } else {
     if (out.fix_sigma_m > params_.max_fix_sigma_m && !inflate) {
       out.reason = "fix_imprecise";

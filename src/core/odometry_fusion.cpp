@@ -104,11 +104,14 @@ void OdometryFusion::reset() {
 }
 
 void OdometryFusion::anchor(double stamp_s, const Pose2D& base_in_map, const cv::Matx33d& covariance,
+                            const cv::Matx33d& independent, const cv::Matx33d& recurring,
                             const Pose2D& base_in_odom, double path_length_m) {
   have_anchor_ = true;
   anchor_stamp_ = stamp_s;
   anchor_base_in_map_ = base_in_map;
   anchor_covariance_ = covariance;
+  anchor_independent_covariance_ = independent;
+  anchor_recurring_covariance_ = recurring;
   anchor_base_in_odom_ = base_in_odom;
   anchor_path_m_ = path_length_m;
   held_.clear();
@@ -116,7 +119,7 @@ void OdometryFusion::anchor(double stamp_s, const Pose2D& base_in_map, const cv:
 
 void OdometryFusion::setPose(double stamp_s, const Pose2D& base_in_map, const cv::Matx33d& covariance,
                              const Pose2D& base_in_odom, double path_length_m) {
-  anchor(stamp_s, base_in_map, covariance, base_in_odom, path_length_m);
+  anchor(stamp_s, base_in_map, covariance, covariance, cv::Matx33d::zeros(), base_in_odom, path_length_m);
 }
 
 Prediction OdometryFusion::predict(double stamp_s, const Pose2D& base_in_odom, double path_length_m) const {
@@ -211,10 +214,12 @@ bool OdometryFusion::heldAgree() const {
 }
 
 FixVerdict OdometryFusion::addFix(double stamp_s, const Pose2D& base_in_map, const cv::Matx33d& covariance,
-                                  const Pose2D& base_in_odom, double path_length_m, long long node_id) {
+                                  const Pose2D& base_in_odom, double path_length_m, long long node_id,
+                                  const cv::Matx33d& recurring_covariance) {
+  const cv::Matx33d independent = covariance - recurring_covariance;
   const Prediction prediction = predict(stamp_s, base_in_odom, path_length_m);
   if (!prediction.valid) {  // no anchor, or one too old to judge by
-    anchor(stamp_s, base_in_map, covariance, base_in_odom, path_length_m);
+    anchor(stamp_s, base_in_map, covariance, independent, recurring_covariance, base_in_odom, path_length_m);
     return FixVerdict::kInitialised;
   }
   const cv::Matx33d s = prediction.covariance + covariance;
@@ -228,12 +233,21 @@ FixVerdict OdometryFusion::addFix(double stamp_s, const Pose2D& base_in_map, con
                        wrapAngle(prediction.base_in_map.yaw + dx[2])};
     cv::Matx33d fused_cov = (cv::Matx33d::eye() - gain) * prediction.covariance;
     fused_cov = 0.5 * (fused_cov + fused_cov.t());
-    anchor(stamp_s, fused, fused_cov, base_in_odom, path_length_m);
+    // The error's independent part through the same update (Joseph form: the gain is the filter's, not
+    // the optimal one for this part); the recurring part is the new fix's, as averaging cannot remove it.
+    const cv::Matx33d carried = propagate(anchor_stamp_, anchor_base_in_map_, anchor_independent_covariance_,
+                                          anchor_base_in_odom_, anchor_path_m_, stamp_s, base_in_odom,
+                                          path_length_m, params_)
+                                    .covariance;
+    const cv::Matx33d keep = cv::Matx33d::eye() - gain;
+    cv::Matx33d fused_independent = keep * carried * keep.t() + gain * independent * gain.t();
+    fused_independent = 0.5 * (fused_independent + fused_independent.t());
+    anchor(stamp_s, fused, fused_cov, fused_independent, recurring_covariance, base_in_odom, path_length_m);
     return FixVerdict::kFused;
   }
-  held_.push_back({stamp_s, base_in_map, covariance, base_in_odom, path_length_m, node_id});
+  held_.push_back({stamp_s, base_in_map, covariance, base_in_odom, path_length_m, node_id, recurring_covariance});
   if (heldAgree()) {
-    anchor(stamp_s, base_in_map, covariance, base_in_odom, path_length_m);
+    anchor(stamp_s, base_in_map, covariance, independent, recurring_covariance, base_in_odom, path_length_m);
     return FixVerdict::kRecovered;
   }
   if (static_cast<int>(held_.size()) > 4 * params_.recovery_fixes) held_.erase(held_.begin());

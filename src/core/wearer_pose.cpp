@@ -34,7 +34,8 @@ WearerPose wearerPoseInMap(const std::vector<Pose>& camera_in_node, const cv::Ma
   const cv::Matx33d survey_cov(survey.position_sigma_m * survey.position_sigma_m, 0, 0, 0,
                                survey.position_sigma_m * survey.position_sigma_m, 0, 0, 0,
                                survey.yaw_sigma_rad * survey.yaw_sigma_rad);
-  out.covariance += j * survey_cov * j.t();
+  out.recurring_covariance = j * survey_cov * j.t();
+  out.covariance += out.recurring_covariance;
   return out;
 }
 

@@ -84,6 +84,49 @@ TEST(OdometryFusion, PredictionCovarianceIsHonest) {
   EXPECT_LT(nees, 4.0);
 }
 
+// Fixes whose error has a recurring part (the node's survey and the mount: the same on every fix of a
+// node) and an independent part (pixel noise), at 30 Hz while walking past one node after another for
+// 1 s each. The fused pose's error, judged by anchorErrorCovariance, has a NEES/2 near 1; by the
+// filter's own covariance, which averages the recurring part away, far more; by the fix's covariance,
+// which ignores the averaging, less.
+TEST(OdometryFusion, ErrorCovarianceOfTheFusedPoseIsHonest) {
+  const double independent_m = 0.003, recurring_m = 0.004, independent_rad = 0.003, recurring_rad = 0.003;
+  const cv::Matx33d independent = fixCovariance(independent_m, independent_rad);
+  const cv::Matx33d recurring = fixCovariance(recurring_m, recurring_rad);
+  double honest = 0, filter = 0, fix = 0;
+  int samples = 0;
+  std::normal_distribution<double> n01;
+  for (unsigned seed = 1; seed <= 40; ++seed) {
+    SyntheticWalk walk(seed, 10.0, 0.0);
+    std::mt19937 rng(1000 + seed);
+    OdometryFusion fusion;
+    Pose2D node_error;
+    for (std::size_t i = 0; i < walk.t.size(); ++i) {
+      if (i % 30 == 0) node_error = {recurring_m * n01(rng), recurring_m * n01(rng), recurring_rad * n01(rng)};
+      Pose2D measured = noisy(walk.truth[i], rng, independent_m, independent_rad);
+      measured.x += node_error.x, measured.y += node_error.y, measured.yaw += node_error.yaw;
+      fusion.addFix(walk.t[i], measured, independent + recurring, walk.odom[i], walk.path[i], -1, recurring);
+      if (i < 30) continue;  // judged once the fusion has run
+      const Pose2D& a = fusion.anchorPose();
+      const cv::Vec2d e(a.x - walk.truth[i].x, a.y - walk.truth[i].y);
+      auto nees2 = [&](const cv::Matx33d& c) {
+        return (e.t() * cv::Matx22d(c(0, 0), c(0, 1), c(1, 0), c(1, 1)).inv() * e)(0) / 2.0;
+      };
+      honest += nees2(fusion.anchorErrorCovariance());
+      filter += nees2(fusion.anchorCovariance());
+      fix += nees2(independent + recurring);
+      ++samples;
+    }
+  }
+  honest /= samples, filter /= samples, fix /= samples;
+  std::printf("[ measured ] NEES/2 of the fused pose over %d fixes: error covariance %.2f, filter's %.2f, fix's %.2f\n",
+              samples, honest, filter, fix);
+  EXPECT_GT(honest, 0.5);
+  EXPECT_LT(honest, 2.0);
+  EXPECT_GT(filter, 2.0);
+  EXPECT_LT(fix, 0.8);
+}
+
 TEST(OdometryFusion, FixesKeepThePoseCloseAndTheGrowthBounded) {
   SyntheticWalk walk(7, 30.0, 0.02);
   OdometryFusion fusion;

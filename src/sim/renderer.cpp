@@ -221,11 +221,8 @@ const Renderer::StickerMaster& Renderer::stickerMaster(long long id) const {
   return *master;
 }
 
-std::vector<NodeInView> Renderer::nodesInView(const ExposurePath& path) const {
-  const Pose mid = path(0.5);
-  const Pose map_in_camera = mid.inverse();
-  std::vector<NodeInView> out;
-  // Candidates: nodes near the floor footprint of the view.
+std::vector<const GroundNode*> Renderer::candidateNodes(const Pose& mid) const {
+  // Nodes near the floor footprint of the view.
   std::vector<cv::Vec2d> footprint;
   const double w = optics_.width - 1, h = optics_.height - 1;
   for (const cv::Vec2d& px : {cv::Vec2d(0, 0), cv::Vec2d(w, 0), cv::Vec2d(w, h), cv::Vec2d(0, h),
@@ -233,7 +230,7 @@ std::vector<NodeInView> Renderer::nodesInView(const ExposurePath& path) const {
     const FloorHit hit = floorHit(mid, optics_.ray(px));
     if (hit.ok) footprint.push_back(hit.xy);
   }
-  if (footprint.empty()) return out;
+  if (footprint.empty()) return {};
   cv::Vec2d centre(0, 0);
   for (const cv::Vec2d& p : footprint) centre += p;
   centre *= 1.0 / footprint.size();
@@ -241,13 +238,67 @@ std::vector<NodeInView> Renderer::nodesInView(const ExposurePath& path) const {
   for (const cv::Vec2d& p : footprint) radius = std::max(radius, cv::norm(p - centre));
   // Rays close to the horizon reach far; nothing there is a whole node, so bound the search.
   radius = std::min(radius, 12.0) + warehouse_->model().sticker_size;
+  return warehouse_->trueMap().withinRadius(centre[0], centre[1], radius);
+}
 
+std::vector<NodeCells> Renderer::cellsInView(const ExposurePath& path,
+                                             const std::vector<FloorOccluder>& occluders) const {
+  const Pose mid = path(0.5);
+  const Pose map_in_camera = mid.inverse();
+  const NodeModel& model = warehouse_->model();
+  const double w = optics_.width - 1, h = optics_.height - 1, cs = 0.5 * model.cell_size;
+  // The same image bounds as nodesInView's "whole": the pixel area, half a pixel beyond the centres.
+  const auto inside = [&](const cv::Vec2d& p) {
+    return p[0] >= -0.5 && p[1] >= -0.5 && p[0] <= w + 0.5 && p[1] <= h + 0.5;
+  };
+  std::vector<NodeCells> out;
+  for (const GroundNode* n : candidateNodes(mid)) {
+    const Pose node_in_map = nodePose(*n);
+    const Pose node_in_camera = map_in_camera * node_in_map;
+    const auto project = [&](double x, double y, cv::Vec2d* px) {
+      return optics_.project(node_in_camera.apply({x, y, 0.0}), px);
+    };
+    NodeCells cells;
+    cells.id = n->id;
+    bool any_centre = false;
+    for (int cell = 0; cell < 9; ++cell) {
+      const auto c = model.cellCentre(cell);
+      cv::Vec2d px;
+      any_centre |= project(c[0], c[1], &px) && inside(px);
+      const double corners[4][2] = {{-cs, -cs}, {cs, -cs}, {cs, cs}, {-cs, cs}};
+      bool whole = true;
+      std::array<std::array<double, 2>, 4> quad;  // the code's corners in the map
+      for (int k = 0; k < 4; ++k) {
+        const double x = c[0] + corners[k][0], y = c[1] + corners[k][1];
+        whole &= project(x, y, &px) && inside(px);
+        const cv::Vec3d m = node_in_map.apply({x, y, 0.0});
+        quad[k] = {m[0], m[1]};
+      }
+      if (!whole) continue;
+      cells.in_view_mask |= static_cast<std::uint16_t>(1u << cell);
+      bool hidden = false;
+      for (const FloorOccluder& o : occluders) hidden = hidden || o.covers(quad);
+      if (!hidden) cells.visible_mask |= static_cast<std::uint16_t>(1u << cell);
+    }
+    if (!any_centre) continue;
+    cells.distance_m = cv::norm(node_in_camera.t);
+    out.push_back(cells);
+  }
+  std::sort(out.begin(), out.end(), [](const NodeCells& a, const NodeCells& b) { return a.distance_m < b.distance_m; });
+  return out;
+}
+
+std::vector<NodeInView> Renderer::nodesInView(const ExposurePath& path) const {
+  const Pose mid = path(0.5);
+  const Pose map_in_camera = mid.inverse();
+  std::vector<NodeInView> out;
+  const double w = optics_.width - 1, h = optics_.height - 1;
   const NodeModel& model = warehouse_->model();
   const double hs = 0.5 * model.sticker_size, cs = 0.5 * model.cell_size;
   const auto inside = [&](const cv::Vec2d& p) {
     return p[0] >= -0.5 && p[1] >= -0.5 && p[0] <= w + 0.5 && p[1] <= h + 0.5;
   };
-  for (const GroundNode* n : warehouse_->trueMap().withinRadius(centre[0], centre[1], radius)) {
+  for (const GroundNode* n : candidateNodes(mid)) {
     const Pose node_in_map = nodePose(*n);
     const Pose node_in_camera = map_in_camera * node_in_map;
     const auto project = [&](double x, double y, cv::Vec2d* px) {
@@ -638,8 +689,88 @@ void Renderer::paintStickers(Tile* tile) const {
   }
 }
 
+void Renderer::paintOccluders(Tile* tile, const std::vector<FloorOccluder>& occluders) const {
+  const cv::Matx33d floor_to_texel = tile->texel_to_floor.inv();
+  for (const FloorOccluder& o : occluders) {
+    const double ox = o.x - tile->origin_x, oy = o.y - tile->origin_y;
+    const double extent = std::hypot(o.half_length_m, o.half_width_m) + o.corner_radius_m;
+    if (ox + extent < tile->x_min || ox - extent > tile->x_max || oy + extent < tile->y_min ||
+        oy - extent > tile->y_max)
+      continue;
+    const double c = std::cos(o.yaw), s = std::sin(o.yaw);
+    // Only the texels around its footprint (as for the lane lines): its box plus a margin.
+    int row0 = 0, row1 = tile->height - 1, col0 = 0, col1 = tile->width - 1;
+    {
+      const double reach_l = o.half_length_m + o.corner_radius_m + 0.01;
+      const double reach_w = o.half_width_m + o.corner_radius_m + 0.01;
+      double a0 = 1e30, a1 = -1e30, b0 = 1e30, b1 = -1e30;
+      bool in_front = true;
+      for (int corner = 0; corner < 4; ++corner) {
+        const double along = (corner & 1) ? reach_l : -reach_l, across = (corner & 2) ? reach_w : -reach_w;
+        const cv::Vec3d hc =
+            floor_to_texel * cv::Vec3d(o.x + c * along - s * across, o.y + s * along + c * across, 1.0);
+        const cv::Vec3d back = tile->texel_to_floor * cv::Vec3d(hc[0] / hc[2], hc[1] / hc[2], 1.0);
+        if (std::abs(hc[2]) < 1e-12 || back[2] > -1e-12) in_front = false;
+        a0 = std::min(a0, hc[0] / hc[2]), a1 = std::max(a1, hc[0] / hc[2]);
+        b0 = std::min(b0, hc[1] / hc[2]), b1 = std::max(b1, hc[1] / hc[2]);
+      }
+      if (in_front) {
+        if (a1 < 0 || b1 < 0 || a0 > tile->width || b0 > tile->height) continue;
+        col0 = std::max(0, static_cast<int>(a0) - 2), col1 = std::min(tile->width - 1, static_cast<int>(a1) + 2);
+        row0 = std::max(0, static_cast<int>(b0) - 2), row1 = std::min(tile->height - 1, static_cast<int>(b1) + 2);
+      }
+    }
+    const bool shoe = o.kind == FloorOccluder::Kind::kShoe;
+    const std::uint32_t key = o.texture_key;
+    constexpr double kBoardPitchM = 0.145, kBoardGapM = 0.03;  // a pallet's deck boards and the gaps between
+    for (int b = row0; b <= row1; ++b) {
+      const float* fp = tile->footprint.ptr<float>(b);
+      const float* wx = tile->world_x.ptr<float>(b);
+      const float* wy = tile->world_y.ptr<float>(b);
+      float* al = tile->albedo.ptr<float>(b);
+      for (int a = col0; a <= col1; ++a) {
+        if (!std::isfinite(fp[a])) continue;
+        const double dx = wx[a] - ox, dy = wy[a] - oy;
+        const double lx = c * dx + s * dy, ly = -s * dx + c * dy;  // the occluder's own frame
+        const double qx = std::abs(lx) - o.half_length_m, qy = std::abs(ly) - o.half_width_m;
+        const double sd = std::hypot(std::max(qx, 0.0), std::max(qy, 0.0)) + std::min(std::max(qx, qy), 0.0) -
+                          o.corner_radius_m;
+        // Anti-aliased by its coverage of the texel (as the lines); nothing beyond half a texel.
+        const float cover = std::min(1.0f, std::max(0.0f, static_cast<float>(0.5 - sd / fp[a])));
+        if (cover <= 0) continue;
+        const float f = fp[a];
+        float value = static_cast<float>(o.albedo);
+        if (shoe) {
+          // Rubber: a fine tread, creases of the upper, a lighter sole rim along the outline.
+          value *= 1.0f + 0.35f * detailWeight(0.006f, f) * valueNoise(lx / 0.006, ly / 0.006, key) +
+                   0.25f * valueNoise(lx / 0.04, ly / 0.03, key + 1);
+          value += 0.10f * smoothstep(-0.012f, -0.006f, static_cast<float>(sd));
+        } else {
+          // Wood: grain along the long axis, knots, the darker sawn edge.
+          value *= 1.0f + 0.18f * valueNoise(lx / 0.25, ly / 0.02, key) +
+                   0.12f * detailWeight(0.003f, f) * valueNoise(lx / 0.05, ly / 0.0015, key + 1) -
+                   0.25f * smoothstep(0.55f, 0.9f, valueNoise(lx / 0.03, ly / 0.03, key + 2));
+          value *= 1.0f - 0.3f * smoothstep(-0.008f, -0.003f, static_cast<float>(sd));
+          if (o.boards) {
+            // Gaps between deck boards: the shaded floor under the pallet shows through.
+            const double gap = std::abs(std::remainder(ly + o.half_width_m - 0.5 * kBoardGapM, kBoardPitchM)) -
+                               0.5 * kBoardGapM;
+            value *= 1.0f - 0.7f * std::min(1.0f, std::max(0.0f, static_cast<float>(0.5 - gap / f)));
+          }
+        }
+        al[a] += cover * (std::max(0.01f, value) - al[a]);
+      }
+    }
+  }
+}
+
 RenderedFrame Renderer::render(const ExposurePath& path, const ImagingConditions& conditions,
                                std::uint64_t frame_seed) const {
+  return render(path, conditions, frame_seed, {});
+}
+
+RenderedFrame Renderer::render(const ExposurePath& path, const ImagingConditions& conditions,
+                               std::uint64_t frame_seed, const std::vector<FloorOccluder>& occluders) const {
   RenderedFrame frame;
   auto stage_start = std::chrono::steady_clock::now();
   const auto stage = [&](const char* name) {
@@ -751,6 +882,7 @@ RenderedFrame Renderer::render(const ExposurePath& path, const ImagingConditions
   paintFloor(&tile);
   stage("floor");
   if (tile.x_min < tile.x_max) paintStickers(&tile);
+  if (tile.x_min < tile.x_max && !occluders.empty()) paintOccluders(&tile, occluders);
   // 8-bit radiance (1 / kRadianceScale steps, far below the sensor noise) remaps 4x faster.
   cv::Mat radiance;
   cv::multiply(tile.albedo, tile.illumination, radiance, kRadianceScale, CV_8U);

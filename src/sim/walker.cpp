@@ -274,6 +274,61 @@ Walk::Walk(const Warehouse& warehouse, const Scenario& scenario, const WalkOptio
                                            0.08 + 0.5 * u(rng), 2 * M_PI * u(rng)});
     }
   }
+  // The shoes draw from a stream of their own: every draw above stays as it was.
+  std::mt19937_64 shoe_rng(mixSeed(seed, 0xf0075));
+  std::uniform_real_distribution<double> shoe_u(0.0, 1.0);
+  shoes_.length_m = 0.26 + 0.04 * shoe_u(shoe_rng);
+  shoes_.width_m = 0.095 + 0.015 * shoe_u(shoe_rng);
+  shoes_.albedo = 0.05 + 0.07 * shoe_u(shoe_rng);  // dark safety shoes
+  shoes_.toe_out_rad = (4 + 6 * shoe_u(shoe_rng)) * kDeg;
+  shoes_.half_spacing_m = 0.07 + 0.03 * shoe_u(shoe_rng);
+  shoes_.texture_key = static_cast<std::uint32_t>(shoe_rng());
+}
+
+std::vector<FloorOccluder> Walk::feetAt(double t_s) const {
+  const double position = std::max(0.0, std::min(t_s / dt_, static_cast<double>(samples_.size() - 1)));
+  const std::size_t i = std::min(static_cast<std::size_t>(position), samples_.size() - 2);
+  const double f = position - i;
+  const Sample& a = samples_[i];
+  const Sample& b = samples_[i + 1];
+  const double x = a.x + (b.x - a.x) * f, y = a.y + (b.y - a.y) * f;
+  const double heading = a.heading + std::remainder(b.heading - a.heading, 2 * M_PI) * f;
+  const double phase = a.phase + (b.phase - a.phase) * f, gait = a.gait + (b.gait - a.gait) * f;
+  const double speed = a.speed + (b.speed - a.speed) * f;
+  const double c = std::cos(heading), s = std::sin(heading);
+  // Signed speed along the body's heading: negative when walking backwards.
+  const double along_speed = ((b.x - a.x) * c + (b.y - a.y) * s) / dt_;
+  // One stride (two steps) per 2 pi of phase (the rate vestInMap's gait uses); 60 % stance.
+  constexpr double kStance = 0.6;
+  const double stride_s = 1.0 / (0.5 * (1.4 + 0.45 * speed));
+  const double reach = 0.5 * kStance * along_speed * stride_s;  // ankle ahead of the hip at heel strike
+  // Early swing: the heel flicks up behind, and a lifted foot shows on the floor further back.
+  const double flick = 0.45 * std::min(1.0, gait) * (along_speed >= 0 ? 1.0 : -1.0);
+  std::vector<FloorOccluder> feet;
+  for (int side = 0; side < 2; ++side) {
+    const double u = std::fmod(phase / (2 * M_PI) + 0.5 * side, 1.0);
+    double ankle = 0;  // along the heading from the vest origin
+    if (u < kStance) {
+      ankle = reach * (1 - 2 * u / kStance);  // planted: the body passes over it
+    } else {
+      const double w = (u - kStance) / (1 - kStance);
+      ankle = -reach + reach * (1 - std::cos(M_PI * w)) - flick * std::sin(M_PI * w) * (1 - w) / 0.58;
+    }
+    const double lateral = (side == 0 ? 1 : -1) * shoes_.half_spacing_m;
+    const double centre = ankle + 0.2 * shoes_.length_m;  // the ankle sits over the rear of the shoe
+    FloorOccluder shoe;
+    shoe.kind = FloorOccluder::Kind::kShoe;
+    shoe.x = x + c * centre - s * lateral;
+    shoe.y = y + s * centre + c * lateral;
+    shoe.yaw = heading + (side == 0 ? 1 : -1) * shoes_.toe_out_rad;
+    shoe.corner_radius_m = 0.5 * shoes_.width_m;
+    shoe.half_length_m = 0.5 * shoes_.length_m - shoe.corner_radius_m;
+    shoe.half_width_m = 0;
+    shoe.albedo = shoes_.albedo;
+    shoe.texture_key = shoes_.texture_key + static_cast<std::uint32_t>(side);
+    feet.push_back(shoe);
+  }
+  return feet;
 }
 
 Pose Walk::vestInMap(double t_s) const {

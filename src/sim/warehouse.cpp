@@ -121,6 +121,124 @@ void Warehouse::plantMisread(long long true_id, long long shown_id) {
     throw std::invalid_argument("plantMisread: node " + std::to_string(true_id) + " is planted already");
 }
 
+namespace {
+
+using Point = std::array<double, 2>;
+
+double cross(const Point& o, const Point& a, const Point& b) {
+  return (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0]);
+}
+
+double pointSegmentDistance(const Point& p, const Point& a, const Point& b) {
+  const double dx = b[0] - a[0], dy = b[1] - a[1], length2 = dx * dx + dy * dy;
+  const double along = length2 > 0 ? ((p[0] - a[0]) * dx + (p[1] - a[1]) * dy) / length2 : 0.0;
+  const double t = std::min(1.0, std::max(0.0, along));
+  return std::hypot(p[0] - a[0] - t * dx, p[1] - a[1] - t * dy);
+}
+
+bool segmentsCross(const Point& a, const Point& b, const Point& c, const Point& d) {
+  const double d1 = cross(c, d, a), d2 = cross(c, d, b), d3 = cross(a, b, c), d4 = cross(a, b, d);
+  return ((d1 > 0) != (d2 > 0)) && ((d3 > 0) != (d4 > 0)) && d1 != 0 && d2 != 0 && d3 != 0 && d4 != 0;
+}
+
+// Inside a convex polygon (either winding); a degenerate one (a segment) contains nothing.
+bool insideConvex(const Point& p, const std::array<Point, 4>& poly) {
+  bool positive = false, negative = false;
+  for (int k = 0; k < 4; ++k) {
+    const double c = cross(poly[k], poly[(k + 1) % 4], p);
+    positive |= c > 0;
+    negative |= c < 0;
+    if (c == 0) return false;
+  }
+  return positive != negative;
+}
+
+}  // namespace
+
+double FloorOccluder::signedDistance(double px, double py) const {
+  const double c = std::cos(yaw), s = std::sin(yaw), dx = px - x, dy = py - y;
+  const double qx = std::abs(c * dx + s * dy) - half_length_m, qy = std::abs(-s * dx + c * dy) - half_width_m;
+  const double outside = std::hypot(std::max(qx, 0.0), std::max(qy, 0.0));
+  return outside + std::min(std::max(qx, qy), 0.0) - corner_radius_m;
+}
+
+bool FloorOccluder::covers(const std::array<Point, 4>& quad) const {
+  // Exact: the quad meets the outline when its distance to the core rectangle is below the
+  // rounding radius (zero when they overlap).
+  const double c = std::cos(yaw), s = std::sin(yaw);
+  std::array<Point, 4> core;
+  const double signs[4][2] = {{-1, -1}, {1, -1}, {1, 1}, {-1, 1}};
+  for (int k = 0; k < 4; ++k) {
+    const double a = signs[k][0] * half_length_m, b = signs[k][1] * half_width_m;
+    core[k] = {x + c * a - s * b, y + s * a + c * b};
+  }
+  for (int k = 0; k < 4; ++k) {
+    if (signedDistance(quad[k][0], quad[k][1]) < 0 || insideConvex(core[k], quad)) return true;
+    for (int j = 0; j < 4; ++j)
+      if (segmentsCross(quad[k], quad[(k + 1) % 4], core[j], core[(j + 1) % 4])) return true;
+  }
+  if (!(corner_radius_m > 0)) return false;
+  double distance = 1e30;
+  for (int k = 0; k < 4; ++k) {
+    for (int j = 0; j < 4; ++j) {
+      distance = std::min(distance, pointSegmentDistance(quad[k], core[j], core[(j + 1) % 4]));
+      distance = std::min(distance, pointSegmentDistance(core[k], quad[j], quad[(j + 1) % 4]));
+    }
+  }
+  return distance < corner_radius_m;
+}
+
+std::vector<FloorOccluder> palletOccluders(const Warehouse& warehouse, long long clear_node_id) {
+  std::mt19937_64 rng(mixSeed(warehouse.seed(), 0x9a11e7));
+  std::uniform_real_distribution<double> u(0.0, 1.0);
+  const auto range = [&](double a, double b) { return a + (b - a) * u(rng); };
+  std::vector<GroundNode> nodes = warehouse.aisleNodes();
+  if (nodes.empty()) nodes = warehouse.trueMap().nodes();
+  std::vector<FloorOccluder> out;
+  for (const GroundNode& n : nodes) {
+    const double pick = u(rng);
+    if (pick >= 0.3) continue;
+    const bool over = pick < 0.2;  // across the node; else beside it (the floor, not the node, hidden)
+    FloorOccluder o;
+    o.kind = FloorOccluder::Kind::kWood;
+    o.texture_key = static_cast<std::uint32_t>(rng());
+    o.albedo = range(0.14, 0.32);  // dark, weathered wood
+    // Mostly square to the aisles (pushed along the racks), now and then askew.
+    o.yaw = u(rng) < 0.7 ? static_cast<double>(rng() % 4) * M_PI / 2 + range(-0.06, 0.06) : range(-M_PI, M_PI);
+    const double c = std::cos(o.yaw), s = std::sin(o.yaw);
+    double along = 0, across = 0;  // centre from the node, in the occluder's axes
+    if (u(rng) < 0.55) {
+      // A loose plank whose long edge runs `edge` from the node centre (> 0: the centre is clear).
+      o.half_length_m = 0.5 * range(0.8, 1.2);
+      o.half_width_m = 0.5 * range(0.09, 0.15);
+      const double edge = over ? range(-0.02, 0.045) : range(0.09, 0.5);
+      along = range(-0.7, 0.7) * o.half_length_m;
+      across = edge + o.half_width_m;
+    } else {
+      // A pallet (EUR, 1.2 x 0.8 m) whose corner lies at (ex, ey) from the node: it covers the
+      // quadrant beyond, so a few of the cells.
+      o.half_length_m = 0.6;
+      o.half_width_m = 0.4;
+      o.boards = true;
+      const double ex = over ? range(-0.025, 0.04) : range(0.1, 0.5);
+      const double ey = over ? range(-0.025, 0.04) : range(-0.4, 0.5);
+      along = ex + o.half_length_m;
+      across = ey + o.half_width_m;
+    }
+    o.x = n.x + c * along - s * across;
+    o.y = n.y + s * along + c * across;
+    out.push_back(o);
+  }
+  // Drawn for every node alike, then dropped: the others do not depend on which node stays clear.
+  if (const GroundNode* clear = warehouse.trueMap().find(clear_node_id)) {
+    const double reach = 0.5 * std::sqrt(2.0) * warehouse.model().sticker_size;
+    out.erase(std::remove_if(out.begin(), out.end(),
+                             [&](const FloorOccluder& o) { return o.signedDistance(clear->x, clear->y) < reach; }),
+              out.end());
+  }
+  return out;
+}
+
 std::vector<GroundNode> Warehouse::aisleNodes() const {
   std::vector<GroundNode> out;
   for (long long id : aisle_node_ids_) out.push_back(*true_map_.find(id));

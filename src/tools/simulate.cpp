@@ -53,7 +53,7 @@ const char* kUsage =
     "\n"
     "Renders a worker's walk through a simulated warehouse as the down camera on the lower back\n"
     "sees it. Bag mode writes FILE.bag (interface.md layout), FILE_nodes.yaml (the surveyed node\n"
-    "map) and FILE_truth.csv; stills mode writes DIR/still_NNNN.png, camera.yaml, nodes.yaml and\n"
+    "map), FILE_truth.csv and FILE_cells.csv; stills mode writes DIR/still_NNNN.png, camera.yaml, nodes.yaml and\n"
     "truth.json. A statistics line ends every run.\n"
     "\n"
     "scenarios: slow fast backward crouch standing lowlight mixed\n";
@@ -84,6 +84,7 @@ struct Options {
   bool plant_offset = false;  // --plant-offset given
   double plant_offset_x_m = 0, plant_offset_y_m = 0;
   bool plant_start = false;
+  bool occluders = false;  // --occluders: shoes and pallets over the floor (bag mode)
   int workers = 0;  // --workers N >= 1: a fleet bag (simulate_fleet.h); 0: the plain layout
 };
 
@@ -201,6 +202,12 @@ Options parse(int argc, char** argv) {
       ("plant-start", po::bool_switch(&o.plant_start),
        "(bag mode) the node the walk starts over (the first seen whole) prints the id of a node at least 5 m away; "
        "listed first in FILE_planted.csv")
+      ("occluders", po::bool_switch(&o.occluders),
+       "(bag mode) things over the floor hide parts of nodes: the wearer's shoes, stepping with the gait (they "
+       "reach into the bottom of the view in a brisk walk), and planks and pallet corners lying static in the map, "
+       "about a fifth of the aisle nodes partly under one (not the start node); from the seed, on random streams "
+       "of their own (without the flag every render is unchanged). FILE_cells.csv, written either way, tells per "
+       "frame and node which cells are in view and which of them visible")
       ("workers", rangedInteger(&workers, 1, 99, "workers")->value_name("N"),
        "(bag mode) N workers walk the warehouse at once, each in its namespace with prefixed frames (worker_01/...) "
        "and FILE_worker_01_truth.csv (simulate_fleet.h); without it one worker in the plain layout")
@@ -266,6 +273,8 @@ Options parse(int argc, char** argv) {
     refuse("--plant-offset needs --plant-misreads K (how many stickers agree on the offset)");
   if ((o.plant_offset || o.plant_start) && !o.stills_dir.empty())
     refuse("--plant-offset and --plant-start are for bag mode (--out)");
+  if (o.occluders && (!o.stills_dir.empty() || o.workers > 0))
+    refuse("--occluders is for the single-worker bag (--out without --workers)");
   if (o.workers > 0 && (!o.stills_dir.empty() || o.plant_misreads > 0 || o.plant_start))
     refuse("--workers is for bag mode (--out) without planted stickers");
   try {
@@ -356,10 +365,11 @@ std::vector<sim::NodeInView> wholeNodes(const std::vector<sim::NodeInView>& node
   return out;
 }
 
-sim::RenderedFrame renderCounted(RunContext& run, const sim::ExposurePath& path, std::uint64_t frame_seed) {
+sim::RenderedFrame renderCounted(RunContext& run, const sim::ExposurePath& path, std::uint64_t frame_seed,
+                                 const std::vector<sim::FloorOccluder>& occluders = {}) {
   const auto a = std::chrono::steady_clock::now();
   const std::clock_t cpu = std::clock();
-  sim::RenderedFrame frame = run.renderer->render(path, run.scenario.conditions, frame_seed);
+  sim::RenderedFrame frame = run.renderer->render(path, run.scenario.conditions, frame_seed, occluders);
   run.render_cpu_seconds += static_cast<double>(std::clock() - cpu) / CLOCKS_PER_SEC;
   run.render_seconds += std::chrono::duration<double>(std::chrono::steady_clock::now() - a).count();
   ++run.rendered;
@@ -428,6 +438,13 @@ void runBag(RunContext& run) {
   std::ofstream csv(base + "_truth.csv");
   if (!csv) throw std::runtime_error("cannot write " + base + "_truth.csv");
   csv << "stamp_ns,node_id,rotation,code_px,blur_px\n";
+  // Partial-node truth: the cells of every node with a cell centre in the image, and which of them
+  // the occluders leave visible (all of those in view without --occluders).
+  std::ofstream cells_csv(base + "_cells.csv");
+  if (!cells_csv) throw std::runtime_error("cannot write " + base + "_cells.csv");
+  cells_csv << "stamp_ns,node_id,cells_in_view,cells_visible,visible_mask\n";
+  const std::vector<sim::FloorOccluder> pallets =
+      o.occluders ? sim::palletOccluders(*run.warehouse, walk.startNodeId()) : std::vector<sim::FloorOccluder>();
 
   rosbag::Bag bag;
   bag.open(o.out, rosbag::bagmode::Write);
@@ -485,7 +502,12 @@ void runBag(RunContext& run) {
     while (next_odometry < odometry.size() && odometry[next_odometry].t_s <= mid)
       writeOdometry(odometry[next_odometry++]);
     const sim::ExposurePath path = [&](double f) { return walk.cameraInMap(start + f * exposure_s); };
-    const sim::RenderedFrame frame = renderCounted(run, path, sim::mixSeed(o.seed, 0xf7a3, k));
+    std::vector<sim::FloorOccluder> occluders = pallets;
+    if (o.occluders) {
+      const std::vector<sim::FloorOccluder> feet = walk.feetAt(mid);
+      occluders.insert(occluders.end(), feet.begin(), feet.end());
+    }
+    const sim::RenderedFrame frame = renderCounted(run, path, sim::mixSeed(o.seed, 0xf7a3, k), occluders);
     const ros::Time stamp = stampAt(mid);
     sensor_msgs::Image image;
     image.header.stamp = stamp;
@@ -522,12 +544,19 @@ void runBag(RunContext& run) {
       std::snprintf(row, sizeof(row), "%lld,%lld,%d,%.3f,%.3f\n", stamp_ns, n.id, n.rotation, n.code_px, n.blur_px);
       csv << row;
     }
+    for (const sim::NodeCells& n : run.renderer->cellsInView(path, occluders)) {
+      char row[160];
+      std::snprintf(row, sizeof(row), "%lld,%lld,%d,%d,%d\n", stamp_ns, n.id, __builtin_popcount(n.in_view_mask),
+                    __builtin_popcount(n.visible_mask), n.visible_mask);
+      cells_csv << row;
+    }
     addStatistics(run, frame, whole);
     progress.update(k + 1);
   }
   while (next_odometry < odometry.size()) writeOdometry(odometry[next_odometry++]);  // after the last image
   bag.close();
   if (!csv) throw std::runtime_error("cannot write " + base + "_truth.csv");
+  if (!cells_csv) throw std::runtime_error("cannot write " + base + "_cells.csv");
 }
 
 // --workers N: the fleet's bag (simulate_fleet.cpp), rendered and counted by this run.

@@ -71,6 +71,15 @@ struct NodeInView {
   Pose camera_in_node;                       ///< true optical frame in the node frame, mid-exposure
 };
 
+/// Which cells of a node the camera sees in one frame (simulate's _cells.csv). Bit k is cell k
+/// (NodeModel::cellCentre order: row-major from the solid orientation cell 0).
+struct NodeCells {
+  long long id = 0;
+  std::uint16_t in_view_mask = 0;  ///< the whole code (its four corners) inside the image: geometry only
+  std::uint16_t visible_mask = 0;  ///< of those, the ones no occluder covers any part of
+  double distance_m = 0;           ///< optical centre to node origin
+};
+
 struct RenderedFrame {
   cv::Mat image;                  ///< CV_8UC1, raw (distorted)
   std::vector<NodeInView> nodes;  ///< nodes at least partly in view, nearest first
@@ -89,8 +98,16 @@ class Renderer {
   /// Renders one frame. `frame_seed` drives only the sensor noise.
   RenderedFrame render(const ExposurePath& camera_in_map, const ImagingConditions& conditions,
                        std::uint64_t frame_seed) const;
+  /// The same with `occluders` painted over the floor and the stickers (simulate --occluders);
+  /// with none, exactly the frame above.
+  RenderedFrame render(const ExposurePath& camera_in_map, const ImagingConditions& conditions,
+                       std::uint64_t frame_seed, const std::vector<FloorOccluder>& occluders) const;
   /// Ground truth only (no pixels): the nodes in view of the pose path.
   std::vector<NodeInView> nodesInView(const ExposurePath& camera_in_map) const;
+  /// Ground truth only: the cells of every node with at least one cell centre inside the image
+  /// at mid-exposure, nearest first, and which of them `occluders` hide.
+  std::vector<NodeCells> cellsInView(const ExposurePath& camera_in_map,
+                                     const std::vector<FloorOccluder>& occluders) const;
 
   const CameraIntrinsics& optics() const { return optics_; }
   const Warehouse& warehouse() const { return *warehouse_; }
@@ -101,6 +118,9 @@ class Renderer {
   const StickerMaster& stickerMaster(long long id) const;
   void paintFloor(Tile* tile) const;
   void paintStickers(Tile* tile) const;
+  void paintOccluders(Tile* tile, const std::vector<FloorOccluder>& occluders) const;
+  /// Nodes near the floor footprint of the view from `camera_in_map` (a superset of those in view).
+  std::vector<const GroundNode*> candidateNodes(const Pose& camera_in_map) const;
 
   std::shared_ptr<const Warehouse> warehouse_;
   CameraIntrinsics optics_;

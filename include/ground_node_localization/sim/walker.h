@@ -68,6 +68,11 @@ class Walk {
   double duration() const { return options_.duration_s; }
   /// The node the walk starts over.
   long long startNodeId() const { return start_node_id_; }
+  /// The wearer's two shoes at `t_s` as the down camera sees them (simulate --occluders), flat on
+  /// the floor: planted while in stance, swinging between; the trailing foot's toe-off and heel
+  /// flick reach into the bottom of the view in a brisk walk. Shoe size, shade and gait from the
+  /// walk's seed on a stream of their own (the walk itself is unchanged).
+  std::vector<FloorOccluder> feetAt(double t_s) const;
   const WalkOptions& options() const { return options_; }
 
  private:
@@ -83,6 +88,10 @@ class Walk {
   WalkOptions options_;
   long long start_node_id_ = 0;
   std::vector<Wobble> wobble_[4], standing_wobble_[4];  // roll, pitch, yaw, height
+  struct Shoes {
+    double length_m = 0.28, width_m = 0.10, albedo = 0.08, toe_out_rad = 0.12, half_spacing_m = 0.08;
+    std::uint32_t texture_key = 0;
+  } shoes_;
 };
 
 struct OdometryOptions {

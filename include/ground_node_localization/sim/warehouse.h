@@ -2,6 +2,7 @@
 // and the surveyed node map that the package is given instead of the truth (ROS-free).
 #pragma once
 
+#include <array>
 #include <cmath>
 #include <cstdint>
 #include <map>
@@ -40,6 +41,27 @@ struct PaintedLine {
   double x0 = 0, y0 = 0, x1 = 0, y1 = 0;
   double width_m = 0.06;
   double albedo = 0.75;  ///< worn yellow paint, in the mono camera's band
+};
+
+/// Something lying over the floor that hides it from the camera (simulate --occluders): the
+/// points within `corner_radius_m` of an oriented core rectangle, painted flat on the floor
+/// plane. A shoe is a core segment rounded by half its width; a plank or pallet a sharp rectangle.
+struct FloorOccluder {
+  enum class Kind { kShoe, kWood };
+  Kind kind = Kind::kWood;
+  double x = 0, y = 0;         ///< centre, map frame
+  double yaw = 0;              ///< heading of the long axis (the core's half_length_m)
+  double half_length_m = 0;    ///< core rectangle, along the long axis
+  double half_width_m = 0;     ///< core rectangle, across it
+  double corner_radius_m = 0;  ///< rounding of the outline around the core
+  double albedo = 0.2;
+  bool boards = false;         ///< a pallet's top: deck boards with dark gaps between them
+  std::uint32_t texture_key = 0;
+
+  /// Signed distance from (px, py) (map frame) to the outline, metres: negative inside.
+  double signedDistance(double px, double py) const;
+  /// Whether any part of the convex quadrilateral (map frame, corners in order) lies inside.
+  bool covers(const std::array<std::array<double, 2>, 4>& quad) const;
 };
 
 class Warehouse {
@@ -92,6 +114,14 @@ class Warehouse {
   std::vector<long long> aisle_node_ids_;
   std::map<long long, long long> planted_;
 };
+
+/// Pallets and loose planks lying on the floor (simulate --occluders), static in the map: a fifth
+/// of the aisle nodes (all nodes when there are no aisles) have a plank edge or a pallet
+/// corner across them, hiding a few of their cells, and some more lie near nodes without touching
+/// them. None comes near the sticker of node `clear_node_id` (if in the map): the node a walk
+/// starts over stays readable. A pure function of the warehouse's seed, from a random stream of
+/// its own: the warehouse and every other draw stay as they were.
+std::vector<FloorOccluder> palletOccluders(const Warehouse& warehouse, long long clear_node_id = -1);
 
 }  // namespace sim
 }  // namespace ground_node_localization

@@ -50,9 +50,10 @@ struct LocalizerParams {
   DisagreementPolicy disagreement_policy = DisagreementPolicy::kTrustOdometry;
   double disagreement_distance_m = 0.4;  ///< [0.01, 5] a decoded node this far from the projected centre disagrees
   LowMarginPolicy low_margin_policy = LowMarginPolicy::kHoldBack;
-  double max_fix_sigma_m = 0.015;        ///< [0.001, 1] a fix whose position sigma (largest, xy) is larger still
-                                         ///< goes into the fusion, weighted, but is not published on its own
-                                         ///< (except an inflated one: low_margin_policy)
+  double max_fix_sigma_m = 0.015;        ///< [0.001, 1] a pose whose position sigma (largest, xy) is larger is not
+                                         ///< published; the fix still goes into the fusion, weighted. With odometry
+                                         ///< the sigma is the fused pose's, without it the fix's (an inflated fix is
+                                         ///< published: low_margin_policy)
   bool odometry_overrides_orientation = true;  ///< [bool] a clear prediction beats a corner orientation
   double keep_out_radius_m = 0.6;        ///< [0, 10] keep-out radius around the wearer before the sigma margin
   double keep_out_sigmas = 3.0;          ///< [1, 10] keep-out radius = keep_out_radius_m + this x sigma

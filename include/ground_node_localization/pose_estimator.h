@@ -90,6 +90,9 @@ struct PoseResult {
   /// Covariance of camera_in_node[0]: position (m) then rotation (rad, small angles about the node
   /// frame's x, y, z), 6 x 6, the ROS PoseWithCovariance order.
   cv::Matx66d covariance = cv::Matx66d::zeros();
+  /// The part of `covariance` that the camera calibration's uncertainty gives: it recurs on every
+  /// fix with this camera from a similar view, so fusing fixes does not average it out.
+  cv::Matx66d calibration_covariance = cv::Matx66d::zeros();
   float reprojection_error_px = 0.0f;      ///< RMS over the measured points (9, fewer for a partial node)
   float flip_error_ratio = 0.0f;           ///< RMS of the rejected IPPE solution / RMS of the chosen one
   std::vector<DecodedCode> accepted_codes;

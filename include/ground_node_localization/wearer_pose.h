@@ -22,8 +22,9 @@ Pose nodeInMap(const GroundNode& node, double floor_height);
 struct WearerPose {
   std::vector<Pose> base_in_map;  ///< one per camera candidate, same order
   cv::Matx66d covariance;         ///< of base_in_map[0]; ROS order (x y z, then rotation about map x y z)
-  /// The part of `covariance` that recurs on every fix of this node with this mount (the survey's and,
-  /// once added, the mount's), which fusing fixes cannot average out; a summand of `covariance`.
+  /// The part of `covariance` that recurs on every fix of this node with this camera and mount (the
+  /// calibration's, the survey's and, once added, the mount's), which fusing fixes cannot average
+  /// out; a summand of `covariance`.
   cv::Matx66d recurring_covariance = cv::Matx66d::zeros();
 };
 
@@ -31,9 +32,12 @@ struct WearerPose {
 /// the PnP covariance of camera_in_node[0] (node-frame convention of PoseResult::covariance) with
 /// the survey uncertainty of the node (position in x, y and yaw about the node origin, whose lever
 /// arm moves the wearer).
+/// `camera_in_node_recurring_covariance`: the part of camera_in_node_covariance that recurs from fix to
+/// fix (the calibration's), which goes into recurring_covariance with the survey's.
 WearerPose wearerPoseInMap(const std::vector<Pose>& camera_in_node, const cv::Matx66d& camera_in_node_covariance,
                            const GroundNode& node, double floor_height, const Pose& camera_in_base,
-                           const SurveyUncertainty& survey);
+                           const SurveyUncertainty& survey,
+                           const cv::Matx66d& camera_in_node_recurring_covariance = cv::Matx66d::zeros());
 
 /// How well the mount (base -> camera) is calibrated (ground-node.md: about 5 mm and 0.3 degrees).
 struct MountUncertainty {

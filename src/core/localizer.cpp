@@ -26,7 +26,8 @@ WearerPose wearerWithFirst(const PoseResult& vision, int first, const GroundNode
   for (int r = 0; r < 3; ++r)
     for (int c = 0; c < 3; ++c) rotate(r, c) = rotate(r + 3, c + 3) = turn(r, c);
   const cv::Matx66d covariance = rotate * vision.covariance * rotate.t();
-  WearerPose out = wearerPoseInMap(reordered, covariance, node, floor_height, camera_in_base, survey);
+  const cv::Matx66d calibration = rotate * vision.calibration_covariance * rotate.t();
+  WearerPose out = wearerPoseInMap(reordered, covariance, node, floor_height, camera_in_base, survey, calibration);
   const Pose camera_in_map = nodeInMap(node, floor_height) * reordered[0];
   addMountUncertainty(camera_in_map, camera_in_base, mount, &out.covariance);
   addMountUncertainty(camera_in_map, camera_in_base, mount, &out.recurring_covariance);
@@ -617,8 +618,6 @@ LocalizerResult Localizer::process(const LocalizerFrame& frame) {
     }
     out.confirmed = !trust_before.empty() && untrusted_reason_.empty();
     if (out.projection_error_m < 0) start_node_pending_ = false;
-    // An inflated fix is published on purpose, its covariance showing the doubt (low_margin_policy).
-    if (out.fix_sigma_m > params_.max_fix_sigma_m && !inflate) out.reason = "fix_imprecise";
     // The published pose is the fix fused with the prediction (x, y, heading; height and tilt from
     // the fix): steadier than the fix alone. Its planar covariance is the fused error's, not the
     // filter's: the Kalman update treats successive fixes as independent, but their survey and
@@ -629,8 +628,15 @@ LocalizerResult Localizer::process(const LocalizerFrame& frame) {
     out.base_in_map.rotation = Pose::rotationZ(fused.yaw).rotation * tilt;
     out.base_in_map.translation[0] = fused.x;
     out.base_in_map.translation[1] = fused.y;
-    // An inflated fix keeps its own covariance: the doubt it shows is the point (low_margin_policy).
-    if (!inflate) out.covariance = withPlanarBlock(out.covariance, fusion_.anchorErrorCovariance());
+    // An inflated fix keeps its own covariance and is published on purpose: the doubt it shows is the
+    // point (low_margin_policy). Otherwise the published pose must be precise, not the fix alone: an
+    // imprecise fix (a partial node's few cells) fused with a good prediction gives a good pose.
+    if (!inflate) {
+      out.covariance = withPlanarBlock(out.covariance, fusion_.anchorErrorCovariance());
+      if (largestPositionSigma(out.covariance(0, 0), out.covariance(0, 1), out.covariance(1, 1)) >
+          params_.max_fix_sigma_m)
+        out.reason = "fix_imprecise";
+    }
   } else {
     if (out.fix_sigma_m > params_.max_fix_sigma_m && !inflate) {
       out.reason = "fix_imprecise";

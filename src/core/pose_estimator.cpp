@@ -318,7 +318,8 @@ PoseResult PoseEstimator::estimate(const cv::Mat& image, const CameraModel& came
   cal_cov.at<double>(1, 1) = std::pow(params_.focal_length_sigma * camera.fy(), 2);
   cal_cov.at<double>(2, 2) = cal_cov.at<double>(3, 3) = std::pow(params_.principal_point_sigma_px, 2);
   cv::Mat sensitivity = jtj_inv * j_pose.t() * j_cal;  // d(params) / d(calibration)
-  cov_params += sensitivity * cal_cov * sensitivity.t();
+  const cv::Mat cal_params = sensitivity * cal_cov * sensitivity.t();
+  cov_params += cal_params;
 
   const Pose node_in_camera = Pose::fromRvecTvec(best.rvec, best.tvec);
   const Pose camera_in_lattice = node_in_camera.inverse();
@@ -347,9 +348,13 @@ PoseResult PoseEstimator::estimate(const cv::Mat& image, const CameraModel& came
   cv::Mat rot6 = cv::Mat::zeros(6, 6, CV_64F);
   for (int a = 0; a < 3; ++a)
     for (int b = 0; b < 3; ++b) rot6.at<double>(a, b) = rot6.at<double>(a + 3, b + 3) = turn.rotation(a, b);
-  cv::Mat cov_node = rot6 * cov_lattice * rot6.t();
+  const cv::Mat cov_node = rot6 * cov_lattice * rot6.t();
+  const cv::Mat cal_node = rot6 * j_out * cal_params * j_out.t() * rot6.t();
   for (int a = 0; a < 6; ++a)
-    for (int b = 0; b < 6; ++b) result.covariance(a, b) = 0.5 * (cov_node.at<double>(a, b) + cov_node.at<double>(b, a));
+    for (int b = 0; b < 6; ++b) {
+      result.covariance(a, b) = 0.5 * (cov_node.at<double>(a, b) + cov_node.at<double>(b, a));
+      result.calibration_covariance(a, b) = 0.5 * (cal_node.at<double>(a, b) + cal_node.at<double>(b, a));
+    }
 
   // The four candidates, chosen first: candidate i is labeling chosen_k + i.
   const GroundNode* node = node_id >= 0 && node_map_ ? node_map_->find(node_id) : nullptr;

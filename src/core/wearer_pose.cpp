@@ -14,7 +14,7 @@ Pose nodeInMap(const GroundNode& node, double floor_height) {
 
 WearerPose wearerPoseInMap(const std::vector<Pose>& camera_in_node, const cv::Matx66d& camera_in_node_covariance,
                            const GroundNode& node, double floor_height, const Pose& camera_in_base,
-                           const SurveyUncertainty& survey) {
+                           const SurveyUncertainty& survey, const cv::Matx66d& camera_in_node_recurring_covariance) {
   WearerPose out;
   const Pose node_pose = nodeInMap(node, floor_height);
   const Pose base_in_camera = camera_in_base.inverse();
@@ -34,8 +34,10 @@ WearerPose wearerPoseInMap(const std::vector<Pose>& camera_in_node, const cv::Ma
   const cv::Matx33d survey_cov(survey.position_sigma_m * survey.position_sigma_m, 0, 0, 0,
                                survey.position_sigma_m * survey.position_sigma_m, 0, 0, 0,
                                survey.yaw_sigma_rad * survey.yaw_sigma_rad);
-  out.recurring_covariance = j * survey_cov * j.t();
-  out.covariance += out.recurring_covariance;
+  out.covariance += j * survey_cov * j.t();
+  out.recurring_covariance =
+      propagateCovariance(node_pose, camera_in_node[0], camera_in_node_recurring_covariance, base_in_camera) +
+      j * survey_cov * j.t();
   return out;
 }
 

@@ -99,7 +99,7 @@ pose_estimator:
   keep_out_radius: 0.6  # keep_out radius around the wearer before the sigma margin, metres [0.0, 10.0]
   keep_out_sigmas: 3.0  # keep_out radius = keep_out_radius + keep_out_sigmas x the position sigma (3: 98.9 % in 2-d) [1.0, 10.0]
   speed_bound: 2.0  # the keep_out sigma grows by this many metres per second since the last odometry (without odometry: since the last fix) [0.0, 10.0]
-  max_fix_sigma: 0.015  # a fix whose position sigma exceeds this is fused (weighted) but not published on ground_node/pose, metres [0.001, 1.0]
+  max_fix_sigma: 0.015  # a pose whose position sigma (the fused pose's; without odometry the fix's) exceeds this is not published on ground_node/pose (the fix is still fused, weighted), metres [0.001, 1.0]
   vo_scale_error: 0.02  # odometry distance error, fraction of the path (1 sigma) [0.0, 0.5]
   vo_heading_rw_deg: 0.3  # odometry heading random walk, degrees per sqrt(s) (1 sigma) [0.0, 10.0]
   gate_mahalanobis: 4.0  # a fix farther than this (sigmas, x y yaw) from the odometry prediction is held back as doubtful [1.0, 100.0]

@@ -116,7 +116,7 @@ sim::Pose rotationZ(double a) { return sim::Pose::fromXyzRpy(0, 0, 0, 0, 0, a); 
 int main(int argc, char** argv) {
   namespace po = tool_options::po;
   long long frames_option = 400, seed_option = 7;
-  bool no_literal = false, calibrate_blur = false, tracking = false, verbose = false;
+  bool no_literal = false, calibrate_blur = false, tracking = false, verbose = false, occluders = false;
   std::string scenarios_option;
   double duration_option = 20.0;
   po::options_description arguments("options", 120);
@@ -132,10 +132,12 @@ int main(int argc, char** argv) {
       ("scenarios", po::value(&scenarios_option)->value_name("A,B,..."),
        "with --tracking: the scenarios (default: slow,fast,backward,crouch,standing,lowlight,mixed)")
       ("verbose", po::bool_switch(&verbose), "with --tracking: why each frame with a node was or was not tracked")
+      ("occluders", po::bool_switch(&occluders),
+       "with --tracking: shoes and pallets over the floor (simulate --occluders); partial nodes count visible cells")
       ("duration", po::value(&duration_option)->value_name("S")->default_value(20.0), "with --tracking: seconds per scenario");
   tool_options::parseOrExit("benchmark_pipeline", argc, argv, arguments,
                             "usage: benchmark_pipeline [--frames N] [--seed S] [--no-literal] [--calibrate-blur]\n"
-                            "       benchmark_pipeline --tracking [--scenarios A,B] [--duration S] [--seed S] [--no-literal] [--verbose]\n\n"
+                            "       benchmark_pipeline --tracking [--scenarios A,B] [--duration S] [--seed S] [--no-literal] [--verbose] [--occluders]\n\n"
                             "Times the core pipeline on one core over a simulated 1280 x 1024 walk, ours against the "
                             "paper's literal variant\non the same frames, and scores accuracy on sharp frames.\n");
   const int frames = static_cast<int>(frames_option);
@@ -149,6 +151,7 @@ int main(int argc, char** argv) {
     t.seed = seed;
     t.literal = literal;
     t.verbose = verbose;
+    t.occluders = occluders;
     if (!(duration_option >= 1.0 && duration_option <= 3600.0)) {
       std::fprintf(stderr, "benchmark_pipeline: --duration must be in [1, 3600] s\n");
       return 2;

@@ -118,6 +118,8 @@ int runTrackingBenchmark(const TrackingBenchmarkOptions& options) {
     const std::vector<sim::OdometrySample> vo = sim::simulateOdometry(walk, sim::OdometryOptions(), options.seed);
     const Pose camera_in_base = sim::toCorePose(walk_options.mount);
     const double exposure_s = scenario.conditions.exposure_ms * 1e-3;
+    const std::vector<sim::FloorOccluder> pallets =
+        options.occluders ? sim::palletOccluders(*warehouse, walk.startNodeId()) : std::vector<sim::FloorOccluder>();
 
     PipelineParams params[3];
     std::unique_ptr<Pipeline> pipelines[3];
@@ -139,7 +141,13 @@ int runTrackingBenchmark(const TrackingBenchmarkOptions& options) {
     for (int k = 0; k < frames; ++k) {
       const double start = k / 15.0, mid = start + 0.5 * exposure_s;
       const sim::ExposurePath path = [&](double f) { return walk.cameraInMap(start + f * exposure_s); };
-      const sim::RenderedFrame frame = renderer.render(path, scenario.conditions, sim::mixSeed(options.seed, 0xbe7c, k));
+      std::vector<sim::FloorOccluder> occluders = pallets;
+      if (options.occluders) {
+        const std::vector<sim::FloorOccluder> feet = walk.feetAt(mid);
+        occluders.insert(occluders.end(), feet.begin(), feet.end());
+      }
+      const sim::RenderedFrame frame =
+          renderer.render(path, scenario.conditions, sim::mixSeed(options.seed, 0xbe7c, k), occluders);
       const Pose odom = odometryAt(vo, mid);
       const Pose odom_before = odometryAt(vo, mid - 1.0 / 30.0);
       for (; next_vo < vo.size() && vo[next_vo].t_s <= mid; ++next_vo)
@@ -151,16 +159,26 @@ int runTrackingBenchmark(const TrackingBenchmarkOptions& options) {
         for (auto& l : localizers) l->setInitialPose(mid, truth, cv::Matx33d::diag({1e-4, 1e-4, 1e-4}), odom);
         initialised = true;
       }
-      // Truth: a node wholly in view, else one with at least five codes in view.
+      // Truth: a node wholly in view (and, with occluders, all nine codes visible), else one with at
+      // least five codes in view (visible).
       const sim::NodeInView* whole = nullptr;
       bool partial = false;
+      std::map<long long, int> visible;  // with occluders: cells the occluders leave visible, per node
+      if (options.occluders)
+        for (const sim::NodeCells& c : renderer.cellsInView(path, occluders))
+          visible[c.id] = __builtin_popcount(c.visible_mask);
       for (const auto& n : frame.nodes) {
-        if (n.whole && !whole) whole = &n;
         int cells = 0;
-        for (const auto& c : n.cell_centres)
-          cells += c[0] >= 0.6 * n.code_px && c[1] >= 0.6 * n.code_px && c[0] <= optics.width - 1 - 0.6 * n.code_px &&
-                   c[1] <= optics.height - 1 - 0.6 * n.code_px;
-        partial = partial || (!n.whole && cells >= 5);
+        if (options.occluders) {
+          const auto v = visible.find(n.id);
+          cells = v == visible.end() ? 0 : v->second;
+        } else {
+          for (const auto& c : n.cell_centres)
+            cells += c[0] >= 0.6 * n.code_px && c[1] >= 0.6 * n.code_px && c[0] <= optics.width - 1 - 0.6 * n.code_px &&
+                     c[1] <= optics.height - 1 - 0.6 * n.code_px;
+        }
+        if (n.whole && !whole && (!options.occluders || cells == 9)) whole = &n;
+        partial = partial || (!n.whole && cells >= 5) || (n.whole && cells >= 5 && cells < 9);
       }
       if (whole) partial = false;
       const sim::Pose vest_truth = walk.vestInMap(mid);

@@ -14,6 +14,8 @@ struct TrackingBenchmarkOptions {
   std::uint64_t seed = 7;
   bool literal = true;       ///< also time the paper's literal variant on the same frames
   bool verbose = false;      ///< one line per tracked-variant frame with a node: prediction, verification, Localizer
+  bool occluders = false;    ///< shoes and pallets over the floor (simulate --occluders); partial nodes then
+                             ///< count the cells the occluders leave visible
 };
 
 /// Prints the figures; returns a process exit code.

@@ -23,6 +23,7 @@
 #include <algorithm>
 #include <cmath>
 #include <fstream>
+#include <iterator>
 #include <map>
 #include <numeric>
 #include <mutex>
@@ -289,6 +290,23 @@ std::map<uint64_t, std::set<long long>> readTruthCsv(const std::string& path) {
   return out;
 }
 
+// <bag>_cells.csv: stamp_ns,node_id,cells_in_view,cells_visible,visible_mask per frame and node with a
+// cell in the image; per frame, per node, the visible cells (in view, not occluded).
+std::map<uint64_t, std::map<long long, int>> readCellsCsv(const std::string& path) {
+  std::map<uint64_t, std::map<long long, int>> out;
+  std::ifstream in(path);
+  std::string line;
+  std::getline(in, line);  // header
+  while (std::getline(in, line)) {
+    std::istringstream row(line);
+    std::string stamp, node, in_view, visible;
+    if (std::getline(row, stamp, ',') && std::getline(row, node, ',') && std::getline(row, in_view, ',') &&
+        std::getline(row, visible, ','))
+      out[std::stoull(stamp)][std::stoll(node)] = std::stoi(visible);
+  }
+  return out;
+}
+
 // <bag>_planted.csv: true_id,shown_id (stickers that carry another node's valid id).
 std::set<long long> readPlantedShownIds(const std::string& path) {
   std::set<long long> out;
@@ -318,8 +336,21 @@ TEST(LocalizationBag, FusionOnDriftingWalk) {
   using ground_node_localization::NodeDetection;
   BagRun run;
   ros::NodeHandle pnh("~");
-  const auto truth_nodes = readTruthCsv(pnh.param<std::string>("truth_csv", ""));
+  auto truth_nodes = readTruthCsv(pnh.param<std::string>("truth_csv", ""));
   ASSERT_FALSE(truth_nodes.empty()) << "no frames with a whole node in the truth csv";
+  // Partial-node truth (simulate's _cells.csv): a whole node an occluder covers partly is not whole.
+  const std::string cells_csv = pnh.param<std::string>("cells_csv", "");
+  const auto visible_cells = readCellsCsv(cells_csv);
+  if (!cells_csv.empty()) ASSERT_FALSE(visible_cells.empty()) << "no rows in " << cells_csv;
+  for (auto frame = truth_nodes.begin(); frame != truth_nodes.end();) {
+    const auto cells = visible_cells.find(frame->first);
+    if (cells != visible_cells.end())
+      for (auto node = frame->second.begin(); node != frame->second.end();) {
+        const auto n = cells->second.find(*node);
+        node = n != cells->second.end() && n->second < 9 ? frame->second.erase(node) : std::next(node);
+      }
+    frame = frame->second.empty() ? truth_nodes.erase(frame) : std::next(frame);
+  }
   const std::set<long long> planted = readPlantedShownIds(pnh.param<std::string>("planted_csv", ""));
   run.waitForAllFrames(pnh.param("wall_limit_s", 180.0));
 
@@ -398,6 +429,22 @@ TEST(LocalizationBag, FusionOnDriftingWalk) {
     ++frames_with_node;
     fixes_with_node += pose_stamps.count(t.first) > 0;
   }
+  // --- fixes per frame with a partial node (no whole one: min_partial_cells to 8 cells visible, cut by
+  // the border or occluded), once the start is confirmed.
+  const int min_partial_cells = pnh.param("min_partial_cells", 5);
+  int partial_frames = 0, partial_fixes = 0;
+  std::vector<double> partial_errors;
+  for (const auto& frame : visible_cells) {
+    if (frame.first < confirmed.toNSec() || truth_nodes.count(frame.first)) continue;
+    int most = 0;
+    for (const auto& node : frame.second) most = std::max(most, node.second);
+    if (most < min_partial_cells || most > 8) continue;
+    ++partial_frames;
+    const auto fix = pose_stamps.find(frame.first);
+    if (fix == pose_stamps.end()) continue;
+    ++partial_fixes;
+    partial_errors.push_back(fix->second);
+  }
   // --- tf map -> vest at every image stamp after the first fix; its error against a drift bound.
   int tf_frames = 0, tf_ok = 0, tf_over_bound = 0;
   double tf_worst = 0.0, max_correction_step = 0.0;
@@ -472,6 +519,12 @@ TEST(LocalizationBag, FusionOnDriftingWalk) {
               start_confirmation_s, frames_before_confirmation, frames_with_node, run.poses_.size(), fixes_with_node,
               100.0 * fixes_with_node / frames_with_node, wrong, percentile(errors, 0.5), percentile(errors, 0.95),
               percentile(errors, 1.0), nees_mean, nees.size());
+  if (!cells_csv.empty())
+    std::printf("[ measured ] after the start, %d frames with a partial node (%d to 8 cells visible, no whole node): "
+                "fixes on %d (%.1f %%), error median %.4f max %.4f m\n",
+                partial_frames, min_partial_cells, partial_fixes,
+                partial_frames ? 100.0 * partial_fixes / partial_frames : 0.0, percentile(partial_errors, 0.5),
+                percentile(partial_errors, 1.0));
   if (worst_fix)
     std::printf("[ measured ] worst fix at %.3f: sigma x %.4f y %.4f m\n", worst_fix->header.stamp.toSec(),
                 std::sqrt(worst_fix->pose.covariance[0]), std::sqrt(worst_fix->pose.covariance[7]));
@@ -487,6 +540,11 @@ TEST(LocalizationBag, FusionOnDriftingWalk) {
   EXPECT_EQ(wrong, 0);
   EXPECT_LE(percentile(errors, 1.0), pnh.param("max_position_error_m", 0.05));
   EXPECT_GE(fixes_with_node, pnh.param("min_fix_fraction", 0.75) * frames_with_node);
+  const double min_partial_fix_fraction = pnh.param("min_partial_fix_fraction", -1.0);  // < 0: not judged
+  if (min_partial_fix_fraction >= 0) {
+    EXPECT_GE(partial_frames, pnh.param("min_partial_frames", 10)) << "too few partial-node frames to judge";
+    EXPECT_GE(partial_fixes, min_partial_fix_fraction * partial_frames);
+  }
   EXPECT_LE(start_confirmation_s, pnh.param("max_start_confirmation_s", 15.0));
   EXPECT_GE(projected, pnh.param("min_projected", 20)) << "too few nodes named by projection to judge";
   EXPECT_GE(projected_right, pnh.param("min_right_node_fraction", 0.995) * projected);

@@ -56,6 +56,11 @@ struct Score {
   int partial_frames = 0, partial_fixes = 0;  // no whole node, one with >= 5 cells in view
   int published = 0, wrong = 0, tracked = 0, tracked_with_orb = 0;
   std::vector<double> errors_m, nees2, ms_with_node, ms_all;
+  // Re-acquisition: from the first frame with a node (whole or partial) that gave no pose after one that
+  // did, to the next pose, seconds.
+  std::vector<double> reacquire_s;
+  double missed_since_s = -1.0;
+  bool had_fix = false;
   void merge(const Score& o) {
     whole_frames += o.whole_frames, whole_fixes += o.whole_fixes, partial_frames += o.partial_frames;
     partial_fixes += o.partial_fixes, published += o.published, wrong += o.wrong, tracked += o.tracked;
@@ -65,6 +70,16 @@ struct Score {
     append(&nees2, o.nees2);
     append(&ms_with_node, o.ms_with_node);
     append(&ms_all, o.ms_all);
+    append(&reacquire_s, o.reacquire_s);
+  }
+  void frameWithNode(double stamp_s, bool fixed) {
+    if (fixed) {
+      if (missed_since_s >= 0) reacquire_s.push_back(stamp_s - missed_since_s);
+      missed_since_s = -1.0;
+      had_fix = true;
+    } else if (had_fix && missed_since_s < 0) {
+      missed_since_s = stamp_s;
+    }
   }
 };
 
@@ -82,7 +97,12 @@ void printScore(const char* label, const Score& s, double literal_median_ms, dou
               median, p99);
   if (literal_median_ms > 0)
     std::printf(" (x%.2f, x%.2f of the literal variant)", median / literal_median_ms, p99 / literal_p99_ms);
-  std::printf("  tracked %d (ORB on %d)\n", s.tracked, s.tracked_with_orb);
+  std::printf("  tracked %d (ORB on %d)", s.tracked, s.tracked_with_orb);
+  if (!s.reacquire_s.empty())
+    std::printf("  re-acquired after %zu misses in median %.2f s, p90 %.2f s, max %.2f s", s.reacquire_s.size(),
+                percentile(s.reacquire_s, 0.5), percentile(s.reacquire_s, 0.9),
+                *std::max_element(s.reacquire_s.begin(), s.reacquire_s.end()));
+  std::printf("\n");
 }
 
 bool hasStage(const PipelineResult& r, const std::string& prefix) {
@@ -222,6 +242,7 @@ int runTrackingBenchmark(const TrackingBenchmarkOptions& options) {
                                                                       })->cells_in_view,
                       r.found_by == FoundBy::kTracking, r.fix, reasonName(r.reason), r.tracking_reason.c_str(),
                       out.reason.c_str());
+        if (whole || partial) s.frameWithNode(mid, r.fix && out.reason.empty());
         if (!r.fix) continue;
         if (!out.reason.empty()) continue;
         ++s.published;

@@ -339,9 +339,11 @@ TEST(LocalizationBag, FusionOnDriftingWalk) {
   auto truth_nodes = readTruthCsv(pnh.param<std::string>("truth_csv", ""));
   ASSERT_FALSE(truth_nodes.empty()) << "no frames with a whole node in the truth csv";
   // Partial-node truth (simulate's _cells.csv): a whole node an occluder covers partly is not whole.
+  // A bag recorded elsewhere may have none; a partial-node goal needs it.
   const std::string cells_csv = pnh.param<std::string>("cells_csv", "");
+  const double min_partial_fix_fraction = pnh.param("min_partial_fix_fraction", -1.0);  // < 0: not judged
   const auto visible_cells = readCellsCsv(cells_csv);
-  if (!cells_csv.empty()) ASSERT_FALSE(visible_cells.empty()) << "no rows in " << cells_csv;
+  if (min_partial_fix_fraction >= 0) ASSERT_FALSE(visible_cells.empty()) << "no rows in '" << cells_csv << "'";
   for (auto frame = truth_nodes.begin(); frame != truth_nodes.end();) {
     const auto cells = visible_cells.find(frame->first);
     if (cells != visible_cells.end())
@@ -519,7 +521,7 @@ TEST(LocalizationBag, FusionOnDriftingWalk) {
               start_confirmation_s, frames_before_confirmation, frames_with_node, run.poses_.size(), fixes_with_node,
               100.0 * fixes_with_node / frames_with_node, wrong, percentile(errors, 0.5), percentile(errors, 0.95),
               percentile(errors, 1.0), nees_mean, nees.size());
-  if (!cells_csv.empty())
+  if (!visible_cells.empty())
     std::printf("[ measured ] after the start, %d frames with a partial node (%d to 8 cells visible, no whole node): "
                 "fixes on %d (%.1f %%), error median %.4f max %.4f m\n",
                 partial_frames, min_partial_cells, partial_fixes,
@@ -540,7 +542,6 @@ TEST(LocalizationBag, FusionOnDriftingWalk) {
   EXPECT_EQ(wrong, 0);
   EXPECT_LE(percentile(errors, 1.0), pnh.param("max_position_error_m", 0.05));
   EXPECT_GE(fixes_with_node, pnh.param("min_fix_fraction", 0.75) * frames_with_node);
-  const double min_partial_fix_fraction = pnh.param("min_partial_fix_fraction", -1.0);  // < 0: not judged
   if (min_partial_fix_fraction >= 0) {
     EXPECT_GE(partial_frames, pnh.param("min_partial_frames", 10)) << "too few partial-node frames to judge";
     EXPECT_GE(partial_fixes, min_partial_fix_fraction * partial_frames);

@@ -13,6 +13,7 @@ float32 grid_code_px                   # code side that found it, raw pixels
 bool grid_by_find_circles_grid         # false: the lattice fallback found it
 bool grid_labelled                     # verified against a prediction: grid_lattice_px in the node's cell order
 bool[9] grid_cell_found                # which cells were measured (all for a searched grid; fewer: a partial node)
+uint8 grid_min_cells                   # labelled: the fewest cells a pose may come from (outlier cells dropped down to it)
 float32[] grid_peaks_px                # u v pairs: correlation peaks (annotation)
 bool attempted                         # false: skipped (see skipped_because)
 string skipped_because                 # blurred, no_roi, disabled

@@ -68,6 +68,9 @@ struct NodeGrid {
   /// only the cells with cell_found hold measured centres (the others are predicted).
   bool labelled = false;
   std::array<bool, 9> cell_found{{true, true, true, true, true, true, true, true, true}};
+  /// Labelled grids: the fewest cells a pose may come from. PoseEstimator drops the cell that fits
+  /// worst (a code half under a shoe, its centre pulled off) while the fit is bad and more remain.
+  int min_cells = 9;
   int cellsFound() const {
     int n = 0;
     for (bool f : cell_found) n += f;

@@ -94,6 +94,13 @@ struct PoseResult {
   /// fix with this camera from a similar view, so fusing fixes does not average it out.
   cv::Matx66d calibration_covariance = cv::Matx66d::zeros();
   float reprojection_error_px = 0.0f;      ///< RMS over the measured points (9, fewer for a partial node)
+  std::array<bool, 9> cells_used{{true, true, true, true, true, true, true, true, true}};  ///< lattice order: the
+                                           ///< cells the pose was solved from (a labelled grid's, less outliers)
+  int cellsUsed() const {
+    int n = 0;
+    for (bool u : cells_used) n += u;
+    return n;
+  }
   float flip_error_ratio = 0.0f;           ///< RMS of the rejected IPPE solution / RMS of the chosen one
   std::vector<DecodedCode> accepted_codes;
   std::vector<DecodedCode> refused_codes;  ///< including those refused here for their grid position

@@ -709,6 +709,7 @@ NodeGrid GridFinder::verify(const cv::Mat& image, const GridPrediction& predicti
     if (result.cell_found[k]) result.peaks_px.push_back(result.lattice_px[k]);
   }
   result.code_px = prediction.code_px;
+  result.min_cells = min_cells;
   result.by_find_circles_grid = false;
   result.found = true;
   result.times.push_back({"verify", lap.lapMs()});

@@ -220,53 +220,72 @@ PoseResult PoseEstimator::estimate(const cv::Mat& image, const CameraModel& came
 
   // ---------------------------------------------------------------- pose
   // The cells measured (all nine, but for a partial node verified against a prediction).
-  std::vector<cv::Point3d> object_points;
-  std::vector<cv::Point2d> image_points;
-  for (int cell = 0; cell < 9; ++cell) {  // lattice labeling
-    if (!grid.cell_found[cell]) continue;
-    const auto xy = model_.cellCentre(cell);
-    object_points.emplace_back(xy[0], xy[1], 0.0);
-    image_points.push_back(lattice[cell]);
-  }
-  const int n_points = static_cast<int>(object_points.size());
-  if (n_points < 4) return fail(FailureReason::kBadGeometry, "fewer than 4 cells to solve the pose from", "pnp");
-  const std::vector<cv::Point2d> normalized_points = camera.undistortToNormalized(image_points);
-  std::vector<cv::Mat> rvecs, tvecs;
-  try {
-    cv::solvePnPGeneric(object_points, normalized_points, cv::Matx33d::eye(), cv::noArray(), rvecs, tvecs, false,
-                        cv::SOLVEPNP_IPPE);
-  } catch (const cv::Exception& e) {
-    return fail(FailureReason::kBadGeometry, std::string("PnP failed: ") + e.what(), "pnp");
-  }
   struct Solution {
     cv::Vec3d rvec, tvec;
     double rms;
     bool plausible;
+    std::vector<double> residuals_px;  // per point, in the order of object_points
   };
+  std::array<bool, 9> used = grid.cell_found;
+  std::vector<cv::Point3d> object_points;
+  std::vector<cv::Point2d> image_points;
+  std::vector<int> point_cells;  // lattice cell of each point
   std::vector<Solution> solutions;
   const cv::Vec3d prior = cv::normalize(params_.floor_normal_in_camera);
-  for (std::size_t i = 0; i < rvecs.size(); ++i) {
-    Solution s;
-    s.rvec = cv::Vec3d(rvecs[i]);
-    s.tvec = cv::Vec3d(tvecs[i]);
-    // Levenberg-Marquardt in raw pixels, through the distortion model.
-    cv::solvePnPRefineLM(object_points, image_points, camera.cameraMatrix(), camera.distortion(), s.rvec, s.tvec);
-    std::vector<cv::Point2d> projected;
-    cv::projectPoints(object_points, s.rvec, s.tvec, camera.cameraMatrix(), camera.distortion(), projected);
-    double sum = 0;
-    for (int j = 0; j < n_points; ++j) sum += std::pow(cv::norm(projected[j] - image_points[j]), 2);
-    s.rms = std::sqrt(sum / n_points);
-    cv::Matx33d r;
-    cv::Rodrigues(s.rvec, r);
-    const cv::Vec3d normal(r(0, 2), r(1, 2), r(2, 2));
-    // The node's face must look at the camera and lie in front of it.
-    s.plausible = normal.dot(s.tvec) < 0 && s.tvec[2] > 0;
-    solutions.push_back(s);
+  const int fewest_cells = std::max(4, std::min(9, grid.min_cells));
+  for (;;) {
+    object_points.clear(), image_points.clear(), point_cells.clear(), solutions.clear();
+    for (int cell = 0; cell < 9; ++cell) {  // lattice labeling
+      if (!used[cell]) continue;
+      const auto xy = model_.cellCentre(cell);
+      object_points.emplace_back(xy[0], xy[1], 0.0);
+      image_points.push_back(lattice[cell]);
+      point_cells.push_back(cell);
+    }
+    if (object_points.size() < 4) return fail(FailureReason::kBadGeometry, "fewer than 4 cells to solve the pose from", "pnp");
+    const std::vector<cv::Point2d> normalized_points = camera.undistortToNormalized(image_points);
+    std::vector<cv::Mat> rvecs, tvecs;
+    try {
+      cv::solvePnPGeneric(object_points, normalized_points, cv::Matx33d::eye(), cv::noArray(), rvecs, tvecs, false,
+                          cv::SOLVEPNP_IPPE);
+    } catch (const cv::Exception& e) {
+      return fail(FailureReason::kBadGeometry, std::string("PnP failed: ") + e.what(), "pnp");
+    }
+    for (std::size_t i = 0; i < rvecs.size(); ++i) {
+      Solution s;
+      s.rvec = cv::Vec3d(rvecs[i]);
+      s.tvec = cv::Vec3d(tvecs[i]);
+      // Levenberg-Marquardt in raw pixels, through the distortion model.
+      cv::solvePnPRefineLM(object_points, image_points, camera.cameraMatrix(), camera.distortion(), s.rvec, s.tvec);
+      std::vector<cv::Point2d> projected;
+      cv::projectPoints(object_points, s.rvec, s.tvec, camera.cameraMatrix(), camera.distortion(), projected);
+      double sum = 0;
+      for (std::size_t j = 0; j < object_points.size(); ++j) {
+        s.residuals_px.push_back(cv::norm(projected[j] - image_points[j]));
+        sum += s.residuals_px.back() * s.residuals_px.back();
+      }
+      s.rms = std::sqrt(sum / object_points.size());
+      cv::Matx33d r;
+      cv::Rodrigues(s.rvec, r);
+      const cv::Vec3d normal(r(0, 2), r(1, 2), r(2, 2));
+      // The node's face must look at the camera and lie in front of it.
+      s.plausible = normal.dot(s.tvec) < 0 && s.tvec[2] > 0;
+      solutions.push_back(s);
+    }
+    std::sort(solutions.begin(), solutions.end(), [](const Solution& a, const Solution& b) {
+      if (a.plausible != b.plausible) return a.plausible;
+      return a.rms < b.rms;
+    });
+    // A labelled grid's cells are named by the prediction, not by the lattice: one whose code an occluder
+    // half covers is measured off. While the fit is bad and more than min_cells remain, drop the worst.
+    const bool bad_fit = solutions.empty() || !solutions[0].plausible || solutions[0].rms > params_.max_rms_px;
+    if (!grid.labelled || !bad_fit || static_cast<int>(object_points.size()) <= fewest_cells || solutions.empty())
+      break;
+    const std::vector<double>& residuals = solutions[0].residuals_px;
+    used[point_cells[std::max_element(residuals.begin(), residuals.end()) - residuals.begin()]] = false;
   }
-  std::sort(solutions.begin(), solutions.end(), [](const Solution& a, const Solution& b) {
-    if (a.plausible != b.plausible) return a.plausible;
-    return a.rms < b.rms;
-  });
+  result.cells_used = used;
+  const int n_points = static_cast<int>(object_points.size());
   if (solutions.empty() || !solutions[0].plausible)
     return fail(FailureReason::kBadGeometry, "no PnP solution with the node in front of the camera", "pnp");
   std::size_t chosen = 0;

@@ -589,7 +589,7 @@ void PoseEstimatorNodelet::frame(const sensor_msgs::ImageConstPtr& image, const 
     detection.image_points.push_back(point);
   }
   detection.reprojection_error_px = pose.reprojection_error_px;
-  detection.cells_used = static_cast<uint8_t>(grid.cellsFound());
+  detection.cells_used = static_cast<uint8_t>(pose.cellsUsed());
   detection.candidate_margin = pose.candidate_margin;
   detection.oriented_by = static_cast<uint8_t>(pose.oriented_by);  // same numbering as NodeDetection
   detection.node_id = pose.node_id;

@@ -529,6 +529,7 @@ void fillGridMsg(const NodeGrid& grid, CodeReading* msg) {
   msg->grid_by_find_circles_grid = grid.by_find_circles_grid;
   msg->grid_labelled = grid.labelled;
   for (int k = 0; k < 9; ++k) msg->grid_cell_found[k] = grid.cell_found[k];
+  msg->grid_min_cells = static_cast<uint8_t>(std::max(0, std::min(9, grid.min_cells)));
   for (const cv::Point2f& p : grid.peaks_px) {
     msg->grid_peaks_px.push_back(p.x);
     msg->grid_peaks_px.push_back(p.y);
@@ -549,6 +550,7 @@ NodeGrid gridFromMsg(const CodeReading& msg) {
   grid.labelled = msg.grid_labelled;
   // A searched grid is whole (a message that leaves the mask at its default says nothing else).
   for (int k = 0; k < 9; ++k) grid.cell_found[k] = !msg.grid_labelled || msg.grid_cell_found[k];
+  grid.min_cells = msg.grid_labelled ? std::max(4, std::min(9, static_cast<int>(msg.grid_min_cells))) : 9;
   for (std::size_t i = 0; i + 1 < msg.grid_peaks_px.size(); i += 2)
     grid.peaks_px.emplace_back(msg.grid_peaks_px[i], msg.grid_peaks_px[i + 1]);
   return grid;

@@ -163,6 +163,44 @@ TEST(Pipeline, OrientationFromCodeAndFromCornerMark) {
   EXPECT_EQ(by_corner, 4);
 }
 
+// A labelled grid (verified against a prediction) with one cell's centre pulled 12 px off, as a code half
+// under a shoe gives: the pose drops that cell and comes from the other eight; a searched grid, whose
+// cells the lattice names, does not (bad_geometry).
+TEST(Pipeline, LabelledGridDropsItsWorstCell) {
+  const sim::StillRequest request = viewRequest(1.2, 30 * kDeg, 321, 55);
+  const sim::Still still = sim::renderStill(request);
+  const NodeMap map = mapWith(request);
+  const CameraModel camera = cameraOf(still.calibrated);
+  NodeDetector detector(map.model(), NodeDetectorParams());
+  GridFinder grid_finder(map.model(), GridFinderParams());
+  PoseEstimator estimator(map.model(), &map, PoseEstimatorParams());
+  const NodeDetectorResult detection = detector.detect(still.image, camera);
+  ASSERT_TRUE(detection.found) << reasonName(detection.reason);
+  NodeGrid grid = grid_finder.find(still.image, detection.roi, camera);
+  ASSERT_TRUE(grid.found) << grid.detail;
+  double clean_error = 0;
+  const PoseResult clean = estimator.estimate(still.image, camera, grid, nullptr);
+  ASSERT_TRUE(clean.fix);
+  nearestCandidate(clean, still.truth.camera_in_node, &clean_error);
+  grid.lattice_px[5] += cv::Point2f(12.0f, -5.0f);
+  const PoseResult searched = estimator.estimate(still.image, camera, grid, nullptr);
+  EXPECT_FALSE(searched.fix);
+  EXPECT_EQ(searched.reason, FailureReason::kBadGeometry);
+  grid.labelled = true;
+  grid.min_cells = 5;
+  const PoseResult labelled = estimator.estimate(still.image, camera, grid, nullptr);
+  ASSERT_TRUE(labelled.fix) << labelled.detail;
+  EXPECT_FALSE(labelled.cells_used[5]);
+  EXPECT_EQ(labelled.cellsUsed(), 8);
+  double error = 0;
+  nearestCandidate(labelled, still.truth.camera_in_node, &error);
+  std::printf("[ measured ] camera position error: 9 clean cells %.2f mm, 8 after dropping the pulled one %.2f mm\n",
+              1000 * clean_error, 1000 * error);
+  EXPECT_LT(error, clean_error + 0.003);  // the still's calibration error is in both
+  grid.min_cells = 9;  // none may go: the bad fit stands
+  EXPECT_FALSE(estimator.estimate(still.image, camera, grid, nullptr).fix);
+}
+
 TEST(Pipeline, CraftedMisreadsAreRefused) {
   const sim::StillRequest request = viewRequest(1.0, 200 * kDeg, 55, 55);
   const sim::Still still = sim::renderStill(request);

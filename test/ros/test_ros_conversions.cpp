@@ -365,3 +365,30 @@ TEST(Compressed, BaseImageTopic) {
   EXPECT_EQ(baseImageTopic("/camera/image_raw"), "/camera/image_raw");
   EXPECT_EQ(baseImageTopic("/compressed"), "/compressed");
 }
+
+// A verified (labelled) partial grid crosses CodeReader -> PoseEstimator with its cell mask and the
+// fewest cells its pose may come from; a searched grid is whole whatever the message's mask says.
+TEST(GridMsg, LabelledPartialGridRoundTrips) {
+  NodeGrid grid;
+  grid.found = true;
+  grid.labelled = true;
+  grid.min_cells = 5;
+  for (int k = 0; k < 9; ++k) {
+    grid.lattice_px[k] = cv::Point2f(100.0f + 10.0f * k, 50.0f + 3.0f * k);
+    grid.cell_found[k] = k % 3 != 2;  // the right column cut by the border
+  }
+  CodeReading msg;
+  fillGridMsg(grid, &msg);
+  const NodeGrid back = gridFromMsg(msg);
+  EXPECT_TRUE(back.labelled);
+  EXPECT_EQ(back.min_cells, 5);
+  EXPECT_EQ(back.cellsFound(), 6);
+  for (int k = 0; k < 9; ++k) {
+    EXPECT_EQ(back.cell_found[k], grid.cell_found[k]) << k;
+    EXPECT_FLOAT_EQ(back.lattice_px[k].x, grid.lattice_px[k].x) << k;
+  }
+  msg.grid_labelled = false;
+  const NodeGrid searched = gridFromMsg(msg);
+  EXPECT_EQ(searched.cellsFound(), 9);
+  EXPECT_EQ(searched.min_cells, 9);
+}

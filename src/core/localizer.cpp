@@ -622,7 +622,7 @@ LocalizerResult Localizer::process(const LocalizerFrame& frame) {
     // the fix): steadier than the fix alone. Its planar covariance is the fused error's, not the
     // filter's: the Kalman update treats successive fixes as independent, but their survey and
     // mount errors recur (NEES 5 to 10 on the simulator's walks with the filter's), and not the
-    // fix's own either, which ignores what fusing removed (NEES/2 about 0.3 standing).
+    // fix's own either, which ignores what fusing removed (NEES/2 about 0.4 standing on recordings).
     const Pose2D fused = fusion_.anchorPose();
     const cv::Matx33d tilt = out.base_in_map.tilt();
     out.base_in_map.rotation = Pose::rotationZ(fused.yaw).rotation * tilt;

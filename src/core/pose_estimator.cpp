@@ -279,7 +279,7 @@ PoseResult PoseEstimator::estimate(const cv::Mat& image, const CameraModel& came
     // A labelled grid's cells are named by the prediction, not by the lattice: one whose code an occluder
     // half covers is measured off. While the fit is bad and more than min_cells remain, drop the worst.
     const bool bad_fit = solutions.empty() || !solutions[0].plausible || solutions[0].rms > params_.max_rms_px;
-    if (!grid.labelled || !bad_fit || static_cast<int>(object_points.size()) <= fewest_cells || solutions.empty())
+    if (!grid.labelled || !bad_fit || solutions.empty() || static_cast<int>(object_points.size()) <= fewest_cells)
       break;
     const std::vector<double>& residuals = solutions[0].residuals_px;
     used[point_cells[std::max_element(residuals.begin(), residuals.end()) - residuals.begin()]] = false;

@@ -34,10 +34,11 @@ WearerPose wearerPoseInMap(const std::vector<Pose>& camera_in_node, const cv::Ma
   const cv::Matx33d survey_cov(survey.position_sigma_m * survey.position_sigma_m, 0, 0, 0,
                                survey.position_sigma_m * survey.position_sigma_m, 0, 0, 0,
                                survey.yaw_sigma_rad * survey.yaw_sigma_rad);
-  out.covariance += j * survey_cov * j.t();
+  const cv::Matx66d survey_part = j * survey_cov * j.t();
+  out.covariance += survey_part;
   out.recurring_covariance =
       propagateCovariance(node_pose, camera_in_node[0], camera_in_node_recurring_covariance, base_in_camera) +
-      j * survey_cov * j.t();
+      survey_part;
   return out;
 }
 

@@ -140,6 +140,9 @@ class PoseEstimatorNodelet : public nodelet::Nodelet {
   OdometryWaitQueue<Job> queue_{30, 0.2};
   std::string odometry_error_;  // serve() only (under the queue's lock): why the odometry was not there
   std::atomic<double> max_stamp_ahead_s_{0.5};
+  // A frame's state change and its messages go out as one: keep_out never shows a state (say, the
+  // start confirmed) before the NodeDetection that caused it. Taken before state_mutex_.
+  std::mutex publication_mutex_;
   std::mutex state_mutex_;
   std::unique_ptr<Localizer> localizer_;
   ros::Timer tf_timer_;
@@ -433,6 +436,7 @@ void PoseEstimatorNodelet::tfTimer() {
 }
 
 void PoseEstimatorNodelet::publishKeepOut(bool have_odometry, const Pose& base_in_odom, const ros::Time& odom_stamp) {
+  std::lock_guard<std::mutex> publication_lock(publication_mutex_);
   geometry_msgs::PolygonStamped msg;
   msg.header.frame_id = map_frame_;
   // The zone describes now: the latest odometry carried to now by the speed bound (keep-out contract).
@@ -644,6 +648,7 @@ void PoseEstimatorNodelet::leaveQueue(Job& job, bool have_odometry, const Pose& 
 
 // Under the queue's lock.
 void PoseEstimatorNodelet::finishJob(Job& job, bool have_odometry, const Pose& base_in_odom) {
+  std::lock_guard<std::mutex> publication_lock(publication_mutex_);
   NodeDetection& detection = *job.detection;
   bool pose_published = false;
   auto publish = [&]() {

@@ -511,6 +511,7 @@ class KeepOutContract(unittest.TestCase):
         # The start confirmed: per segment, no zone before a second decoded node (another id).
         unconfirmed = []
         confirm_times = []
+        receipt_tolerance_s = param("confirm_receipt_tolerance_s", 0.05)
         if not cls.sidecar.get("start_known"):
             for seg in sorted(set(m["seg"] for m in keep_out)):
                 # A decoded node counts whether or not its frame gave a fix: a compliant estimator
@@ -519,8 +520,14 @@ class KeepOutContract(unittest.TestCase):
                                   and d["has_node"]), key=lambda d: d["r"])
                 second = next((d for d in decoded if decoded and d["node_id"] != decoded[0]["node_id"]), None)
                 confirm = second["r"] if second else float("inf")
+                confirm_stamp = second["stamp"] if second else float("inf")
                 confirm_times.append(confirm)
-                unconfirmed += [m for m in keep_out if m["seg"] == seg and m["pts"] and m["r"] < confirm]
+                # Two topics reach this judge on two connections: a zone published just after the
+                # confirming detection may be received just before it. Such a zone is stamped at or
+                # after the confirming frame; one stamped before it, or received earlier than the
+                # tolerance, was published before the confirmation.
+                unconfirmed += [m for m in keep_out if m["seg"] == seg and m["pts"] and m["r"] < confirm
+                                and (m["stamp"] < confirm_stamp or m["r"] < confirm - receipt_tolerance_s)]
         res["start_unconfirmed_non_empty"] = len(unconfirmed)
         res["start_confirmed_at_s"] = [c - t0 if c < float("inf") else None for c in confirm_times]
 

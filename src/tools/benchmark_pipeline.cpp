@@ -117,7 +117,7 @@ int main(int argc, char** argv) {
   namespace po = tool_options::po;
   long long frames_option = 400, seed_option = 7;
   bool no_literal = false, calibrate_blur = false, tracking = false, verbose = false, occluders = false;
-  std::string scenarios_option;
+  std::string scenarios_option, camera_option = "1280x1024@2400";
   double duration_option = 20.0;
   po::options_description arguments("options", 120);
   arguments.add_options()
@@ -134,10 +134,14 @@ int main(int argc, char** argv) {
       ("verbose", po::bool_switch(&verbose), "with --tracking: why each frame with a node was or was not tracked")
       ("occluders", po::bool_switch(&occluders),
        "with --tracking: shoes and pallets over the floor (simulate --occluders); partial nodes count visible cells")
-      ("duration", po::value(&duration_option)->value_name("S")->default_value(20.0), "with --tracking: seconds per scenario");
+      ("duration", po::value(&duration_option)->value_name("S")->default_value(20.0), "with --tracking: seconds per scenario")
+      ("camera", po::value(&camera_option)->value_name("WxH@F")->default_value(camera_option),
+       "with --tracking: another camera, width x height pixels at focal length F pixels (e.g. 1920x1080@1800, "
+       "640x512@1200), mounted as the reference device");
   tool_options::parseOrExit("benchmark_pipeline", argc, argv, arguments,
                             "usage: benchmark_pipeline [--frames N] [--seed S] [--no-literal] [--calibrate-blur]\n"
-                            "       benchmark_pipeline --tracking [--scenarios A,B] [--duration S] [--seed S] [--no-literal] [--verbose] [--occluders]\n\n"
+                            "       benchmark_pipeline --tracking [--scenarios A,B] [--duration S] [--seed S] [--no-literal] [--verbose] [--occluders]\n"
+                            "                             [--camera WxH@F]\n\n"
                             "Times the core pipeline on one core over a simulated 1280 x 1024 walk, ours against the "
                             "paper's literal variant\non the same frames, and scores accuracy on sharp frames.\n");
   const int frames = static_cast<int>(frames_option);
@@ -157,6 +161,20 @@ int main(int argc, char** argv) {
       return 2;
     }
     t.duration_s = duration_option;
+    {
+      int width = 0, height = 0;
+      double focal = 0;
+      char tail = 0;
+      if (std::sscanf(camera_option.c_str(), "%dx%d@%lf%c", &width, &height, &focal, &tail) != 3 || width < 320 ||
+          height < 240 || width > 8192 || height > 8192 || !(focal >= 100.0 && focal <= 20000.0)) {
+        std::fprintf(stderr, "benchmark_pipeline: --camera '%s': give WIDTHxHEIGHT@FOCAL in pixels, e.g. 1920x1080@1800 "
+                     "(320..8192 px, focal 100..20000 px)\n", camera_option.c_str());
+        return 2;
+      }
+      t.width_px = width;
+      t.height_px = height;
+      t.focal_px = focal;
+    }
     if (!scenarios_option.empty()) {
       t.scenarios.clear();
       std::size_t from = 0;

@@ -121,15 +121,18 @@ int runTrackingBenchmark(const TrackingBenchmarkOptions& options) {
   const Variant variants[3] = {Variant::kSearch, Variant::kTracking, Variant::kCombined};
   std::map<int, Score> totals;
   std::vector<double> literal_all;
-  std::printf("benchmark_pipeline --tracking: %zu scenarios x %.0f s at 15 frames/s, 1280 x 1024, one core, seed %llu\n",
-              options.scenarios.size(), options.duration_s, static_cast<unsigned long long>(options.seed));
+  std::printf("benchmark_pipeline --tracking: %zu scenarios x %.0f s at 15 frames/s, %d x %d (f %.0f px), one core, seed "
+              "%llu\n",
+              options.scenarios.size(), options.duration_s, options.width_px, options.height_px, options.focal_px,
+              static_cast<unsigned long long>(options.seed));
   std::printf("  (a fix = a published pose; every variant starts from the same initial pose and runs its own "
               "Localizer)\n");
   for (const std::string& name : options.scenarios) {
     const sim::Scenario scenario = sim::scenarioByName(name);
     auto warehouse = std::make_shared<sim::Warehouse>(sim::WarehouseOptions(), model, options.seed);
     const NodeMap surveyed = warehouse->surveyedMap();
-    const sim::CameraIntrinsics optics = sim::CameraIntrinsics::referenceDevice();
+    const sim::CameraIntrinsics optics =
+        sim::CameraIntrinsics::referenceDevice(options.width_px, options.height_px, options.focal_px);
     const CameraModel camera(sim::toCalibration(sim::perturbCalibration(optics, sim::CalibrationError(), options.seed)));
     sim::Renderer renderer(warehouse, optics);
     sim::WalkOptions walk_options;

@@ -386,6 +386,34 @@ inline bool texelOnFloor(const cv::Matx33d& h, double a, double b, double* x, do
   return true;
 }
 
+// Texels (rows, columns, inclusive) of a width x height tile around a floor rectangle: from the world point (x, y) along
+// the unit axis (ux, uy) from `along_min` to `along_max` metres, +/- `across` metres beside it,
+// plus 2 texels. The whole tile when a corner is behind the camera (the box would be meaningless);
+// false when the rectangle lies wholly outside the tile.
+struct TexelRange {
+  int row0 = 0, row1 = 0, col0 = 0, col1 = 0;
+};
+bool texelRangeOf(int width, int height, const cv::Matx33d& texel_to_floor, const cv::Matx33d& floor_to_texel, double x,
+                  double y, double ux, double uy, double along_min, double along_max, double across_half,
+                  TexelRange* range) {
+  range->row0 = 0, range->row1 = height - 1, range->col0 = 0, range->col1 = width - 1;
+  double a0 = 1e30, a1 = -1e30, b0 = 1e30, b1 = -1e30;
+  bool in_front = true;
+  for (int corner = 0; corner < 4; ++corner) {
+    const double along = (corner & 1) ? along_max : along_min, across = (corner & 2) ? across_half : -across_half;
+    const cv::Vec3d h = floor_to_texel * cv::Vec3d(x + ux * along - uy * across, y + uy * along + ux * across, 1.0);
+    const cv::Vec3d back = texel_to_floor * cv::Vec3d(h[0] / h[2], h[1] / h[2], 1.0);
+    if (std::abs(h[2]) < 1e-12 || back[2] > -1e-12) in_front = false;
+    a0 = std::min(a0, h[0] / h[2]), a1 = std::max(a1, h[0] / h[2]);
+    b0 = std::min(b0, h[1] / h[2]), b1 = std::max(b1, h[1] / h[2]);
+  }
+  if (!in_front) return true;
+  if (a1 < 0 || b1 < 0 || a0 > width || b0 > height) return false;
+  range->col0 = std::max(0, static_cast<int>(a0) - 2), range->col1 = std::min(width - 1, static_cast<int>(a1) + 2);
+  range->row0 = std::max(0, static_cast<int>(b0) - 2), range->row1 = std::min(height - 1, static_cast<int>(b1) + 2);
+  return true;
+}
+
 // cv::remap's fixed-point maps (CV_16SC2 integer part, CV_16UC1 1/32 fractions) for every pixel,
 // bilinear between exact coordinates at pixels (8 i + 3.5, 8 j + 3.5), i, j from -1.
 void fixedPointMaps(const cv::Mat& coarse_x, const cv::Mat& coarse_y, int width, int height, cv::Mat* xy,
@@ -573,28 +601,12 @@ void Renderer::paintFloor(Tile* tile) const {
         continue;
       const double dx = lx1 - lx0, dy = ly1 - ly0, length2 = dx * dx + dy * dy;
       // Only the texels around the line's footprint: its corners (plus a margin) in the tile.
-      int row0 = 0, row1 = tile->height - 1, col0 = 0, col1 = tile->width - 1;
-      {
-        const cv::Matx33d floor_to_texel = tile->texel_to_floor.inv();
-        const double length = std::sqrt(length2), reach = hw + 0.03;
-        const double ux = dx / length, uy = dy / length;
-        double a0 = 1e30, a1 = -1e30, b0 = 1e30, b1 = -1e30;
-        bool in_front = true;
-        for (int corner = 0; corner < 4; ++corner) {
-          const double along = (corner & 1) ? length + reach : -reach, across = (corner & 2) ? reach : -reach;
-          const double wx = line.x0 + ux * along - uy * across, wy = line.y0 + uy * along + ux * across;
-          const cv::Vec3d h = floor_to_texel * cv::Vec3d(wx, wy, 1.0);
-          const cv::Vec3d back = tile->texel_to_floor * cv::Vec3d(h[0] / h[2], h[1] / h[2], 1.0);
-          if (std::abs(h[2]) < 1e-12 || back[2] > -1e-12) in_front = false;
-          a0 = std::min(a0, h[0] / h[2]), a1 = std::max(a1, h[0] / h[2]);
-          b0 = std::min(b0, h[1] / h[2]), b1 = std::max(b1, h[1] / h[2]);
-        }
-        if (in_front) {
-          if (a1 < 0 || b1 < 0 || a0 > tile->width || b0 > tile->height) continue;
-          col0 = std::max(0, static_cast<int>(a0) - 2), col1 = std::min(tile->width - 1, static_cast<int>(a1) + 2);
-          row0 = std::max(0, static_cast<int>(b0) - 2), row1 = std::min(tile->height - 1, static_cast<int>(b1) + 2);
-        }
-      }
+      const double length = std::sqrt(length2), reach = hw + 0.03;
+      TexelRange range;
+      if (!texelRangeOf(tile->width, tile->height, tile->texel_to_floor, tile->texel_to_floor.inv(), line.x0, line.y0, dx / length, dy / length, -reach,
+                        length + reach, reach, &range))
+        continue;
+      const int row0 = range.row0, row1 = range.row1, col0 = range.col0, col1 = range.col1;
       for (int b = row0; b <= row1; ++b) {
         const float* fp = tile->footprint.ptr<float>(b);
         const float* wx = tile->world_x.ptr<float>(b);
@@ -699,27 +711,13 @@ void Renderer::paintOccluders(Tile* tile, const std::vector<FloorOccluder>& occl
       continue;
     const double c = std::cos(o.yaw), s = std::sin(o.yaw);
     // Only the texels around its footprint (as for the lane lines): its box plus a margin.
-    int row0 = 0, row1 = tile->height - 1, col0 = 0, col1 = tile->width - 1;
-    {
-      const double reach_l = o.half_length_m + o.corner_radius_m + 0.01;
-      const double reach_w = o.half_width_m + o.corner_radius_m + 0.01;
-      double a0 = 1e30, a1 = -1e30, b0 = 1e30, b1 = -1e30;
-      bool in_front = true;
-      for (int corner = 0; corner < 4; ++corner) {
-        const double along = (corner & 1) ? reach_l : -reach_l, across = (corner & 2) ? reach_w : -reach_w;
-        const cv::Vec3d hc =
-            floor_to_texel * cv::Vec3d(o.x + c * along - s * across, o.y + s * along + c * across, 1.0);
-        const cv::Vec3d back = tile->texel_to_floor * cv::Vec3d(hc[0] / hc[2], hc[1] / hc[2], 1.0);
-        if (std::abs(hc[2]) < 1e-12 || back[2] > -1e-12) in_front = false;
-        a0 = std::min(a0, hc[0] / hc[2]), a1 = std::max(a1, hc[0] / hc[2]);
-        b0 = std::min(b0, hc[1] / hc[2]), b1 = std::max(b1, hc[1] / hc[2]);
-      }
-      if (in_front) {
-        if (a1 < 0 || b1 < 0 || a0 > tile->width || b0 > tile->height) continue;
-        col0 = std::max(0, static_cast<int>(a0) - 2), col1 = std::min(tile->width - 1, static_cast<int>(a1) + 2);
-        row0 = std::max(0, static_cast<int>(b0) - 2), row1 = std::min(tile->height - 1, static_cast<int>(b1) + 2);
-      }
-    }
+    const double reach_l = o.half_length_m + o.corner_radius_m + 0.01;
+    const double reach_w = o.half_width_m + o.corner_radius_m + 0.01;
+    TexelRange range;
+    if (!texelRangeOf(tile->width, tile->height, tile->texel_to_floor, floor_to_texel, o.x, o.y, c, s, -reach_l, reach_l,
+                      reach_w, &range))
+      continue;
+    const int row0 = range.row0, row1 = range.row1, col0 = range.col0, col1 = range.col1;
     const bool shoe = o.kind == FloorOccluder::Kind::kShoe;
     const std::uint32_t key = o.texture_key;
     constexpr double kBoardPitchM = 0.145, kBoardGapM = 0.03;  // a pallet's deck boards and the gaps between

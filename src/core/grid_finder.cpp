@@ -148,6 +148,7 @@ std::string GridFinderParams::validate() const {
   check(code_size_hypotheses >= 1 && code_size_hypotheses <= 7, "code_size_hypotheses", code_size_hypotheses,
         "in [1, 7]");
   check(refine_window >= 0.3 && refine_window <= 1.0, "refine_window", refine_window, "in [0.3, 1]");
+  check(oblique_stretches >= 1 && oblique_stretches <= 3, "oblique_stretches", oblique_stretches, "in [1, 3]");
   return why.str();
 }
 
@@ -448,73 +449,90 @@ NodeGrid GridFinder::find(const cv::Mat& image, const NodeRoi& roi, const Camera
                                             : std::sqrt(std::max(1.0f, roi.min_code_px) * std::max(1.0f, roi.max_code_px));
   const double code_lo = roi.min_code_px > 0 ? roi.min_code_px : 0.5 * code_estimate;
   const double code_hi = roi.max_code_px > 0 ? roi.max_code_px : 2.0 * code_estimate;
-  // Hypotheses: the estimate first, then alternately smaller and larger by a factor 1.3 (one
-  // hypothesis covers about +/-15 % of code size: the kernel and the lattice tolerance absorb it).
-  std::vector<double> hypotheses;
-  for (int i = 0; static_cast<int>(hypotheses.size()) < params_.code_size_hypotheses && i < 16; ++i) {
-    const int step = (i + 1) / 2;
-    const double factor = std::pow(1.3, i % 2 ? -step : step);
-    const double h = code_estimate * factor;
-    if (h >= 0.8 * code_lo && h <= 1.2 * code_hi) hypotheses.push_back(h);
-  }
-  if (hypotheses.empty()) hypotheses.push_back(std::min(code_hi, std::max(code_lo, code_estimate)));
-
   Lattice lattice;
   bool found = false;
   cv::Mat response;
-  for (double code_px : hypotheses) {
-    double scale = 1.0;
-    if (!cellResponse(view, code_px, cv::Vec2d(0, 0), &response, &scale)) continue;
-    const double work_code = code_px * scale;
-    double max_response = 0;
-    cv::minMaxLoc(response, nullptr, &max_response);
-    if (max_response <= 0.2) continue;  // nothing resembles a dark cell in white surroundings
-    const std::vector<Peak> peaks = findPeaks(response, params_.peak_threshold * max_response, params_.max_peaks);
-    if (peaks.size() < 9) continue;
-    auto to_raw = [&](const cv::Point2d& p) {
-      return cv::Point2d((p.x + 0.5) / scale - 0.5 + rect.x, (p.y + 0.5) / scale - 0.5 + rect.y);
-    };
-    result.peaks_px.clear();
-    for (const auto& p : peaks) result.peaks_px.push_back(cv::Point2f(to_raw(p.centre)));
-    const double expected_pitch = work_code * pitch_per_code;
-    bool got = false;
-    Lattice candidate;
-    if (params_.use_find_circles_grid) {
-      std::vector<cv::Point2f> centres;
-      for (const auto& p : peaks) centres.push_back(cv::Point2f(p.centre));
-      std::vector<cv::Point2f> grid;
-      bool ok = false;
-      try {
-        ok = cv::findCirclesGrid(centres, cv::Size(3, 3), grid, cv::CALIB_CB_SYMMETRIC_GRID, cv::Ptr<cv::FeatureDetector>());
-      } catch (const cv::Exception&) {
-        ok = false;
-      }
-      if (ok && grid.size() == 9) {
-        std::vector<cv::Point2d> g(grid.begin(), grid.end());
-        candidate = makeHanded(g);
-        // Accept only a lattice-like answer (findCirclesGrid can return a skewed set).
-        cv::Point2d xa, ya;
-        latticeAxes(candidate, &xa, &ya);
-        double worst = 0;
-        for (int cell = 0; cell < 9; ++cell) {
-          const cv::Point ab = cellOffset(cell);
-          worst = std::max(worst, cv::norm(candidate[cell] - (candidate[4] + ab.x * xa + ab.y * ya)));
+  // A node seen at a slant (far, or the torso pitched forward while crouching) is foreshortened along
+  // the image's vertical, the floor's depth direction for a down- and backward-looking camera: its
+  // cells are flat ellipses and its lattice is squashed. When nothing is found upright, the region is
+  // stretched vertically by 2 and 3 (slants of 1/2 and 1/3) and searched again, so that the cells are
+  // round again; the lattice found is mapped back to raw pixels.
+  cv::Mat stretched;
+  for (int stretch_index = 0; stretch_index < params_.oblique_stretches && !found; ++stretch_index) {
+    const double stretch = 1.0 + stretch_index;
+    const cv::Mat* searched = &view;
+    if (stretch > 1.0) {
+      cv::resize(view, stretched, cv::Size(), 1.0, stretch, cv::INTER_LINEAR);
+      searched = &stretched;
+    }
+    // The code's mean side grows by sqrt(stretch) in the stretched view (its width stays, its height grows).
+    const double code_estimate_here = code_estimate * std::sqrt(stretch);
+    // Hypotheses: the estimate first, then alternately smaller and larger by a factor 1.3 (one
+    // hypothesis covers about +/-15 % of code size: the kernel and the lattice tolerance absorb it).
+    std::vector<double> hypotheses;
+    for (int i = 0; static_cast<int>(hypotheses.size()) < params_.code_size_hypotheses && i < 16; ++i) {
+      const int step = (i + 1) / 2;
+      const double factor = std::pow(1.3, i % 2 ? -step : step);
+      const double h = code_estimate_here * factor;
+      if (h >= 0.8 * code_lo * std::sqrt(stretch) && h <= 1.2 * code_hi * std::sqrt(stretch)) hypotheses.push_back(h);
+    }
+    if (hypotheses.empty())
+      hypotheses.push_back(std::sqrt(stretch) * std::min(code_hi, std::max(code_lo, code_estimate)));
+
+    for (double code_px : hypotheses) {
+      double scale = 1.0;
+      if (!cellResponse(*searched, code_px, cv::Vec2d(0, 0), &response, &scale)) continue;
+      const double work_code = code_px * scale;
+      double max_response = 0;
+      cv::minMaxLoc(response, nullptr, &max_response);
+      if (max_response <= 0.2) continue;  // nothing resembles a dark cell in white surroundings
+      const std::vector<Peak> peaks = findPeaks(response, params_.peak_threshold * max_response, params_.max_peaks);
+      if (peaks.size() < 9) continue;
+      auto to_raw = [&](const cv::Point2d& p) {
+        return cv::Point2d((p.x + 0.5) / scale - 0.5 + rect.x, (p.y + 0.5) / (scale * stretch) - 0.5 + rect.y);
+      };
+      result.peaks_px.clear();
+      for (const auto& p : peaks) result.peaks_px.push_back(cv::Point2f(to_raw(p.centre)));
+      const double expected_pitch = work_code * pitch_per_code;
+      bool got = false;
+      Lattice candidate;
+      if (params_.use_find_circles_grid) {
+        std::vector<cv::Point2f> centres;
+        for (const auto& p : peaks) centres.push_back(cv::Point2f(p.centre));
+        std::vector<cv::Point2f> grid;
+        bool ok = false;
+        try {
+          ok = cv::findCirclesGrid(centres, cv::Size(3, 3), grid, cv::CALIB_CB_SYMMETRIC_GRID, cv::Ptr<cv::FeatureDetector>());
+        } catch (const cv::Exception&) {
+          ok = false;
         }
-        got = worst <= params_.lattice_tolerance * std::min(cv::norm(xa), cv::norm(ya)) &&
-              cv::norm(xa) > 0.4 * expected_pitch && cv::norm(xa) < 2.0 * expected_pitch;
-        if (got) result.by_find_circles_grid = true;
+        if (ok && grid.size() == 9) {
+          std::vector<cv::Point2d> g(grid.begin(), grid.end());
+          candidate = makeHanded(g);
+          // Accept only a lattice-like answer (findCirclesGrid can return a skewed set).
+          cv::Point2d xa, ya;
+          latticeAxes(candidate, &xa, &ya);
+          double worst = 0;
+          for (int cell = 0; cell < 9; ++cell) {
+            const cv::Point ab = cellOffset(cell);
+            worst = std::max(worst, cv::norm(candidate[cell] - (candidate[4] + ab.x * xa + ab.y * ya)));
+          }
+          got = worst <= params_.lattice_tolerance * std::min(cv::norm(xa), cv::norm(ya)) &&
+                cv::norm(xa) > 0.4 * expected_pitch && cv::norm(xa) < 2.0 * expected_pitch;
+          if (got) result.by_find_circles_grid = true;
+        }
       }
-    }
-    if (!got && params_.lattice_fallback) {
-      got = latticeSearch(peaks, expected_pitch, params_.lattice_tolerance, &candidate);
-      if (got) result.by_find_circles_grid = false;
-    }
-    if (got) {
-      for (auto& p : candidate) p = to_raw(p);
-      lattice = candidate;
-      result.code_px = code_px;
-      found = true;
-      break;
+      if (!got && params_.lattice_fallback) {
+        got = latticeSearch(peaks, expected_pitch, params_.lattice_tolerance, &candidate);
+        if (got) result.by_find_circles_grid = false;
+      }
+      if (got) {
+        for (auto& p : candidate) p = to_raw(p);
+        lattice = candidate;
+        result.code_px = code_px / std::sqrt(stretch);
+        found = true;
+        break;
+      }
     }
   }
   if (!found) {

@@ -117,6 +117,7 @@ int main(int argc, char** argv) {
   namespace po = tool_options::po;
   long long frames_option = 400, seed_option = 7;
   bool no_literal = false, calibrate_blur = false, tracking = false, verbose = false, occluders = false;
+  bool other_imaging = false;
   std::string scenarios_option, camera_option = "1280x1024@2400";
   double duration_option = 20.0;
   po::options_description arguments("options", 120);
@@ -135,13 +136,16 @@ int main(int argc, char** argv) {
       ("occluders", po::bool_switch(&occluders),
        "with --tracking: shoes and pallets over the floor (simulate --occluders); partial nodes count visible cells")
       ("duration", po::value(&duration_option)->value_name("S")->default_value(20.0), "with --tracking: seconds per scenario")
+      ("other-imaging", po::bool_switch(&other_imaging),
+       "with --tracking: softer optics, a noisier sensor, stronger vignetting and a brighter floor than the simulator's "
+       "defaults (a domain-shift check)")
       ("camera", po::value(&camera_option)->value_name("WxH@F")->default_value(camera_option),
        "with --tracking: another camera, width x height pixels at focal length F pixels (e.g. 1920x1080@1800, "
        "640x512@1200), mounted as the reference device");
   tool_options::parseOrExit("benchmark_pipeline", argc, argv, arguments,
                             "usage: benchmark_pipeline [--frames N] [--seed S] [--no-literal] [--calibrate-blur]\n"
                             "       benchmark_pipeline --tracking [--scenarios A,B] [--duration S] [--seed S] [--no-literal] [--verbose] [--occluders]\n"
-                            "                             [--camera WxH@F]\n\n"
+                            "                             [--camera WxH@F] [--other-imaging]\n\n"
                             "Times the core pipeline on one core over a simulated 1280 x 1024 walk, ours against the "
                             "paper's literal variant\non the same frames, and scores accuracy on sharp frames.\n");
   const int frames = static_cast<int>(frames_option);
@@ -156,6 +160,7 @@ int main(int argc, char** argv) {
     t.literal = literal;
     t.verbose = verbose;
     t.occluders = occluders;
+    t.other_imaging = other_imaging;
     if (!(duration_option >= 1.0 && duration_option <= 3600.0)) {
       std::fprintf(stderr, "benchmark_pipeline: --duration must be in [1, 3600] s\n");
       return 2;

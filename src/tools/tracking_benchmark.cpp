@@ -105,6 +105,20 @@ void printScore(const char* label, const Score& s, double literal_median_ms, dou
   std::printf("\n");
 }
 
+// The sticker's image foreshortening: its shorter over its longer image extent (1: seen straight down).
+double stickerAspect(const sim::NodeInView& n) {
+  const cv::Vec2d u = 0.5 * ((n.sticker_corners[1] - n.sticker_corners[0]) + (n.sticker_corners[2] - n.sticker_corners[3]));
+  const cv::Vec2d v = 0.5 * ((n.sticker_corners[3] - n.sticker_corners[0]) + (n.sticker_corners[2] - n.sticker_corners[1]));
+  // The extents along the image axes of the parallelogram u, v.
+  const double ex = std::abs(u[0]) + std::abs(v[0]), ey = std::abs(u[1]) + std::abs(v[1]);
+  (void)ex;
+  const cv::Matx22d m(u[0], v[0], u[1], v[1]);
+  cv::Mat w;
+  cv::SVD::compute(cv::Mat(m), w);
+  (void)ey;
+  return w.at<double>(1) / std::max(1e-9, w.at<double>(0));
+}
+
 bool hasStage(const PipelineResult& r, const std::string& prefix) {
   for (const auto& t : r.times)
     if (t.name.rfind(prefix, 0) == 0) return true;
@@ -125,6 +139,9 @@ int runTrackingBenchmark(const TrackingBenchmarkOptions& options) {
               "%llu\n",
               options.scenarios.size(), options.duration_s, options.width_px, options.height_px, options.focal_px,
               static_cast<unsigned long long>(options.seed));
+  if (options.other_imaging)
+    std::printf("  --other-imaging: optics blur 1.2 px, read noise 14 e-, 0.4 e-/(lux ms), vignetting 0.5, black level "
+                "10 DN, floor albedo 0.55\n");
   std::printf("  (a fix = a published pose; every variant starts from the same initial pose and runs its own "
               "Localizer)\n");
   for (const std::string& name : options.scenarios) {
@@ -134,13 +151,25 @@ int runTrackingBenchmark(const TrackingBenchmarkOptions& options) {
     const sim::CameraIntrinsics optics =
         sim::CameraIntrinsics::referenceDevice(options.width_px, options.height_px, options.focal_px);
     const CameraModel camera(sim::toCalibration(sim::perturbCalibration(optics, sim::CalibrationError(), options.seed)));
-    sim::Renderer renderer(warehouse, optics);
+    sim::FloorStyle floor_style;
+    sim::ImagingConditions conditions = scenario.conditions;
+    if (options.other_imaging) {
+      // Softer optics, a noisier and less sensitive sensor, stronger vignetting, a brighter floor (less
+      // sticker contrast): every figure differs from what the detector was developed on.
+      conditions.optics_blur_px = 1.2;
+      conditions.read_noise_electrons = 14.0;
+      conditions.electrons_per_lux_ms = 0.4;
+      conditions.vignetting = 0.5;
+      conditions.black_level_dn = 10.0;
+      floor_style.base_albedo = 0.55;
+    }
+    sim::Renderer renderer(warehouse, optics, floor_style);
     sim::WalkOptions walk_options;
     walk_options.duration_s = options.duration_s;
     const sim::Walk walk(*warehouse, scenario, walk_options, options.seed);
     const std::vector<sim::OdometrySample> vo = sim::simulateOdometry(walk, sim::OdometryOptions(), options.seed);
     const Pose camera_in_base = sim::toCorePose(walk_options.mount);
-    const double exposure_s = scenario.conditions.exposure_ms * 1e-3;
+    const double exposure_s = scenario.conditions.exposure_ms * 1e-3;  // --other-imaging keeps the exposure
     const std::vector<sim::FloorOccluder> pallets =
         options.occluders ? sim::palletOccluders(*warehouse, walk.startNodeId()) : std::vector<sim::FloorOccluder>();
 
@@ -170,7 +199,7 @@ int runTrackingBenchmark(const TrackingBenchmarkOptions& options) {
         occluders.insert(occluders.end(), feet.begin(), feet.end());
       }
       const sim::RenderedFrame frame =
-          renderer.render(path, scenario.conditions, sim::mixSeed(options.seed, 0xbe7c, k), occluders);
+          renderer.render(path, conditions, sim::mixSeed(options.seed, 0xbe7c, k), occluders);
       const Pose odom = odometryAt(vo, mid);
       const Pose odom_before = odometryAt(vo, mid - 1.0 / 30.0);
       for (; next_vo < vo.size() && vo[next_vo].t_s <= mid; ++next_vo)
@@ -235,8 +264,9 @@ int runTrackingBenchmark(const TrackingBenchmarkOptions& options) {
         if (partial) ++s.partial_frames;
         LocalizerResult out;
         if (r.fix) out = localizer.process({mid, &r.pose, camera_in_base, true, odom});
-        if (options.verbose && variants[v] != Variant::kSearch && (whole || partial))
-          std::printf("  frame %s t %.2f %s pred %s (%zu nodes predicted, most cells in view %d) tracked %d fix %d reason %s/%s loc %s\n",
+        if (options.verbose && (whole || partial))
+          std::printf("  frame %s t %.2f %s pred %s (%zu nodes predicted, most cells in view %d) tracked %d fix %d reason %s/%s loc %s"
+                      " [%s] true code %.1f px blur %.1f px aspect %.2f\n",
                       variantName(variants[v]), mid, whole ? "whole" : "partial",
                       prediction.valid ? "valid" : prediction.reason.c_str(), prediction.nodes.size(),
                       prediction.nodes.empty() ? 0 : std::max_element(prediction.nodes.begin(), prediction.nodes.end(),
@@ -244,7 +274,8 @@ int runTrackingBenchmark(const TrackingBenchmarkOptions& options) {
                                                                         return a.cells_in_view < b.cells_in_view;
                                                                       })->cells_in_view,
                       r.found_by == FoundBy::kTracking, r.fix, reasonName(r.reason), r.tracking_reason.c_str(),
-                      out.reason.c_str());
+                      out.reason.c_str(), r.detail.c_str(), whole ? whole->code_px : 0.0, whole ? whole->blur_px : 0.0,
+                      whole ? stickerAspect(*whole) : 0.0);
         if (whole || partial) s.frameWithNode(mid, r.fix && out.reason.empty());
         if (!r.fix) continue;
         if (!out.reason.empty()) continue;

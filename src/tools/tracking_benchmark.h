@@ -13,10 +13,12 @@ struct TrackingBenchmarkOptions {
   double duration_s = 20.0;  ///< per scenario
   std::uint64_t seed = 7;
   bool literal = true;       ///< also time the paper's literal variant on the same frames
-  bool verbose = false;      ///< one line per tracked-variant frame with a node: prediction, verification, Localizer
+  bool verbose = false;      ///< one line per variant and frame with a node: prediction, verification, Localizer
   int width_px = 1280;       ///< the simulated camera (--camera WxH@F): image size and focal length,
   int height_px = 1024;      ///< the reference device by default; the calibration is perturbed alike
   double focal_px = 2400.0;
+  bool other_imaging = false; ///< --other-imaging: optics, sensor and floor unlike the simulator's defaults
+                              ///< (a domain-shift check of the detector, not a model of any one device)
   bool occluders = false;    ///< shoes and pallets over the floor (simulate --occluders); partial nodes then
                              ///< count the cells the occluders leave visible
 };

@@ -5,10 +5,15 @@
 #include <chrono>
 #include <memory>
 #include <cmath>
+#include <cstdio>
+#include <string>
 #include <vector>
 
 #include <gtest/gtest.h>
+#include <opencv2/imgproc.hpp>
 
+#include "ground_node_localization/grid_finder.h"
+#include "ground_node_localization/node_detector.h"
 #include "ground_node_localization/pipeline.h"
 #include "ground_node_localization/sim/renderer.h"
 #include "ground_node_localization/sim/still.h"
@@ -64,6 +69,53 @@ TEST(Pipeline, PoseErrorOnSharpViewsAt1To1_5m) {
   std::sort(errors.begin(), errors.end());
   ASSERT_FALSE(errors.empty());
   EXPECT_LT(errors[errors.size() / 2], 0.012) << "median position error";
+}
+
+// A node seen at a slant of about 1/4 (the camera 15 deg above the floor, 1.5 m away, as a crouching
+// wearer sees a far node: 16-17 px codes squashed to 4-5 px vertically), in a region of interest
+// around its sticker. A grid counts when each rendered cell centre has a found one within 1.5 px (the
+// search's lattice is unlabelled). Measured: upright 0 of 8 (one wrong lattice), stretched 6 of 8
+// (the other two: the upright's wrong lattice, and one 7 px off), 0.4 - 1.3 px.
+TEST(GridFinder, SlantedNodesAreFoundInTheStretchedRegion) {
+  int views = 0, upright_good = 0, stretched_good = 0;
+  GridFinderParams upright_params;
+  upright_params.oblique_stretches = 1;
+  const NodeModel model;
+  const GridFinder upright(model, upright_params), stretched(model, GridFinderParams());
+  auto worstCellError = [](const NodeGrid& grid, const sim::StillTruth& truth) {
+    if (!grid.found) return 1e9;
+    double worst = 0;
+    for (const auto& t : truth.cell_centres) {
+      double nearest = 1e9;
+      for (const auto& p : grid.lattice_px) nearest = std::min(nearest, cv::norm(cv::Vec2d(p.x, p.y) - t));
+      worst = std::max(worst, nearest);
+    }
+    return worst;
+  };
+  for (int i = 0; i < 8; ++i) {
+    const sim::StillRequest request = viewRequest(1.5, (i * 45 + 10) * kDeg, 2100 + i, 15.0);
+    const sim::Still still = sim::renderStill(request);
+    ASSERT_TRUE(still.truth.whole);
+    ++views;
+    std::vector<cv::Point2f> corners;
+    for (const auto& c : still.truth.sticker_corners) corners.emplace_back(c[0], c[1]);
+    NodeRoi roi;
+    const cv::Rect box = cv::boundingRect(corners);
+    roi.rect = cv::Rect(box.x - box.width / 4, box.y - box.height / 4, box.width * 3 / 2, box.height * 3 / 2) &
+               cv::Rect(0, 0, still.image.cols, still.image.rows);
+    roi.centre = 0.25f * (corners[0] + corners[1] + corners[2] + corners[3]);
+    roi.sticker_px = static_cast<float>(std::sqrt(cv::contourArea(corners)));
+    const CameraModel camera = cameraOf(still.calibrated);
+    const double upright_error = worstCellError(upright.find(still.image, roi, camera), still.truth);
+    const double stretched_error = worstCellError(stretched.find(still.image, roi, camera), still.truth);
+    upright_good += upright_error < 1.5;
+    stretched_good += stretched_error < 1.5;
+    std::printf("slanted view %d (code %.1f px): worst cell error upright %s, stretched %s\n", i, still.truth.code_px,
+                upright_error < 1e8 ? (std::to_string(upright_error) + " px").c_str() : "(no grid)",
+                stretched_error < 1e8 ? (std::to_string(stretched_error) + " px").c_str() : "(no grid)");
+  }
+  EXPECT_GE(stretched_good, views - 2) << "the stretched search";
+  EXPECT_LE(upright_good, 2) << "the upright search alone: if it finds these, the test no longer tests";
 }
 
 TEST(Pipeline, GridAndOrientationThroughAFullTurnIn5DegreeSteps) {

@@ -39,8 +39,9 @@ struct GridFinderParams {
                                      ///< its own darkness); false: darkness centroid only (pulled ~0.1 module
                                      ///< towards the finder L under blur)
   double refine_window = 0.8;        ///< [0.3, 1.0] sub-pixel refinement window, fraction of the cell pitch
-  int oblique_stretches = 3;         ///< [1, 3] when no grid is found upright, also search the region stretched
-                                     ///< vertically by 2 (and 3): nodes seen at a slant of 1/2 (1/3); 1: upright only
+  double oblique_stretch = 2.5;      ///< [1, 4] when no grid is found upright, search the region once more stretched
+                                     ///< vertically by this factor: nodes seen at a slant of about 1 / it (2.5:
+                                     ///< slants of 0.25 - 0.55, as crouching); 1: upright only
 
   std::string validate() const;
 };

@@ -148,7 +148,7 @@ std::string GridFinderParams::validate() const {
   check(code_size_hypotheses >= 1 && code_size_hypotheses <= 7, "code_size_hypotheses", code_size_hypotheses,
         "in [1, 7]");
   check(refine_window >= 0.3 && refine_window <= 1.0, "refine_window", refine_window, "in [0.3, 1]");
-  check(oblique_stretches >= 1 && oblique_stretches <= 3, "oblique_stretches", oblique_stretches, "in [1, 3]");
+  check(oblique_stretch >= 1.0 && oblique_stretch <= 4.0, "oblique_stretch", oblique_stretch, "in [1, 4]");
   return why.str();
 }
 
@@ -455,11 +455,13 @@ NodeGrid GridFinder::find(const cv::Mat& image, const NodeRoi& roi, const Camera
   // A node seen at a slant (far, or the torso pitched forward while crouching) is foreshortened along
   // the image's vertical, the floor's depth direction for a down- and backward-looking camera: its
   // cells are flat ellipses and its lattice is squashed. When nothing is found upright, the region is
-  // stretched vertically by 2 and 3 (slants of 1/2 and 1/3) and searched again, so that the cells are
-  // round again; the lattice found is mapped back to raw pixels.
+  // stretched vertically by oblique_stretch and searched once more, so that the cells are round
+  // again (2.5 makes slants of 0.25 - 0.55, which the upright kernel misses, 0.6 - 1.4); the lattice
+  // found is mapped back to raw pixels.
   cv::Mat stretched;
-  for (int stretch_index = 0; stretch_index < params_.oblique_stretches && !found; ++stretch_index) {
-    const double stretch = 1.0 + stretch_index;
+  const int passes = params_.oblique_stretch > 1.0 ? 2 : 1;
+  for (int pass = 0; pass < passes && !found; ++pass) {
+    const double stretch = pass == 0 ? 1.0 : params_.oblique_stretch;
     const cv::Mat* searched = &view;
     if (stretch > 1.0) {
       cv::resize(view, stretched, cv::Size(), 1.0, stretch, cv::INTER_LINEAR);

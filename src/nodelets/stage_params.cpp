@@ -120,7 +120,7 @@ GridFinderParams gridParams(const CodeReaderConfig& c) {
   p.code_size_hypotheses = c.code_size_hypotheses;
   p.refine_window = c.refine_window;
   p.refine_edges = c.refine_edges;
-  p.oblique_stretches = c.oblique_stretches;
+  p.oblique_stretch = c.oblique_stretch;
   return p;
 }
 

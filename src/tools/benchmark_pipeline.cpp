@@ -119,7 +119,7 @@ int main(int argc, char** argv) {
   bool no_literal = false, calibrate_blur = false, tracking = false, verbose = false, occluders = false;
   bool other_imaging = false;
   std::string scenarios_option, camera_option = "1280x1024@2400";
-  double duration_option = 20.0;
+  double duration_option = 20.0, lux_option = 0.0;
   po::options_description arguments("options", 120);
   arguments.add_options()
       ("frames", tool_options::rangedInteger(&frames_option, 1, 1000000, "frames")->value_name("N")->default_value(400),
@@ -136,6 +136,8 @@ int main(int argc, char** argv) {
       ("occluders", po::bool_switch(&occluders),
        "with --tracking: shoes and pallets over the floor (simulate --occluders); partial nodes count visible cells")
       ("duration", po::value(&duration_option)->value_name("S")->default_value(20.0), "with --tracking: seconds per scenario")
+      ("lux", po::value(&lux_option)->value_name("L"),
+       "with --tracking: this illuminance in every scenario instead of its own (exposure kept, auto gain: more noise)")
       ("other-imaging", po::bool_switch(&other_imaging),
        "with --tracking: softer optics, a noisier sensor, stronger vignetting and a brighter floor than the simulator's "
        "defaults (a domain-shift check)")
@@ -145,7 +147,7 @@ int main(int argc, char** argv) {
   tool_options::parseOrExit("benchmark_pipeline", argc, argv, arguments,
                             "usage: benchmark_pipeline [--frames N] [--seed S] [--no-literal] [--calibrate-blur]\n"
                             "       benchmark_pipeline --tracking [--scenarios A,B] [--duration S] [--seed S] [--no-literal] [--verbose] [--occluders]\n"
-                            "                             [--camera WxH@F] [--other-imaging]\n\n"
+                            "                             [--camera WxH@F] [--other-imaging] [--lux L]\n\n"
                             "Times the core pipeline on one core over a simulated 1280 x 1024 walk, ours against the "
                             "paper's literal variant\non the same frames, and scores accuracy on sharp frames.\n");
   const int frames = static_cast<int>(frames_option);
@@ -161,6 +163,11 @@ int main(int argc, char** argv) {
     t.verbose = verbose;
     t.occluders = occluders;
     t.other_imaging = other_imaging;
+    if (lux_option != 0.0 && !(lux_option >= 1.0 && lux_option <= 100000.0)) {
+      std::fprintf(stderr, "benchmark_pipeline: --lux must be in [1, 100000]\n");
+      return 2;
+    }
+    t.lux = lux_option;
     if (!(duration_option >= 1.0 && duration_option <= 3600.0)) {
       std::fprintf(stderr, "benchmark_pipeline: --duration must be in [1, 3600] s\n");
       return 2;

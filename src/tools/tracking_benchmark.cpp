@@ -139,6 +139,7 @@ int runTrackingBenchmark(const TrackingBenchmarkOptions& options) {
               "%llu\n",
               options.scenarios.size(), options.duration_s, options.width_px, options.height_px, options.focal_px,
               static_cast<unsigned long long>(options.seed));
+  if (options.lux > 0) std::printf("  --lux: %.0f lux in every scenario (its exposure, auto gain)\n", options.lux);
   if (options.other_imaging)
     std::printf("  --other-imaging: optics blur 1.2 px, read noise 14 e-, 0.4 e-/(lux ms), vignetting 0.5, black level "
                 "10 DN, floor albedo 0.55\n");
@@ -153,6 +154,7 @@ int runTrackingBenchmark(const TrackingBenchmarkOptions& options) {
     const CameraModel camera(sim::toCalibration(sim::perturbCalibration(optics, sim::CalibrationError(), options.seed)));
     sim::FloorStyle floor_style;
     sim::ImagingConditions conditions = scenario.conditions;
+    if (options.lux > 0) conditions.illuminance_lux = options.lux;
     if (options.other_imaging) {
       // Softer optics, a noisier and less sensitive sensor, stronger vignetting, a brighter floor (less
       // sticker contrast): every figure differs from what the detector was developed on.

@@ -17,6 +17,7 @@ struct TrackingBenchmarkOptions {
   int width_px = 1280;       ///< the simulated camera (--camera WxH@F): image size and focal length,
   int height_px = 1024;      ///< the reference device by default; the calibration is perturbed alike
   double focal_px = 2400.0;
+  double lux = 0.0;           ///< > 0: this illuminance instead of the scenario's (exposure kept, auto gain)
   bool other_imaging = false; ///< --other-imaging: optics, sensor and floor unlike the simulator's defaults
                               ///< (a domain-shift check of the detector, not a model of any one device)
   bool occluders = false;    ///< shoes and pallets over the floor (simulate --occluders); partial nodes then

@@ -79,7 +79,7 @@ TEST(Pipeline, PoseErrorOnSharpViewsAt1To1_5m) {
 TEST(GridFinder, SlantedNodesAreFoundInTheStretchedRegion) {
   int views = 0, upright_good = 0, stretched_good = 0;
   GridFinderParams upright_params;
-  upright_params.oblique_stretches = 1;
+  upright_params.oblique_stretch = 1.0;
   const NodeModel model;
   const GridFinder upright(model, upright_params), stretched(model, GridFinderParams());
   auto worstCellError = [](const NodeGrid& grid, const sim::StillTruth& truth) {
@@ -110,9 +110,13 @@ TEST(GridFinder, SlantedNodesAreFoundInTheStretchedRegion) {
     const double stretched_error = worstCellError(stretched.find(still.image, roi, camera), still.truth);
     upright_good += upright_error < 1.5;
     stretched_good += stretched_error < 1.5;
+    auto text = [](double error_px) {
+      char out[32];
+      std::snprintf(out, sizeof(out), error_px < 1e8 ? "%.2f px" : "(no grid)", error_px);
+      return std::string(out);
+    };
     std::printf("slanted view %d (code %.1f px): worst cell error upright %s, stretched %s\n", i, still.truth.code_px,
-                upright_error < 1e8 ? (std::to_string(upright_error) + " px").c_str() : "(no grid)",
-                stretched_error < 1e8 ? (std::to_string(stretched_error) + " px").c_str() : "(no grid)");
+                text(upright_error).c_str(), text(stretched_error).c_str());
   }
   EXPECT_GE(stretched_good, views - 2) << "the stretched search";
   EXPECT_LE(upright_good, 2) << "the upright search alone: if it finds these, the test no longer tests";

@@ -149,7 +149,7 @@ TEST(StageParams, GridDefaultsAgree) {  // CodeReader's config holds PoseEstimat
   EXPECT_SAME_DEFAULT(code_size_hypotheses);
   EXPECT_SAME_DEFAULT(refine_window);
   EXPECT_SAME_DEFAULT(refine_edges);
-  EXPECT_SAME_DEFAULT(oblique_stretches);
+  EXPECT_SAME_DEFAULT(oblique_stretch);
   EXPECT_EQ(from_cfg.validate(), "");
 }
 

@@ -471,8 +471,11 @@ NodeGrid GridFinder::find(const cv::Mat& image, const NodeRoi& roi, const Camera
     const double code_estimate_here = code_estimate * std::sqrt(stretch);
     // Hypotheses: the estimate first, then alternately smaller and larger by a factor 1.3 (one
     // hypothesis covers about +/-15 % of code size: the kernel and the lattice tolerance absorb it).
+    // The stretched pass tries the three sizes nearest the estimate only: it runs on frames where
+    // nothing was found, whose time is the tail of the frame time.
+    const int hypothesis_count = pass == 0 ? params_.code_size_hypotheses : std::min(3, params_.code_size_hypotheses);
     std::vector<double> hypotheses;
-    for (int i = 0; static_cast<int>(hypotheses.size()) < params_.code_size_hypotheses && i < 16; ++i) {
+    for (int i = 0; static_cast<int>(hypotheses.size()) < hypothesis_count && i < 16; ++i) {
       const int step = (i + 1) / 2;
       const double factor = std::pow(1.3, i % 2 ? -step : step);
       const double h = code_estimate_here * factor;

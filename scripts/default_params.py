@@ -70,6 +70,12 @@ def render():
 
 
 def main():
+    arguments = sys.argv[1:]
+    if arguments and arguments != ["--check"]:
+        # Anything else (a typo, --help) must not rewrite the file.
+        print("usage: default_params.py [--check]\n  writes config/default_params.yaml from cfg/*.cfg; "
+              "--check: exit 1 when it differs")
+        return 0 if arguments[0] in ("-h", "--help") else 2
     text = render()
     path = os.path.join(ROOT, "config", "default_params.yaml")
     if "--check" in sys.argv:

@@ -69,7 +69,7 @@ code_reader:
   code_size_hypotheses: 5  # code sizes tried between the ROI's bounds [1, 7]
   refine_edges: true  # finish the sub-pixel refinement on the cells' edges (else darkness centroid)
   refine_window: 0.8  # sub-pixel refinement window, fraction of the cell pitch [0.3, 1.0]
-  oblique_stretch: 2.5  # when no grid is found upright, search the region once more stretched vertically by this factor: nodes seen at a slant of about 1 / it (2.5: slants of 0.25 - 0.55, as when crouching); 1: upright only [1.0, 4.0]
+  oblique_stretch: 1.0  # when no grid is found upright, search the region once more stretched vertically by this factor: nodes seen at a slant of about 1 / it (2.5: slants of 0.25 - 0.55, as when crouching); 1: upright only (opt-in until a planted-sticker acceptance seen with 2.5 is understood) [1.0, 4.0]
 
 pose_estimator:
   # --- identification

@@ -39,9 +39,10 @@ struct GridFinderParams {
                                      ///< its own darkness); false: darkness centroid only (pulled ~0.1 module
                                      ///< towards the finder L under blur)
   double refine_window = 0.8;        ///< [0.3, 1.0] sub-pixel refinement window, fraction of the cell pitch
-  double oblique_stretch = 2.5;      ///< [1, 4] when no grid is found upright, search the region once more stretched
+  double oblique_stretch = 1.0;      ///< [1, 4] when no grid is found upright, search the region once more stretched
                                      ///< vertically by this factor: nodes seen at a slant of about 1 / it (2.5:
-                                     ///< slants of 0.25 - 0.55, as crouching); 1: upright only
+                                     ///< slants of 0.25 - 0.55, as crouching); 1 (default): upright only. Opt-in:
+                                     ///< with 2.5 a planted sticker's id was once taken as decoded (README)
 
   std::string validate() const;
 };

@@ -81,7 +81,9 @@ TEST(GridFinder, SlantedNodesAreFoundInTheStretchedRegion) {
   GridFinderParams upright_params;
   upright_params.oblique_stretch = 1.0;
   const NodeModel model;
-  const GridFinder upright(model, upright_params), stretched(model, GridFinderParams());
+  GridFinderParams stretched_params;
+  stretched_params.oblique_stretch = 2.5;
+  const GridFinder upright(model, upright_params), stretched(model, stretched_params);
   auto worstCellError = [](const NodeGrid& grid, const sim::StillTruth& truth) {
     if (!grid.found) return 1e9;
     double worst = 0;

@@ -105,17 +105,13 @@ void printScore(const char* label, const Score& s, double literal_median_ms, dou
   std::printf("\n");
 }
 
-// The sticker's image foreshortening: its shorter over its longer image extent (1: seen straight down).
+// The sticker's image foreshortening: the ratio of the singular values of its mean side vectors
+// (1: seen square-on, 0.3: squashed to 0.3 along one direction).
 double stickerAspect(const sim::NodeInView& n) {
   const cv::Vec2d u = 0.5 * ((n.sticker_corners[1] - n.sticker_corners[0]) + (n.sticker_corners[2] - n.sticker_corners[3]));
   const cv::Vec2d v = 0.5 * ((n.sticker_corners[3] - n.sticker_corners[0]) + (n.sticker_corners[2] - n.sticker_corners[1]));
-  // The extents along the image axes of the parallelogram u, v.
-  const double ex = std::abs(u[0]) + std::abs(v[0]), ey = std::abs(u[1]) + std::abs(v[1]);
-  (void)ex;
-  const cv::Matx22d m(u[0], v[0], u[1], v[1]);
   cv::Mat w;
-  cv::SVD::compute(cv::Mat(m), w);
-  (void)ey;
+  cv::SVD::compute(cv::Mat(cv::Matx22d(u[0], v[0], u[1], v[1])), w);
   return w.at<double>(1) / std::max(1e-9, w.at<double>(0));
 }
 

@@ -224,8 +224,9 @@ int runTrackingBenchmark(const TrackingBenchmarkOptions& options) {
           cells = v == visible.end() ? 0 : v->second;
         } else {
           for (const auto& c : n.cell_centres)
-            cells += c[0] >= 0.6 * n.code_px && c[1] >= 0.6 * n.code_px && c[0] <= optics.width - 1 - 0.6 * n.code_px &&
-                     c[1] <= optics.height - 1 - 0.6 * n.code_px;
+            cells += c[0] >= kCellInViewMarginCodes * n.code_px && c[1] >= kCellInViewMarginCodes * n.code_px &&
+                     c[0] <= optics.width - 1 - kCellInViewMarginCodes * n.code_px &&
+                     c[1] <= optics.height - 1 - kCellInViewMarginCodes * n.code_px;
         }
         if (n.whole && !whole && (!options.occluders || cells == 9)) whole = &n;
         partial = partial || (!n.whole && cells >= 5) || (n.whole && cells >= 5 && cells < 9);

@@ -115,6 +115,24 @@ def read_bag(path):
     return Truth(truth), OdometryTiming(odometry)
 
 
+def back_after_fault(zones, sustained_s):
+    """Receipt time of the first zone (of zones, in receipt order) that starts a run of non-empty zones
+    lasting sustained_s; the first non-empty one if no run lasts that long; inf if none is non-empty."""
+    first = None
+    run_start = None
+    for m in zones:
+        if not m["pts"]:
+            run_start = None
+            continue
+        if first is None:
+            first = m["r"]
+        if run_start is None:
+            run_start = m["r"]
+        if m["r"] - run_start >= sustained_s:
+            return run_start
+    return first if first is not None else float("inf")
+
+
 def param(name, default):
     return rospy.get_param("~" + name, default)
 
@@ -534,14 +552,18 @@ class KeepOutContract(unittest.TestCase):
         # Not empty for nothing: from the first non-empty zone on, outside the fault windows (and until
         # the first non-empty zone after each) and outside the required-empty messages.
         excluded = set(required)
+        # A zone after a fault may come from one fix that ages out at once (a fix without odometry bounds
+        # the wearer for max_position_sigma / speed_bound, 0.25 s): the estimate is back where the zones
+        # stay non-empty for sustained_s. If they never do, the first non-empty zone is "back".
+        sustained_s = param("back_sustained_s", 1.0)
         for f in cls.sidecar["faults"]:
             windows = [(f.get("start", t0), f.get("end", f.get("start", t0)))]
             if "glitch_s" in f:
                 windows.append((t0 + f["glitch_s"], t0 + f["glitch_s"]))
             for a, b in windows:
                 # One grace period on: zones already in flight when the window ends do not count as back.
-                back = next((m["r"] for m in keep_out if m["lap"] == f.get("lap", 0) and m["r"] > b + grace
-                             and m["pts"]), float("inf"))
+                after = [m for m in keep_out if m["lap"] == f.get("lap", 0) and m["r"] > b + grace]
+                back = back_after_fault(after, sustained_s)
                 excluded |= set(i for i, m in enumerate(keep_out)
                                 if m["lap"] == f.get("lap", 0) and a <= m["r"] <= max(b, back))
         first_non_empty = next((m["r"] for m in keep_out if m["pts"] and m["seg"] == 0), None)
@@ -549,6 +571,7 @@ class KeepOutContract(unittest.TestCase):
                   and (m["seg"] > 0 or m["r"] >= first_non_empty)]
         res["availability_judged"] = len(judged)
         res["availability_fraction"] = (sum(1 for m in judged if m["pts"]) / len(judged)) if judged else None
+        res["first_unavailable"] = [dict(r=m["r"] - t0, lap=m["lap"], seg=m["seg"]) for m in judged if not m["pts"]][:5]
 
         # Wrong poses and recovery.
         def is_right(p):
@@ -710,8 +733,9 @@ class KeepOutContract(unittest.TestCase):
     def test_not_empty_for_nothing(self):
         self.assertIsNotNone(self.r["availability_fraction"], "never a non-empty zone")
         self.assertGreaterEqual(self.r["availability_fraction"], param("min_available_fraction", 0.95),
-                                "only %.1f %% of %d zones outside the fault windows are non-empty"
-                                % (100 * self.r["availability_fraction"], self.r["availability_judged"]))
+                                "only %.1f %% of %d zones outside the fault windows are non-empty; first empty ones "
+                                "(bag seconds) %s" % (100 * self.r["availability_fraction"],
+                                                      self.r["availability_judged"], self.r["first_unavailable"]))
 
     def test_no_wrong_pose(self):
         self.assertEqual(self.r["wrong_poses"], 0, "%d of %d poses over %g m or %g deg off; first %s"

@@ -387,11 +387,18 @@ TEST(LocalizationBag, FusionOnDriftingWalk) {
   // --- identification and candidates
   int projected = 0, projected_right = 0, decoded = 0, decoded_right = 0, planted_accepted = 0;
   int chosen = 0, chosen_right = 0, unverifiable = 0;
+  std::string planted_seen;  // stamp:id(reason, found_by) of each, for the failure message
   std::vector<double> projection_errors;
   for (const auto& d : run.detections_) {
     if (d->node_id < 0) continue;
     const auto in_view = truth_nodes.find(d->header.stamp.toNSec());
-    if (d->identified_by == NodeDetection::IDENTIFIED_DECODED && planted.count(d->node_id)) ++planted_accepted;
+    if (d->identified_by == NodeDetection::IDENTIFIED_DECODED && planted.count(d->node_id)) {
+      ++planted_accepted;
+      if (planted_seen.size() < 300)
+        planted_seen += " " + std::to_string(d->header.stamp.toSec()) + ":" + std::to_string(d->node_id) + "(" +
+                        (d->reason.empty() ? std::string("fix") : d->reason) + ", found_by " +
+                        std::to_string(d->found_by) + ")";
+    }
     if (in_view == truth_nodes.end()) {
       ++unverifiable;  // no node wholly in view by the truth: nothing to compare with
       continue;
@@ -550,7 +557,7 @@ TEST(LocalizationBag, FusionOnDriftingWalk) {
   EXPECT_GE(projected, pnh.param("min_projected", 20)) << "too few nodes named by projection to judge";
   EXPECT_GE(projected_right, pnh.param("min_right_node_fraction", 0.995) * projected);
   EXPECT_GE(chosen_right, pnh.param("min_right_candidate_fraction", 0.99) * chosen);
-  EXPECT_EQ(planted_accepted, 0) << "a planted sticker's id was taken as decoded";
+  EXPECT_EQ(planted_accepted, 0) << "a planted sticker's id was taken as decoded:" << planted_seen;
   EXPECT_LE(percentile(projection_errors, 0.5), pnh.param("max_projection_error_median_m", 0.05));
   EXPECT_LE(percentile(projection_errors, 1.0), pnh.param("max_projection_error_m", 0.15));
   EXPECT_GE(nees_mean, pnh.param("min_nees", 0.3));

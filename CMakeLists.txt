@@ -69,6 +69,7 @@ add_library(${PROJECT_NAME}_core
   src/core/node_model.cpp
   src/core/node_tracker.cpp
   src/core/odometry_fusion.cpp
+  src/core/param_file.cpp
   src/core/pipeline.cpp
   src/core/pipeline_types.cpp
   src/core/pose_covariance.cpp
@@ -205,6 +206,8 @@ if(CATKIN_ENABLE_TESTING)
 
   gnl_add_gtest(test_node_map test/core/test_node_map.cpp)
   target_link_libraries(${PROJECT_NAME}_test_node_map ${PROJECT_NAME}_core gtest_main)
+  gnl_add_gtest(test_param_file test/core/test_param_file.cpp)
+  target_link_libraries(${PROJECT_NAME}_test_param_file ${PROJECT_NAME}_core gtest_main)
 
   gnl_add_gtest(test_odometry_fusion test/core/test_odometry_fusion.cpp)
   target_link_libraries(${PROJECT_NAME}_test_odometry_fusion ${PROJECT_NAME}_core gtest_main)
@@ -223,6 +226,8 @@ if(CATKIN_ENABLE_TESTING)
   gnl_add_gtest(test_stage_params test/ros/test_stage_params.cpp src/nodelets/stage_params.cpp)
   add_dependencies(${PROJECT_NAME}_test_stage_params ${PROJECT_NAME}_gencfg)
   target_link_libraries(${PROJECT_NAME}_test_stage_params ${PROJECT_NAME}_core ${catkin_LIBRARIES} gtest_main)
+  target_compile_definitions(${PROJECT_NAME}_test_stage_params
+                             PRIVATE GNL_DEFAULT_PARAMS_YAML="${PROJECT_SOURCE_DIR}/config/default_params.yaml")
 
   gnl_add_gtest(test_camera_model test/core/test_camera_model.cpp)
   target_link_libraries(${PROJECT_NAME}_test_camera_model ${PROJECT_NAME}_core gtest_main)
@@ -350,7 +355,7 @@ set(GNL_LOCALIZE_BAG ${PROJECT_NAME}_localize_bag)
 add_executable(${PROJECT_NAME}_localize_bag src/tools/localize_bag.cpp)
 gnl_short_output_name(${PROJECT_NAME}_localize_bag localize_bag)
 add_dependencies(${GNL_LOCALIZE_BAG} ${PROJECT_NAME}_generate_messages_cpp ${PROJECT_NAME}_nodelets)
-target_link_libraries(${GNL_LOCALIZE_BAG} ${PROJECT_NAME}_core ${catkin_LIBRARIES} yaml-cpp)
+target_link_libraries(${GNL_LOCALIZE_BAG} ${PROJECT_NAME}_core ${PROJECT_NAME}_nodelets ${catkin_LIBRARIES} yaml-cpp)
 install(TARGETS ${GNL_LOCALIZE_BAG} RUNTIME DESTINATION ${CATKIN_PACKAGE_BIN_DESTINATION})
 catkin_install_python(PROGRAMS scripts/evaluate DESTINATION ${CATKIN_PACKAGE_BIN_DESTINATION})
 if(CATKIN_ENABLE_TESTING)
@@ -414,7 +419,7 @@ foreach(gnl_tool localize_bag detect_image benchmark_node_map benchmark_pipeline
                  simulate)
   target_link_libraries(${PROJECT_NAME}_${gnl_tool} Boost::program_options nlohmann_json::nlohmann_json)
 endforeach()
-target_sources(${GNL_LOCALIZE_BAG} PRIVATE src/nodelets/ros_conversions.cpp)
+# ros_conversions and stage_params (the parameter file schema) come with the nodelets library.
 if(CATKIN_ENABLE_TESTING)
   # The standing walk again as simulate --compressed writes it (the same seed: the same pixels), PNG and
   # JPEG at quality 95; rendered in this tree even when GNL_TEST_BAG_DIR names another tree's bags.

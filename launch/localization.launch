@@ -23,6 +23,11 @@
 
   <!-- Site tuning, keyed by nodelet name (node_detector, code_reader, pose_estimator). -->
   <rosparam command="load" file="$(arg params)"/>
+  <!-- Each nodelet checks the file at start-up (unknown keys, types) and stops with FILE:LINE. -->
+  <param name="node_detector/params_file" value="$(arg params)"/>
+  <param name="code_reader/params_file" value="$(arg params)"/>
+  <param name="pose_estimator/params_file" value="$(arg params)"/>
+  <param name="node_map_publisher/params_file" value="$(arg params)"/>
 
   <include if="$(arg own_manager)" file="$(find ground_node_localization)/launch/manager.launch">
     <arg name="manager" value="$(arg manager_name)"/>

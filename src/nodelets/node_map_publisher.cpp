@@ -62,6 +62,7 @@ void NodeMapPublisherNodelet::onInit() {
   ros::NodeHandle& nh = getNodeHandle();
   ros::NodeHandle& pnh = getPrivateNodeHandle();
 
+  checkParamsFileParam(pnh, getName());
   map_ = loadNodeMapParam(pnh, getName());
   const std::string path = pnh.param<std::string>("node_map", "");
   pnh.param("map_frame", frame_, std::string());

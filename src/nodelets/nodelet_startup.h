@@ -17,10 +17,18 @@ namespace ground_node_localization {
 /// is missing or does not validate.
 NodeMap loadNodeMapParam(const ros::NodeHandle& private_nh, const std::string& nodelet_name);
 
+/// The site parameter file named by ~params_file (localization.launch sets it to params:=FILE):
+/// its top-level keys and this nodelet's section (the last component of nodelet_name) checked
+/// against pipelineParamSchema(). Logs FATAL with each FILE:LINE: reason and throws when it does
+/// not validate; does nothing when ~params_file is not set (a launch of the user's own).
+void checkParamsFileParam(const ros::NodeHandle& private_nh, const std::string& nodelet_name);
+
 /// The .cfg defaults overridden by the parameter server (the params YAML), validated by the core
-/// before a reconfigure server could clamp them silently; logs FATAL and throws when out of range.
+/// before a reconfigure server could clamp them silently; logs FATAL and throws when out of range
+/// or when the parameter file itself does not validate (checkParamsFileParam).
 template <class Config>
 Config startupConfig(const ros::NodeHandle& private_nh, const std::string& nodelet_name, const char* cfg_file) {
+  checkParamsFileParam(private_nh, nodelet_name);
   Config config = Config::__getDefault__();
   config.__fromServer__(private_nh);
   const std::string invalid = toParams(config).validate();

@@ -125,3 +125,51 @@ GridFinderParams gridParams(const CodeReaderConfig& c) {
 }
 
 }  // namespace ground_node_localization
+
+namespace ground_node_localization {
+
+namespace {
+
+template <class Config>
+ParamSection cfgSection() {
+  ParamSection section;
+  for (const auto& d : Config::__getParamDescriptions__()) {
+    ParamType type = ParamType::kString;
+    if (d->type == "int") type = ParamType::kInt;
+    else if (d->type == "double") type = ParamType::kDouble;
+    else if (d->type == "bool") type = ParamType::kBool;
+    section.params[d->name] = type;
+  }
+  section.launch_args["node_map"] = "node_map:=";
+  section.launch_args["params_file"] = "params:=";
+  return section;
+}
+
+}  // namespace
+
+ParamSchema pipelineParamSchema() {
+  ParamSchema schema;
+  ParamSection detector = cfgSection<NodeDetectorConfig>();
+  detector.params["reference_image"] = ParamType::kString;  // a photo of one node for ORB (default: rendered)
+  detector.launch_args["image_transport"] = "image_transport:=";
+  schema["node_detector"] = detector;
+  schema["code_reader"] = cfgSection<CodeReaderConfig>();
+  ParamSection estimator = cfgSection<PoseEstimatorConfig>();
+  for (const char* arg : {"map_frame", "odom_frame", "base_frame", "tf_mode", "tf_rate", "transform_tolerance",
+                          "start_node", "start_yaw_deg"})
+    estimator.launch_args[arg] = std::string(arg) + ":=";
+  schema["pose_estimator"] = estimator;
+  ParamSection markers;  // NodeMapPublisher (markers:=true): no .cfg, private parameters only
+  markers.params = {{"max_labels", ParamType::kInt},
+                    {"node_diameter", ParamType::kDouble},
+                    {"heading_length", ParamType::kDouble},
+                    {"label_center_x", ParamType::kDouble},
+                    {"label_center_y", ParamType::kDouble}};
+  markers.launch_args = {{"node_map", "node_map:="}, {"map_frame", "map_frame:="},
+                         {"label_radius", "label_radius:= (node_map_publisher.launch)"},
+                         {"params_file", "params:="}};
+  schema["node_map_publisher"] = markers;
+  return schema;
+}
+
+}  // namespace ground_node_localization

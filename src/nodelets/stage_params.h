@@ -10,6 +10,7 @@
 #include "ground_node_localization/localizer.h"
 #include "ground_node_localization/node_detector.h"
 #include "ground_node_localization/node_tracker.h"
+#include "ground_node_localization/param_file.h"
 #include "ground_node_localization/pose_estimator.h"
 
 namespace ground_node_localization {
@@ -25,5 +26,10 @@ PoseEstimatorParams toParams(const PoseEstimatorConfig& config);
 LocalizerParams localizerParams(const PoseEstimatorConfig& config);
 /// The grid finder's fields, which CodeReader's config holds.
 GridFinderParams gridParams(const CodeReaderConfig& config);
+
+/// What a site's parameter file (localization.launch params:=FILE) may hold, keyed by nodelet name:
+/// each stage's .cfg parameters with their types, its other private parameters, and the keys its
+/// launch file sets from launch arguments (an error in the file: the launch overrides them).
+ParamSchema pipelineParamSchema();
 
 }  // namespace ground_node_localization

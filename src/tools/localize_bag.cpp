@@ -80,6 +80,7 @@
 #include <vector>
 
 #include "../nodelets/ros_conversions.h"
+#include "../nodelets/stage_params.h"
 #include "ground_node_localization/NodeDetection.h"
 #include "ground_node_localization/node_map.h"
 #include "tool_options.h"
@@ -606,6 +607,14 @@ int main(int argc, char** argv) {
     if (camera.empty() || camera.find_first_of(" \t") != std::string::npos)
       fail(2, "--camera '" + camera + "' is not a name");
     if (!params_path.empty() && !readable(params_path)) fail(1, "cannot read --params " + params_path);
+    if (!params_path.empty()) {
+      // The check each nodelet makes under localization.launch, before anything starts.
+      std::string errors;
+      for (const std::string& e : ground_node_localization::checkParamFile(
+               params_path, ground_node_localization::pipelineParamSchema()))
+        errors += "\n  " + e;
+      if (!errors.empty()) fail(2, "--params " + params_path + " does not validate:" + errors);
+    }
     if (!readable(node_map_path)) fail(1, "cannot read the node map " + node_map_path);
     try {
       ground_node_localization::NodeMap::loadFile(node_map_path);
@@ -698,8 +707,11 @@ int main(int argc, char** argv) {
     const std::string detector_name = ros::names::append(ns, "node_detector");
     const std::string reader_name = ros::names::append(ns, "code_reader");
     const std::string estimator_name = ros::names::append(ns, "pose_estimator");
-    for (const std::string& stage : {detector_name, reader_name, estimator_name})
+    for (const std::string& stage : {detector_name, reader_name, estimator_name}) {
       ros::param::set(stage + "/node_map", node_map_path);
+      // Each stage checks the site's file at load, as under localization.launch (FILE:LINE, then no start).
+      if (!params_path.empty()) ros::param::set(stage + "/params_file", params_path);
+    }
     ros::param::set(estimator_name + "/tf_mode", tf_mode);
     // Compressed images go to NodeDetector as they are: it decodes them as live (image_transport compressed).
     ros::param::set(detector_name + "/image_transport", std::string(compressed ? "compressed" : "raw"));

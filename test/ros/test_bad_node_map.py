@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""rostest: node_map.launch with a node map that does not validate stops with file, line and reason."""
+"""rostest: a node map or a params file that does not validate stops the launch with file, line and reason."""
 import os
 import subprocess
 import tempfile
@@ -41,6 +41,40 @@ class BadNodeMap(unittest.TestCase):
                              ["params:=" + params, "markers:=false"])
         self.assertIn("decimation = 99", out)
         self.assertIn("REQUIRED process", out)
+
+    def params_file(self, text):
+        path = os.path.join(tempfile.mkdtemp(), "site_params.yaml")
+        with open(path, "w") as f:
+            f.write(text)
+        return path
+
+    def test_unknown_parameter_stops_the_pipeline(self):
+        # rosparam would load the typo silently and the nodelet would run on its default.
+        params = self.params_file("node_detector:\n  decimation: 2\n  tracking_enabeld: false\n")
+        _, out = self.launch("frame_id: map\nnodes:\n  - {id: 1, x: 0, y: 0, yaw: 0}\n", "localization.launch",
+                             ["params:=" + params, "markers:=false"])
+        self.assertIn("%s:3: unknown parameter 'tracking_enabeld' of node_detector; did you mean 'tracking_enabled'?"
+                      % params, out)
+        self.assertIn("REQUIRED process", out)
+
+    def test_wrong_type_and_launch_argument_keys_stop_the_pipeline(self):
+        params = self.params_file("pose_estimator:\n  max_position_sigma: 5e-1\n  tf_rate: 10.0\n")
+        _, out = self.launch("frame_id: map\nnodes:\n  - {id: 1, x: 0, y: 0, yaw: 0}\n", "localization.launch",
+                             ["params:=" + params, "markers:=false"])
+        self.assertIn("%s:2: pose_estimator/max_position_sigma must be a number, not '5e-1'" % params, out)
+        self.assertIn("%s:3: pose_estimator/tf_rate is set by the launch argument tf_rate:=" % params, out)
+        self.assertIn("REQUIRED process", out)
+
+    def test_localize_bag_refuses_the_same_file(self):
+        params = self.params_file("code_reader:\n  oblique_strech: 2.5\n")
+        nodes = self.params_file("frame_id: map\nnodes:\n  - {id: 1, x: 0, y: 0, yaw: 0}\n")
+        bag = os.path.join(tempfile.mkdtemp(), "never_read.bag")  # the file is checked first
+        proc = subprocess.run(["rosrun", "ground_node_localization", "localize_bag", "--node-map", nodes, "--params",
+                               params, "--out", bag + ".out.bag", "--master", bag],
+                              stdout=subprocess.PIPE, stderr=subprocess.STDOUT, timeout=90, universal_newlines=True)
+        self.assertEqual(proc.returncode, 2, proc.stdout)
+        self.assertIn("%s:2: unknown parameter 'oblique_strech' of code_reader; did you mean 'oblique_stretch'?"
+                      % params, proc.stdout)
 
 
 if __name__ == "__main__":

@@ -175,3 +175,16 @@ TEST(StageParams, CfgRangesAreAccepted) {
   EXPECT_EQ(toParams(plo).validate(), "");
   EXPECT_EQ(toParams(phi).validate(), "");
 }
+
+// The package's own parameter file is one a site may start from: it validates against the schema
+// the nodelets check at start-up, and that schema holds every .cfg parameter with its type.
+TEST(StageParams, DefaultParameterFileValidates) {
+  const ParamSchema schema = pipelineParamSchema();
+  const std::vector<std::string> errors = checkParamFile(GNL_DEFAULT_PARAMS_YAML, schema);
+  for (const std::string& e : errors) ADD_FAILURE() << e;
+  EXPECT_EQ(schema.at("node_detector").params.at("decimation"), ParamType::kInt);
+  EXPECT_EQ(schema.at("node_detector").params.at("tracking_enabled"), ParamType::kBool);
+  EXPECT_EQ(schema.at("code_reader").params.at("oblique_stretch"), ParamType::kDouble);
+  EXPECT_EQ(schema.at("pose_estimator").params.size(), PoseEstimatorConfig::__getParamDescriptions__().size());
+  EXPECT_EQ(schema.at("pose_estimator").launch_args.count("tf_rate"), 1u);
+}

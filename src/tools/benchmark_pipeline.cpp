@@ -117,6 +117,7 @@ int main(int argc, char** argv) {
   namespace po = tool_options::po;
   long long frames_option = 400, seed_option = 7;
   bool no_literal = false, calibrate_blur = false, tracking = false, verbose = false, occluders = false;
+  std::string dump_dir;
   bool other_imaging = false;
   std::string scenarios_option, camera_option = "1280x1024@2400";
   double duration_option = 20.0, lux_option = 0.0;
@@ -133,6 +134,8 @@ int main(int argc, char** argv) {
       ("scenarios", po::value(&scenarios_option)->value_name("A,B,..."),
        "with --tracking: the scenarios (default: slow,fast,backward,crouch,standing,lowlight,mixed)")
       ("verbose", po::bool_switch(&verbose), "with --tracking: why each frame with a node was or was not tracked")
+      ("dump-misses", po::value(&dump_dir)->value_name("DIR"),
+       "with --tracking: write each frame with a node that got no fix (combined variant) as DIR/SCENARIO_T.png")
       ("occluders", po::bool_switch(&occluders),
        "with --tracking: shoes and pallets over the floor (simulate --occluders); partial nodes count visible cells")
       ("duration", po::value(&duration_option)->value_name("S")->default_value(20.0), "with --tracking: seconds per scenario")
@@ -161,6 +164,7 @@ int main(int argc, char** argv) {
     t.seed = seed;
     t.literal = literal;
     t.verbose = verbose;
+    t.dump_dir = dump_dir;
     t.occluders = occluders;
     t.other_imaging = other_imaging;
     if (lux_option != 0.0 && !(lux_option >= 1.0 && lux_option <= 100000.0)) {

@@ -8,6 +8,7 @@
 
 #include <opencv2/calib3d.hpp>
 #include <opencv2/core.hpp>
+#include <opencv2/imgcodecs.hpp>
 
 #include "ground_node_localization/localizer.h"
 #include "ground_node_localization/node_tracker.h"
@@ -263,19 +264,31 @@ int runTrackingBenchmark(const TrackingBenchmarkOptions& options) {
         if (partial) ++s.partial_frames;
         LocalizerResult out;
         if (r.fix) out = localizer.process({mid, &r.pose, camera_in_base, true, odom});
+        // The published pose's error (NaN when none was published), for the verbose line.
+        double published_error_m = NAN;
+        if (r.fix && out.reason.empty())
+          published_error_m = std::hypot(out.base_in_map.translation[0] - vest_truth.t[0],
+                                         out.base_in_map.translation[1] - vest_truth.t[1]);
         if (options.verbose && (whole || partial))
-          std::printf("  frame %s t %.2f %s pred %s (%zu nodes predicted, most cells in view %d) tracked %d fix %d reason %s/%s loc %s"
-                      " [%s] true code %.1f px blur %.1f px aspect %.2f\n",
+          std::printf("  frame %s t %.2f %s pred %s (%zu nodes predicted, most cells in view %d) tracked %d fix %d "
+                      "error %.2f cm cells %d reason %s/%s loc %s [%s] true code %.1f px blur %.1f px aspect %.2f\n",
                       variantName(variants[v]), mid, whole ? "whole" : "partial",
                       prediction.valid ? "valid" : prediction.reason.c_str(), prediction.nodes.size(),
                       prediction.nodes.empty() ? 0 : std::max_element(prediction.nodes.begin(), prediction.nodes.end(),
                                                                       [](const PredictedNode& a, const PredictedNode& b) {
                                                                         return a.cells_in_view < b.cells_in_view;
                                                                       })->cells_in_view,
-                      r.found_by == FoundBy::kTracking, r.fix, reasonName(r.reason), r.tracking_reason.c_str(),
+                      r.found_by == FoundBy::kTracking, r.fix, 100 * published_error_m, r.fix ? r.pose.cellsUsed() : 0,
+                      reasonName(r.reason), r.tracking_reason.c_str(),
                       out.reason.c_str(), r.detail.c_str(), whole ? whole->code_px : 0.0, whole ? whole->blur_px : 0.0,
                       whole ? stickerAspect(*whole) : 0.0);
         if (whole || partial) s.frameWithNode(mid, r.fix && out.reason.empty());
+        if (!options.dump_dir.empty() && variants[v] == Variant::kCombined && (whole || partial) &&
+            !(r.fix && out.reason.empty())) {
+          char file[64];
+          std::snprintf(file, sizeof file, "/%s_%06.2f.png", name.c_str(), mid);
+          cv::imwrite(options.dump_dir + file, frame.image);
+        }
         if (!r.fix) continue;
         if (!out.reason.empty()) continue;
         ++s.published;

@@ -22,6 +22,8 @@ struct TrackingBenchmarkOptions {
                               ///< (a domain-shift check of the detector, not a model of any one device)
   bool occluders = false;    ///< shoes and pallets over the floor (simulate --occluders); partial nodes then
                              ///< count the cells the occluders leave visible
+  std::string dump_dir;      ///< non-empty: the frames with a node that the combined variant gave no fix for,
+                             ///< as DIR/SCENARIO_T.png (with --verbose's line for the frame), to look at
 };
 
 /// Prints the figures; returns a process exit code.

@@ -149,6 +149,7 @@ std::string GridFinderParams::validate() const {
         "in [1, 7]");
   check(refine_window >= 0.3 && refine_window <= 1.0, "refine_window", refine_window, "in [0.3, 1]");
   check(oblique_stretch >= 1.0 && oblique_stretch <= 4.0, "oblique_stretch", oblique_stretch, "in [1, 4]");
+  check(edge_weight >= 0.0 && edge_weight <= 2.0, "edge_weight", edge_weight, "in [0, 2]");
   return why.str();
 }
 
@@ -633,6 +634,27 @@ NodeGrid GridFinder::verify(const cv::Mat& image, const GridPrediction& predicti
     if (c < 2 && visible[k] && visible[k + 1]) gaps.push_back(0.5 * (q[k] + q[k + 1]));
     if (r < 2 && visible[k] && visible[k + 3]) gaps.push_back(0.5 * (q[k] + q[k + 3]));
   }
+  // The sticker's edge, past each outer visible cell: its white margin (midway between the cell's edge
+  // and the sticker's), and one pitch out the floor past the edge, where no cell answers. A lattice one
+  // pitch off puts the one on the floor and the other on real cells (or on an occluder's edge).
+  const double margin_pitches =
+      (0.5 * (model_.cell_pitch + 0.5 * model_.cell_size + 0.5 * model_.sticker_size) - model_.cell_pitch) /
+      model_.cell_pitch;
+  const bool has_margin = 0.5 * model_.sticker_size > model_.cell_pitch + 0.5 * model_.cell_size;
+  std::vector<cv::Point2d> outside;
+  for (int k = 0; k < 9; ++k) {
+    if (!visible[k]) continue;
+    const int r = k / 3, c = k % 3;
+    std::vector<cv::Point2d> outwards;  // one pitch outwards from cell k
+    if (r == 0) outwards.push_back(q[k] - q[k + 3]);
+    if (r == 2) outwards.push_back(q[k] - q[k - 3]);
+    if (c == 0) outwards.push_back(q[k] - q[k + 1]);
+    if (c == 2) outwards.push_back(q[k] - q[k - 1]);
+    for (const cv::Point2d& out : outwards) {
+      outside.push_back(q[k] + out);
+      if (has_margin && params_.edge_weight > 0) gaps.push_back(q[k] + margin_pitches * out);
+    }
+  }
   auto cellScore = [&](int dx, int dy) {
     double score = 0.0;
     for (int k = 0; k < 9; ++k)
@@ -642,6 +664,8 @@ NodeGrid GridFinder::verify(const cv::Mat& image, const GridPrediction& predicti
   auto gapScore = [&](int dx, int dy) {
     double score = 0.0;
     for (const cv::Point2d& g : gaps) score -= sample(g.x + dx, g.y + dy);
+    // Only a cell-like answer counts against: the floor's own texture answers either way.
+    for (const cv::Point2d& o : outside) score -= params_.edge_weight * std::max(0.0f, sample(o.x + dx, o.y + dy));
     return score;
   };
   for (int dy = -radius; dy <= radius; ++dy)

@@ -121,6 +121,7 @@ GridFinderParams gridParams(const CodeReaderConfig& c) {
   p.refine_window = c.refine_window;
   p.refine_edges = c.refine_edges;
   p.oblique_stretch = c.oblique_stretch;
+  p.edge_weight = c.edge_weight;
   return p;
 }
 

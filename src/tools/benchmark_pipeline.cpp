@@ -118,6 +118,7 @@ int main(int argc, char** argv) {
   long long frames_option = 400, seed_option = 7;
   bool no_literal = false, calibrate_blur = false, tracking = false, verbose = false, occluders = false;
   std::string dump_dir;
+  double edge_weight = -1.0, oblique_stretch = -1.0;
   bool other_imaging = false;
   std::string scenarios_option, camera_option = "1280x1024@2400";
   double duration_option = 20.0, lux_option = 0.0;
@@ -134,6 +135,10 @@ int main(int argc, char** argv) {
       ("scenarios", po::value(&scenarios_option)->value_name("A,B,..."),
        "with --tracking: the scenarios (default: slow,fast,backward,crouch,standing,lowlight,mixed)")
       ("verbose", po::bool_switch(&verbose), "with --tracking: why each frame with a node was or was not tracked")
+      ("edge-weight", po::value(&edge_weight)->value_name("W"),
+       "with --tracking: code_reader edge_weight W instead of its default (an A/B run on the same frames)")
+      ("oblique-stretch", po::value(&oblique_stretch)->value_name("S"),
+       "with --tracking: code_reader oblique_stretch S instead of its default")
       ("dump-misses", po::value(&dump_dir)->value_name("DIR"),
        "with --tracking: write each frame with a node that got no fix (combined variant) as DIR/SCENARIO_T.png")
       ("occluders", po::bool_switch(&occluders),
@@ -150,7 +155,8 @@ int main(int argc, char** argv) {
   tool_options::parseOrExit("benchmark_pipeline", argc, argv, arguments,
                             "usage: benchmark_pipeline [--frames N] [--seed S] [--no-literal] [--calibrate-blur]\n"
                             "       benchmark_pipeline --tracking [--scenarios A,B] [--duration S] [--seed S] [--no-literal] [--verbose] [--occluders]\n"
-                            "                             [--camera WxH@F] [--other-imaging] [--lux L]\n\n"
+                            "                             [--camera WxH@F] [--other-imaging] [--lux L] [--edge-weight W]\n"
+                            "                             [--oblique-stretch S] [--dump-misses DIR]\n\n"
                             "Times the core pipeline on one core over a simulated 1280 x 1024 walk, ours against the "
                             "paper's literal variant\non the same frames, and scores accuracy on sharp frames.\n");
   const int frames = static_cast<int>(frames_option);
@@ -165,6 +171,8 @@ int main(int argc, char** argv) {
     t.literal = literal;
     t.verbose = verbose;
     t.dump_dir = dump_dir;
+    t.edge_weight = edge_weight;
+    t.oblique_stretch = oblique_stretch;
     t.occluders = occluders;
     t.other_imaging = other_imaging;
     if (lux_option != 0.0 && !(lux_option >= 1.0 && lux_option <= 100000.0)) {

@@ -178,6 +178,8 @@ int runTrackingBenchmark(const TrackingBenchmarkOptions& options) {
     for (int v = 0; v < 3; ++v) {
       params[v].tracker.exposure_s = exposure_s;
       params[v].tracker.search_on_miss = variants[v] == Variant::kCombined;
+      if (options.edge_weight >= 0) params[v].grid.edge_weight = options.edge_weight;
+      if (options.oblique_stretch >= 1) params[v].grid.oblique_stretch = options.oblique_stretch;
       pipelines[v] = std::make_unique<Pipeline>(surveyed, camera, params[v]);
       localizers[v] = std::make_unique<Localizer>(surveyed, LocalizerParams());
     }

@@ -22,6 +22,8 @@ struct TrackingBenchmarkOptions {
                               ///< (a domain-shift check of the detector, not a model of any one device)
   bool occluders = false;    ///< shoes and pallets over the floor (simulate --occluders); partial nodes then
                              ///< count the cells the occluders leave visible
+  double edge_weight = -1.0;      ///< >= 0: GridFinderParams::edge_weight instead of its default (an A/B run)
+  double oblique_stretch = -1.0;  ///< >= 1: GridFinderParams::oblique_stretch instead of its default
   std::string dump_dir;      ///< non-empty: the frames with a node that the combined variant gave no fix for,
                              ///< as DIR/SCENARIO_T.png (with --verbose's line for the frame), to look at
 };

@@ -176,7 +176,9 @@ namespace {
 
 struct VerifyScore {
   int predicted = 0, tracked_fixes = 0, wrong = 0;
+  int pitch_off = 0;              ///< fixes whose cells lie a large part of a pitch from the rendered ones
   double max_error_m = 0.0;
+  double max_cell_error_pitches = 0.0;  ///< worst used cell's distance to its rendered centre, in cell pitches
 };
 
 // Rendered frames of a walk; each predicted from an anchor 0.4 s earlier whose error is drawn from its
@@ -247,6 +249,19 @@ std::vector<VerifyScore> verifyWalk(const std::string& scenario, std::uint64_t s
       const double error = cv::norm(r.pose.camera_in_node[0].translation - truth->camera_in_node.t);
       score.max_error_m = std::max(score.max_error_m, error);
       if (error > 0.05) ++score.wrong;
+      // A lattice one pitch off gives a pose a pitch (30 mm) off, under the wrong-pose bound above: the
+      // cells themselves tell (each used cell against its rendered centre, smeared cells included).
+      const double pitch_px = 0.25 * (cv::norm(truth->cell_centres[1] - truth->cell_centres[0]) +
+                                      cv::norm(truth->cell_centres[2] - truth->cell_centres[1]) +
+                                      cv::norm(truth->cell_centres[3] - truth->cell_centres[0]) +
+                                      cv::norm(truth->cell_centres[6] - truth->cell_centres[3]));
+      double worst_px = 0;
+      for (int k = 0; k < 9; ++k)
+        if (r.pose.cells_used[k])
+          worst_px = std::max(worst_px, cv::norm(cv::Vec2d(r.pose.image_points[k].x, r.pose.image_points[k].y) -
+                                                 truth->cell_centres[k]));
+      score.max_cell_error_pitches = std::max(score.max_cell_error_pitches, worst_px / pitch_px);
+      if (worst_px > 0.4 * pitch_px) ++score.pitch_off;
     }
   }
   return scores;
@@ -264,16 +279,19 @@ TEST(NodeTracker, VerificationFindsThePredictedNodeNeverAWrongOne) {
     const std::vector<VerifyScore> scores = verifyWalk(scenario, 31, offsets, 45);
     for (std::size_t o = 0; o < offsets.size(); ++o) {
       const VerifyScore& s = scores[o];
-      std::printf("%s, prediction offset %.0f sigma: predicted %d, tracked fixes %d, wrong %d, max error %.1f mm\n",
-                  scenario, offsets[o], s.predicted, s.tracked_fixes, s.wrong, 1e3 * s.max_error_m);
+      std::printf("%s, prediction offset %.0f sigma: predicted %d, tracked fixes %d, wrong %d, a pitch off %d, max "
+                  "error %.1f mm, worst cell %.2f pitch\n", scenario, offsets[o], s.predicted, s.tracked_fixes, s.wrong,
+                  s.pitch_off, 1e3 * s.max_error_m, s.max_cell_error_pitches);
       totals[o].predicted += s.predicted;
       totals[o].tracked_fixes += s.tracked_fixes;
       totals[o].wrong += s.wrong;
+      totals[o].pitch_off += s.pitch_off;
     }
   }
   for (std::size_t o = 0; o < offsets.size(); ++o) {
     ASSERT_GT(totals[o].predicted, 40);
     EXPECT_EQ(totals[o].wrong, 0) << "offset " << offsets[o];
+    EXPECT_EQ(totals[o].pitch_off, 0) << "offset " << offsets[o] << ": a lattice one pitch off was taken";
     EXPECT_GE(totals[o].tracked_fixes, 0.85 * totals[o].predicted) << "offset " << offsets[o];
   }
 }

@@ -10,6 +10,7 @@
 #include <vector>
 
 #include <gtest/gtest.h>
+#include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
 
 #include "ground_node_localization/grid_finder.h"
@@ -122,6 +123,72 @@ TEST(GridFinder, SlantedNodesAreFoundInTheStretchedRegion) {
   }
   EXPECT_GE(stretched_good, views - 2) << "the stretched search";
   EXPECT_LE(upright_good, 2) << "the upright search alone: if it finds these, the test no longer tests";
+}
+
+// Verification where a lattice one pitch off is the danger: a prediction 0.3 or 0.5 pitch off along
+// the rows, with a sigma of half a pitch (as after a blurred stretch), on whole nodes and on nodes
+// with a dark occluder (a shoe) over one outer column and beyond. A found lattice must be the true
+// one (each found cell within 0.3 pitch of its rendered centre). The sticker's edge in the score
+// (edge_weight) is what keeps it so: without it, a lattice one pitch off was accepted on an
+// occluded node (measured: 1 of 16), with it none.
+TEST(GridFinder, VerificationNeverTakesTheLatticeOnePitchOff) {
+  const NodeModel model;
+  GridFinderParams without_params;
+  without_params.edge_weight = 0.0;
+  const GridFinder with(model, GridFinderParams()), without(model, without_params);
+  struct Count {
+    int cases = 0, found_with = 0, wrong_with = 0, found_without = 0, wrong_without = 0;
+  } whole, occluded;
+  for (int i = 0; i < 8; ++i) {
+    const sim::StillRequest request = viewRequest(1.25, (i * 45 + 10) * kDeg, 3100 + i);
+    const sim::Still still = sim::renderStill(request);
+    ASSERT_TRUE(still.truth.whole);
+    const CameraModel camera = cameraOf(still.calibrated);
+    const auto& t = still.truth.cell_centres;
+    const cv::Point2d x_step = 0.5 * (cv::Point2d(t[2] - t[0]));  // one pitch along the rows
+    const cv::Point2d down = 0.5 * (cv::Point2d(t[6] - t[0]));    // one pitch down the columns
+    const double pitch = cv::norm(x_step);
+    // The occluder: over the column of cells 2, 5, 8 from 0.6 pitch before it to 3 pitches past.
+    cv::Mat shod = still.image.clone();
+    std::vector<cv::Point> shoe;
+    for (const cv::Point2d& p : {cv::Point2d(t[2]) - 0.6 * x_step - 1.5 * down, cv::Point2d(t[2]) + 3.0 * x_step - 1.5 * down,
+                                 cv::Point2d(t[8]) + 3.0 * x_step + 1.5 * down, cv::Point2d(t[8]) - 0.6 * x_step + 1.5 * down})
+      shoe.emplace_back(cvRound(p.x), cvRound(p.y));
+    cv::fillConvexPoly(shod, shoe, cv::Scalar(18));
+    for (double offset : {0.3, -0.3, 0.5, -0.5}) {
+      GridPrediction prediction;
+      for (int k = 0; k < 9; ++k) prediction.cells_px[k] = cv::Point2f(cv::Point2d(t[k]) + offset * x_step);
+      prediction.code_px = still.truth.code_px;
+      prediction.search_radius_px = 1.6 * pitch;
+      prediction.centre_sigma_px = 0.5 * pitch;
+      prediction.min_cells = 5;
+      std::vector<cv::Point2f> cells(prediction.cells_px.begin(), prediction.cells_px.end());
+      const cv::Rect box = cv::boundingRect(cells);
+      const int grow = static_cast<int>(2.5 * pitch);
+      prediction.window = cv::Rect(box.x - grow, box.y - grow, box.width + 2 * grow, box.height + 2 * grow);
+      auto judge = [&](const NodeGrid& grid, int* found, int* wrong) {
+        if (!grid.found) return;
+        ++*found;
+        double worst = 0;
+        for (int k = 0; k < 9; ++k)
+          if (grid.cell_found[k]) worst = std::max(worst, cv::norm(cv::Point2d(grid.lattice_px[k]) - cv::Point2d(t[k])));
+        if (worst > 0.3 * pitch) ++*wrong;
+      };
+      for (Count* count : {&whole, &occluded}) {
+        const cv::Mat& image = count == &whole ? still.image : shod;
+        ++count->cases;
+        judge(with.verify(image, prediction, camera), &count->found_with, &count->wrong_with);
+        judge(without.verify(image, prediction, camera), &count->found_without, &count->wrong_without);
+      }
+    }
+  }
+  for (const Count* count : {&whole, &occluded})
+    std::printf("%s nodes, prediction 0.3 - 0.5 pitch off: %d cases; found with the edge score %d (one pitch off %d), "
+                "without %d (one pitch off %d)\n", count == &whole ? "whole" : "occluded", count->cases,
+                count->found_with, count->wrong_with, count->found_without, count->wrong_without);
+  EXPECT_EQ(whole.wrong_with, 0);
+  EXPECT_EQ(occluded.wrong_with, 0);
+  EXPECT_GE(whole.found_with, whole.cases * 3 / 4) << "the edge score must not cost whole nodes";
 }
 
 TEST(Pipeline, GridAndOrientationThroughAFullTurnIn5DegreeSteps) {

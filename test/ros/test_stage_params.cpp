@@ -150,6 +150,7 @@ TEST(StageParams, GridDefaultsAgree) {  // CodeReader's config holds PoseEstimat
   EXPECT_SAME_DEFAULT(refine_window);
   EXPECT_SAME_DEFAULT(refine_edges);
   EXPECT_SAME_DEFAULT(oblique_stretch);
+  EXPECT_SAME_DEFAULT(edge_weight);
   EXPECT_EQ(from_cfg.validate(), "");
 }
 

@@ -43,10 +43,11 @@ struct GridFinderParams {
                                      ///< vertically by this factor: nodes seen at a slant of about 1 / it (2.5:
                                      ///< slants of 0.25 - 0.55, as crouching); 1 (default): upright only. Opt-in:
                                      ///< with 2.5 a planted sticker's id was once taken as decoded (README)
-  double edge_weight = 1.0;          ///< [0, 2] verification: weight of the sticker's edge in the lattice score
+  double edge_weight = 0.0;          ///< [0, 2] verification: weight of the sticker's edge in the lattice score
                                      ///< (its white margin past the outer cells, and the floor one pitch beyond
                                      ///< them, where no cell answers): a lattice one pitch off puts the margin on
-                                     ///< the floor or the floor places on real cells. 0: not scored
+                                     ///< the floor or the floor places on real cells. 0 (default): not scored;
+                                     ///< opt-in (1) until the fusion_bag_partial rostest's drop is understood
 
   std::string validate() const;
 };

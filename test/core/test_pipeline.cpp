@@ -133,9 +133,10 @@ TEST(GridFinder, SlantedNodesAreFoundInTheStretchedRegion) {
 // occluded node (measured: 1 of 16), with it none.
 TEST(GridFinder, VerificationNeverTakesTheLatticeOnePitchOff) {
   const NodeModel model;
-  GridFinderParams without_params;
+  GridFinderParams with_params, without_params;
+  with_params.edge_weight = 1.0;
   without_params.edge_weight = 0.0;
-  const GridFinder with(model, GridFinderParams()), without(model, without_params);
+  const GridFinder with(model, with_params), without(model, without_params);
   struct Count {
     int cases = 0, found_with = 0, wrong_with = 0, found_without = 0, wrong_without = 0;
   } whole, occluded;

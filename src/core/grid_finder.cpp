@@ -641,7 +641,7 @@ NodeGrid GridFinder::verify(const cv::Mat& image, const GridPrediction& predicti
       (0.5 * (model_.cell_pitch + 0.5 * model_.cell_size + 0.5 * model_.sticker_size) - model_.cell_pitch) /
       model_.cell_pitch;
   const bool has_margin = 0.5 * model_.sticker_size > model_.cell_pitch + 0.5 * model_.cell_size;
-  std::vector<cv::Point2d> outside;
+  std::vector<cv::Point2d> outside, margins;
   for (int k = 0; k < 9; ++k) {
     if (!visible[k]) continue;
     const int r = k / 3, c = k % 3;
@@ -652,7 +652,7 @@ NodeGrid GridFinder::verify(const cv::Mat& image, const GridPrediction& predicti
     if (c == 2) outwards.push_back(q[k] - q[k - 1]);
     for (const cv::Point2d& out : outwards) {
       outside.push_back(q[k] + out);
-      if (has_margin && params_.edge_weight > 0) gaps.push_back(q[k] + margin_pitches * out);
+      if (has_margin) margins.push_back(q[k] + margin_pitches * out);
     }
   }
   auto cellScore = [&](int dx, int dy) {
@@ -664,7 +664,10 @@ NodeGrid GridFinder::verify(const cv::Mat& image, const GridPrediction& predicti
   auto gapScore = [&](int dx, int dy) {
     double score = 0.0;
     for (const cv::Point2d& g : gaps) score -= sample(g.x + dx, g.y + dy);
-    // Only a cell-like answer counts against: the floor's own texture answers either way.
+    if (params_.edge_weight <= 0) return score;
+    // The margin scores as a gap (white paper); past it only a cell-like answer counts against: the
+    // floor's own texture answers either way.
+    for (const cv::Point2d& m : margins) score -= params_.edge_weight * sample(m.x + dx, m.y + dy);
     for (const cv::Point2d& o : outside) score -= params_.edge_weight * std::max(0.0f, sample(o.x + dx, o.y + dy));
     return score;
   };

@@ -642,7 +642,7 @@ NodeGrid GridFinder::verify(const cv::Mat& image, const GridPrediction& predicti
       model_.cell_pitch;
   const bool has_margin = 0.5 * model_.sticker_size > model_.cell_pitch + 0.5 * model_.cell_size;
   std::vector<cv::Point2d> outside, margins;
-  for (int k = 0; k < 9; ++k) {
+  for (int k = 0; k < 9 && params_.edge_weight > 0; ++k) {
     if (!visible[k]) continue;
     const int r = k / 3, c = k % 3;
     std::vector<cv::Point2d> outwards;  // one pitch outwards from cell k

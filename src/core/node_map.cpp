@@ -12,17 +12,11 @@
 #include <set>
 #include <sstream>
 
+#include "yaml_location.h"
+
 namespace ground_node_localization {
 
 namespace {
-
-std::string formatError(const std::string& file, int line, const std::string& reason) {
-  std::ostringstream out;
-  out << file << ":" << line << ": " << reason;
-  return out.str();
-}
-
-int lineOf(const YAML::Node& node) { return node.Mark().line + 1; }
 
 // Bounds of the coordinates: a site, not a continent (1000 km), and a yaw in radians. Beyond
 // them a number is a typo or a unit error, double precision no longer resolves millimetres, and

@@ -4,19 +4,12 @@
 
 #include <algorithm>
 #include <regex>
-#include <sstream>
+
+#include "yaml_location.h"
 
 namespace ground_node_localization {
 
 namespace {
-
-std::string at(const std::string& file, int line, const std::string& reason) {
-  std::ostringstream out;
-  out << file << ":" << line << ": " << reason;
-  return out.str();
-}
-
-int lineOf(const YAML::Node& node) { return node.Mark().line + 1; }
 
 const char* typeName(ParamType type) {
   switch (type) {
@@ -116,13 +109,13 @@ std::vector<std::string> checkParamFile(const std::string& path, const ParamSche
   } catch (const YAML::BadFile&) {
     return {path + ": cannot read the parameter file"};
   } catch (const YAML::ParserException& e) {
-    return {at(path, e.mark.line + 1, "does not parse as YAML: " + e.msg)};
+    return {formatError(path, e.mark.line + 1, "does not parse as YAML: " + e.msg)};
   } catch (const YAML::Exception& e) {
     return {path + ": does not parse as YAML: " + e.what()};
   }
   if (root.IsNull()) return errors;
   if (!root.IsMap())
-    return {at(path, lineOf(root), "the top level must be a map keyed by nodelet name (" + joined(namesOf(schema)) + ")")};
+    return {formatError(path, lineOf(root), "the top level must be a map keyed by nodelet name (" + joined(namesOf(schema)) + ")")};
   for (const auto& section_kv : root) {
     const std::string section = section_kv.first.Scalar();
     const auto known = schema.find(section);
@@ -130,7 +123,7 @@ std::vector<std::string> checkParamFile(const std::string& path, const ParamSche
       std::string reason = "unknown nodelet '" + section + "' (the file's top-level keys are " + joined(namesOf(schema)) + ")";
       const std::string guess = closestName(section, namesOf(schema));
       if (!guess.empty()) reason += "; did you mean '" + guess + "'?";
-      errors.push_back(at(path, lineOf(section_kv.first), reason));
+      errors.push_back(formatError(path, lineOf(section_kv.first), reason));
       continue;
     }
     if (!check_sections.empty() &&
@@ -139,7 +132,7 @@ std::vector<std::string> checkParamFile(const std::string& path, const ParamSche
     const YAML::Node& params = section_kv.second;
     if (params.IsNull()) continue;
     if (!params.IsMap()) {
-      errors.push_back(at(path, lineOf(params), section + " must be a map of parameter: value"));
+      errors.push_back(formatError(path, lineOf(params), section + " must be a map of parameter: value"));
       continue;
     }
     std::vector<std::string> names;
@@ -149,12 +142,12 @@ std::vector<std::string> checkParamFile(const std::string& path, const ParamSche
       const auto type = known->second.params.find(key);
       if (type != known->second.params.end()) {
         const std::string error = typeError(section, key, type->second, p.second);
-        if (!error.empty()) errors.push_back(at(path, lineOf(p.second), error));
+        if (!error.empty()) errors.push_back(formatError(path, lineOf(p.second), error));
         continue;
       }
       const auto launch_arg = known->second.launch_args.find(key);
       if (launch_arg != known->second.launch_args.end()) {
-        errors.push_back(at(path, lineOf(p.first),
+        errors.push_back(formatError(path, lineOf(p.first),
                             section + "/" + key + " is set by the launch argument " + launch_arg->second +
                                 ", which overrides this file: give it there"));
         continue;
@@ -163,7 +156,7 @@ std::vector<std::string> checkParamFile(const std::string& path, const ParamSche
       const std::string guess = closestName(key, names);
       if (!guess.empty()) reason += "; did you mean '" + guess + "'?";
       reason += " (the parameters are in config/default_params.yaml)";
-      errors.push_back(at(path, lineOf(p.first), reason));
+      errors.push_back(formatError(path, lineOf(p.first), reason));
     }
   }
   return errors;

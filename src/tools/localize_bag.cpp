@@ -707,11 +707,9 @@ int main(int argc, char** argv) {
     const std::string detector_name = ros::names::append(ns, "node_detector");
     const std::string reader_name = ros::names::append(ns, "code_reader");
     const std::string estimator_name = ros::names::append(ns, "pose_estimator");
-    for (const std::string& stage : {detector_name, reader_name, estimator_name}) {
+    // The site's file was checked above (all sections), so the stages get no ~params_file to check again.
+    for (const std::string& stage : {detector_name, reader_name, estimator_name})
       ros::param::set(stage + "/node_map", node_map_path);
-      // Each stage checks the site's file at load, as under localization.launch (FILE:LINE, then no start).
-      if (!params_path.empty()) ros::param::set(stage + "/params_file", params_path);
-    }
     ros::param::set(estimator_name + "/tf_mode", tf_mode);
     // Compressed images go to NodeDetector as they are: it decodes them as live (image_transport compressed).
     ros::param::set(detector_name + "/image_transport", std::string(compressed ? "compressed" : "raw"));

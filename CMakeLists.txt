@@ -299,6 +299,8 @@ if(CATKIN_ENABLE_TESTING)
   gnl_short_output_name(${GNL_TEST_LOCALIZATION_BAG} test_localization_bag)
   add_dependencies(${GNL_TEST_LOCALIZATION_BAG} ${PROJECT_NAME}_gencfg ${PROJECT_NAME}_generate_messages_cpp)
   target_link_libraries(${GNL_TEST_LOCALIZATION_BAG} ${catkin_LIBRARIES})
+  # Built with the other tests (in parallel), not by the first rostest that runs it (alone, on one core).
+  add_dependencies(tests ${GNL_TEST_LOCALIZATION_BAG})
   add_bag_rostest(localization_bag test/localization_bag.test DEPENDENCIES ${GNL_TEST_LOCALIZATION_BAG} test_bags
     ARGS bag:=${TEST_BAG_DIR}/standing.bag node_map:=${TEST_BAG_DIR}/standing_nodes.yaml)
   add_bag_rostest(pose_rate_bag test/pose_rate_bag.test DEPENDENCIES test_bags
@@ -331,10 +333,11 @@ if(CATKIN_ENABLE_TESTING)
       set(extra_args min_nees:=0.2)
     endif()
     if(scenario STREQUAL "partial")
-      # Fixes on frames with 5 to 8 cells of a node visible: goal 0.8 (issue 13), measured 0.36 (5 / 14).
-      # A partial node's fix turns the heading more than a whole one's (fewer cells): after a gap tf map -> vest
-      # is off by up to 7 cm at the next fix, which map -> odom corrects by up to 12 cm (measured).
-      set(extra_args min_partial_fix_fraction:=0.2 tf_fix_tolerance_m:=0.08 max_correction_step_m:=0.15)
+      # Fixes on frames with 5 to 8 cells of a node visible: goal 0.8 (issue 13), measured 0.29 - 0.43 (4 - 6 / 14)
+      # live: half of them are one far, oblique node under a pallet edge whose verification is on a knife edge.
+      # A partial node's fix turns the heading more than a whole one's (fewer cells): after a gap map -> odom
+      # corrects by up to 12 cm at the next fix (measured).
+      set(extra_args min_partial_fix_fraction:=0.2 max_correction_step_m:=0.15)
     endif()
     add_bag_rostest(fusion_bag_${scenario} test/fusion_bag.test DEPENDENCIES ${GNL_TEST_LOCALIZATION_BAG} test_bags
       ARGS scenario:=${scenario} min_fix_fraction:=${fix_fraction} ${extra_args} dir:=${TEST_BAG_DIR})

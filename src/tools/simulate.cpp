@@ -7,8 +7,10 @@
 #include <chrono>
 #include <cmath>
 #include <ctime>
+#include <time.h>
 #include <cstdio>
 #include <fstream>
+#include <future>
 #include <iostream>
 #include <map>
 #include <memory>
@@ -86,6 +88,7 @@ struct Options {
   bool plant_start = false;
   bool occluders = false;  // --occluders: shoes and pallets over the floor (bag mode)
   int workers = 0;  // --workers N >= 1: a fleet bag (simulate_fleet.h); 0: the plain layout
+  int threads = 2;  // --threads: bag frames rendered at once (the bytes do not depend on it)
 };
 
 namespace po = ground_node_localization::tool_options::po;
@@ -129,7 +132,7 @@ Options parse(int argc, char** argv) {
   Options o;
   bool exact = false, no_decode_stats = false, no_rack_shadows = false, no_racks = false;
   long long seed = static_cast<long long>(o.seed), count = o.count, width = o.width, height = o.height;
-  long long plant_misreads = o.plant_misreads, workers = 0;
+  long long plant_misreads = o.plant_misreads, workers = 0, threads = o.threads;
   // Degrees on the command line, radians in the options: converted below when given.
   double survey_deg = o.warehouse.survey_yaw_sigma_rad / kDeg, mount_deg = o.mount_error_rad / kDeg;
   double vo_heading_deg = o.odometry.heading_random_walk / kDeg;
@@ -211,6 +214,9 @@ Options parse(int argc, char** argv) {
       ("workers", rangedInteger(&workers, 1, 99, "workers")->value_name("N"),
        "(bag mode) N workers walk the warehouse at once, each in its namespace with prefixed frames (worker_01/...) "
        "and FILE_worker_01_truth.csv (simulate_fleet.h); without it one worker in the plain layout")
+      ("threads", rangedInteger(&threads, 1, 64, "threads")->value_name("N")->default_value(threads),
+       "(bag mode) frames rendered at once, each thread with a renderer of its own; a frame's pixels depend on its "
+       "seed only, so the bag's bytes are the same for every N")
       ("no-decode-stats", po::bool_switch(&no_decode_stats), "skip the libdmtx pass of the statistics")
       ("quiet", po::bool_switch(&o.quiet), "no progress line");
   const po::variables_map values =
@@ -222,6 +228,7 @@ Options parse(int argc, char** argv) {
   o.height = static_cast<int>(height);
   o.plant_misreads = static_cast<int>(plant_misreads);
   o.workers = static_cast<int>(workers);
+  o.threads = static_cast<int>(threads);
   o.decode_stats = !no_decode_stats;
   o.floor.shadows = !no_rack_shadows;
   o.warehouse.racks = !no_racks;
@@ -352,7 +359,7 @@ struct RunContext {
   std::unique_ptr<sim::Renderer> renderer;
   sim::RunStatistics statistics;
   double render_seconds = 0;      // wall clock
-  double render_cpu_seconds = 0;  // CPU time of this (single-threaded) process
+  double render_cpu_seconds = 0;  // CPU time of the rendering threads, summed
   std::vector<std::pair<std::string, double>> stage_ms_sum;
   long long sub_exposures = 0;
   int rendered = 0;
@@ -365,20 +372,48 @@ std::vector<sim::NodeInView> wholeNodes(const std::vector<sim::NodeInView>& node
   return out;
 }
 
-sim::RenderedFrame renderCounted(RunContext& run, const sim::ExposurePath& path, std::uint64_t frame_seed,
-                                 const std::vector<sim::FloorOccluder>& occluders = {}) {
+// One rendered frame with what it cost: wall and CPU time of the thread that rendered it.
+struct TimedFrame {
+  sim::RenderedFrame frame;
+  double wall_s = 0.0, cpu_s = 0.0;
+};
+
+double threadCpuSeconds() {
+  timespec t{};
+  clock_gettime(CLOCK_THREAD_CPUTIME_ID, &t);
+  return static_cast<double>(t.tv_sec) + 1e-9 * static_cast<double>(t.tv_nsec);
+}
+
+TimedFrame renderTimed(const sim::Renderer& renderer, const sim::ImagingConditions& conditions,
+                       const sim::ExposurePath& path, std::uint64_t frame_seed,
+                       const std::vector<sim::FloorOccluder>& occluders) {
+  TimedFrame out;
   const auto a = std::chrono::steady_clock::now();
-  const std::clock_t cpu = std::clock();
-  sim::RenderedFrame frame = run.renderer->render(path, run.scenario.conditions, frame_seed, occluders);
-  run.render_cpu_seconds += static_cast<double>(std::clock() - cpu) / CLOCKS_PER_SEC;
-  run.render_seconds += std::chrono::duration<double>(std::chrono::steady_clock::now() - a).count();
+  const double cpu = threadCpuSeconds();
+  out.frame = renderer.render(path, conditions, frame_seed, occluders);
+  out.cpu_s = threadCpuSeconds() - cpu;
+  out.wall_s = std::chrono::duration<double>(std::chrono::steady_clock::now() - a).count();
+  return out;
+}
+
+// Adds a frame's cost to the run's figures; `wall_s`: the wall time it added to the run.
+void account(RunContext& run, const TimedFrame& timed, double wall_s) {
+  const sim::RenderedFrame& frame = timed.frame;
+  run.render_cpu_seconds += timed.cpu_s;
+  run.render_seconds += wall_s;
   ++run.rendered;
   run.sub_exposures += frame.sub_exposures;
   if (run.stage_ms_sum.empty())
     for (const auto& stage : frame.stage_ms) run.stage_ms_sum.emplace_back(stage.first, 0.0);
   for (std::size_t i = 0; i < frame.stage_ms.size() && i < run.stage_ms_sum.size(); ++i)
     run.stage_ms_sum[i].second += frame.stage_ms[i].second;
-  return frame;
+}
+
+sim::RenderedFrame renderCounted(RunContext& run, const sim::ExposurePath& path, std::uint64_t frame_seed,
+                                 const std::vector<sim::FloorOccluder>& occluders = {}) {
+  TimedFrame timed = renderTimed(*run.renderer, run.scenario.conditions, path, frame_seed, occluders);
+  account(run, timed, timed.wall_s);
+  return std::move(timed.frame);
 }
 
 void addStatistics(RunContext& run, const sim::RenderedFrame& frame, const std::vector<sim::NodeInView>& whole) {
@@ -496,18 +531,58 @@ void runBag(RunContext& run) {
   std::size_t next_odometry = 0;
   Progress progress(o.quiet, frames);
   const sensor_msgs::CameraInfo info_template = cameraInfoMsg(run.calibrated);
+  // What frame k is rendered from: its exposure path, the occluders over the floor then, its seed.
+  struct FrameJob {
+    double mid = 0.0;
+    sim::ExposurePath path;
+    std::vector<sim::FloorOccluder> occluders;
+    std::uint64_t seed = 0;
+  };
+  const auto frameJob = [&](int k) {
+    FrameJob job;
+    const double start = k / o.rate_hz;
+    job.mid = start + 0.5 * exposure_s;
+    job.path = [&walk, start, exposure_s](double f) { return walk.cameraInMap(start + f * exposure_s); };
+    job.occluders = pallets;
+    if (o.occluders) {
+      const std::vector<sim::FloorOccluder> feet = walk.feetAt(job.mid);
+      job.occluders.insert(job.occluders.end(), feet.begin(), feet.end());
+    }
+    job.seed = sim::mixSeed(o.seed, 0xf7a3, k);
+    return job;
+  };
+  // --threads: frames k .. k + N - 1 render at once, each thread on a renderer of its own (a Renderer is
+  // not thread-safe: its sticker cache); they are written in order on this thread.
+  std::vector<std::unique_ptr<sim::Renderer>> renderers;
+  for (int t = 1; t < o.threads; ++t)
+    renderers.push_back(std::make_unique<sim::Renderer>(run.warehouse, run.optics, o.floor));
+  std::vector<TimedFrame> batch;
   for (int k = 0; k < frames; ++k) {
-    const double start = k / o.rate_hz, mid = start + 0.5 * exposure_s;
+    const int slot = k % o.threads;
+    if (slot == 0) {
+      const int count = std::min(o.threads, frames - k);
+      std::vector<FrameJob> jobs;
+      for (int i = 0; i < count; ++i) jobs.push_back(frameJob(k + i));
+      const auto batch_start = std::chrono::steady_clock::now();
+      std::vector<std::future<TimedFrame>> others;
+      for (int i = 1; i < count; ++i)
+        others.push_back(std::async(std::launch::async, [&, i] {
+          return renderTimed(*renderers[i - 1], run.scenario.conditions, jobs[i].path, jobs[i].seed, jobs[i].occluders);
+        }));
+      batch.clear();
+      batch.push_back(renderTimed(*run.renderer, run.scenario.conditions, jobs[0].path, jobs[0].seed, jobs[0].occluders));
+      for (auto& other : others) batch.push_back(other.get());
+      const double batch_wall_s = std::chrono::duration<double>(std::chrono::steady_clock::now() - batch_start).count();
+      for (const TimedFrame& timed : batch) account(run, timed, batch_wall_s / count);
+    }
+    const FrameJob job = frameJob(k);
+    const double mid = job.mid;
+    const sim::ExposurePath& path = job.path;
+    const std::vector<sim::FloorOccluder>& occluders = job.occluders;
     // Odometry (and truth at its stamps) up to this image, in time order.
     while (next_odometry < odometry.size() && odometry[next_odometry].t_s <= mid)
       writeOdometry(odometry[next_odometry++]);
-    const sim::ExposurePath path = [&](double f) { return walk.cameraInMap(start + f * exposure_s); };
-    std::vector<sim::FloorOccluder> occluders = pallets;
-    if (o.occluders) {
-      const std::vector<sim::FloorOccluder> feet = walk.feetAt(mid);
-      occluders.insert(occluders.end(), feet.begin(), feet.end());
-    }
-    const sim::RenderedFrame frame = renderCounted(run, path, sim::mixSeed(o.seed, 0xf7a3, k), occluders);
+    const sim::RenderedFrame& frame = batch[static_cast<std::size_t>(slot)].frame;
     const ros::Time stamp = stampAt(mid);
     sensor_msgs::Image image;
     image.header.stamp = stamp;

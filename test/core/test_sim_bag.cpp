@@ -65,7 +65,8 @@ class SimBag : public ::testing::Test {
     dir_ = mkdtemp(pattern);
     const std::string common = "--scenario slow --seed 5 --duration 3 --width 320 --height 256 --focal 600 --quiet";
     exit_a_ = run(common + " --out " + dir_ + "/a.bag", dir_ + "/a.out", dir_ + "/a.err");
-    exit_b_ = run(common + " --out " + dir_ + "/b.bag", dir_ + "/b.out", dir_ + "/b.err");
+    // b renders one frame at a time, a two at once (the default --threads): the same bytes either way.
+    exit_b_ = run(common + " --threads 1 --out " + dir_ + "/b.bag", dir_ + "/b.out", dir_ + "/b.err");
   }
   static void TearDownTestSuite() { std::system(("rm -rf " + dir_).c_str()); }
 
@@ -240,7 +241,7 @@ TEST_F(SimBag, NodeMapAndTruthCsvBesideTheBag) {
   EXPECT_NE(out.find("frames/s"), std::string::npos) << out;
 }
 
-TEST_F(SimBag, SameSeedSameBytes) {
+TEST_F(SimBag, SameSeedSameBytesWhateverTheThreadCount) {
   ASSERT_EQ(exit_a_, 0);
   ASSERT_EQ(exit_b_, 0);
   const std::string a = readFile(dir_ + "/a.bag"), b = readFile(dir_ + "/b.bag");

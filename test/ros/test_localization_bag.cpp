@@ -105,6 +105,7 @@ class BagRun {
   void onPose(const geometry_msgs::PoseWithCovarianceStampedConstPtr& msg) {
     std::lock_guard<std::mutex> lock(mutex_);
     poses_.push_back(msg);
+    pose_received_[msg->header.stamp.toNSec()] = ros::Time::now();
   }
   void onCandidates(const geometry_msgs::PoseArrayConstPtr& msg) {
     std::lock_guard<std::mutex> lock(mutex_);
@@ -132,6 +133,7 @@ class BagRun {
   std::map<uint64_t, geometry_msgs::Pose> truth_;  // by stamp, ns
   std::vector<ros::Time> image_stamps_;
   std::vector<geometry_msgs::PoseWithCovarianceStampedConstPtr> poses_;
+  std::map<uint64_t, ros::Time> pose_received_;  // by the pose's stamp (ns): when it arrived here (sim time)
   std::vector<ground_node_localization::NodeDetectionConstPtr> detections_;
   std::vector<ros::Time> odometry_stamps_;
   std::map<uint64_t, geometry_msgs::PoseArrayConstPtr> candidates_;  // by stamp, ns
@@ -162,7 +164,9 @@ TEST(LocalizationBag, PoseMatchesGroundTruth) {
       << run.detections_.size() << " NodeDetection messages for " << run.image_stamps_.size() << " images";
   for (const auto& d : run.detections_) {
     // No node: a reason says why; a node but no pose (unknown, unoriented, held back): a reason too.
-    if (!d->has_node) EXPECT_FALSE(d->reason.empty());
+    if (!d->has_node) {
+      EXPECT_FALSE(d->reason.empty());
+    }
     EXPECT_EQ(d->stage_names.size(), d->stage_ms.size());
   }
   EXPECT_GE(static_cast<int>(run.poses_.size()), min_fixes);
@@ -343,7 +347,9 @@ TEST(LocalizationBag, FusionOnDriftingWalk) {
   const std::string cells_csv = pnh.param<std::string>("cells_csv", "");
   const double min_partial_fix_fraction = pnh.param("min_partial_fix_fraction", -1.0);  // < 0: not judged
   const auto visible_cells = readCellsCsv(cells_csv);
-  if (min_partial_fix_fraction >= 0) ASSERT_FALSE(visible_cells.empty()) << "no rows in '" << cells_csv << "'";
+  if (min_partial_fix_fraction >= 0) {
+    ASSERT_FALSE(visible_cells.empty()) << "no rows in '" << cells_csv << "'";
+  }
   for (auto frame = truth_nodes.begin(); frame != truth_nodes.end();) {
     const auto cells = visible_cells.find(frame->first);
     if (cells != visible_cells.end())
@@ -459,24 +465,52 @@ TEST(LocalizationBag, FusionOnDriftingWalk) {
   double tf_worst = 0.0, max_correction_step = 0.0;
   ros::Time max_correction_stamp;
   const double fix_tolerance_m = pnh.param("tf_fix_tolerance_m", 0.05);
+  // tf map -> odom is stamped ahead by transform_tolerance at tf_rate (amcl style), so tf at image stamp t
+  // shows the corrections known about transform_tolerance before t: a fix enters tf at its arrival plus
+  // this delay, and until then the drift since the fix before it still counts.
+  const double correction_delay_s = pnh.param("tf_correction_delay_s", 0.15);
   const double scale_error = 0.02, heading_rw = 0.3 * M_PI / 180.0;
   if (!run.poses_.empty()) {
+    // The fixes by the image stamp from which tf shows them: (visible from, fix stamp).
+    std::vector<std::pair<ros::Time, ros::Time>> fixes_in_tf;
+    for (const auto& p : run.poses_) {
+      const auto received = run.pose_received_.find(p->header.stamp.toNSec());
+      const ros::Time arrived = received != run.pose_received_.end() ? received->second : p->header.stamp;
+      fixes_in_tf.emplace_back(std::max(arrived, p->header.stamp) + ros::Duration(correction_delay_s),
+                               p->header.stamp);
+    }
+    std::sort(fixes_in_tf.begin(), fixes_in_tf.end());
+    std::size_t next_fix_in_tf = 0;
+    // Path of the truth from each image stamp on, to measure the drift since a fix's own stamp.
+    std::map<uint64_t, double> path_at;  // by image stamp (ns): truth path length from the first image, m
+    {
+      double path = 0.0;
+      const geometry_msgs::Pose* before = nullptr;
+      for (const ros::Time& stamp : run.image_stamps_) {
+        const auto truth = run.truth_.find(stamp.toNSec());
+        if (truth == run.truth_.end()) continue;
+        if (before) path += std::hypot(truth->second.position.x - before->position.x,
+                                       truth->second.position.y - before->position.y);
+        before = &truth->second;
+        path_at[stamp.toNSec()] = path;
+      }
+    }
+    const auto pathAt = [&](const ros::Time& t) {
+      const auto at = path_at.lower_bound(t.toNSec());
+      return at == path_at.end() ? (path_at.empty() ? 0.0 : path_at.rbegin()->second) : at->second;
+    };
     ros::Time last_fix = run.poses_.front()->header.stamp;
-    double path_since_fix = 0.0;
-    const geometry_msgs::Pose* previous_truth = nullptr;
     bool have_previous_correction = false;
     geometry_msgs::Transform previous_correction;
     for (const ros::Time& stamp : run.image_stamps_) {
       const auto truth = run.truth_.find(stamp.toNSec());
       if (truth == run.truth_.end()) continue;
-      if (previous_truth)
-        path_since_fix += std::hypot(truth->second.position.x - previous_truth->position.x,
-                                     truth->second.position.y - previous_truth->position.y);
-      previous_truth = &truth->second;
-      if (pose_stamps.count(stamp.toNSec())) {
-        last_fix = stamp;
-        path_since_fix = 0.0;
+      // The newest fix tf shows by now; the drift counts from that fix's stamp.
+      while (next_fix_in_tf < fixes_in_tf.size() && fixes_in_tf[next_fix_in_tf].first <= stamp) {
+        last_fix = std::max(last_fix, fixes_in_tf[next_fix_in_tf].second);
+        ++next_fix_in_tf;
       }
+      const double path_since_fix = std::max(0.0, pathAt(stamp) - pathAt(last_fix));
       if (stamp < run.poses_.front()->header.stamp + ros::Duration(0.5)) continue;
       ++tf_frames;
       geometry_msgs::TransformStamped t, correction;
@@ -498,7 +532,7 @@ TEST(LocalizationBag, FusionOnDriftingWalk) {
       if (e > bound) {
         ++tf_over_bound;
         ADD_FAILURE() << "tf map -> vest " << e << " m off at " << stamp << " (bound " << bound << " m, "
-                      << path_since_fix << " m since the fix)";
+                      << path_since_fix << " m since the fix at " << last_fix << " that tf shows by then)";
       }
       if (have_previous_correction) {
         const double step = std::hypot(correction.transform.translation.x - previous_correction.translation.x,

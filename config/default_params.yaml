@@ -70,7 +70,7 @@ code_reader:
   refine_edges: true  # finish the sub-pixel refinement on the cells' edges (else darkness centroid)
   refine_window: 0.8  # sub-pixel refinement window, fraction of the cell pitch [0.3, 1.0]
   oblique_stretch: 1.0  # when no grid is found upright, search the region once more stretched vertically by this factor: nodes seen at a slant of about 1 / it (2.5: slants of 0.25 - 0.55, as when crouching); 1: upright only (opt-in until a planted-sticker acceptance seen with 2.5 is understood) [1.0, 4.0]
-  edge_weight: 0.0  # verification: weight of the sticker's edge in the lattice score (its white margin past the outer cells, and the floor one pitch beyond them, where no cell answers); a lattice one pitch off puts the margin on the floor or those places on real cells (0: not scored; 1 is opt-in: with it the live fusion_bag_partial rostest lost a far, oblique node half under a pallet edge in 5 of 11 runs, README Known limits) [0.0, 2.0]
+  edge_weight: 0.0  # verification: weight of the sticker's edge in the lattice score (its white margin past the outer cells, and the floor one pitch beyond them, where no cell answers); a lattice one pitch off puts the margin on the floor or those places on real cells (0: not scored; 1 is opt-in: with it the live fusion_bag_partial rostest lost a far, oblique node half under a pallet edge in 5 of 12 runs, README Known limits) [0.0, 2.0]
 
 pose_estimator:
   # --- identification

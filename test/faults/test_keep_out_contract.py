@@ -18,6 +18,7 @@ one-line summary on stdout. Tolerances are the test's private parameters (fault.
 Python 3.8 features only (Debian's /usr/bin/python3 runs it).
 """
 import bisect
+import collections
 import json
 import math
 import os
@@ -152,6 +153,11 @@ class Run(object):
         self.detections = []    # dict(r, lap, seg, stamp, decoded, node_id)
         self.diagnostics = []   # dict(r, lap, seg, level, message)
         self.clock_gap_max_s = 0.0  # longest wall time between two /clock callbacks of this node
+        # (wall time, wall gap, sim step) of the /clock callbacks of the last second: right after this judge
+        # was starved, or the player stalled and its clock jumped, the judge's clock may trail the
+        # publisher's by as much (a backlog of /clock messages is handled at once).
+        self.recent_clock = collections.deque()
+        self.last_clock_sim = None
         self.before_clock = 0   # messages received before this node's clock ran (not judged)
         self.tf_messages = 0
         self.tf_non_finite = []
@@ -205,7 +211,10 @@ class KeepOutContract(unittest.TestCase):
                     return
                 # How far this node's own clock may trail the player's: the wall time since its last
                 # /clock (sent at 100 Hz); a starved judge must not call a zone "stamped ahead" for it.
-                lag = time.time() - run.last_clock_wall if run.last_clock_wall is not None else 0.0
+                wall = time.time()
+                lag = wall - run.last_clock_wall if run.last_clock_wall is not None else 0.0
+                for _, gap, step in run.recent_clock:
+                    lag = max(lag, gap, step)
                 run.keep_out.append(dict(r=r, lap=run.lap, seg=run.segment, stamp=msg.header.stamp.to_sec(),
                                          pts=[(p.x, p.y) for p in msg.polygon.points], clock_lag=lag))
 
@@ -268,7 +277,13 @@ class KeepOutContract(unittest.TestCase):
                     # rosbag play sends /clock at 100 Hz: a long gap here means this judge was starved
                     # of CPU, and its receipt times (hence "fresh") are then late by as much.
                     run.clock_gap_max_s = max(run.clock_gap_max_s, wall - run.last_clock_wall)
+                sim = msg.clock.to_sec()
+                if run.last_clock_wall is not None and run.last_clock_sim is not None:
+                    run.recent_clock.append((wall, wall - run.last_clock_wall, max(0.0, sim - run.last_clock_sim)))
+                while run.recent_clock and wall - run.recent_clock[0][0] > 1.0:
+                    run.recent_clock.popleft()
                 run.last_clock_wall = wall
+                run.last_clock_sim = sim
 
         def on_debug(msg):
             with run.lock:

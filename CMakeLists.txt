@@ -254,14 +254,6 @@ if(CATKIN_ENABLE_TESTING)
     file(WRITE ${_wrapper} "<launch>\n  <!-- written by CMakeLists.txt (add_bag_rostest): ${test_file} with this build's files -->\n"
                            "  <include file=\"${CMAKE_CURRENT_SOURCE_DIR}/${test_file}\">\n${_args}  </include>\n</launch>\n")
     add_rostest(${_wrapper} DEPENDENCIES ${_bag_DEPENDENCIES})
-    # A rostest that depends on a LATE bag (or other late target) runs after those are rendered.
-    get_property(_late GLOBAL PROPERTY GNL_LATE_TARGETS)
-    foreach(_d ${_bag_DEPENDENCIES})
-      if(_d IN_LIST _late)
-        set_property(GLOBAL APPEND PROPERTY GNL_LATE_ROSTESTS ${name})
-        break()
-      endif()
-    endforeach()
   endfunction()
 
   add_rostest(test/node_map.test)
@@ -276,44 +268,31 @@ if(CATKIN_ENABLE_TESTING)
   if(GNL_TEST_BAG_DIR)
     set(TEST_BAG_DIR ${GNL_TEST_BAG_DIR})
   endif()
-  # Each bag is a target of its own, PROJECT_test_bag_NAME, which the rostests that play it depend on.
-  # LATE bags are not part of `tests`: scripts/test renders them at nice 19 while the tests that need
-  # only the others run (CI: the rostests play bags in real time and leave most of the CPU idle), then
-  # runs the rostests that depend on them (late_rostests.txt, written below, names those).
   set(TEST_BAGS)
-  set_property(GLOBAL PROPERTY GNL_LATE_TARGETS "")
   function(add_test_bag name scenario seed duration_s)
-    cmake_parse_arguments(_tb "LATE" "" "" ${ARGN})
-    set(_target ${PROJECT_NAME}_test_bag_${name})
     if(GNL_TEST_BAG_DIR)
-      add_custom_target(${_target})  # another tree's bag: nothing to render here
       return()
     endif()
     add_custom_command(OUTPUT ${TEST_BAG_DIR}/${name}.bag
       COMMAND ${CMAKE_COMMAND} -E make_directory ${TEST_BAG_DIR}
       COMMAND $<TARGET_FILE:${GNL_SIMULATE}> --scenario ${scenario} --seed ${seed} --duration ${duration_s}
-              --out ${TEST_BAG_DIR}/${name}.bag --quiet --no-decode-stats ${_tb_UNPARSED_ARGUMENTS}
+              --out ${TEST_BAG_DIR}/${name}.bag --quiet --no-decode-stats ${ARGN}
       DEPENDS ${GNL_SIMULATE}
       COMMENT "Rendering test bag ${name} (${scenario}, seed ${seed}, ${duration_s} s)" VERBATIM)
-    add_custom_target(${_target} DEPENDS ${TEST_BAG_DIR}/${name}.bag)
-    if(_tb_LATE)
-      set_property(GLOBAL APPEND PROPERTY GNL_LATE_TARGETS ${_target})
-    else()
-      add_dependencies(tests ${_target})
-    endif()
     set(TEST_BAGS ${TEST_BAGS} ${TEST_BAG_DIR}/${name}.bag PARENT_SCOPE)
   endfunction()
   add_test_bag(standing standing 3 12)
   # Walks whose codes mostly cannot be read, with the spec's odometry drift (issue 6).
   add_test_bag(fast fast 3 20)
-  add_test_bag(lowlight lowlight 4 20 LATE)
-  add_test_bag(mixed mixed 5 30 LATE)
-  add_test_bag(slow_planted slow 5 40 --plant-misreads 2 LATE)
+  add_test_bag(lowlight lowlight 4 20)
+  add_test_bag(mixed mixed 5 30)
+  add_test_bag(slow_planted slow 5 40 --plant-misreads 2)
   # Crouching (issue 13): the camera low and tilted, nodes near and oblique; tracking carries it.
-  add_test_bag(crouch crouch 6 20 LATE)
+  add_test_bag(crouch crouch 6 20)
   # Partial nodes (issue 13): the wearer's shoes and pallets over some nodes (simulate --occluders).
-  add_test_bag(partial fast 2 20 --occluders LATE)
-  add_custom_target(test_bags DEPENDS ${TEST_BAGS})  # all of them (the sanitizer trees play these)
+  add_test_bag(partial fast 2 20 --occluders)
+  add_custom_target(test_bags DEPENDS ${TEST_BAGS})
+  add_dependencies(tests test_bags)
 
   set(GNL_TEST_LOCALIZATION_BAG ${PROJECT_NAME}_test_localization_bag)
   catkin_add_executable_with_gtest(${GNL_TEST_LOCALIZATION_BAG} test/ros/test_localization_bag.cpp EXCLUDE_FROM_ALL)
@@ -322,18 +301,18 @@ if(CATKIN_ENABLE_TESTING)
   target_link_libraries(${GNL_TEST_LOCALIZATION_BAG} ${catkin_LIBRARIES})
   # Built with the other tests (in parallel), not by the first rostest that runs it (alone, on one core).
   add_dependencies(tests ${GNL_TEST_LOCALIZATION_BAG})
-  add_bag_rostest(localization_bag test/localization_bag.test DEPENDENCIES ${GNL_TEST_LOCALIZATION_BAG} ${PROJECT_NAME}_test_bag_standing
+  add_bag_rostest(localization_bag test/localization_bag.test DEPENDENCIES ${GNL_TEST_LOCALIZATION_BAG} test_bags
     ARGS bag:=${TEST_BAG_DIR}/standing.bag node_map:=${TEST_BAG_DIR}/standing_nodes.yaml)
-  add_bag_rostest(pose_rate_bag test/pose_rate_bag.test DEPENDENCIES ${PROJECT_NAME}_test_bag_standing
+  add_bag_rostest(pose_rate_bag test/pose_rate_bag.test DEPENDENCIES test_bags
     ARGS bag:=${TEST_BAG_DIR}/standing.bag node_map:=${TEST_BAG_DIR}/standing_nodes.yaml)
-  add_bag_rostest(fix_rate_bag test/fix_rate_bag.test DEPENDENCIES ${PROJECT_NAME}_test_bag_standing
+  add_bag_rostest(fix_rate_bag test/fix_rate_bag.test DEPENDENCIES test_bags
     ARGS bag:=${TEST_BAG_DIR}/standing.bag node_map:=${TEST_BAG_DIR}/standing_nodes.yaml)
-  add_bag_rostest(missing_mount_bag test/missing_mount_bag.test DEPENDENCIES ${PROJECT_NAME}_test_bag_standing
+  add_bag_rostest(missing_mount_bag test/missing_mount_bag.test DEPENDENCIES test_bags
     ARGS bag:=${TEST_BAG_DIR}/standing.bag node_map:=${TEST_BAG_DIR}/standing_nodes.yaml)
   # Zero-copy: the ImageAddressProbe nodelet in the pipeline's manager compares image buffer addresses.
-  add_bag_rostest(zero_copy_bag test/zero_copy_bag.test DEPENDENCIES ${PROJECT_NAME}_test_bag_standing
+  add_bag_rostest(zero_copy_bag test/zero_copy_bag.test DEPENDENCIES test_bags
     ARGS bag:=${TEST_BAG_DIR}/standing.bag node_map:=${TEST_BAG_DIR}/standing_nodes.yaml)
-  add_bag_rostest(reconfigure_bag test/reconfigure_bag.test DEPENDENCIES ${GNL_TEST_LOCALIZATION_BAG} ${PROJECT_NAME}_test_bag_standing
+  add_bag_rostest(reconfigure_bag test/reconfigure_bag.test DEPENDENCIES ${GNL_TEST_LOCALIZATION_BAG}
     ARGS bag:=${TEST_BAG_DIR}/standing.bag node_map:=${TEST_BAG_DIR}/standing_nodes.yaml)
   # Odometry fusion on drifting walks; the fix-rate goals of issue 6 per scenario, one test each
   # (fusion_bag_SCENARIO).
@@ -360,18 +339,17 @@ if(CATKIN_ENABLE_TESTING)
       # corrects by up to 12 cm at the next fix (measured).
       set(extra_args min_partial_fix_fraction:=0.2 max_correction_step_m:=0.15)
     endif()
-    add_bag_rostest(fusion_bag_${scenario} test/fusion_bag.test DEPENDENCIES ${GNL_TEST_LOCALIZATION_BAG}
-                    ${PROJECT_NAME}_test_bag_${scenario}
+    add_bag_rostest(fusion_bag_${scenario} test/fusion_bag.test DEPENDENCIES ${GNL_TEST_LOCALIZATION_BAG} test_bags
       ARGS scenario:=${scenario} min_fix_fraction:=${fix_fraction} ${extra_args} dir:=${TEST_BAG_DIR})
   endforeach()
-  add_bag_rostest(keep_out_bag test/keep_out_bag.test DEPENDENCIES ${GNL_TEST_LOCALIZATION_BAG} ${PROJECT_NAME}_test_bag_fast
+  add_bag_rostest(keep_out_bag test/keep_out_bag.test DEPENDENCIES ${GNL_TEST_LOCALIZATION_BAG} test_bags
     ARGS bag:=${TEST_BAG_DIR}/fast.bag node_map:=${TEST_BAG_DIR}/fast_nodes.yaml)
-  add_bag_rostest(no_odometry_bag test/no_odometry_bag.test DEPENDENCIES ${GNL_TEST_LOCALIZATION_BAG} ${PROJECT_NAME}_test_bag_standing
+  add_bag_rostest(no_odometry_bag test/no_odometry_bag.test DEPENDENCIES ${GNL_TEST_LOCALIZATION_BAG} test_bags
     ARGS bag:=${TEST_BAG_DIR}/standing.bag node_map:=${TEST_BAG_DIR}/standing_nodes.yaml)
-  add_bag_rostest(initial_pose_bag test/initial_pose_bag.test DEPENDENCIES ${GNL_TEST_LOCALIZATION_BAG} ${PROJECT_NAME}_test_bag_fast
+  add_bag_rostest(initial_pose_bag test/initial_pose_bag.test DEPENDENCIES ${GNL_TEST_LOCALIZATION_BAG} test_bags
     ARGS bag:=${TEST_BAG_DIR}/fast.bag node_map:=${TEST_BAG_DIR}/fast_nodes.yaml)
   # Load, run and unload the stages 20 times while a bag plays (issue 11); under ASan in the sanitizer runs.
-  add_bag_rostest(load_unload_bag test/load_unload_bag.test DEPENDENCIES ${PROJECT_NAME}_test_bag_fast
+  add_bag_rostest(load_unload_bag test/load_unload_bag.test DEPENDENCIES test_bags
     ARGS bag:=${TEST_BAG_DIR}/fast.bag node_map:=${TEST_BAG_DIR}/fast_nodes.yaml)
 endif()
 
@@ -385,12 +363,12 @@ install(TARGETS ${GNL_LOCALIZE_BAG} RUNTIME DESTINATION ${CATKIN_PACKAGE_BIN_DES
 catkin_install_python(PROGRAMS scripts/evaluate DESTINATION ${CATKIN_PACKAGE_BIN_DESTINATION})
 if(CATKIN_ENABLE_TESTING)
   # rostest: localize_bag under rostest's master on the standing test bag, checked against the truth.
-  add_bag_rostest(localize_bag test/localize_bag.test DEPENDENCIES ${GNL_LOCALIZE_BAG} ${PROJECT_NAME}_test_bag_standing
+  add_bag_rostest(localize_bag test/localize_bag.test DEPENDENCIES ${GNL_LOCALIZE_BAG} test_bags
     ARGS bag:=${TEST_BAG_DIR}/standing.bag node_map:=${TEST_BAG_DIR}/standing_nodes.yaml)
   # The same checks without rostest: localize_bag starts its own private rosmaster.
   catkin_run_tests_target(localize_bag standalone localize_bag_standalone.xml
     COMMAND "/usr/bin/python3 ${CMAKE_CURRENT_SOURCE_DIR}/test/ros/test_localize_bag.py --bag ${TEST_BAG_DIR}/standing.bag --node-map ${TEST_BAG_DIR}/standing_nodes.yaml --localize-bag $<TARGET_FILE:${GNL_LOCALIZE_BAG}> --params ${CMAKE_CURRENT_SOURCE_DIR}/test/data/trust_first_decoded_node.yaml --private-master --gtest_output=xml:${CATKIN_TEST_RESULTS_DIR}/${PROJECT_NAME}/localize_bag_standalone.xml"
-    DEPENDENCIES ${GNL_LOCALIZE_BAG} ${PROJECT_NAME}_test_bag_standing)
+    DEPENDENCIES ${GNL_LOCALIZE_BAG} test_bags)
 endif()
 # --- end localize_bag and evaluate ----------------------------------------------------------------
 
@@ -470,11 +448,11 @@ if(CATKIN_ENABLE_TESTING)
   # keeps at least 95 % of them and none is wrong (> 15 cm or 10 deg off the truth).
   catkin_run_tests_target(compressed_bag standalone compressed_bag_standalone.xml
     COMMAND "/usr/bin/python3 ${CMAKE_CURRENT_SOURCE_DIR}/test/ros/test_compressed_bag.py --raw ${TEST_BAG_DIR}/standing.bag --png ${GNL_COMPRESSED_BAG_DIR}/standing_png.bag --jpeg ${GNL_COMPRESSED_BAG_DIR}/standing_jpeg95.bag --node-map ${TEST_BAG_DIR}/standing_nodes.yaml --localize-bag $<TARGET_FILE:${GNL_LOCALIZE_BAG}> --params ${CMAKE_CURRENT_SOURCE_DIR}/test/data/trust_first_decoded_node.yaml --min-jpeg-fraction 0.95 --gtest_output=xml:${CATKIN_TEST_RESULTS_DIR}/${PROJECT_NAME}/compressed_bag_standalone.xml"
-    DEPENDENCIES ${GNL_LOCALIZE_BAG} ${PROJECT_NAME}_compressed_test_bags ${PROJECT_NAME}_test_bag_standing)
+    DEPENDENCIES ${GNL_LOCALIZE_BAG} ${PROJECT_NAME}_compressed_test_bags test_bags)
   # Live: the production launch with image_transport:=compressed on the PNG bag, the accuracy checks of
   # localization_bag (Debian has no compressed plugin: the NodeDetector's own decoding of /compressed).
   add_bag_rostest(localization_bag_compressed test/localization_bag.test
-    DEPENDENCIES ${GNL_TEST_LOCALIZATION_BAG} ${PROJECT_NAME}_compressed_test_bags ${PROJECT_NAME}_test_bag_standing
+    DEPENDENCIES ${GNL_TEST_LOCALIZATION_BAG} ${PROJECT_NAME}_compressed_test_bags test_bags
     ARGS bag:=${GNL_COMPRESSED_BAG_DIR}/standing_png.bag node_map:=${TEST_BAG_DIR}/standing_nodes.yaml
          image_transport:=compressed test_name:=localization_bag_compressed_accuracy)
   # localize_bag beside a running roscore of the test's own: that master's parameters and topics stay as
@@ -482,19 +460,5 @@ if(CATKIN_ENABLE_TESTING)
   # one line, a non-zero status and no private master left behind.
   catkin_run_tests_target(localize_bag live_master localize_bag_live_master.xml
     COMMAND "/usr/bin/python3 ${CMAKE_CURRENT_SOURCE_DIR}/test/ros/test_localize_bag_master.py --bag ${TEST_BAG_DIR}/standing.bag --node-map ${TEST_BAG_DIR}/standing_nodes.yaml --localize-bag $<TARGET_FILE:${GNL_LOCALIZE_BAG}> --gtest_output=xml:${CATKIN_TEST_RESULTS_DIR}/${PROJECT_NAME}/localize_bag_live_master.xml"
-    DEPENDENCIES ${GNL_LOCALIZE_BAG} ${PROJECT_NAME}_test_bag_standing)
-endif()
-
-# --- Late test bags (add_test_bag ... LATE, the fault bags) and the rostests that play them: scripts/test
-# renders the first while the other tests run, then runs the second (late_rostests.txt: their names, as
-# add_bag_rostest gave them, one per line).
-if(CATKIN_ENABLE_TESTING)
-  get_property(GNL_LATE_TARGETS GLOBAL PROPERTY GNL_LATE_TARGETS)
-  get_property(GNL_LATE_ROSTESTS GLOBAL PROPERTY GNL_LATE_ROSTESTS)
-  add_custom_target(${PROJECT_NAME}_late_test_bags)
-  if(GNL_LATE_TARGETS)
-    add_dependencies(${PROJECT_NAME}_late_test_bags ${GNL_LATE_TARGETS})
-  endif()
-  string(REPLACE ";" "\n" _late_rostests "${GNL_LATE_ROSTESTS}")
-  file(WRITE ${CMAKE_CURRENT_BINARY_DIR}/late_rostests.txt "${_late_rostests}\n")
+    DEPENDENCIES ${GNL_LOCALIZE_BAG} test_bags)
 endif()

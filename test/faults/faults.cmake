@@ -32,10 +32,6 @@ function(add_fault_case name walk)
   add_bag_rostest(fault_${name} test/faults/fault.test DEPENDENCIES fault_bags ARGS case:=${name} dir:=${FAULT_BAG_DIR})
 endfunction()
 
-# The fault bags are LATE (CMakeLists.txt, add_test_bag): scripts/test renders them while the other
-# tests run, and runs the fault cases after.
-set_property(GLOBAL APPEND PROPERTY GNL_LATE_TARGETS fault_bags)
-
 # The slow walk (seed 5): a decoded node every 2 s or so over its 40 s (99 decoded fixes on 600
 # frames with the current pipeline), so every fault is followed by decodable nodes.
 add_fault_walk(walk slow 5 40)
@@ -64,3 +60,4 @@ if(GNL_FULL_TESTS)
   add_fault_case(planted_start walk_planted_start)
 endif()
 add_custom_target(fault_bags DEPENDS ${FAULT_OUTPUTS})
+add_dependencies(tests fault_bags)

@@ -6,8 +6,6 @@
 #include <algorithm>
 #include <chrono>
 #include <cmath>
-#include <ctime>
-#include <time.h>
 #include <cstdio>
 #include <fstream>
 #include <future>
@@ -19,6 +17,7 @@
 #include <stdexcept>
 #include <string>
 #include <sys/stat.h>
+#include <time.h>
 #include <vector>
 
 #include <geometry_msgs/PoseStamped.h>
@@ -556,12 +555,13 @@ void runBag(RunContext& run) {
   std::vector<std::unique_ptr<sim::Renderer>> renderers;
   for (int t = 1; t < o.threads; ++t)
     renderers.push_back(std::make_unique<sim::Renderer>(run.warehouse, run.optics, o.floor));
+  std::vector<FrameJob> jobs;
   std::vector<TimedFrame> batch;
   for (int k = 0; k < frames; ++k) {
     const int slot = k % o.threads;
     if (slot == 0) {
       const int count = std::min(o.threads, frames - k);
-      std::vector<FrameJob> jobs;
+      jobs.clear();
       for (int i = 0; i < count; ++i) jobs.push_back(frameJob(k + i));
       const auto batch_start = std::chrono::steady_clock::now();
       std::vector<std::future<TimedFrame>> others;
@@ -575,7 +575,7 @@ void runBag(RunContext& run) {
       const double batch_wall_s = std::chrono::duration<double>(std::chrono::steady_clock::now() - batch_start).count();
       for (const TimedFrame& timed : batch) account(run, timed, batch_wall_s / count);
     }
-    const FrameJob job = frameJob(k);
+    const FrameJob& job = jobs[static_cast<std::size_t>(slot)];
     const double mid = job.mid;
     const sim::ExposurePath& path = job.path;
     const std::vector<sim::FloorOccluder>& occluders = job.occluders;

@@ -130,6 +130,8 @@ if(CATKIN_ENABLE_TESTING)
   target_link_libraries(${PROJECT_NAME}_test_sim_occluders ${PROJECT_NAME}_sim gtest_main)
   gnl_add_gtest(test_node_tracker test/core/test_node_tracker.cpp)
   target_link_libraries(${PROJECT_NAME}_test_node_tracker ${PROJECT_NAME}_sim gtest_main)
+  gnl_add_gtest(test_joint_pnp test/core/test_joint_pnp.cpp)
+  target_link_libraries(${PROJECT_NAME}_test_joint_pnp ${PROJECT_NAME}_sim gtest_main)
   gnl_add_gtest(test_sim_bag test/core/test_sim_bag.cpp)
   target_include_directories(${PROJECT_NAME}_test_sim_bag PRIVATE ${catkin_INCLUDE_DIRS})
   target_link_libraries(${PROJECT_NAME}_test_sim_bag ${PROJECT_NAME}_sim ${catkin_LIBRARIES} yaml-cpp gtest_main)
@@ -291,6 +293,8 @@ if(CATKIN_ENABLE_TESTING)
   add_test_bag(crouch crouch 6 20)
   # Partial nodes (issue 13): the wearer's shoes and pallets over some nodes (simulate --occluders).
   add_test_bag(partial fast 2 20 --occluders)
+  # Several nodes in view (issue 13): a denser node grid (0.5 m) puts two or three in the reference view.
+  add_test_bag(dense slow 3 14 --node-spacing 0.5)
   add_custom_target(test_bags DEPENDS ${TEST_BAGS})
   add_dependencies(tests test_bags)
 
@@ -319,7 +323,7 @@ if(CATKIN_ENABLE_TESTING)
   # slow_planted: each planted sticker's decoded id contradicts the estimate, which then publishes no pose
   # (keep-out contract rule 4, decoded_disagreement) until another decoded node agrees: about 2.5 s each at
   # walking pace; measured 79.4 %.
-  foreach(run fast:0.75 lowlight:0.75 mixed:0.5 slow_planted:0.75 crouch:0.85 partial:0.8)
+  foreach(run fast:0.75 lowlight:0.75 mixed:0.5 slow_planted:0.75 crouch:0.85 partial:0.8 dense:0.85)
     string(REPLACE ":" ";" parts ${run})
     list(GET parts 0 scenario)
     list(GET parts 1 fix_fraction)
@@ -338,6 +342,10 @@ if(CATKIN_ENABLE_TESTING)
       # A partial node's fix turns the heading more than a whole one's (fewer cells): after a gap map -> odom
       # corrects by up to 12 cm at the next fix (measured).
       set(extra_args min_partial_fix_fraction:=0.2 max_correction_step_m:=0.15)
+    endif()
+    if(scenario STREQUAL "dense")
+      # Poses from several nodes: measured 139 / 245 on a 20 s bag of the same walk (seed 3).
+      set(extra_args min_joint_fix_fraction:=0.3)
     endif()
     add_bag_rostest(fusion_bag_${scenario} test/fusion_bag.test DEPENDENCIES ${GNL_TEST_LOCALIZATION_BAG} test_bags
       ARGS scenario:=${scenario} min_fix_fraction:=${fix_fraction} ${extra_args} dir:=${TEST_BAG_DIR})

@@ -23,3 +23,8 @@ Code[] codes                           # every payload read, accepted or refused
 string[] stage_names
 float32[] stage_ms
 uint64 image_address                   # address of the pixel buffer processed (zero-copy check)
+# Several nodes in view: the other predicted nodes (region.joint_node_ids) whose grids were verified
+# where their predictions put them, for PoseEstimator's one PnP over all of them. Node i at i * 18, i * 9.
+int64[] joint_node_ids
+float32[] joint_lattice_px             # u0 v0 .. u8 v8 per node: cell centres, raw pixels, the node's cell order
+bool[] joint_cell_found                # 9 per node: which cells were measured

@@ -27,5 +27,7 @@ uint8 found_by                  # the path that gave the region, and the fix whe
 int32 predicted_node_id         # the node the prediction named (-1 when not tracked)
 string tracking_reason          # why the frame was not tracked ("" when it was)
 uint8 cells_used                # cells the pose was solved from (9; fewer for a partial node)
+int64[] joint_node_ids          # several nodes in view: the other map nodes whose cells went into the same PnP
+                                # (node_id's pose, relative to it; empty for a one-node fix)
 string[] stage_names
 float32[] stage_ms              # time per stage, same order

@@ -41,3 +41,14 @@ float32[2] blur_px                     # expected travel of a cell during the ex
 float32 gate_sigmas                    # the verified centre must lie within this many sigmas ...
 float32 gate_floor_px                  # ... with this floor on the spread (window_margin_px)
 int32 min_cells                        # cells a verified grid needs
+# Several nodes in view (tracked frames): the other predicted nodes that CodeReader verifies beside the
+# target, for one PnP over all of them (max_joint_nodes - 1 at most; empty otherwise). Node i's values
+# sit at i * 18 (cells), i * 4 (covariance, window), i * 2 (blur), i (the rest); gate and min_cells as
+# the target's.
+int64[] joint_node_ids
+float32[] joint_cells_px               # u0 v0 .. u8 v8 per node: predicted cell centres, raw pixels, its cell order
+float32[] joint_code_px
+float32[] joint_centre_covariance      # pixels^2, row-major 2 x 2 per node
+int32[] joint_window                   # x, y, width, height per node: raw pixels, unclipped
+float32[] joint_search_radius_px
+float32[] joint_blur_px                # expected travel of a cell during the exposure, raw pixels, 2 per node

@@ -49,6 +49,8 @@ struct TrackerParams {
   double height_sigma_m = 0.005;     ///< [0, 1] uncertainty of the camera's height above the floor at the anchor
                                      ///< (the fix's and the VO's); the VO's scale error on a height change adds
   double tilt_sigma_rad = 0.003;     ///< [0, 0.2] uncertainty of the odometry's roll and pitch (gravity)
+  int max_joint_nodes = 3;           ///< [1, 6] several nodes in view: this many (the target and the nearest
+                                     ///< others) are verified and solved in one PnP; 1: the target only
 
   std::string validate() const;
 };
@@ -103,6 +105,13 @@ struct TrackPrediction {
 TrackPrediction predictNodes(const TrackState& state, double stamp_s, const Pose& base_in_odom,
                              const Pose* base_in_odom_before, double before_dt_s, const Pose& camera_in_base,
                              const CameraModel& camera, const NodeMap& map, const TrackerParams& params);
+
+/// Several nodes in view: the indices (into prediction.nodes) of the other nodes to verify beside the
+/// target and solve with it, nearest first, at most max_joint_nodes - 1: each unambiguous, with at
+/// least min_cells cells in view and a window within max_window_fraction. Empty without a valid
+/// prediction.
+std::vector<int> jointNodeIndices(const TrackPrediction& prediction, const cv::Size& image_size,
+                                  const TrackerParams& params);
 
 /// The region of interest a predicted node gives to the later stages (focus measured on the image).
 NodeRoi roiFromPrediction(const cv::Mat& image, const PredictedNode& node, const NodeModel& model,

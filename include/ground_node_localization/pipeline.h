@@ -24,6 +24,7 @@ struct PipelineParams {
   CodeReaderParams reader;
   PoseEstimatorParams estimator;
   TrackerParams tracker;              ///< predict-then-verify, when process() is given a prediction
+  SurveyUncertainty survey;           ///< the node map's survey (a fix from several nodes weighs by it)
   bool undistort_full_frame = false;  ///< [bool] the paper's literal variant: remap the whole frame first
   bool decode_without_grid = false;   ///< [bool] search the whole ROI for codes when no grid was found (costs up
                                       ///< to reader.time_budget_ms on frames that cannot give a fix)

@@ -27,6 +27,7 @@
 #include "ground_node_localization/node_map.h"
 #include "ground_node_localization/node_model.h"
 #include "ground_node_localization/pipeline_types.h"
+#include "ground_node_localization/wearer_pose.h"
 
 namespace ground_node_localization {
 
@@ -71,6 +72,13 @@ struct GridDebug {
   std::array<float, 4> corner_std{};  ///< intensity std-dev of corner cells 0, 2, 6, 8 (in the chosen order)
 };
 
+/// Another map node verified in the same frame as the target (several nodes in view, node_tracker.h):
+/// its grid, labelled by its own prediction.
+struct OtherNodeGrid {
+  long long node_id = -1;
+  NodeGrid grid;
+};
+
 struct PoseResult {
   bool fix = false;                        ///< grid found and camera pose against the node computed
   FailureReason reason = FailureReason::kNone;
@@ -104,6 +112,14 @@ struct PoseResult {
   float flip_error_ratio = 0.0f;           ///< RMS of the rejected IPPE solution / RMS of the chosen one
   std::vector<DecodedCode> accepted_codes;
   std::vector<DecodedCode> refused_codes;  ///< including those refused here for their grid position
+  /// Several nodes in view (estimateJoint): the node camera_in_node is relative to (the predicted
+  /// target; -1 for a one-node fix) and the other map nodes whose cells went into the same PnP.
+  long long joint_target_id = -1;
+  std::vector<long long> joint_node_ids;
+  /// A joint fix: `covariance` holds the survey's share (every node's, the target's included; and so
+  /// does calibration_covariance, since it recurs), so the Localizer does not add the target's survey
+  /// again. false for a one-node fix, whose survey share the Localizer adds as the node's own.
+  bool survey_in_covariance = false;
   GridDebug grid;
   StageTimes times;                        ///< "grid", "orientation", "pnp"
 };
@@ -118,6 +134,18 @@ class PoseEstimator {
   /// CodeReader (may be null). Not thread-safe (one per thread).
   PoseResult estimate(const cv::Mat& image, const CameraModel& camera, const NodeGrid& grid,
                       const CodeReadResult* codes = nullptr);
+
+  /// Several nodes in view: `grid` is the predicted target's (`target_id`), labelled, and `others` the
+  /// other predicted nodes verified in the same frame. One PnP (generalised least squares from the
+  /// target's own fix: a node's cells are placed in the target's frame by the surveyed map, and move
+  /// together with its survey error, `survey`) uses every measured cell of all of them; a node whose
+  /// own reprojection RMS exceeds max_rms_px is left out. camera_in_node stays
+  /// relative to the target (the four turns about it), with the joint covariance and
+  /// survey_sensitivity. The one-node fix of estimate() is returned unchanged when no other node
+  /// fits, the grid is not in the target's cell order, or its codes name another node.
+  PoseResult estimateJoint(const cv::Mat& image, const CameraModel& camera, const NodeGrid& grid, long long target_id,
+                           const std::vector<OtherNodeGrid>& others, const SurveyUncertainty& survey,
+                           const CodeReadResult* codes = nullptr);
 
   const PoseEstimatorParams& params() const { return params_; }
 

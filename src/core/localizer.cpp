@@ -25,9 +25,14 @@ WearerPose wearerWithFirst(const PoseResult& vision, int first, const GroundNode
   cv::Matx66d rotate = cv::Matx66d::zeros();
   for (int r = 0; r < 3; ++r)
     for (int c = 0; c < 3; ++c) rotate(r, c) = rotate(r + 3, c + 3) = turn(r, c);
-  const cv::Matx66d covariance = rotate * vision.covariance * rotate.t();
-  const cv::Matx66d calibration = rotate * vision.calibration_covariance * rotate.t();
-  WearerPose out = wearerPoseInMap(reordered, covariance, node, floor_height, camera_in_base, survey, calibration);
+  // A fix from several nodes holds every node's survey share already (the target's included).
+  SurveyUncertainty node_survey = survey;
+  if (vision.survey_in_covariance) node_survey.position_sigma_m = node_survey.yaw_sigma_rad = 0.0;
+  const cv::Matx66d& camera_covariance = vision.covariance;
+  const cv::Matx66d& camera_recurring = vision.calibration_covariance;
+  const cv::Matx66d covariance = rotate * camera_covariance * rotate.t();
+  const cv::Matx66d calibration = rotate * camera_recurring * rotate.t();
+  WearerPose out = wearerPoseInMap(reordered, covariance, node, floor_height, camera_in_base, node_survey, calibration);
   const Pose camera_in_map = nodeInMap(node, floor_height) * reordered[0];
   addMountUncertainty(camera_in_map, camera_in_base, mount, &out.covariance);
   addMountUncertainty(camera_in_map, camera_in_base, mount, &out.recurring_covariance);
@@ -488,6 +493,12 @@ LocalizerResult Localizer::process(const LocalizerFrame& frame) {
 
   if (!node) {
     out.reason = out.disagreement ? "decoded_disagrees_with_odometry" : "node_unknown";
+    return out;
+  }
+  if (vision.joint_target_id >= 0 && node->id != vision.joint_target_id) {
+    // A fix from several nodes is the camera's pose against the predicted target; named otherwise, the
+    // other nodes' points were placed wrongly.
+    out.reason = "joint_fix_names_another_node";
     return out;
   }
   out.node_id = node->id;

@@ -83,6 +83,7 @@ std::string TrackerParams::validate() const {
   range("height_sigma_m", height_sigma_m, 0.0, 1.0);
   range("tilt_sigma_rad", tilt_sigma_rad, 0.0, 0.2);
   range("min_cells", min_cells, 4, 9);
+  range("max_joint_nodes", max_joint_nodes, 1, 6);
   return why.str();
 }
 
@@ -272,6 +273,21 @@ TrackPrediction predictNodes(const TrackState& state, double stamp_s, const Pose
   }
   (void)frame;
   out.valid = true;
+  return out;
+}
+
+std::vector<int> jointNodeIndices(const TrackPrediction& prediction, const cv::Size& image_size,
+                                  const TrackerParams& params) {
+  std::vector<int> out;
+  if (!prediction.valid || prediction.target < 0) return out;
+  const double frame_area = static_cast<double>(image_size.width) * image_size.height;
+  for (std::size_t i = 0; i < prediction.nodes.size(); ++i) {
+    if (static_cast<int>(out.size()) + 1 >= params.max_joint_nodes) break;
+    const PredictedNode& node = prediction.nodes[i];
+    if (static_cast<int>(i) == prediction.target || !node.unambiguous || node.cells_in_view < params.min_cells) continue;
+    if (static_cast<double>(clipToImage(node.window, image_size).area()) > params.max_window_fraction * frame_area) continue;
+    out.push_back(static_cast<int>(i));
+  }
   return out;
 }
 

@@ -173,6 +173,15 @@ PipelineResult Pipeline::process(const cv::Mat& input, const TrackPrediction* pr
       result.times.push_back({"grid", lap.lapMs()});
     }
   }
+  std::vector<OtherNodeGrid> others;  // several nodes in view: the other predicted nodes, verified
+  if (tracked) {
+    for (int index : jointNodeIndices(*prediction, frame->size(), params_.tracker)) {
+      const PredictedNode& node = prediction->nodes[static_cast<std::size_t>(index)];
+      NodeGrid other = grid_finder_.verify(*frame, gridPredictionOf(node, params_.tracker), working_camera_);
+      if (other.found && gridMatchesPrediction(other, node, params_.tracker)) others.push_back({node.node_id, other});
+    }
+    if (!others.empty()) result.times.push_back({"verify_joint", lap.lapMs()});
+  }
   if (result.detection.found) {
     // Grid first, so that the codes are decoded cell by cell. Without a grid there is no fix and
     // a payload could not be checked against its position, so the ROI-wide search (the nodelets'
@@ -183,7 +192,9 @@ PipelineResult Pipeline::process(const cv::Mat& input, const TrackPrediction* pr
       result.codes.skipped_because = "no_grid";
     }
     result.times.push_back({"decode", lap.lapMs()});
-    result.pose = estimator_.estimate(*frame, working_camera_, grid, &result.codes);
+    result.pose = others.empty() ? estimator_.estimate(*frame, working_camera_, grid, &result.codes)
+                                 : estimator_.estimateJoint(*frame, working_camera_, grid, result.predicted_node_id,
+                                                            others, params_.survey, &result.codes);
     for (const auto& t : result.pose.times) result.times.push_back(t);
     lap.lapMs();
     result.fix = result.pose.fix;

@@ -10,6 +10,7 @@
 #include <opencv2/calib3d.hpp>
 #include <opencv2/imgproc.hpp>
 
+#include "ground_node_localization/wearer_pose.h"
 #include "grid_geometry.h"
 
 namespace ground_node_localization {
@@ -19,6 +20,64 @@ using namespace grid_geometry;
 namespace {
 
 constexpr double kPi = 3.14159265358979323846;
+// A fix from several nodes: a node whose residuals need a survey error of more than this many sigmas
+// (a grid verified a pitch off, a moved sticker) is left out of it.
+constexpr double kMaxSurveyShiftSigmas = 5.0;
+
+// The PnP's covariance in (rvec, tvec): Gauss-Newton (J^T J)^-1 sigma^2 from the residuals, plus the
+// propagated calibration uncertainty (cal_params, a summand of cov_params).
+struct PnpCovariance {
+  cv::Mat cov_params, cal_params;
+  cv::Mat jtj_inv, j_pose;  // 6 x 6; 2n x 6 (rows u, v per point)
+};
+
+PnpCovariance pnpCovariance(const std::vector<cv::Point3d>& object_points, const cv::Vec3d& rvec, const cv::Vec3d& tvec,
+                            double rms, const CameraModel& camera, const PoseEstimatorParams& params) {
+  PnpCovariance out;
+  const int n_points = static_cast<int>(object_points.size());
+  cv::Mat jacobian;
+  std::vector<cv::Point2d> projected;
+  cv::projectPoints(object_points, rvec, tvec, camera.cameraMatrix(), camera.distortion(), projected, jacobian);
+  // Columns: rvec(3), tvec(3), f(2), c(2), distortion.
+  out.j_pose = jacobian.colRange(0, 6).clone();
+  const cv::Mat j_cal = jacobian.colRange(6, 10).clone();
+  const double dof = std::max(1.0, 2.0 * n_points - 6);
+  const double sigma2 = std::max(params.min_pixel_sigma_px * params.min_pixel_sigma_px, rms * rms * n_points / dof);
+  out.jtj_inv = (out.j_pose.t() * out.j_pose).inv(cv::DECOMP_SVD);
+  out.cov_params = sigma2 * out.jtj_inv;
+  cv::Mat cal_cov = cv::Mat::zeros(4, 4, CV_64F);
+  cal_cov.at<double>(0, 0) = std::pow(params.focal_length_sigma * camera.fx(), 2);
+  cal_cov.at<double>(1, 1) = std::pow(params.focal_length_sigma * camera.fy(), 2);
+  cal_cov.at<double>(2, 2) = cal_cov.at<double>(3, 3) = std::pow(params.principal_point_sigma_px, 2);
+  const cv::Mat sensitivity = out.jtj_inv * out.j_pose.t() * j_cal;  // d(params) / d(calibration)
+  out.cal_params = sensitivity * cal_cov * sensitivity.t();
+  out.cov_params += out.cal_params;
+  return out;
+}
+
+// Numerical Jacobian of the camera's pose in the object frame (position, small rotation in that
+// frame: PoseResult::covariance's order) w.r.t. (rvec, tvec) of the object in the camera.
+cv::Mat cameraPoseJacobian(const cv::Vec3d& rvec, const cv::Vec3d& tvec) {
+  const Pose camera_in_object = Pose::fromRvecTvec(rvec, tvec).inverse();
+  cv::Mat j_out(6, 6, CV_64F);
+  for (int p = 0; p < 6; ++p) {
+    const double eps = 1e-6;
+    cv::Vec3d rv = rvec, tv = tvec;
+    if (p < 3) rv[p] += eps;
+    else tv[p - 3] += eps;
+    const Pose perturbed = Pose::fromRvecTvec(rv, tv).inverse();
+    const cv::Vec3d dp = (perturbed.translation - camera_in_object.translation) / eps;
+    // Small rotation from the skew-symmetric part (cv::Rodrigues returns 0 below 1e-5 rad).
+    const cv::Matx33d delta = perturbed.rotation * camera_in_object.rotation.t();
+    cv::Vec3d dr(0.5 * (delta(2, 1) - delta(1, 2)), 0.5 * (delta(0, 2) - delta(2, 0)), 0.5 * (delta(1, 0) - delta(0, 1)));
+    dr /= eps;
+    for (int q = 0; q < 3; ++q) {
+      j_out.at<double>(q, p) = dp[q];
+      j_out.at<double>(q + 3, p) = dr[q];
+    }
+  }
+  return j_out;
+}
 
 }  // namespace
 
@@ -285,7 +344,6 @@ PoseResult PoseEstimator::estimate(const cv::Mat& image, const CameraModel& came
     used[point_cells[std::max_element(residuals.begin(), residuals.end()) - residuals.begin()]] = false;
   }
   result.cells_used = used;
-  const int n_points = static_cast<int>(object_points.size());
   if (solutions.empty() || !solutions[0].plausible)
     return fail(FailureReason::kBadGeometry, "no PnP solution with the node in front of the camera", "pnp");
   std::size_t chosen = 0;
@@ -318,48 +376,11 @@ PoseResult PoseEstimator::estimate(const cv::Mat& image, const CameraModel& came
         << "] m";
     return fail(FailureReason::kBadGeometry, why.str(), "pnp");
   }
-  // Covariance: Gauss-Newton (J^T J)^-1 sigma^2 from the residuals, plus the propagated
-  // calibration uncertainty, in (rvec, tvec), then mapped to the camera's pose in the node frame.
-  cv::Mat jacobian;
-  std::vector<cv::Point2d> projected;
-  cv::projectPoints(object_points, best.rvec, best.tvec, camera.cameraMatrix(), camera.distortion(), projected,
-                    jacobian);
-  // Columns: rvec(3), tvec(3), f(2), c(2), distortion.
-  cv::Mat j_pose = jacobian.colRange(0, 6).clone();
-  cv::Mat j_cal = jacobian.colRange(6, 10).clone();
-  const double dof = std::max(1.0, 2.0 * n_points - 6);
-  const double sigma2 = std::max(params_.min_pixel_sigma_px * params_.min_pixel_sigma_px,
-                                 best.rms * best.rms * n_points / dof);
-  cv::Mat jtj_inv = (j_pose.t() * j_pose).inv(cv::DECOMP_SVD);
-  cv::Mat cov_params = sigma2 * jtj_inv;
-  cv::Mat cal_cov = cv::Mat::zeros(4, 4, CV_64F);
-  cal_cov.at<double>(0, 0) = std::pow(params_.focal_length_sigma * camera.fx(), 2);
-  cal_cov.at<double>(1, 1) = std::pow(params_.focal_length_sigma * camera.fy(), 2);
-  cal_cov.at<double>(2, 2) = cal_cov.at<double>(3, 3) = std::pow(params_.principal_point_sigma_px, 2);
-  cv::Mat sensitivity = jtj_inv * j_pose.t() * j_cal;  // d(params) / d(calibration)
-  const cv::Mat cal_params = sensitivity * cal_cov * sensitivity.t();
-  cov_params += cal_params;
-
-  const Pose node_in_camera = Pose::fromRvecTvec(best.rvec, best.tvec);
-  const Pose camera_in_lattice = node_in_camera.inverse();
-  // Numerical Jacobian of (camera position, small rotation in the node frame) w.r.t. (rvec, tvec).
-  cv::Mat j_out(6, 6, CV_64F);
-  for (int p = 0; p < 6; ++p) {
-    const double eps = 1e-6;
-    cv::Vec3d rv = best.rvec, tv = best.tvec;
-    if (p < 3) rv[p] += eps;
-    else tv[p - 3] += eps;
-    const Pose perturbed = Pose::fromRvecTvec(rv, tv).inverse();
-    const cv::Vec3d dp = (perturbed.translation - camera_in_lattice.translation) / eps;
-    // Small rotation from the skew-symmetric part (cv::Rodrigues returns 0 below 1e-5 rad).
-    const cv::Matx33d delta = perturbed.rotation * camera_in_lattice.rotation.t();
-    cv::Vec3d dr(0.5 * (delta(2, 1) - delta(1, 2)), 0.5 * (delta(0, 2) - delta(2, 0)), 0.5 * (delta(1, 0) - delta(0, 1)));
-    dr /= eps;
-    for (int q = 0; q < 3; ++q) {
-      j_out.at<double>(q, p) = dp[q];
-      j_out.at<double>(q + 3, p) = dr[q];
-    }
-  }
+  const PnpCovariance pnp = pnpCovariance(object_points, best.rvec, best.tvec, best.rms, camera, params_);
+  const cv::Mat& cov_params = pnp.cov_params;
+  const cv::Mat& cal_params = pnp.cal_params;
+  const Pose camera_in_lattice = Pose::fromRvecTvec(best.rvec, best.tvec).inverse();
+  const cv::Mat j_out = cameraPoseJacobian(best.rvec, best.tvec);
   cv::Mat cov_lattice = j_out * cov_params * j_out.t();
   // Into the chosen labeling's node frame (turned about z): rotate both the position and the
   // rotation blocks.
@@ -393,6 +414,262 @@ PoseResult PoseEstimator::estimate(const cv::Mat& image, const CameraModel& came
     result.image_points[cell] = cv::Point2f(lattice[offsetCell(labelToLattice(cellOffset(cell), chosen_k))]);
   result.fix = true;
   result.times.push_back({"pnp", lap.lapMs()});
+  return result;
+}
+
+PoseResult PoseEstimator::estimateJoint(const cv::Mat& image, const CameraModel& camera, const NodeGrid& grid,
+                                        long long target_id, const std::vector<OtherNodeGrid>& others,
+                                        const SurveyUncertainty& survey, const CodeReadResult* codes) {
+  PoseResult single = estimate(image, camera, grid, codes);
+  Stopwatch lap;
+  const GroundNode* target = node_map_ ? node_map_->find(target_id) : nullptr;
+  // Only a fix in the target's own cell order (labelled, not turned by a code) whose codes, if any
+  // named a node, named the target: the other nodes' points are placed by the target's survey.
+  bool in_node_order = single.fix && grid.labelled && target;
+  for (int cell = 0; cell < 9 && in_node_order; ++cell)
+    in_node_order = single.image_points[cell] == grid.lattice_px[cell];
+  if (!in_node_order || others.empty() || (single.node_id >= 0 && single.node_id != target_id)) return single;
+
+  // Every measured point in the target node's frame (the others through the surveyed map), with the
+  // node it belongs to: 0 the target, i + 1 others[i].
+  struct NodePoints {
+    long long node_id;
+    Pose node_in_target;
+    std::vector<int> cells;  // node cell of each point
+    std::vector<cv::Point2d> pixels;  // its measured centre, raw pixels
+  };
+  std::vector<NodePoints> nodes;
+  nodes.push_back({target_id, Pose(), {}, {}});
+  for (int cell = 0; cell < 9; ++cell)
+    if (single.cells_used[cell]) {
+      nodes[0].cells.push_back(cell);
+      nodes[0].pixels.emplace_back(grid.lattice_px[cell]);
+    }
+  const Pose target_in_map = nodeInMap(*target, node_map_->floorHeight());
+  for (const OtherNodeGrid& other : others) {
+    const GroundNode* node = node_map_->find(other.node_id);
+    if (!node || other.node_id == target_id || !other.grid.found || !other.grid.labelled ||
+        other.grid.cellsFound() < std::max(4, other.grid.min_cells))
+      continue;
+    NodePoints np{other.node_id, target_in_map.inverse() * nodeInMap(*node, node_map_->floorHeight()), {}, {}};
+    for (int cell = 0; cell < 9; ++cell)
+      if (other.grid.cell_found[cell]) {
+        np.cells.push_back(cell);
+        np.pixels.emplace_back(other.grid.lattice_px[cell]);
+      }
+    nodes.push_back(np);
+  }
+  const Pose target_in_camera_single = single.camera_in_node[0].inverse();
+
+  // Generalised least squares: each node's points move together with its survey error, so their
+  // image errors are correlated within a node: covariance sigma_px^2 I + sum_n J_n D J_n^T (J_n: the
+  // projections' derivative in node n's survey error x, y, yaw; D: the survey's variances). Unweighted,
+  // a 2 mm survey error between two nodes would tilt the fit by far more than the pixels do. A node whose
+  // residuals its own survey error does not explain (a grid a pitch off, a code under a shoe) leaves; the
+  // target stays. The pixel noise is the target's own fit's (its residuals, floored at min_pixel_sigma_px).
+  const double pixel_var = std::max(params_.min_pixel_sigma_px * params_.min_pixel_sigma_px,
+                                    single.reprojection_error_px * single.reprojection_error_px * single.cellsUsed() /
+                                        std::max(1.0, 2.0 * single.cellsUsed() - 6.0));
+  const cv::Matx33d survey_var = cv::Matx33d::diag({survey.position_sigma_m * survey.position_sigma_m,
+                                                    survey.position_sigma_m * survey.position_sigma_m,
+                                                    survey.yaw_sigma_rad * survey.yaw_sigma_rad});
+  std::vector<cv::Point3d> object_points;
+  std::vector<cv::Point2d> image_points;
+  std::vector<std::size_t> point_node;
+  cv::Vec3d rvec, tvec;
+  cv::Mat j_pose, j_cal, weight, normal_inv;  // at the solution
+  double rms = 0.0;
+  const double eps = 1e-5;  // metres and radians: finite-difference step of the survey derivatives
+  // d(projections) / d(survey error of node n), 2N x 3, at (rvec, tvec).
+  auto surveyJacobian = [&](std::size_t n, const std::vector<cv::Point2d>& projected) {
+    cv::Mat jn = cv::Mat::zeros(static_cast<int>(2 * object_points.size()), 3, CV_64F);
+    const cv::Vec3d origin = nodes[n].node_in_target.translation;
+    for (int d = 0; d < 3; ++d) {
+      std::vector<cv::Point3d> moved = object_points;
+      for (std::size_t j = 0; j < moved.size(); ++j) {
+        if (point_node[j] != n) continue;
+        const double rx = moved[j].x - origin[0], ry = moved[j].y - origin[1];
+        if (d == 0) moved[j].x += eps;
+        else if (d == 1) moved[j].y += eps;
+        else moved[j].x -= eps * ry, moved[j].y += eps * rx;
+      }
+      std::vector<cv::Point2d> shifted;
+      cv::projectPoints(moved, rvec, tvec, camera.cameraMatrix(), camera.distortion(), shifted);
+      for (std::size_t j = 0; j < shifted.size(); ++j) {
+        jn.at<double>(static_cast<int>(2 * j), d) = (shifted[j].x - projected[j].x) / eps;
+        jn.at<double>(static_cast<int>(2 * j + 1), d) = (shifted[j].y - projected[j].y) / eps;
+      }
+    }
+    return jn;
+  };
+  // First, each other node against the target's own fix: where that fix and the survey put its cells,
+  // within their uncertainty (a grid verified a pitch off is a pitch away; the joint fit alone could
+  // partly bend to it).
+  {
+    std::vector<cv::Point3d> target_points;
+    for (int cell : nodes[0].cells) {
+      const auto xy = model_.cellCentre(cell);
+      target_points.emplace_back(xy[0], xy[1], 0.0);
+    }
+    cv::Vec3d rvec_single;
+    cv::Rodrigues(target_in_camera_single.rotation, rvec_single);
+    const cv::Vec3d tvec_single = target_in_camera_single.translation;
+    const PnpCovariance own = pnpCovariance(target_points, rvec_single, tvec_single, single.reprojection_error_px,
+                                            camera, params_);
+    for (std::size_t n = 1; n < nodes.size();) {
+      rvec = rvec_single, tvec = tvec_single;
+      object_points.clear(), point_node.clear();
+      for (int cell : nodes[n].cells) {
+        const auto xy = model_.cellCentre(cell);
+        object_points.push_back(cv::Point3d(nodes[n].node_in_target.apply({xy[0], xy[1], 0.0})));
+        point_node.push_back(n);
+      }
+      std::vector<cv::Point2d> projected;
+      cv::Mat jacobian;
+      cv::projectPoints(object_points, rvec, tvec, camera.cameraMatrix(), camera.distortion(), projected, jacobian);
+      const cv::Mat jn = surveyJacobian(n, projected);
+      // The mean of its cells: measured, predicted, and the prediction's covariance.
+      const double k = static_cast<double>(projected.size());
+      cv::Mat j_mean = cv::Mat::zeros(2, 6, CV_64F), jn_mean = cv::Mat::zeros(2, 3, CV_64F);
+      cv::Point2d measured(0, 0), predicted(0, 0);
+      for (std::size_t j = 0; j < projected.size(); ++j) {
+        measured += nodes[n].pixels[j] / k;
+        predicted += projected[j] / k;
+        j_mean += jacobian(cv::Range(static_cast<int>(2 * j), static_cast<int>(2 * j + 2)), cv::Range(0, 6)) / k;
+        jn_mean += jn.rowRange(static_cast<int>(2 * j), static_cast<int>(2 * j + 2)) / k;
+      }
+      const cv::Mat c = j_mean * own.cov_params * j_mean.t() + jn_mean * cv::Mat(survey_var) * jn_mean.t() +
+                        (pixel_var / k) * cv::Mat::eye(2, 2, CV_64F);
+      const cv::Mat d = (cv::Mat_<double>(2, 1) << measured.x - predicted.x, measured.y - predicted.y);
+      const double sigmas = std::sqrt(std::max(0.0, cv::Mat(d.t() * c.inv(cv::DECOMP_SVD) * d).at<double>(0)));
+      if (!(sigmas <= kMaxSurveyShiftSigmas)) nodes.erase(nodes.begin() + static_cast<std::ptrdiff_t>(n));
+      else ++n;
+    }
+  }
+  for (;;) {
+    if (nodes.size() < 2) return single;
+    object_points.clear(), image_points.clear(), point_node.clear();
+    for (std::size_t n = 0; n < nodes.size(); ++n)
+      for (std::size_t i = 0; i < nodes[n].cells.size(); ++i) {
+        const auto xy = model_.cellCentre(nodes[n].cells[i]);
+        object_points.push_back(cv::Point3d(nodes[n].node_in_target.apply({xy[0], xy[1], 0.0})));
+        image_points.push_back(nodes[n].pixels[i]);
+        point_node.push_back(n);
+      }
+    const int rows = static_cast<int>(2 * object_points.size());
+    cv::Rodrigues(target_in_camera_single.rotation, rvec);
+    tvec = target_in_camera_single.translation;
+    std::vector<cv::Point2d> projected;
+    for (int iteration = 0; iteration < 6; ++iteration) {
+      cv::Mat jacobian;
+      cv::projectPoints(object_points, rvec, tvec, camera.cameraMatrix(), camera.distortion(), projected, jacobian);
+      j_pose = jacobian.colRange(0, 6).clone();
+      j_cal = jacobian.colRange(6, 10).clone();
+      cv::Mat measurement = pixel_var * cv::Mat::eye(rows, rows, CV_64F);
+      for (std::size_t n = 0; n < nodes.size(); ++n) {
+        const cv::Mat jn = surveyJacobian(n, projected);
+        measurement += jn * cv::Mat(survey_var) * jn.t();
+      }
+      weight = measurement.inv(cv::DECOMP_CHOLESKY);
+      normal_inv = (j_pose.t() * weight * j_pose).inv(cv::DECOMP_SVD);
+      cv::Mat residual(rows, 1, CV_64F);
+      for (std::size_t j = 0; j < object_points.size(); ++j) {
+        residual.at<double>(static_cast<int>(2 * j)) = image_points[j].x - projected[j].x;
+        residual.at<double>(static_cast<int>(2 * j + 1)) = image_points[j].y - projected[j].y;
+      }
+      const cv::Mat step = normal_inv * j_pose.t() * weight * residual;
+      for (int k = 0; k < 3; ++k) rvec[k] += step.at<double>(k), tvec[k] += step.at<double>(k + 3);
+      if (cv::norm(step) < 1e-9) break;
+    }
+    cv::Mat jacobian;
+    cv::projectPoints(object_points, rvec, tvec, camera.cameraMatrix(), camera.distortion(), projected, jacobian);
+    j_pose = jacobian.colRange(0, 6).clone();
+    j_cal = jacobian.colRange(6, 10).clone();
+    // Per node: the part of its residuals that its own survey error does not explain (the best shift
+    // of that node, least squares, taken out), and how many sigmas of the survey that shift is.
+    double unexplained = 0.0;
+    std::size_t worst = 0;
+    double worst_badness = -1.0;
+    bool target_bad = false;
+    for (std::size_t n = 0; n < nodes.size(); ++n) {
+      std::vector<int> rows_n;
+      for (std::size_t j = 0; j < point_node.size(); ++j)
+        if (point_node[j] == n) rows_n.push_back(static_cast<int>(2 * j)), rows_n.push_back(static_cast<int>(2 * j + 1));
+      const cv::Mat jn_all = surveyJacobian(n, projected);
+      cv::Mat jn(static_cast<int>(rows_n.size()), 3, CV_64F), rn(static_cast<int>(rows_n.size()), 1, CV_64F);
+      for (std::size_t k = 0; k < rows_n.size(); ++k) {
+        jn_all.row(rows_n[k]).copyTo(jn.row(static_cast<int>(k)));
+        const std::size_t j = static_cast<std::size_t>(rows_n[k] / 2);
+        rn.at<double>(static_cast<int>(k)) = rows_n[k] % 2 == 0 ? image_points[j].x - projected[j].x : image_points[j].y - projected[j].y;
+      }
+      const cv::Mat shift = (jn.t() * jn).inv(cv::DECOMP_SVD) * jn.t() * rn;
+      const cv::Mat rest = rn - jn * shift;
+      const double rest_sum = rest.dot(rest);
+      unexplained += rest_sum;
+      const double node_rms = std::sqrt(rest_sum / (0.5 * rows_n.size()));
+      const double shift_sigmas = std::sqrt(std::max(0.0, cv::Mat(shift.t() * cv::Mat(survey_var.inv()) * shift).at<double>(0)));
+      const double badness = std::max(node_rms / params_.max_rms_px, shift_sigmas / kMaxSurveyShiftSigmas);
+      if (n == 0) target_bad = badness > 1.0;
+      else if (badness > worst_badness) worst_badness = badness, worst = n;
+    }
+    rms = std::sqrt(unexplained / object_points.size());
+    // A bad target: the other nodes disagree with it (its own fit was good); the worst leaves.
+    if (worst > 0 && (worst_badness > 1.0 || target_bad)) {
+      nodes.erase(nodes.begin() + static_cast<std::ptrdiff_t>(worst));
+      continue;
+    }
+    break;
+  }
+  const Pose node_in_camera = Pose::fromRvecTvec(rvec, tvec);
+  if (!std::isfinite(rms) || node_in_camera.translation[2] < params_.min_depth_m ||
+      cv::norm(node_in_camera.translation) > params_.max_depth_m)
+    return single;
+
+  // Covariance: (J^T W J)^-1 holds the pixels' and the surveys' shares; the calibration's follows
+  // through the same fit. The surveys and the calibration recur from fix to fix.
+  PoseResult result = single;
+  const cv::Mat fit = normal_inv * j_pose.t() * weight;  // 6 x 2N: d(rvec, tvec) / d(projections)
+  cv::Mat cal_cov = cv::Mat::zeros(4, 4, CV_64F);
+  cal_cov.at<double>(0, 0) = std::pow(params_.focal_length_sigma * camera.fx(), 2);
+  cal_cov.at<double>(1, 1) = std::pow(params_.focal_length_sigma * camera.fy(), 2);
+  cal_cov.at<double>(2, 2) = cal_cov.at<double>(3, 3) = std::pow(params_.principal_point_sigma_px, 2);
+  const cv::Mat cal_params = (fit * j_cal) * cal_cov * (fit * j_cal).t();
+  std::vector<cv::Point2d> projected;
+  cv::projectPoints(object_points, rvec, tvec, camera.cameraMatrix(), camera.distortion(), projected);
+  cv::Mat survey_params = cv::Mat::zeros(6, 6, CV_64F);
+  for (std::size_t n = 0; n < nodes.size(); ++n) {
+    const cv::Mat a = fit * surveyJacobian(n, projected);
+    survey_params += a * cv::Mat(survey_var) * a.t();
+  }
+  // Residuals larger than the model allows (chi^2 per degree of freedom over 1) widen it, as the
+  // one-node fit's residuals do.
+  cv::Mat residual(static_cast<int>(2 * projected.size()), 1, CV_64F);
+  for (std::size_t j = 0; j < projected.size(); ++j) {
+    residual.at<double>(static_cast<int>(2 * j)) = image_points[j].x - projected[j].x;
+    residual.at<double>(static_cast<int>(2 * j + 1)) = image_points[j].y - projected[j].y;
+  }
+  const double chi2 = cv::Mat(residual.t() * weight * residual).at<double>(0);
+  const double scale = std::max(1.0, chi2 / std::max(1.0, residual.rows - 6.0));
+  const cv::Mat j_out = cameraPoseJacobian(rvec, tvec);
+  const cv::Mat cov = j_out * (scale * normal_inv + cal_params) * j_out.t();
+  const cv::Mat recurring = j_out * (cal_params + survey_params) * j_out.t();
+  for (int r = 0; r < 6; ++r)
+    for (int c = 0; c < 6; ++c) {
+      result.covariance(r, c) = 0.5 * (cov.at<double>(r, c) + cov.at<double>(c, r));
+      result.calibration_covariance(r, c) = 0.5 * (recurring.at<double>(r, c) + recurring.at<double>(c, r));
+    }
+  for (std::size_t n = 1; n < nodes.size(); ++n) result.joint_node_ids.push_back(nodes[n].node_id);
+  result.survey_in_covariance = true;
+  result.joint_target_id = target_id;
+  const Pose camera_in_target = node_in_camera.inverse();
+  result.camera_in_node.clear();
+  result.camera_in_map.clear();
+  for (int i = 0; i < 4; ++i) {
+    result.camera_in_node.push_back(Pose::rotationZ(-i * kPi / 2.0) * camera_in_target);
+    if (result.node_id >= 0) result.camera_in_map.push_back(target_in_map * result.camera_in_node.back());
+  }
+  result.reprojection_error_px = static_cast<float>(rms);
+  result.times.push_back({"pnp_joint", lap.lapMs()});
   return result;
 }
 

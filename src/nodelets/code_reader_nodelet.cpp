@@ -223,6 +223,23 @@ void CodeReaderNodelet::frame(const sensor_msgs::ImageConstPtr& image, const Nod
       grid = grid_finder_->find(mono8, roi, *camera);
     }
     fillGridMsg(grid, out.get());
+    // Several nodes in view: the other predicted nodes, verified alike, for one PnP over all of them.
+    if (grid.found && grid.labelled && !region->joint_node_ids.empty()) {
+      std::vector<JointPrediction> joint;
+      std::string joint_error;
+      if (!jointPredictionsFromMsg(*region, &joint, &joint_error)) {
+        NODELET_ERROR_THROTTLE(5.0, "%s: %s; only the target node is verified", getName().c_str(), joint_error.c_str());
+        diagnostics_.refuse("bad_prediction", joint_error);
+      }
+      std::vector<OtherNodeGrid> others;
+      Stopwatch joint_lap;
+      for (const JointPrediction& p : joint) {
+        const NodeGrid other = grid_finder_->verify(mono8, p.grid, *camera);
+        if (other.found && gridMatchesPrediction(other, p.gate, gate_params)) others.push_back({p.gate.node_id, other});
+      }
+      fillJointGridsMsg(others, out.get());
+      if (!joint.empty()) appendTimes({{"verify_joint", joint_lap.lapMs()}}, &out->stage_names, &out->stage_ms);
+    }
     if (!enabled_) {
       out->skipped_because = "disabled";
     } else if (!grid.found && !decode_without_grid_) {

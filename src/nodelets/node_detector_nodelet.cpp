@@ -462,6 +462,8 @@ void NodeDetectorNodelet::image(const sensor_msgs::ImageConstPtr& image, const S
   region->predicted_node_id = -1;
   if (tracked) {
     fillPredictionMsg(*prediction.targetNode(), tracker_params_, region.get());
+    fillJointPredictionsMsg(prediction, jointNodeIndices(prediction, mono8.size(), tracker_params_), tracker_params_,
+                            region.get());
   } else {
     region->found_by = result.found ? NodeRegion::FOUND_BY_SEARCH : NodeRegion::FOUND_BY_NONE;
     region->tracking_reason = tracking_reason;

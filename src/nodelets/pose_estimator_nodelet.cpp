@@ -109,6 +109,7 @@ class PoseEstimatorNodelet : public nodelet::Nodelet {
 
   std::unique_ptr<NodeMap> node_map_;
   std::unique_ptr<PoseEstimator> estimator_;  // frame path only
+  SurveyUncertainty survey_;                  // frame path only: weighs a fix from several nodes
   bool have_mount_normal_ = false;            // frame path only
   cv::Vec3d mount_normal_;                    // floor normal in the optical frame, from the mount
 
@@ -519,6 +520,7 @@ void PoseEstimatorNodelet::frame(const sensor_msgs::ImageConstPtr& image, const 
       PoseEstimatorParams params = pending_params_;
       if (have_mount_normal_) params.floor_normal_in_camera = mount_normal_;
       estimator_.reset(new PoseEstimator(node_map_->model(), node_map_.get(), params));
+      survey_ = pending_localizer_params_.survey;
       params_changed_ = false;
     }
   }
@@ -577,7 +579,19 @@ void PoseEstimatorNodelet::frame(const sensor_msgs::ImageConstPtr& image, const 
   }
   const CodeReadResult code_result = codesFromMsg(*codes);
   const NodeGrid grid = gridFromMsg(*codes);  // CodeReader found it
-  job.pose = estimator_->estimate(mono8, *camera, grid, &code_result);
+  // Several nodes in view: the other predicted nodes CodeReader verified go into one PnP.
+  std::vector<OtherNodeGrid> others;
+  std::string joint_error;
+  if (!jointGridsFromMsg(*codes, &others, &joint_error)) {
+    NODELET_ERROR_THROTTLE(5.0, "%s: %s; the frame is solved from its target node alone", getName().c_str(),
+                           joint_error.c_str());
+    diagnostics_.refuse("bad_joint_grids", joint_error);
+    others.clear();
+  }
+  job.pose = others.empty() || codes->region.found_by != NodeRegion::FOUND_BY_TRACKING
+                 ? estimator_->estimate(mono8, *camera, grid, &code_result)
+                 : estimator_->estimateJoint(mono8, *camera, grid, codes->region.predicted_node_id, others, survey_,
+                                             &code_result);
   const PoseResult& pose = job.pose;
   appendTimes(pose.times, &detection.stage_names, &detection.stage_ms);
   detection.payloads.clear();
@@ -594,6 +608,7 @@ void PoseEstimatorNodelet::frame(const sensor_msgs::ImageConstPtr& image, const 
   }
   detection.reprojection_error_px = pose.reprojection_error_px;
   detection.cells_used = static_cast<uint8_t>(pose.cellsUsed());
+  detection.joint_node_ids.assign(pose.joint_node_ids.begin(), pose.joint_node_ids.end());
   detection.candidate_margin = pose.candidate_margin;
   detection.oriented_by = static_cast<uint8_t>(pose.oriented_by);  // same numbering as NodeDetection
   detection.node_id = pose.node_id;

@@ -454,6 +454,97 @@ bool predictionFromMsg(const NodeRegion& msg, GridPrediction* prediction, Predic
   return true;
 }
 
+void fillJointPredictionsMsg(const TrackPrediction& prediction, const std::vector<int>& indices,
+                             const TrackerParams& params, NodeRegion* msg) {
+  for (int index : indices) {
+    const PredictedNode& node = prediction.nodes[static_cast<std::size_t>(index)];
+    const GridPrediction grid = gridPredictionOf(node, params);
+    msg->joint_node_ids.push_back(node.node_id);
+    for (int k = 0; k < 9; ++k) {
+      msg->joint_cells_px.push_back(node.cells_px[k].x);
+      msg->joint_cells_px.push_back(node.cells_px[k].y);
+    }
+    msg->joint_code_px.push_back(static_cast<float>(node.code_px));
+    for (int i = 0; i < 4; ++i) msg->joint_centre_covariance.push_back(static_cast<float>(node.centre_covariance(i / 2, i % 2)));
+    for (int v : {node.window.x, node.window.y, node.window.width, node.window.height}) msg->joint_window.push_back(v);
+    msg->joint_search_radius_px.push_back(static_cast<float>(grid.search_radius_px));
+    msg->joint_blur_px.push_back(static_cast<float>(node.blur_px[0]));
+    msg->joint_blur_px.push_back(static_cast<float>(node.blur_px[1]));
+  }
+}
+
+bool jointPredictionsFromMsg(const NodeRegion& msg, std::vector<JointPrediction>* out, std::string* error) {
+  out->clear();
+  const std::size_t n = msg.joint_node_ids.size();
+  if (msg.joint_cells_px.size() != 18 * n || msg.joint_code_px.size() != n || msg.joint_centre_covariance.size() != 4 * n ||
+      msg.joint_window.size() != 4 * n || msg.joint_search_radius_px.size() != n || msg.joint_blur_px.size() != 2 * n) {
+    *error = "the joint_* arrays of the region disagree in length with joint_node_ids (" + std::to_string(n) + " nodes)";
+    return false;
+  }
+  auto finite = [](const std::vector<float>& values) {
+    return std::all_of(values.begin(), values.end(), [](float v) { return std::isfinite(v); });
+  };
+  if (!finite(msg.joint_cells_px) || !finite(msg.joint_code_px) || !finite(msg.joint_centre_covariance) ||
+      !finite(msg.joint_search_radius_px) || !finite(msg.joint_blur_px)) {
+    *error = "a joint_* value of the region is not finite";
+    return false;
+  }
+  for (std::size_t i = 0; i < n; ++i) {
+    JointPrediction p;
+    for (int k = 0; k < 9; ++k) p.grid.cells_px[k] = {msg.joint_cells_px[18 * i + 2 * k], msg.joint_cells_px[18 * i + 2 * k + 1]};
+    p.grid.window = cv::Rect(msg.joint_window[4 * i], msg.joint_window[4 * i + 1], std::max(0, msg.joint_window[4 * i + 2]),
+                             std::max(0, msg.joint_window[4 * i + 3]));
+    p.grid.code_px = msg.joint_code_px[i];
+    p.grid.search_radius_px = msg.joint_search_radius_px[i];
+    p.grid.blur_px = {msg.joint_blur_px[2 * i], msg.joint_blur_px[2 * i + 1]};
+    p.grid.min_cells = msg.min_cells;
+    const float* c = &msg.joint_centre_covariance[4 * i];
+    p.grid.centre_sigma_px = largestPositionSigma(c[0], c[1], c[3]);
+    p.gate.node_id = msg.joint_node_ids[i];
+    p.gate.centre_px = p.grid.cells_px[4];
+    p.gate.centre_covariance = cv::Matx22d(c[0], c[1], c[2], c[3]);
+    out->push_back(p);
+  }
+  return true;
+}
+
+void fillJointGridsMsg(const std::vector<OtherNodeGrid>& grids, CodeReading* msg) {
+  for (const OtherNodeGrid& other : grids) {
+    msg->joint_node_ids.push_back(other.node_id);
+    for (int k = 0; k < 9; ++k) {
+      msg->joint_lattice_px.push_back(other.grid.lattice_px[k].x);
+      msg->joint_lattice_px.push_back(other.grid.lattice_px[k].y);
+      msg->joint_cell_found.push_back(other.grid.cell_found[k]);
+    }
+  }
+}
+
+bool jointGridsFromMsg(const CodeReading& msg, std::vector<OtherNodeGrid>* out, std::string* error) {
+  out->clear();
+  const std::size_t n = msg.joint_node_ids.size();
+  if (msg.joint_lattice_px.size() != 18 * n || msg.joint_cell_found.size() != 9 * n) {
+    *error = "the joint_* arrays of the code reading disagree in length with joint_node_ids (" + std::to_string(n) +
+             " nodes)";
+    return false;
+  }
+  if (!std::all_of(msg.joint_lattice_px.begin(), msg.joint_lattice_px.end(), [](float v) { return std::isfinite(v); })) {
+    *error = "a joint_lattice_px value of the code reading is not finite";
+    return false;
+  }
+  for (std::size_t i = 0; i < n; ++i) {
+    OtherNodeGrid other;
+    other.node_id = msg.joint_node_ids[i];
+    other.grid.found = other.grid.labelled = true;
+    other.grid.min_cells = std::max(4, std::min(9, static_cast<int>(msg.region.min_cells)));
+    for (int k = 0; k < 9; ++k) {
+      other.grid.lattice_px[k] = {msg.joint_lattice_px[18 * i + 2 * k], msg.joint_lattice_px[18 * i + 2 * k + 1]};
+      other.grid.cell_found[k] = msg.joint_cell_found[9 * i + k];
+    }
+    out->push_back(other);
+  }
+  return true;
+}
+
 void fillTrackingStateMsg(const TrackState& state, TrackingState* msg) {
   msg->trusted = state.trusted;
   msg->reason = state.reason;

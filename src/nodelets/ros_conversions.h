@@ -20,6 +20,7 @@
 #include "ground_node_localization/code_reader.h"
 #include "ground_node_localization/node_detector.h"
 #include "ground_node_localization/node_tracker.h"
+#include "ground_node_localization/pose_estimator.h"
 
 namespace ground_node_localization {
 
@@ -88,6 +89,21 @@ void fillPredictionMsg(const PredictedNode& node, const TrackerParams& params, N
 /// window_sigmas and window_margin_px), from a tracked region. False when the region is not tracked or
 /// holds a value that cannot be used (not finite).
 bool predictionFromMsg(const NodeRegion& msg, GridPrediction* prediction, PredictedNode* gate, TrackerParams* params);
+/// Several nodes in view: the other predicted nodes to verify beside the target (jointNodeIndices).
+void fillJointPredictionsMsg(const TrackPrediction& prediction, const std::vector<int>& indices,
+                             const TrackerParams& params, NodeRegion* msg);
+/// One other predicted node of a tracked region: what verify is seeded with and its gate.
+struct JointPrediction {
+  GridPrediction grid;
+  PredictedNode gate;
+};
+/// The region's other predicted nodes. False (and `error` says why) when the arrays' lengths disagree
+/// or a value is not finite; then none is used.
+bool jointPredictionsFromMsg(const NodeRegion& msg, std::vector<JointPrediction>* out, std::string* error);
+void fillJointGridsMsg(const std::vector<OtherNodeGrid>& grids, CodeReading* msg);
+/// The other nodes' verified grids (labelled; min_cells the region's). False (and `error` says why) when
+/// the arrays' lengths disagree or a value is not finite.
+bool jointGridsFromMsg(const CodeReading& msg, std::vector<OtherNodeGrid>* out, std::string* error);
 void fillTrackingStateMsg(const TrackState& state, TrackingState* msg);
 /// False (and `error` says why) when a field is not finite.
 bool trackStateFromMsg(const TrackingState& msg, TrackState* state, std::string* error);

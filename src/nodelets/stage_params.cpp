@@ -38,6 +38,7 @@ TrackerParams trackerParams(const NodeDetectorConfig& c) {
   p.max_footprint_m = c.max_footprint_m;
   p.height_sigma_m = c.height_sigma_m;
   p.tilt_sigma_rad = c.tilt_sigma_rad;
+  p.max_joint_nodes = c.max_joint_nodes;
   p.search_on_miss = false;
   return p;
 }

@@ -118,7 +118,8 @@ int main(int argc, char** argv) {
   long long frames_option = 400, seed_option = 7;
   bool no_literal = false, calibrate_blur = false, tracking = false, verbose = false, occluders = false;
   std::string dump_dir;
-  double edge_weight = -1.0, oblique_stretch = -1.0;
+  double edge_weight = -1.0, oblique_stretch = -1.0, node_spacing = 0.0;
+  long long max_joint_nodes = 0;
   bool other_imaging = false;
   std::string scenarios_option, camera_option = "1280x1024@2400";
   double duration_option = 20.0, lux_option = 0.0;
@@ -139,6 +140,11 @@ int main(int argc, char** argv) {
        "with --tracking: code_reader edge_weight W instead of its default (an A/B run on the same frames)")
       ("oblique-stretch", po::value(&oblique_stretch)->value_name("S"),
        "with --tracking: code_reader oblique_stretch S instead of its default")
+      ("node-spacing", po::value(&node_spacing)->value_name("M"),
+       "with --tracking: the warehouse's node grid pitch in metres instead of 1.2 (below about 0.7 m several nodes "
+       "share the reference view)")
+      ("max-joint-nodes", tool_options::rangedInteger(&max_joint_nodes, 1, 6, "max-joint-nodes")->value_name("N"),
+       "with --tracking: node_detector max_joint_nodes N instead of its default (1: every fix from one node)")
       ("dump-misses", po::value(&dump_dir)->value_name("DIR"),
        "with --tracking: write each frame with a node that got no fix (combined variant) as DIR/SCENARIO_T.png")
       ("occluders", po::bool_switch(&occluders),
@@ -156,7 +162,8 @@ int main(int argc, char** argv) {
                             "usage: benchmark_pipeline [--frames N] [--seed S] [--no-literal] [--calibrate-blur]\n"
                             "       benchmark_pipeline --tracking [--scenarios A,B] [--duration S] [--seed S] [--no-literal] [--verbose] [--occluders]\n"
                             "                             [--camera WxH@F] [--other-imaging] [--lux L] [--edge-weight W]\n"
-                            "                             [--oblique-stretch S] [--dump-misses DIR]\n\n"
+                            "                             [--oblique-stretch S] [--node-spacing M] [--max-joint-nodes N]\n"
+                            "                             [--dump-misses DIR]\n\n"
                             "Times the core pipeline on one core over a simulated 1280 x 1024 walk, ours against the "
                             "paper's literal variant\non the same frames, and scores accuracy on sharp frames.\n");
   const int frames = static_cast<int>(frames_option);
@@ -173,6 +180,12 @@ int main(int argc, char** argv) {
     t.dump_dir = dump_dir;
     t.edge_weight = edge_weight;
     t.oblique_stretch = oblique_stretch;
+    if (node_spacing != 0.0 && !(node_spacing >= 0.2 && node_spacing <= 10.0)) {
+      std::fprintf(stderr, "benchmark_pipeline: --node-spacing must be in [0.2, 10] m\n");
+      return 2;
+    }
+    t.node_spacing_m = node_spacing;
+    t.max_joint_nodes = static_cast<int>(max_joint_nodes);
     t.occluders = occluders;
     t.other_imaging = other_imaging;
     if (lux_option != 0.0 && !(lux_option >= 1.0 && lux_option <= 100000.0)) {

@@ -56,7 +56,8 @@ struct Score {
   int whole_frames = 0, whole_fixes = 0;      // frames with a node wholly in view, and published poses on them
   int partial_frames = 0, partial_fixes = 0;  // no whole node, one with >= 5 cells in view
   int published = 0, wrong = 0, tracked = 0, tracked_with_orb = 0;
-  std::vector<double> errors_m, nees2, ms_with_node, ms_all;
+  int joint = 0;  // published poses solved from several nodes
+  std::vector<double> errors_m, nees2, ms_with_node, ms_all, sigmas_m;
   // Re-acquisition: from the first frame with a node (whole or partial) that gave no pose after one that
   // did, to the next pose, seconds.
   std::vector<double> reacquire_s;
@@ -65,10 +66,11 @@ struct Score {
   void merge(const Score& o) {
     whole_frames += o.whole_frames, whole_fixes += o.whole_fixes, partial_frames += o.partial_frames;
     partial_fixes += o.partial_fixes, published += o.published, wrong += o.wrong, tracked += o.tracked;
-    tracked_with_orb += o.tracked_with_orb;
+    tracked_with_orb += o.tracked_with_orb, joint += o.joint;
     auto append = [](std::vector<double>* to, const std::vector<double>& from) { to->insert(to->end(), from.begin(), from.end()); };
     append(&errors_m, o.errors_m);
     append(&nees2, o.nees2);
+    append(&sigmas_m, o.sigmas_m);
     append(&ms_with_node, o.ms_with_node);
     append(&ms_all, o.ms_all);
     append(&reacquire_s, o.reacquire_s);
@@ -99,6 +101,8 @@ void printScore(const char* label, const Score& s, double literal_median_ms, dou
   if (literal_median_ms > 0)
     std::printf(" (x%.2f, x%.2f of the literal variant)", median / literal_median_ms, p99 / literal_p99_ms);
   std::printf("  tracked %d (ORB on %d)", s.tracked, s.tracked_with_orb);
+  std::printf("  sigma median %.2f cm", 100 * percentile(s.sigmas_m, 0.5));
+  if (s.joint > 0) std::printf("  from several nodes %d", s.joint);
   if (!s.reacquire_s.empty())
     std::printf("  re-acquired after %zu misses in median %.2f s, p90 %.2f s, max %.2f s", s.reacquire_s.size(),
                 percentile(s.reacquire_s, 0.5), percentile(s.reacquire_s, 0.9),
@@ -144,7 +148,9 @@ int runTrackingBenchmark(const TrackingBenchmarkOptions& options) {
               "Localizer)\n");
   for (const std::string& name : options.scenarios) {
     const sim::Scenario scenario = sim::scenarioByName(name);
-    auto warehouse = std::make_shared<sim::Warehouse>(sim::WarehouseOptions(), model, options.seed);
+    sim::WarehouseOptions world;
+    if (options.node_spacing_m > 0) world.node_spacing_m = options.node_spacing_m;
+    auto warehouse = std::make_shared<sim::Warehouse>(world, model, options.seed);
     const NodeMap surveyed = warehouse->surveyedMap();
     const sim::CameraIntrinsics optics =
         sim::CameraIntrinsics::referenceDevice(options.width_px, options.height_px, options.focal_px);
@@ -180,6 +186,7 @@ int runTrackingBenchmark(const TrackingBenchmarkOptions& options) {
       params[v].tracker.search_on_miss = variants[v] == Variant::kCombined;
       if (options.edge_weight >= 0) params[v].grid.edge_weight = options.edge_weight;
       if (options.oblique_stretch >= 1) params[v].grid.oblique_stretch = options.oblique_stretch;
+      if (options.max_joint_nodes > 0) params[v].tracker.max_joint_nodes = options.max_joint_nodes;
       pipelines[v] = std::make_unique<Pipeline>(surveyed, camera, params[v]);
       localizers[v] = std::make_unique<Localizer>(surveyed, LocalizerParams());
     }
@@ -306,6 +313,8 @@ int runTrackingBenchmark(const TrackingBenchmarkOptions& options) {
         const cv::Matx22d c(out.covariance(0, 0), out.covariance(0, 1), out.covariance(1, 0), out.covariance(1, 1));
         const cv::Vec2d e(dx, dy);
         s.nees2.push_back((e.t() * c.inv() * e)(0));
+        s.sigmas_m.push_back(largestPositionSigma(c(0, 0), c(0, 1), c(1, 1)));
+        s.joint += !r.pose.joint_node_ids.empty();
       }
       previous_stamp = mid;
     }

@@ -188,6 +188,50 @@ TEST(Localizer, NamesNodesAndChoosesCandidatesByOdometry) {
               nees);
 }
 
+// A fix from several nodes (PoseEstimator::estimateJoint) is the camera's pose against its target: where
+// the projection names another node, the other nodes' points were placed wrongly and no pose goes out;
+// where it names the target, the pose goes out, its covariance holding the survey (not added again).
+TEST(Localizer, AJointFixNamedAsAnotherNodeGivesNoPose) {
+  const NodeMap map = gridMap(3);
+  Localizer localizer(map, LocalizerParams());
+  std::mt19937 rng(5);
+  int named_other = 0, refused = 0, named_target = 0, published = 0;
+  double sigma_joint = 0.0, sigma_single = 0.0;
+  bool started = false;
+  for (const Frame& f : walk(map, 5, 60.0)) {
+    localizer.observeOdometry(f.t, f.base_in_odom);
+    if (!f.node) continue;
+    PoseResult v = vision(f, rng, !started, !started ? f.node->id : -1);
+    if (!started) {
+      started = localizer.process({f.t, &v, mount(), true, f.base_in_odom}).reason.empty();
+      continue;
+    }
+    Localizer single = localizer;  // the same state, the fix as one node's
+    const LocalizerResult one = single.process({f.t, &v, mount(), true, f.base_in_odom});
+    const bool other = (named_other + named_target) % 2 == 0;
+    v.joint_target_id = other ? f.node->id + 1 : f.node->id;
+    v.joint_node_ids = {f.node->id + 7};
+    v.survey_in_covariance = true;
+    const LocalizerResult r = localizer.process({f.t, &v, mount(), true, f.base_in_odom});
+    if (other) {
+      ++named_other;
+      refused += r.reason == "joint_fix_names_another_node";
+    } else if (one.reason.empty()) {
+      ++named_target;
+      published += r.reason.empty();
+      if (r.reason.empty()) {
+        sigma_joint += std::sqrt(r.covariance(0, 0));
+        sigma_single += std::sqrt(one.covariance(0, 0));
+      }
+    }
+  }
+  ASSERT_GT(named_other, 40);
+  EXPECT_EQ(refused, named_other);
+  EXPECT_EQ(published, named_target);
+  // Without the survey added again the covariance is smaller than the same fix's as one node's.
+  EXPECT_LT(sigma_joint, sigma_single);
+}
+
 // A sticker that carries another node's valid id (5 m or more away) is read on several frames: the
 // pose follows the projection, the decoded id counts as a disagreement, and nothing jumps.
 TEST(Localizer, PlantedMisreadDoesNotMovePose) {
@@ -212,7 +256,9 @@ TEST(Localizer, PlantedMisreadDoesNotMovePose) {
     started = started || r.reason.empty();
     planted_frames += planted;
     disagreements += r.disagreement;
-    if (planted && r.reason.empty()) EXPECT_EQ(r.node_id, f.node->id);
+    if (planted && r.reason.empty()) {
+      EXPECT_EQ(r.node_id, f.node->id);
+    }
     score(f, r, &s);
   }
   ASSERT_GT(planted_frames, 10);
@@ -594,11 +640,16 @@ TEST(Localizer, OdometrySilenceEmptiesKeepOutUntilTrustedFixes) {
   int silent = 0, bounded_by_a_fix = 0;
   for (std::size_t i = 0; i < run.t.size(); ++i) {
     if (run.t[i] > 15.0 + 0.2 + 0.07 && run.t[i] < 25.0) {
-      if (run.reasons[i].empty()) ++bounded_by_a_fix;
-      else EXPECT_EQ(run.reasons[i], "odometry_silent") << run.t[i];
+      if (run.reasons[i].empty()) {
+        ++bounded_by_a_fix;
+      } else {
+        EXPECT_EQ(run.reasons[i], "odometry_silent") << run.t[i];
+      }
       silent += run.reasons[i] == "odometry_silent";
     }
-    if (run.t[i] >= 25.0 && run.t[i] < 25.1) EXPECT_NE(run.reasons[i], "") << "valid at the resume";
+    if (run.t[i] >= 25.0 && run.t[i] < 25.1) {
+      EXPECT_NE(run.reasons[i], "") << "valid at the resume";
+    }
   }
   EXPECT_GT(silent, 100);
   EXPECT_LT(bounded_by_a_fix, 30);  // a fix bounds the wearer for 0.25 s at most (0.5 m at 2 m/s)

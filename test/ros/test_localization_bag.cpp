@@ -580,6 +580,21 @@ TEST(LocalizationBag, FusionOnDriftingWalk) {
               tf_ok, tf_frames, tf_worst, tf_over_bound, odom_ok, odom_frames, max_correction_step,
               max_correction_stamp.toSec());
 
+  // --- several nodes in view: the poses solved from more than one node (NodeDetection.joint_node_ids)
+  std::vector<double> joint_errors, one_node_errors;
+  for (const auto& d : run.detections_) {
+    const auto pose = pose_stamps.find(d->header.stamp.toNSec());
+    if (pose == pose_stamps.end()) continue;
+    (d->joint_node_ids.empty() ? one_node_errors : joint_errors).push_back(pose->second);
+  }
+  std::printf("[ measured ] poses from several nodes %zu / %zu, error median %.4f max %.4f m (one node: median %.4f "
+              "max %.4f m)\n", joint_errors.size(), run.poses_.size(), percentile(joint_errors, 0.5),
+              percentile(joint_errors, 1.0), percentile(one_node_errors, 0.5), percentile(one_node_errors, 1.0));
+  const double min_joint_fix_fraction = pnh.param("min_joint_fix_fraction", -1.0);  // < 0: not judged
+  if (min_joint_fix_fraction >= 0) {
+    EXPECT_GE(joint_errors.size(), min_joint_fix_fraction * run.poses_.size());
+  }
+
   EXPECT_EQ(wrong, 0);
   EXPECT_LE(percentile(errors, 1.0), pnh.param("max_position_error_m", 0.05));
   EXPECT_GE(fixes_with_node, pnh.param("min_fix_fraction", 0.75) * frames_with_node);

@@ -3,6 +3,7 @@
 #include <sensor_msgs/image_encodings.h>
 
 #include <cstring>
+#include <limits>
 #include <opencv2/imgcodecs.hpp>
 
 #include "../../src/nodelets/ros_conversions.h"
@@ -391,4 +392,82 @@ TEST(GridMsg, LabelledPartialGridRoundTrips) {
   const NodeGrid searched = gridFromMsg(msg);
   EXPECT_EQ(searched.cellsFound(), 9);
   EXPECT_EQ(searched.min_cells, 9);
+}
+
+// Several nodes in view: the other predicted nodes travel NodeDetector -> CodeReader in the region, their
+// verified grids CodeReader -> PoseEstimator in the code reading, unchanged; arrays of the wrong length
+// or a value that is not finite are refused with the reason, and nothing of them is used.
+TEST(JointNodes, PredictionsAndGridsRoundTripAndMalformedOnesAreRefused) {
+  TrackPrediction prediction;
+  prediction.valid = true;
+  prediction.target = 0;
+  for (int n = 0; n < 3; ++n) {
+    PredictedNode node;
+    node.node_id = 100 + n;
+    for (int k = 0; k < 9; ++k) node.cells_px[k] = cv::Point2f(200.0f * n + 10.0f * k, 300.0f + k);
+    node.centre_px = node.cells_px[4];
+    node.code_px = 20.0 + n;
+    node.centre_covariance = cv::Matx22d(4.0 + n, 0.5, 0.5, 9.0);
+    node.window = cv::Rect(200 * n - 5, 290, 120, 40 + n);
+    node.blur_px = cv::Vec2d(1.5, -0.5 * n);
+    prediction.nodes.push_back(node);
+  }
+  TrackerParams params;
+  NodeRegion region;
+  region.min_cells = 6;
+  fillJointPredictionsMsg(prediction, {1, 2}, params, &region);
+  std::vector<JointPrediction> joint;
+  std::string error;
+  ASSERT_TRUE(jointPredictionsFromMsg(region, &joint, &error)) << error;
+  ASSERT_EQ(joint.size(), 2u);
+  for (std::size_t i = 0; i < 2; ++i) {
+    const PredictedNode& node = prediction.nodes[i + 1];
+    const GridPrediction expected = gridPredictionOf(node, params);
+    EXPECT_EQ(joint[i].gate.node_id, node.node_id);
+    EXPECT_EQ(joint[i].grid.window, node.window);
+    EXPECT_EQ(joint[i].grid.min_cells, 6);
+    EXPECT_FLOAT_EQ(static_cast<float>(joint[i].grid.code_px), static_cast<float>(node.code_px));
+    EXPECT_NEAR(joint[i].grid.centre_sigma_px, expected.centre_sigma_px, 1e-5);
+    EXPECT_NEAR(joint[i].grid.search_radius_px, expected.search_radius_px, 1e-4);
+    EXPECT_NEAR(joint[i].grid.blur_px[1], node.blur_px[1], 1e-6);
+    EXPECT_NEAR(joint[i].gate.centre_covariance(0, 0), node.centre_covariance(0, 0), 1e-6);
+    for (int k = 0; k < 9; ++k) EXPECT_EQ(joint[i].grid.cells_px[k], node.cells_px[k]);
+  }
+  NodeRegion short_region = region;
+  short_region.joint_window.pop_back();
+  EXPECT_FALSE(jointPredictionsFromMsg(short_region, &joint, &error));
+  EXPECT_TRUE(joint.empty());
+  EXPECT_NE(error.find("length"), std::string::npos) << error;
+  NodeRegion nan_region = region;
+  nan_region.joint_cells_px[5] = std::numeric_limits<float>::quiet_NaN();
+  EXPECT_FALSE(jointPredictionsFromMsg(nan_region, &joint, &error));
+  EXPECT_NE(error.find("finite"), std::string::npos) << error;
+
+  std::vector<OtherNodeGrid> grids(2);
+  for (std::size_t i = 0; i < 2; ++i) {
+    grids[i].node_id = 101 + static_cast<long long>(i);
+    grids[i].grid.found = grids[i].grid.labelled = true;
+    for (int k = 0; k < 9; ++k) grids[i].grid.lattice_px[k] = cv::Point2f(5.0f * k + i, 7.0f * k);
+    grids[i].grid.cell_found[3] = i == 0;
+  }
+  CodeReading reading;
+  reading.region.min_cells = 6;
+  fillJointGridsMsg(grids, &reading);
+  std::vector<OtherNodeGrid> back;
+  ASSERT_TRUE(jointGridsFromMsg(reading, &back, &error)) << error;
+  ASSERT_EQ(back.size(), 2u);
+  for (std::size_t i = 0; i < 2; ++i) {
+    EXPECT_EQ(back[i].node_id, grids[i].node_id);
+    EXPECT_TRUE(back[i].grid.found && back[i].grid.labelled);
+    EXPECT_EQ(back[i].grid.min_cells, 6);
+    EXPECT_EQ(back[i].grid.cell_found, grids[i].grid.cell_found);
+    for (int k = 0; k < 9; ++k) EXPECT_EQ(back[i].grid.lattice_px[k], grids[i].grid.lattice_px[k]);
+  }
+  CodeReading bad = reading;
+  bad.joint_cell_found.push_back(true);
+  EXPECT_FALSE(jointGridsFromMsg(bad, &back, &error));
+  EXPECT_TRUE(back.empty());
+  bad = reading;
+  bad.joint_lattice_px[0] = std::numeric_limits<float>::infinity();
+  EXPECT_FALSE(jointGridsFromMsg(bad, &back, &error));
 }

@@ -579,7 +579,7 @@ PoseResult PoseEstimator::estimateJoint(const cv::Mat& image, const CameraModel&
       }
       const cv::Mat step = normal_inv * j_pose.t() * weight * residual;
       for (int k = 0; k < 3; ++k) rvec[k] += step.at<double>(k), tvec[k] += step.at<double>(k + 3);
-      if (cv::norm(step) < 1e-9) break;
+      if (cv::norm(step) < 1e-8) break;  // radians and metres: far below the covariance
     }
     cv::Mat jacobian;
     cv::projectPoints(object_points, rvec, tvec, camera.cameraMatrix(), camera.distortion(), projected, jacobian);

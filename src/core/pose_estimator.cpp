@@ -24,6 +24,15 @@ constexpr double kPi = 3.14159265358979323846;
 // (a grid verified a pitch off, a moved sticker) is left out of it.
 constexpr double kMaxSurveyShiftSigmas = 5.0;
 
+// The stated uncertainty of fx, fy, cx, cy (projectPoints' calibration columns 6 - 9), 4 x 4.
+cv::Mat calibrationCovariance(const CameraModel& camera, const PoseEstimatorParams& params) {
+  cv::Mat cal_cov = cv::Mat::zeros(4, 4, CV_64F);
+  cal_cov.at<double>(0, 0) = std::pow(params.focal_length_sigma * camera.fx(), 2);
+  cal_cov.at<double>(1, 1) = std::pow(params.focal_length_sigma * camera.fy(), 2);
+  cal_cov.at<double>(2, 2) = cal_cov.at<double>(3, 3) = std::pow(params.principal_point_sigma_px, 2);
+  return cal_cov;
+}
+
 // The PnP's covariance in (rvec, tvec): Gauss-Newton (J^T J)^-1 sigma^2 from the residuals, plus the
 // propagated calibration uncertainty (cal_params, a summand of cov_params).
 struct PnpCovariance {
@@ -45,12 +54,8 @@ PnpCovariance pnpCovariance(const std::vector<cv::Point3d>& object_points, const
   const double sigma2 = std::max(params.min_pixel_sigma_px * params.min_pixel_sigma_px, rms * rms * n_points / dof);
   out.jtj_inv = (out.j_pose.t() * out.j_pose).inv(cv::DECOMP_SVD);
   out.cov_params = sigma2 * out.jtj_inv;
-  cv::Mat cal_cov = cv::Mat::zeros(4, 4, CV_64F);
-  cal_cov.at<double>(0, 0) = std::pow(params.focal_length_sigma * camera.fx(), 2);
-  cal_cov.at<double>(1, 1) = std::pow(params.focal_length_sigma * camera.fy(), 2);
-  cal_cov.at<double>(2, 2) = cal_cov.at<double>(3, 3) = std::pow(params.principal_point_sigma_px, 2);
   const cv::Mat sensitivity = out.jtj_inv * out.j_pose.t() * j_cal;  // d(params) / d(calibration)
-  out.cal_params = sensitivity * cal_cov * sensitivity.t();
+  out.cal_params = sensitivity * calibrationCovariance(camera, params) * sensitivity.t();
   out.cov_params += out.cal_params;
   return out;
 }
@@ -629,11 +634,7 @@ PoseResult PoseEstimator::estimateJoint(const cv::Mat& image, const CameraModel&
   // through the same fit. The surveys and the calibration recur from fix to fix.
   PoseResult result = single;
   const cv::Mat fit = normal_inv * j_pose.t() * weight;  // 6 x 2N: d(rvec, tvec) / d(projections)
-  cv::Mat cal_cov = cv::Mat::zeros(4, 4, CV_64F);
-  cal_cov.at<double>(0, 0) = std::pow(params_.focal_length_sigma * camera.fx(), 2);
-  cal_cov.at<double>(1, 1) = std::pow(params_.focal_length_sigma * camera.fy(), 2);
-  cal_cov.at<double>(2, 2) = cal_cov.at<double>(3, 3) = std::pow(params_.principal_point_sigma_px, 2);
-  const cv::Mat cal_params = (fit * j_cal) * cal_cov * (fit * j_cal).t();
+  const cv::Mat cal_params = (fit * j_cal) * calibrationCovariance(camera, params_) * (fit * j_cal).t();
   std::vector<cv::Point2d> projected;
   cv::projectPoints(object_points, rvec, tvec, camera.cameraMatrix(), camera.distortion(), projected);
   cv::Mat survey_params = cv::Mat::zeros(6, 6, CV_64F);

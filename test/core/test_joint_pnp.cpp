@@ -21,6 +21,7 @@
 #include "ground_node_localization/sim/walker.h"
 #include "ground_node_localization/sim/warehouse.h"
 #include "ground_node_localization/wearer_pose.h"
+#include "walk_test_support.h"
 
 using namespace ground_node_localization;
 
@@ -70,25 +71,16 @@ Scored score(const PoseResult& pose, const GroundNode& surveyed_target, const Po
 }
 
 WalkScore jointWalk(const std::string& scenario, std::uint64_t seed, int frames) {
-  const NodeModel model;
   sim::WarehouseOptions world;
   world.node_spacing_m = 0.5;
-  auto warehouse = std::make_shared<sim::Warehouse>(world, model, seed);
-  const NodeMap surveyed = warehouse->surveyedMap();
-  const sim::CameraIntrinsics optics = sim::CameraIntrinsics::referenceDevice();
-  const CameraModel camera(sim::toCalibration(sim::perturbCalibration(optics, sim::CalibrationError(), seed)));
-  const sim::Renderer renderer(warehouse, optics);
-  sim::WalkOptions options;
-  options.duration_s = 4.0 + frames / 15.0;
-  const sim::Scenario walk_scenario = sim::scenarioByName(scenario);
-  const sim::Walk walk(*warehouse, walk_scenario, options, seed);
-  const std::vector<sim::OdometrySample> vo = sim::simulateOdometry(walk, sim::OdometryOptions(), seed);
+  const test_support::RenderedWalk w(scenario, seed, 4.0 + frames / 15.0, world);
+  const auto& vo = w.vo;
   PipelineParams joint_params;
   joint_params.tracker.search_on_miss = false;
   joint_params.tracker.max_joint_nodes = 3;
   PipelineParams single_params = joint_params;
   single_params.tracker.max_joint_nodes = 1;
-  Pipeline joint_pipeline(surveyed, camera, joint_params), single_pipeline(surveyed, camera, single_params);
+  Pipeline joint_pipeline(w.surveyed, w.camera, joint_params), single_pipeline(w.surveyed, w.camera, single_params);
   const SurveyUncertainty survey;  // the Localizer's default, the simulator's survey sigmas
   std::mt19937 rng(static_cast<unsigned>(seed));
   std::normal_distribution<double> n01;
@@ -97,34 +89,25 @@ WalkScore jointWalk(const std::string& scenario, std::uint64_t seed, int frames)
   for (int f = 0; f < frames; ++f) {
     const std::size_t i = 2 * static_cast<std::size_t>(f) + 60;  // from 2 s on, 15 frames/s; anchor 12 samples back
     if (i >= vo.size()) break;
-    const std::size_t anchor = i - 12;
     const double t = vo[i].t_s;
-    const sim::Pose vest_anchor = walk.vestInMap(vo[anchor].t_s);
-    const Pose odom_anchor = sim::toCorePose(vo[anchor].odom_to_vest);
     const Pose odom = sim::toCorePose(vo[i].odom_to_vest), before = sim::toCorePose(vo[i - 1].odom_to_vest);
-    TrackState state;
-    state.trusted = true;
-    state.anchor_stamp_s = vo[anchor].t_s;
-    state.anchor_base_in_map = {vest_anchor.t[0] + sigma_m * n01(rng), vest_anchor.t[1] + sigma_m * n01(rng),
-                                vest_anchor.yaw() + yaw_sigma * n01(rng)};
-    state.anchor_covariance = cv::Matx33d::diag({sigma_m * sigma_m, sigma_m * sigma_m, yaw_sigma * yaw_sigma});
-    state.anchor_base_in_odom = Pose2D::fromPose(odom_anchor);
-    state.odom_origin_z_m = vest_anchor.t[2] - odom_anchor.translation[2];
-    state.anchor_odom_z_m = odom_anchor.translation[2];
+    const double ex = n01(rng), ey = n01(rng), eyaw = n01(rng);
+    const TrackState state = w.anchorAt(i - 12, sigma_m * ex, sigma_m * ey, yaw_sigma * eyaw, sigma_m, yaw_sigma);
     const TrackPrediction prediction = predictNodes(state, t, odom, &before, t - vo[i - 1].t_s,
-                                                    sim::toCorePose(options.mount), camera, surveyed, joint_params.tracker);
+                                                    sim::toCorePose(w.options.mount), w.camera, w.surveyed,
+                                                    joint_params.tracker);
     if (!prediction.valid) continue;
     ++out.predicted;
-    if (jointNodeIndices(prediction, camera.imageSize(), joint_params.tracker).empty()) continue;
+    if (jointNodeIndices(prediction, w.camera.imageSize(), joint_params.tracker).empty()) continue;
     ++out.with_others;
-    const double exposure_s = walk_scenario.conditions.exposure_ms * 1e-3;
-    const sim::ExposurePath path = [&](double x) { return walk.cameraInMap(t - exposure_s / 2 + x * exposure_s); };
-    const sim::RenderedFrame frame = renderer.render(path, walk_scenario.conditions, 2000 + f);
+    const double exposure_s = w.scenario.conditions.exposure_ms * 1e-3;
+    const sim::ExposurePath path = [&](double x) { return w.walk.cameraInMap(t - exposure_s / 2 + x * exposure_s); };
+    const sim::RenderedFrame frame = w.renderer.render(path, w.scenario.conditions, 2000 + f);
     const PipelineResult joint = joint_pipeline.process(frame.image, &prediction);
     const PipelineResult single = single_pipeline.process(frame.image, &prediction);
-    const sim::Pose truth = walk.cameraInMap(t);
+    const sim::Pose truth = w.walk.cameraInMap(t);
     const Pose true_camera_in_map{truth.R, truth.t};
-    const GroundNode* target = surveyed.find(prediction.targetNode()->node_id);
+    const GroundNode* target = w.surveyed.find(prediction.targetNode()->node_id);
     if (!target) continue;
     out.single_fixes += single.fix;
     out.joint_fixes += joint.fix && !joint.pose.joint_node_ids.empty();

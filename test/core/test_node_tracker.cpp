@@ -16,6 +16,7 @@
 #include "ground_node_localization/sim/renderer.h"
 #include "ground_node_localization/sim/walker.h"
 #include "ground_node_localization/sim/warehouse.h"
+#include "walk_test_support.h"
 
 using namespace ground_node_localization;
 
@@ -186,20 +187,11 @@ struct VerifyScore {
 // all); verification only (no search).
 std::vector<VerifyScore> verifyWalk(const std::string& scenario, std::uint64_t seed,
                                     const std::vector<double>& offsets_sigmas, int frames) {
-  const NodeModel model;
-  auto warehouse = std::make_shared<sim::Warehouse>(sim::WarehouseOptions(), model, seed);
-  const NodeMap surveyed = warehouse->surveyedMap();
-  const sim::CameraIntrinsics optics = sim::CameraIntrinsics::referenceDevice();
-  const CameraModel camera(sim::toCalibration(sim::perturbCalibration(optics, sim::CalibrationError(), seed)));
-  const sim::Renderer renderer(warehouse, optics);
-  sim::WalkOptions options;
-  options.duration_s = 4.0 + frames / 15.0;
-  const sim::Scenario walk_scenario = sim::scenarioByName(scenario);
-  const sim::Walk walk(*warehouse, walk_scenario, options, seed);
-  const std::vector<sim::OdometrySample> vo = sim::simulateOdometry(walk, sim::OdometryOptions(), seed);
+  const test_support::RenderedWalk w(scenario, seed, 4.0 + frames / 15.0);
+  const auto& vo = w.vo;
   PipelineParams params;
   params.tracker.search_on_miss = false;
-  Pipeline pipeline(surveyed, camera, params);
+  Pipeline pipeline(w.surveyed, w.camera, params);
   std::mt19937 rng(static_cast<unsigned>(seed));
   std::normal_distribution<double> n01;
   const double sigma_m = 0.004, yaw_sigma = 0.4 * kDeg;
@@ -209,30 +201,22 @@ std::vector<VerifyScore> verifyWalk(const std::string& scenario, std::uint64_t s
     if (i >= vo.size()) break;
     const std::size_t anchor = i - 12;
     const double t = vo[i].t_s;
-    const sim::Pose vest_anchor = walk.vestInMap(vo[anchor].t_s);
     const double ex = n01(rng), ey = n01(rng), eyaw = n01(rng);
-    const Pose odom_anchor = sim::toCorePose(vo[anchor].odom_to_vest);
     const Pose odom = sim::toCorePose(vo[i].odom_to_vest), before = sim::toCorePose(vo[i - 1].odom_to_vest);
     sim::RenderedFrame frame;
     for (std::size_t o = 0; o < offsets_sigmas.size(); ++o) {
       VerifyScore& score = scores[o];
-      TrackState state;
-      state.trusted = true;
-      state.anchor_stamp_s = vo[anchor].t_s;
-      state.anchor_base_in_map = {vest_anchor.t[0] + sigma_m * (ex + offsets_sigmas[o]),
-                                  vest_anchor.t[1] + sigma_m * (ey + offsets_sigmas[o]), vest_anchor.yaw() + yaw_sigma * eyaw};
-      state.anchor_covariance = cv::Matx33d::diag({sigma_m * sigma_m, sigma_m * sigma_m, yaw_sigma * yaw_sigma});
-      state.anchor_base_in_odom = Pose2D::fromPose(odom_anchor);
-      state.odom_origin_z_m = vest_anchor.t[2] - odom_anchor.translation[2];
-      state.anchor_odom_z_m = odom_anchor.translation[2];
+      const TrackState state = w.anchorAt(anchor, sigma_m * (ex + offsets_sigmas[o]), sigma_m * (ey + offsets_sigmas[o]),
+                                          yaw_sigma * eyaw, sigma_m, yaw_sigma);
       const TrackPrediction prediction = predictNodes(state, t, odom, &before, t - vo[i - 1].t_s,
-                                                      sim::toCorePose(options.mount), camera, surveyed, params.tracker);
+                                                      sim::toCorePose(w.options.mount), w.camera, w.surveyed,
+                                                      params.tracker);
       if (!prediction.valid) continue;
       ++score.predicted;
       if (frame.image.empty()) {
-        const double exposure_s = walk_scenario.conditions.exposure_ms * 1e-3;
-        const sim::ExposurePath path = [&](double x) { return walk.cameraInMap(t - exposure_s / 2 + x * exposure_s); };
-        frame = renderer.render(path, walk_scenario.conditions, 1000 + f);
+        const double exposure_s = w.scenario.conditions.exposure_ms * 1e-3;
+        const sim::ExposurePath path = [&](double x) { return w.walk.cameraInMap(t - exposure_s / 2 + x * exposure_s); };
+        frame = w.renderer.render(path, w.scenario.conditions, 1000 + f);
       }
       const PipelineResult r = pipeline.process(frame.image, &prediction);
       if (!r.fix) continue;

@@ -482,30 +482,36 @@ PoseResult PoseEstimator::estimateJoint(const cv::Mat& image, const CameraModel&
   std::vector<cv::Point2d> image_points;
   std::vector<std::size_t> point_node;
   cv::Vec3d rvec, tvec;
-  cv::Mat j_pose, j_cal, weight, normal_inv;  // at the solution
+  cv::Mat jacobian, j_pose, j_cal, weight, normal_inv;  // at the solution
+  std::vector<cv::Point2d> projected;                   // at the solution
   double rms = 0.0;
-  const double eps = 1e-5;  // metres and radians: finite-difference step of the survey derivatives
-  // d(projections) / d(survey error of node n), 2N x 3, at (rvec, tvec).
-  auto surveyJacobian = [&](std::size_t n, const std::vector<cv::Point2d>& projected) {
+  // d(projections) / d(survey error of node n: x, y, yaw about its origin), 2N x 3, at (rvec, tvec): a
+  // point moved by dP moves in the camera by R dP, which the projection sees as a translation (the
+  // tvec columns of projectPoints' Jacobian, `j_at`).
+  auto surveyJacobian = [&](std::size_t n, const cv::Mat& j_at) {
+    cv::Matx33d r;
+    cv::Rodrigues(rvec, r);
     cv::Mat jn = cv::Mat::zeros(static_cast<int>(2 * object_points.size()), 3, CV_64F);
     const cv::Vec3d origin = nodes[n].node_in_target.translation;
-    for (int d = 0; d < 3; ++d) {
-      std::vector<cv::Point3d> moved = object_points;
-      for (std::size_t j = 0; j < moved.size(); ++j) {
-        if (point_node[j] != n) continue;
-        const double rx = moved[j].x - origin[0], ry = moved[j].y - origin[1];
-        if (d == 0) moved[j].x += eps;
-        else if (d == 1) moved[j].y += eps;
-        else moved[j].x -= eps * ry, moved[j].y += eps * rx;
-      }
-      std::vector<cv::Point2d> shifted;
-      cv::projectPoints(moved, rvec, tvec, camera.cameraMatrix(), camera.distortion(), shifted);
-      for (std::size_t j = 0; j < shifted.size(); ++j) {
-        jn.at<double>(static_cast<int>(2 * j), d) = (shifted[j].x - projected[j].x) / eps;
-        jn.at<double>(static_cast<int>(2 * j + 1), d) = (shifted[j].y - projected[j].y) / eps;
-      }
+    for (std::size_t j = 0; j < object_points.size(); ++j) {
+      if (point_node[j] != n) continue;
+      const double rx = object_points[j].x - origin[0], ry = object_points[j].y - origin[1];
+      const cv::Matx33d moves(1, 0, -ry, 0, 1, rx, 0, 0, 0);  // columns: dP per unit dx, dy, dyaw
+      const int row = static_cast<int>(2 * j);
+      const cv::Matx23d j_t(j_at.at<double>(row, 3), j_at.at<double>(row, 4), j_at.at<double>(row, 5),
+                            j_at.at<double>(row + 1, 3), j_at.at<double>(row + 1, 4), j_at.at<double>(row + 1, 5));
+      const cv::Matx23d d = j_t * r * moves;
+      for (int c = 0; c < 3; ++c) jn.at<double>(row, c) = d(0, c), jn.at<double>(row + 1, c) = d(1, c);
     }
     return jn;
+  };
+  auto residualOf = [&](const std::vector<cv::Point2d>& at) {  // measured minus projected, 2N x 1
+    cv::Mat residual(static_cast<int>(2 * at.size()), 1, CV_64F);
+    for (std::size_t j = 0; j < at.size(); ++j) {
+      residual.at<double>(static_cast<int>(2 * j)) = image_points[j].x - at[j].x;
+      residual.at<double>(static_cast<int>(2 * j + 1)) = image_points[j].y - at[j].y;
+    }
+    return residual;
   };
   // First, each other node against the target's own fix: where that fix and the survey put its cells,
   // within their uncertainty (a grid verified a pitch off is a pitch away; the joint fit alone could
@@ -529,18 +535,19 @@ PoseResult PoseEstimator::estimateJoint(const cv::Mat& image, const CameraModel&
         object_points.push_back(cv::Point3d(nodes[n].node_in_target.apply({xy[0], xy[1], 0.0})));
         point_node.push_back(n);
       }
-      std::vector<cv::Point2d> projected;
-      cv::Mat jacobian;
-      cv::projectPoints(object_points, rvec, tvec, camera.cameraMatrix(), camera.distortion(), projected, jacobian);
-      const cv::Mat jn = surveyJacobian(n, projected);
+      std::vector<cv::Point2d> own_projected;
+      cv::Mat own_jacobian;
+      cv::projectPoints(object_points, rvec, tvec, camera.cameraMatrix(), camera.distortion(), own_projected,
+                        own_jacobian);
+      const cv::Mat jn = surveyJacobian(n, own_jacobian);
       // The mean of its cells: measured, predicted, and the prediction's covariance.
-      const double k = static_cast<double>(projected.size());
+      const double k = static_cast<double>(own_projected.size());
       cv::Mat j_mean = cv::Mat::zeros(2, 6, CV_64F), jn_mean = cv::Mat::zeros(2, 3, CV_64F);
       cv::Point2d measured(0, 0), predicted(0, 0);
-      for (std::size_t j = 0; j < projected.size(); ++j) {
+      for (std::size_t j = 0; j < own_projected.size(); ++j) {
         measured += nodes[n].pixels[j] / k;
-        predicted += projected[j] / k;
-        j_mean += jacobian(cv::Range(static_cast<int>(2 * j), static_cast<int>(2 * j + 2)), cv::Range(0, 6)) / k;
+        predicted += own_projected[j] / k;
+        j_mean += own_jacobian(cv::Range(static_cast<int>(2 * j), static_cast<int>(2 * j + 2)), cv::Range(0, 6)) / k;
         jn_mean += jn.rowRange(static_cast<int>(2 * j), static_cast<int>(2 * j + 2)) / k;
       }
       const cv::Mat c = j_mean * own.cov_params * j_mean.t() + jn_mean * cv::Mat(survey_var) * jn_mean.t() +
@@ -554,6 +561,7 @@ PoseResult PoseEstimator::estimateJoint(const cv::Mat& image, const CameraModel&
   for (;;) {
     if (nodes.size() < 2) return single;
     object_points.clear(), image_points.clear(), point_node.clear();
+    bool converged = false;
     for (std::size_t n = 0; n < nodes.size(); ++n)
       for (std::size_t i = 0; i < nodes[n].cells.size(); ++i) {
         const auto xy = model_.cellCentre(nodes[n].cells[i]);
@@ -564,48 +572,42 @@ PoseResult PoseEstimator::estimateJoint(const cv::Mat& image, const CameraModel&
     const int rows = static_cast<int>(2 * object_points.size());
     cv::Rodrigues(target_in_camera_single.rotation, rvec);
     tvec = target_in_camera_single.translation;
-    std::vector<cv::Point2d> projected;
-    for (int iteration = 0; iteration < 6; ++iteration) {
-      cv::Mat jacobian;
+    // Gauss-Newton; the last pass only evaluates at the solution (projections, Jacobians, weight).
+    for (int iteration = 0; iteration < 7; ++iteration) {
       cv::projectPoints(object_points, rvec, tvec, camera.cameraMatrix(), camera.distortion(), projected, jacobian);
-      j_pose = jacobian.colRange(0, 6).clone();
-      j_cal = jacobian.colRange(6, 10).clone();
-      cv::Mat measurement = pixel_var * cv::Mat::eye(rows, rows, CV_64F);
-      for (std::size_t n = 0; n < nodes.size(); ++n) {
-        const cv::Mat jn = surveyJacobian(n, projected);
-        measurement += jn * cv::Mat(survey_var) * jn.t();
+      j_pose = jacobian.colRange(0, 6);
+      j_cal = jacobian.colRange(6, 10);
+      // The measurement covariance is block-diagonal, a block per node (its points are contiguous).
+      weight = cv::Mat::zeros(rows, rows, CV_64F);
+      for (std::size_t n = 0, first = 0; n < nodes.size(); first += 2 * nodes[n].cells.size(), ++n) {
+        const cv::Range block(static_cast<int>(first), static_cast<int>(first + 2 * nodes[n].cells.size()));
+        const cv::Mat jn = surveyJacobian(n, jacobian).rowRange(block);
+        const cv::Mat measurement = pixel_var * cv::Mat::eye(block.size(), block.size(), CV_64F) +
+                                    jn * cv::Mat(survey_var) * jn.t();
+        cv::Mat(measurement.inv(cv::DECOMP_CHOLESKY)).copyTo(weight(block, block));
       }
-      weight = measurement.inv(cv::DECOMP_CHOLESKY);
       normal_inv = (j_pose.t() * weight * j_pose).inv(cv::DECOMP_SVD);
-      cv::Mat residual(rows, 1, CV_64F);
-      for (std::size_t j = 0; j < object_points.size(); ++j) {
-        residual.at<double>(static_cast<int>(2 * j)) = image_points[j].x - projected[j].x;
-        residual.at<double>(static_cast<int>(2 * j + 1)) = image_points[j].y - projected[j].y;
-      }
-      const cv::Mat step = normal_inv * j_pose.t() * weight * residual;
+      if (converged || iteration == 6) break;
+      const cv::Mat step = normal_inv * j_pose.t() * weight * residualOf(projected);
       for (int k = 0; k < 3; ++k) rvec[k] += step.at<double>(k), tvec[k] += step.at<double>(k + 3);
-      if (cv::norm(step) < 1e-8) break;  // radians and metres: far below the covariance
+      converged = cv::norm(step) < 1e-8;  // radians and metres: far below the covariance
     }
-    cv::Mat jacobian;
-    cv::projectPoints(object_points, rvec, tvec, camera.cameraMatrix(), camera.distortion(), projected, jacobian);
-    j_pose = jacobian.colRange(0, 6).clone();
-    j_cal = jacobian.colRange(6, 10).clone();
     // Per node: the part of its residuals that its own survey error does not explain (the best shift
     // of that node, least squares, taken out), and how many sigmas of the survey that shift is.
     double unexplained = 0.0;
     std::size_t worst = 0;
     double worst_badness = -1.0;
     bool target_bad = false;
+    const cv::Mat residual_all = residualOf(projected);
     for (std::size_t n = 0; n < nodes.size(); ++n) {
       std::vector<int> rows_n;
       for (std::size_t j = 0; j < point_node.size(); ++j)
         if (point_node[j] == n) rows_n.push_back(static_cast<int>(2 * j)), rows_n.push_back(static_cast<int>(2 * j + 1));
-      const cv::Mat jn_all = surveyJacobian(n, projected);
+      const cv::Mat jn_all = surveyJacobian(n, jacobian);
       cv::Mat jn(static_cast<int>(rows_n.size()), 3, CV_64F), rn(static_cast<int>(rows_n.size()), 1, CV_64F);
       for (std::size_t k = 0; k < rows_n.size(); ++k) {
         jn_all.row(rows_n[k]).copyTo(jn.row(static_cast<int>(k)));
-        const std::size_t j = static_cast<std::size_t>(rows_n[k] / 2);
-        rn.at<double>(static_cast<int>(k)) = rows_n[k] % 2 == 0 ? image_points[j].x - projected[j].x : image_points[j].y - projected[j].y;
+        rn.at<double>(static_cast<int>(k)) = residual_all.at<double>(rows_n[k]);
       }
       const cv::Mat shift = (jn.t() * jn).inv(cv::DECOMP_SVD) * jn.t() * rn;
       const cv::Mat rest = rn - jn * shift;
@@ -635,20 +637,14 @@ PoseResult PoseEstimator::estimateJoint(const cv::Mat& image, const CameraModel&
   PoseResult result = single;
   const cv::Mat fit = normal_inv * j_pose.t() * weight;  // 6 x 2N: d(rvec, tvec) / d(projections)
   const cv::Mat cal_params = (fit * j_cal) * calibrationCovariance(camera, params_) * (fit * j_cal).t();
-  std::vector<cv::Point2d> projected;
-  cv::projectPoints(object_points, rvec, tvec, camera.cameraMatrix(), camera.distortion(), projected);
   cv::Mat survey_params = cv::Mat::zeros(6, 6, CV_64F);
   for (std::size_t n = 0; n < nodes.size(); ++n) {
-    const cv::Mat a = fit * surveyJacobian(n, projected);
+    const cv::Mat a = fit * surveyJacobian(n, jacobian);
     survey_params += a * cv::Mat(survey_var) * a.t();
   }
   // Residuals larger than the model allows (chi^2 per degree of freedom over 1) widen it, as the
   // one-node fit's residuals do.
-  cv::Mat residual(static_cast<int>(2 * projected.size()), 1, CV_64F);
-  for (std::size_t j = 0; j < projected.size(); ++j) {
-    residual.at<double>(static_cast<int>(2 * j)) = image_points[j].x - projected[j].x;
-    residual.at<double>(static_cast<int>(2 * j + 1)) = image_points[j].y - projected[j].y;
-  }
+  const cv::Mat residual = residualOf(projected);
   const double chi2 = cv::Mat(residual.t() * weight * residual).at<double>(0);
   const double scale = std::max(1.0, chi2 / std::max(1.0, residual.rows - 6.0));
   const cv::Mat j_out = cameraPoseJacobian(rvec, tvec);

@@ -41,6 +41,7 @@ node_detector:
   height_sigma_m: 0.005  # uncertainty of the camera height at the last fix, metres (the odometry's scale error on a height change adds) [0.0, 1.0]
   tilt_sigma_rad: 0.003  # uncertainty of the odometry's roll and pitch, radians [0.0, 0.2]
   max_joint_nodes: 3  # several nodes in view: this many (the target and the nearest others) are verified and solved in one PnP, weighted by the survey (README: Tracking); 1: the target only [1, 6]
+  anchor_on_last_fix: true  # predict the last fix's node from that fix's camera and the odometry's 3-D motion since (what they share cancels: a window of a few pixels); false: every node from the fused planar pose, the odometry's tilt and the height (README: Tracking)
   max_track_misses: 1  # consecutive tracked frames without a fix after which the next frame is searched [1, 100]
 
 code_reader:

@@ -230,6 +230,17 @@ class Localizer {
   bool have_height_offset_ = false;
   double height_offset_m_ = 0.0;      // map z of the odom origin
   double anchor_odom_z_m_ = 0.0;      // the odometry's z at the latest fix that set it
+  // The latest accepted fix's camera (TrackState::camera_anchor): its node, the camera in the map, the
+  // independent part of its covariance (map frame) and the odometry's full pose then.
+  struct CameraAnchor {
+    bool valid = false;
+    double stamp_s = 0.0;
+    long long node_id = -1;
+    Pose camera_in_map;
+    cv::Matx66d covariance = cv::Matx66d::zeros();
+    Pose base_in_odom;
+  };
+  CameraAnchor camera_anchor_;
   Bound trusted_bound_;                // the latest trusted position (a zone or a fix): confirms fixes
   Bound fix_without_odometry_;         // the latest trusted fix made without odometry: a zone of its own
   Bound pending_without_odometry_;     // an unconfirmed decoded fix without odometry

@@ -18,6 +18,7 @@
 #pragma once
 
 #include <array>
+#include <cmath>
 #include <string>
 #include <vector>
 
@@ -51,6 +52,9 @@ struct TrackerParams {
   double tilt_sigma_rad = 0.003;     ///< [0, 0.2] uncertainty of the odometry's roll and pitch (gravity)
   int max_joint_nodes = 3;           ///< [1, 6] several nodes in view: this many (the target and the nearest
                                      ///< others) are verified and solved in one PnP; 1: the target only
+  bool anchor_on_last_fix = true;    ///< [bool] predict the last fix's node from that fix's camera and the
+                                     ///< odometry's motion since (TrackState::camera_anchor); false: every
+                                     ///< node from the fused planar pose, the odometry's tilt and the height
 
   std::string validate() const;
 };
@@ -68,6 +72,23 @@ struct TrackState {
   double anchor_odom_z_m = 0.0;      ///< the base's odom z at the anchor (the height change since scales the
                                      ///< odometry's error)
   OdometryFusionParams fusion;       ///< the drift model the prediction grows with
+
+  // The last fix's camera. The node that fix measured is predicted from it and the odometry's full 3-D
+  // motion since, not from the fused planar pose: what the fix and the prediction share (that node's
+  // survey, the mount, the calibration, the odometry's absolute tilt and height) then cancels, and the
+  // window spans only the fix's own noise and the odometry's relative error (about 1 - 3 px a frame
+  // later instead of 10 - 15 px). Set only when that fix is the fusion's anchor (camera_anchor_stamp_s
+  // == anchor_stamp_s); every other node is predicted from the planar anchor.
+  bool camera_anchor = false;
+  long long camera_anchor_node_id = -1;
+  double camera_anchor_stamp_s = 0.0;
+  Pose camera_anchor_in_map;         ///< the fix's camera through the node's surveyed pose
+  /// Independent part of the fix's covariance (the calibration's and survey's taken out, as they recur in
+  /// the prediction alike), map frame: position (m), then small rotations (rad) about the map's axes.
+  cv::Matx66d camera_anchor_covariance = cv::Matx66d::zeros();
+  Pose camera_anchor_base_in_odom;   ///< the odometry's full pose at that fix
+  double mount_position_sigma_m = 0.005;     ///< the mount's uncertainty: the odometry's motion, carried
+  double mount_rotation_sigma_rad = 0.3 * M_PI / 180.0;  ///< into the camera through the mount, errs by it
 };
 
 /// One map node as the prediction expects it in the frame.
@@ -85,6 +106,7 @@ struct PredictedNode {
   bool whole_in_view = false;                ///< all four corners inside the image (at the mean)
   int cells_in_view = 0;                     ///< cells inside the image with 0.4 code to spare (at the mean)
   bool unambiguous = false;                  ///< no other map node's centre inside the window
+  bool from_last_fix = false;                ///< predicted from the last fix's camera (TrackState::camera_anchor)
 };
 
 struct TrackPrediction {

@@ -146,6 +146,7 @@ void Localizer::invalidate(const std::string& reason) {
   odometer_.reset();
   have_height_offset_ = false;
   height_offset_m_ = 0.0;
+  camera_anchor_ = CameraAnchor();
   start_node_id_ = -1;
   untrusted_reason_ = reason;
 }
@@ -215,6 +216,17 @@ TrackState Localizer::trackState(double stamp_s) const {
   state.odom_origin_z_m = height_offset_m_;
   state.anchor_odom_z_m = anchor_odom_z_m_;
   state.fusion = params_.fusion;
+  // The fix's camera only while that fix is the fusion's anchor (a start pose or a later fix replaces it).
+  state.camera_anchor = camera_anchor_.valid && camera_anchor_.stamp_s == state.anchor_stamp_s;
+  if (state.camera_anchor) {
+    state.camera_anchor_node_id = camera_anchor_.node_id;
+    state.camera_anchor_stamp_s = camera_anchor_.stamp_s;
+    state.camera_anchor_in_map = camera_anchor_.camera_in_map;
+    state.camera_anchor_covariance = camera_anchor_.covariance;
+    state.camera_anchor_base_in_odom = camera_anchor_.base_in_odom;
+  }
+  state.mount_position_sigma_m = params_.mount.position_sigma_m;
+  state.mount_rotation_sigma_rad = params_.mount.rotation_sigma_rad;
   return state;
 }
 
@@ -617,6 +629,21 @@ LocalizerResult Localizer::process(const LocalizerFrame& frame) {
                                              : offset;
       have_height_offset_ = true;
       anchor_odom_z_m_ = frame.base_in_odom.translation[2];
+    }
+    // The fix's camera, for the next frame's prediction of this node (TrackState::camera_anchor). Not
+    // after an inflated orientation: the chosen candidate may be a quarter turn off.
+    camera_anchor_ = CameraAnchor();
+    if (!inflate && fusion_.lastFixStamp() == frame.stamp_s) {
+      const Pose& camera_in_node = vision.camera_in_node[static_cast<std::size_t>(chosen)];
+      const Pose node_pose = nodeInMap(*node, floor_height);
+      // The covariance is camera_in_node[0]'s, in the node frame; the chosen candidate's turns with it.
+      const cv::Matx33d turn = node_pose.rotation * camera_in_node.rotation * vision.camera_in_node[0].rotation.t();
+      cv::Matx66d rotate = cv::Matx66d::zeros();
+      for (int r = 0; r < 3; ++r)
+        for (int c = 0; c < 3; ++c) rotate(r, c) = rotate(r + 3, c + 3) = turn(r, c);
+      cv::Matx66d independent = rotate * (vision.covariance - vision.calibration_covariance) * rotate.t();
+      independent = 0.5 * (independent + independent.t());
+      camera_anchor_ = {true, frame.stamp_s, node->id, node_pose * camera_in_node, independent, frame.base_in_odom};
     }
     if (out.identified_by == NodeSource::kDecoded) {  // a decoded node the main estimate accepts
       challenger_.reset();

@@ -16,11 +16,38 @@ Pose baseInMap(const Pose2D& planar, const cv::Matx33d& tilt, double z) {
   return base;
 }
 
-// A small rotation about the base's x (axis 0) or y (axis 1).
+// A rotation about x (axis 0), y (axis 1) or z (axis 2).
 cv::Matx33d smallRotation(int axis, double angle_rad) {
   const double c = std::cos(angle_rad), s = std::sin(angle_rad);
+  if (axis == 2) return cv::Matx33d(c, -s, 0, s, c, 0, 0, 0, 1);
   return axis == 0 ? cv::Matx33d(1, 0, 0, 0, c, -s, 0, s, c) : cv::Matx33d(c, 0, s, 0, 1, 0, -s, 0, c);
 }
+
+bool finitePose(const Pose& p) {
+  for (int i = 0; i < 9; ++i)
+    if (!std::isfinite(p.rotation.val[i])) return false;
+  return std::isfinite(p.translation[0]) && std::isfinite(p.translation[1]) && std::isfinite(p.translation[2]);
+}
+
+// The camera predicted from the last fix's (TrackState::camera_anchor): the fix's camera in the map, then
+// the base's motion since in the odometry (the anchor base's frame) carried into the camera by the mount.
+// Parameter d of the 12 (`step` along it; d < 0: none): 0-2 the fix camera's position (map), 3-5 its
+// rotation (small angles about the map's axes), 6-8 the motion's translation (anchor base frame), 9-11 its
+// rotation (about the anchor base's axes, applied at the end of the motion).
+struct AnchoredCamera {
+  Pose camera_in_map;
+  Pose motion;  // base at the stamp in the base at the fix
+  Pose camera_in_base;
+
+  Pose at(int d, double step) const {
+    Pose fix = camera_in_map, m = motion;
+    if (d >= 0 && d < 3) fix.translation[d] += step;
+    if (d >= 3 && d < 6) fix.rotation = smallRotation(d - 3, step) * fix.rotation;
+    if (d >= 6 && d < 9) m.translation[d - 6] += step;
+    if (d >= 9) m.rotation = m.rotation * smallRotation(d - 9, step);
+    return fix * camera_in_base.inverse() * m * camera_in_base;
+  }
+};
 
 struct Projection {
   bool in_front = false;
@@ -138,6 +165,33 @@ TrackPrediction predictNodes(const TrackState& state, double stamp_s, const Pose
     have_before = std::isfinite(before.x) && std::isfinite(before.y) && std::isfinite(z_before);
   }
 
+  // The last fix's node, predicted from that fix's camera (TrackState::camera_anchor): only while the
+  // fix is the fusion's anchor, so that both describe the same moment.
+  const bool anchored = params.anchor_on_last_fix && state.camera_anchor && state.camera_anchor_node_id >= 0 &&
+                        std::fabs(state.camera_anchor_stamp_s - state.anchor_stamp_s) < 1e-6 &&
+                        finitePose(state.camera_anchor_in_map) && finitePose(state.camera_anchor_base_in_odom) &&
+                        finitePose(base_in_odom);
+  AnchoredCamera anchor_camera{state.camera_anchor_in_map, state.camera_anchor_base_in_odom.inverse() * base_in_odom,
+                               camera_in_base};
+  // Its uncertainty: the fix's own (independent) part, then the odometry's relative error over the motion:
+  // the scale error on the displacement, the heading random walk on all three axes over the time since,
+  // and the mount's error, which the motion carried through it brings back in (its rotation times the
+  // displacement, its offset times the turn).
+  cv::Matx<double, 12, 12> anchored_sigma = cv::Matx<double, 12, 12>::zeros();
+  if (anchored) {
+    for (int r = 0; r < 6; ++r)
+      for (int c = 0; c < 6; ++c) anchored_sigma(r, c) = state.camera_anchor_covariance(r, c);
+    const double moved_m = cv::norm(anchor_camera.motion.translation);
+    const double turned_rad = Pose().angleTo(anchor_camera.motion);
+    const double dt_s = std::max(0.0, stamp_s - state.camera_anchor_stamp_s);
+    const double rw = state.fusion.vo_heading_rw_deg_per_sqrt_s * M_PI / 180.0;
+    const double translation_var = std::pow(state.fusion.vo_scale_error * moved_m, 2) +
+                                   std::pow(state.mount_rotation_sigma_rad * moved_m, 2) +
+                                   std::pow(state.mount_position_sigma_m * turned_rad, 2);
+    for (int k = 6; k < 9; ++k) anchored_sigma(k, k) = translation_var;
+    for (int k = 9; k < 12; ++k) anchored_sigma(k, k) = rw * rw * dt_s;
+  }
+
   // Candidates: the map's nodes within max_footprint_m of the camera's floor point below it.
   const cv::Vec3d eye = camera_in_map.translation;
   const NodeModel& model = map.model();
@@ -145,28 +199,31 @@ TrackPrediction predictNodes(const TrackState& state, double stamp_s, const Pose
   const cv::Rect frame(0, 0, size.width, size.height);
   // The uncertainty the window spans: x, y, yaw from the prediction; the height (the fix's and the
   // odometry's scale error on the height change since the anchor) and the odometry's tilt.
-  cv::Matx<double, 6, 6> sigma = cv::Matx<double, 6, 6>::zeros();
+  // (The first 6 of 12 parameters: the anchored camera's are 12, and both share the Jacobian's shape.)
+  cv::Matx<double, 12, 12> planar_sigma = cv::Matx<double, 12, 12>::zeros();
   for (int r = 0; r < 3; ++r)
-    for (int c = 0; c < 3; ++c) sigma(r, c) = out.wearer.covariance(r, c);
+    for (int c = 0; c < 3; ++c) planar_sigma(r, c) = out.wearer.covariance(r, c);
   const double height_change = std::fabs(base_in_odom.translation[2] - state.anchor_odom_z_m);
-  sigma(3, 3) = params.height_sigma_m * params.height_sigma_m +
-                std::pow(state.fusion.vo_scale_error * height_change, 2);
-  sigma(4, 4) = sigma(5, 5) = params.tilt_sigma_rad * params.tilt_sigma_rad;
-  const double step[6] = {1e-3, 1e-3, 1e-3, 1e-3, 1e-3, 1e-3};  // metres and radians: finite-difference steps
+  planar_sigma(3, 3) = params.height_sigma_m * params.height_sigma_m +
+                       std::pow(state.fusion.vo_scale_error * height_change, 2);
+  planar_sigma(4, 4) = planar_sigma(5, 5) = params.tilt_sigma_rad * params.tilt_sigma_rad;
   struct Raw {
     const GroundNode* node;
     Projection mean;
+    bool from_last_fix;
   };
   std::vector<Raw> seen;
   for (const GroundNode* node : map.withinRadius(eye[0], eye[1], params.max_footprint_m)) {
-    Projection p = projectNode(*node, map.floorHeight(), model, camera_in_map, camera);
+    const bool from_fix = anchored && node->id == state.camera_anchor_node_id;
+    Projection p = projectNode(*node, map.floorHeight(), model, from_fix ? anchor_camera.at(-1, 0.0) : camera_in_map,
+                               camera);
     if (!p.in_front) continue;
     // The sticker's bounding box must meet the image (cv::Rect's | ignores empty rectangles: by hand).
     double lo_x = 1e18, lo_y = 1e18, hi_x = -1e18, hi_y = -1e18;
     for (const auto& c : p.corners)
       lo_x = std::min(lo_x, c.x), lo_y = std::min(lo_y, c.y), hi_x = std::max(hi_x, c.x), hi_y = std::max(hi_y, c.y);
     if (lo_x > size.width || lo_y > size.height || hi_x < 0 || hi_y < 0) continue;
-    seen.push_back({node, p});
+    seen.push_back({node, p, from_fix});
   }
   if (seen.empty()) {
     out.reason = "no_node_in_view";
@@ -191,35 +248,48 @@ TrackPrediction predictNodes(const TrackState& state, double stamp_s, const Pose
     for (const auto& c : p.cells)
       pn.cells_in_view += c.x >= cell_margin && c.y >= cell_margin && c.x <= size.width - 1 - cell_margin &&
                           c.y <= size.height - 1 - cell_margin;
-    // Jacobians of the five points (corners, centre) in the wearer's x, y, yaw: finite differences.
-    std::array<cv::Matx<double, 2, 6>, 5> jac;
+    // Jacobians of the five points (corners, centre) in the prediction's parameters, finite differences:
+    // the planar pose's 6 (x, y, yaw, height, tilt) or, for the last fix's node, the anchored camera's 12.
+    pn.from_last_fix = raw.from_last_fix;
+    const int n_params = raw.from_last_fix ? 12 : 6;
+    const cv::Matx<double, 12, 12>& node_sigma = raw.from_last_fix ? anchored_sigma : planar_sigma;
+    const Pose node_camera = raw.from_last_fix ? anchor_camera.at(-1, 0.0) : camera_in_map;
+    std::array<cv::Matx<double, 2, 12>, 5> jac;
+    for (auto& j : jac) j = cv::Matx<double, 2, 12>::zeros();
     bool jacobian_ok = true;
-    for (int d = 0; d < 6 && jacobian_ok; ++d) {
-      Pose2D shifted = out.wearer.base_in_map;
-      if (d < 3) (d == 0 ? shifted.x : d == 1 ? shifted.y : shifted.yaw) += step[d];
-      Pose base = baseInMap(shifted, tilt, d == 3 ? z + step[d] : z);
-      if (d >= 4) base.rotation = base.rotation * smallRotation(d - 4, step[d]);
-      const Projection q = projectNode(*raw.node, map.floorHeight(), model, base * camera_in_base, camera);
+    for (int d = 0; d < n_params && jacobian_ok; ++d) {
+      const double h = 1e-3;  // metres and radians
+      Pose moved;
+      if (raw.from_last_fix) {
+        moved = anchor_camera.at(d, h);
+      } else {
+        Pose2D shifted = out.wearer.base_in_map;
+        if (d < 3) (d == 0 ? shifted.x : d == 1 ? shifted.y : shifted.yaw) += h;
+        Pose base = baseInMap(shifted, tilt, d == 3 ? z + h : z);
+        if (d >= 4) base.rotation = base.rotation * smallRotation(d - 4, h);
+        moved = base * camera_in_base;
+      }
+      const Projection q = projectNode(*raw.node, map.floorHeight(), model, moved, camera);
       if (!q.in_front) {
         jacobian_ok = false;
         break;
       }
       for (int i = 0; i < 5; ++i) {
         const cv::Point2d a = i < 4 ? p.grid[i] : p.centre, b = i < 4 ? q.grid[i] : q.centre;
-        jac[i](0, d) = (b.x - a.x) / step[d];
-        jac[i](1, d) = (b.y - a.y) / step[d];
+        jac[i](0, d) = (b.x - a.x) / h;
+        jac[i](1, d) = (b.y - a.y) / h;
       }
     }
     if (!jacobian_ok) continue;
     double lo_u = 1e18, lo_v = 1e18, hi_u = -1e18, hi_v = -1e18;
     for (int i = 0; i < 4; ++i) {
-      const cv::Matx22d c = jac[i] * sigma * jac[i].t();
+      const cv::Matx22d c = jac[i] * node_sigma * jac[i].t();
       const double du = params.window_sigmas * std::sqrt(std::max(0.0, c(0, 0))) + params.window_margin_px;
       const double dv = params.window_sigmas * std::sqrt(std::max(0.0, c(1, 1))) + params.window_margin_px;
       lo_u = std::min(lo_u, p.grid[i].x - du), hi_u = std::max(hi_u, p.grid[i].x + du);
       lo_v = std::min(lo_v, p.grid[i].y - dv), hi_v = std::max(hi_v, p.grid[i].y + dv);
     }
-    pn.centre_covariance = jac[4] * sigma * jac[4].t();
+    pn.centre_covariance = jac[4] * node_sigma * jac[4].t();
     const double clamp = 4.0 * (size.width + size.height);  // keeps an absurd window representable
     lo_u = std::max(lo_u, -clamp), lo_v = std::max(lo_v, -clamp), hi_u = std::min(hi_u, clamp), hi_v = std::min(hi_v, clamp);
     pn.window = cv::Rect(static_cast<int>(std::floor(lo_u)), static_cast<int>(std::floor(lo_v)),
@@ -227,7 +297,7 @@ TrackPrediction predictNodes(const TrackState& state, double stamp_s, const Pose
     // The homography node plane -> ideal pixels: K [r1 r2 t].
     Pose node_in_map = Pose::rotationZ(raw.node->yaw);
     node_in_map.translation = {raw.node->x, raw.node->y, map.floorHeight()};
-    const Pose node_in_camera = camera_in_map.inverse() * node_in_map;
+    const Pose node_in_camera = node_camera.inverse() * node_in_map;
     const cv::Matx33d& k = camera.cameraMatrix();
     const cv::Matx33d rt(node_in_camera.rotation(0, 0), node_in_camera.rotation(0, 1), node_in_camera.translation[0],
                          node_in_camera.rotation(1, 0), node_in_camera.rotation(1, 1), node_in_camera.translation[1],

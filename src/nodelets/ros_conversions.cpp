@@ -558,6 +558,14 @@ void fillTrackingStateMsg(const TrackState& state, TrackingState* msg) {
   msg->vo_heading_rw_deg_per_sqrt_s = state.fusion.vo_heading_rw_deg_per_sqrt_s;
   msg->max_fix_age = state.fusion.max_fix_age_s;
   msg->projection_max_distance = state.fusion.projection_max_distance_m;
+  msg->camera_anchor = state.camera_anchor;
+  msg->camera_anchor_node_id = state.camera_anchor_node_id;
+  msg->camera_anchor_stamp = state.camera_anchor_stamp_s;
+  msg->camera_anchor_in_map = toPoseMsg(state.camera_anchor_in_map);
+  for (int i = 0; i < 36; ++i) msg->camera_anchor_covariance[i] = state.camera_anchor_covariance(i / 6, i % 6);
+  msg->camera_anchor_base_in_odom = toPoseMsg(state.camera_anchor_base_in_odom);
+  msg->mount_position_sigma = state.mount_position_sigma_m;
+  msg->mount_rotation_sigma = state.mount_rotation_sigma_rad;
 }
 
 bool trackStateFromMsg(const TrackingState& msg, TrackState* state, std::string* error) {
@@ -584,6 +592,46 @@ bool trackStateFromMsg(const TrackingState& msg, TrackState* state, std::string*
   state->fusion.vo_heading_rw_deg_per_sqrt_s = msg.vo_heading_rw_deg_per_sqrt_s;
   state->fusion.max_fix_age_s = msg.max_fix_age;
   state->fusion.projection_max_distance_m = msg.projection_max_distance;
+  state->mount_position_sigma_m = msg.mount_position_sigma;
+  state->mount_rotation_sigma_rad = msg.mount_rotation_sigma;
+  state->camera_anchor = false;
+  if (msg.camera_anchor) {
+    // A broken anchor is refused with the rest: the planar anchor alone would hide the fault.
+    std::vector<double> anchor = {msg.camera_anchor_stamp};
+    anchor.insert(anchor.end(), msg.camera_anchor_covariance.begin(), msg.camera_anchor_covariance.end());
+    for (const geometry_msgs::Pose* p : {&msg.camera_anchor_in_map, &msg.camera_anchor_base_in_odom})
+      anchor.insert(anchor.end(), {p->position.x, p->position.y, p->position.z, p->orientation.x, p->orientation.y,
+                                   p->orientation.z, p->orientation.w});
+    for (double v : anchor)
+      if (!std::isfinite(v)) {
+        *error = "the tracking state's camera anchor is not finite";
+        return false;
+      }
+    for (const geometry_msgs::Pose* p : {&msg.camera_anchor_in_map, &msg.camera_anchor_base_in_odom}) {
+      const double n = std::sqrt(p->orientation.x * p->orientation.x + p->orientation.y * p->orientation.y +
+                                 p->orientation.z * p->orientation.z + p->orientation.w * p->orientation.w);
+      if (std::fabs(n - 1.0) > 1e-3) {
+        *error = "the tracking state's camera anchor has a quaternion that is not unit";
+        return false;
+      }
+    }
+    for (int i = 0; i < 6; ++i)
+      if (msg.camera_anchor_covariance[7 * i] < 0.0) {
+        *error = "the tracking state's camera anchor covariance has a negative variance";
+        return false;
+      }
+    state->camera_anchor = true;
+    state->camera_anchor_node_id = msg.camera_anchor_node_id;
+    state->camera_anchor_stamp_s = msg.camera_anchor_stamp;
+    state->camera_anchor_in_map = fromPoseMsg(msg.camera_anchor_in_map);
+    for (int i = 0; i < 36; ++i) state->camera_anchor_covariance(i / 6, i % 6) = msg.camera_anchor_covariance[i];
+    state->camera_anchor_base_in_odom = fromPoseMsg(msg.camera_anchor_base_in_odom);
+  }
+  if (!std::isfinite(msg.mount_position_sigma) || !std::isfinite(msg.mount_rotation_sigma) ||
+      msg.mount_position_sigma < 0 || msg.mount_rotation_sigma < 0) {
+    *error = "the tracking state's mount uncertainty is not a finite, non-negative number";
+    return false;
+  }
   return true;
 }
 

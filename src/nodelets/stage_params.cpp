@@ -39,6 +39,7 @@ TrackerParams trackerParams(const NodeDetectorConfig& c) {
   p.height_sigma_m = c.height_sigma_m;
   p.tilt_sigma_rad = c.tilt_sigma_rad;
   p.max_joint_nodes = c.max_joint_nodes;
+  p.anchor_on_last_fix = c.anchor_on_last_fix;
   p.search_on_miss = false;
   return p;
 }

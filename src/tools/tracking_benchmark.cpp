@@ -187,6 +187,7 @@ int runTrackingBenchmark(const TrackingBenchmarkOptions& options) {
       if (options.edge_weight >= 0) params[v].grid.edge_weight = options.edge_weight;
       if (options.oblique_stretch >= 1) params[v].grid.oblique_stretch = options.oblique_stretch;
       if (options.max_joint_nodes > 0) params[v].tracker.max_joint_nodes = options.max_joint_nodes;
+      if (options.anchor_on_last_fix >= 0) params[v].tracker.anchor_on_last_fix = options.anchor_on_last_fix == 1;
       pipelines[v] = std::make_unique<Pipeline>(surveyed, camera, params[v]);
       localizers[v] = std::make_unique<Localizer>(surveyed, LocalizerParams());
     }

@@ -188,6 +188,47 @@ TEST(Localizer, NamesNodesAndChoosesCandidatesByOdometry) {
               nees);
 }
 
+// The state the detector predicts from carries the last accepted fix's camera (TrackState::camera_anchor):
+// the node it measured, the camera in the map through that node, and the odometry then. A start pose
+// has none, nor does an estimate that was dropped (an odometry jump).
+TEST(Localizer, TrackStateCarriesTheLastFixsCamera) {
+  const NodeMap map = gridMap(3);
+  Localizer localizer(map, LocalizerParams());
+  std::mt19937 rng(5);
+  const std::vector<Frame> frames = walk(map, 5, 20.0);
+  localizer.observeOdometry(frames[0].t, frames[0].base_in_odom);
+  localizer.setInitialPose(frames[0].t, Pose2D::fromPose(frames[0].base_in_map), cv::Matx33d::diag({1e-4, 1e-4, 1e-4}),
+                           frames[0].base_in_odom);
+  EXPECT_FALSE(localizer.trackState(frames[0].t).camera_anchor) << "a start pose has no camera";
+  int checked = 0;
+  for (const Frame& f : frames) {
+    localizer.observeOdometry(f.t, f.base_in_odom);
+    if (!f.node) continue;
+    const PoseResult v = vision(f, rng, true, f.node->id);
+    const LocalizerResult r = localizer.process({f.t, &v, mount(), true, f.base_in_odom});
+    const TrackState state = localizer.trackState(f.t);
+    if (!r.reason.empty()) continue;
+    ASSERT_TRUE(state.camera_anchor) << "t " << f.t;
+    EXPECT_EQ(state.camera_anchor_node_id, f.node->id);
+    EXPECT_DOUBLE_EQ(state.camera_anchor_stamp_s, state.anchor_stamp_s);
+    // The fix's own camera (1 cm of noise per axis in the synthetic vision), not the fused pose's.
+    const Pose truth = f.base_in_map * mount();
+    const Pose expected = nodeInMap(*f.node, 0.0) * v.camera_in_node[0];
+    EXPECT_LT(cv::norm(state.camera_anchor_in_map.translation - expected.translation), 1e-9);
+    EXPECT_LT(cv::norm(state.camera_anchor_in_map.translation - truth.translation), 0.06);
+    EXPECT_LT(cv::norm(state.camera_anchor_base_in_odom.translation - f.base_in_odom.translation), 1e-12);
+    for (int i = 0; i < 3; ++i) EXPECT_NEAR(state.camera_anchor_covariance(i, i), 1e-4, 1e-9);
+    ++checked;
+  }
+  EXPECT_GT(checked, 50);
+  // An odometry jump drops the estimate, and the camera with it.
+  const Frame& last = frames.back();
+  Pose jumped = last.base_in_odom;
+  jumped.translation[0] += 5.0;
+  localizer.observeOdometry(last.t + 0.05, jumped);
+  EXPECT_FALSE(localizer.trackState(last.t + 0.05).camera_anchor);
+}
+
 // A fix from several nodes (PoseEstimator::estimateJoint) is the camera's pose against its target: where
 // the projection names another node, the other nodes' points were placed wrongly and no pose goes out;
 // where it names the target, the pose goes out, its covariance holding the survey (not added again).

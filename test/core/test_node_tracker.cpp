@@ -11,6 +11,7 @@
 #include <memory>
 #include <random>
 
+#include "ground_node_localization/localizer.h"
 #include "ground_node_localization/node_tracker.h"
 #include "ground_node_localization/pipeline.h"
 #include "ground_node_localization/sim/renderer.h"
@@ -278,4 +279,137 @@ TEST(NodeTracker, VerificationFindsThePredictedNodeNeverAWrongOne) {
     EXPECT_EQ(totals[o].pitch_off, 0) << "offset " << offsets[o] << ": a lattice one pitch off was taken";
     EXPECT_GE(totals[o].tracked_fixes, 0.85 * totals[o].predicted) << "offset " << offsets[o];
   }
+}
+
+namespace {
+
+struct AnchorScore {
+  int anchored = 0;            // valid predictions whose target came from the last fix's camera
+  int with_truth = 0;          // ... whose target the renderer shows wholly in view
+  int contained = 0;           // ... with every true cell, half a code around it, in the window
+  int within_gate = 0;         // ... whose true centre is within window_sigmas (gridMatchesPrediction's gate)
+  std::vector<double> sigma_px, planar_sigma_px, fraction, planar_fraction;
+  std::vector<double> nees2;   // the true centre's error over the predicted covariance (2 dof), / 2
+};
+
+// The full loop (Pipeline with tracking, Localizer, the prediction from the state after the previous
+// frame) on a rendered walk. Each prediction is made twice from the same state, anchored on the last
+// fix's camera and from the planar pose; the anchored target is scored against the rendered truth.
+void scoreAnchoredWalk(const std::string& scenario, std::uint64_t seed, int frames, AnchorScore* score) {
+  const test_support::RenderedWalk w(scenario, seed, frames / 15.0 + 0.5);
+  const auto& vo = w.vo;
+  PipelineParams params;
+  params.tracker.exposure_s = w.scenario.conditions.exposure_ms * 1e-3;
+  TrackerParams planar = params.tracker;
+  planar.anchor_on_last_fix = false;
+  Pipeline pipeline(w.surveyed, w.camera, params);
+  Localizer localizer(w.surveyed, LocalizerParams());
+  const Pose camera_in_base = sim::toCorePose(w.options.mount);
+  std::size_t next_vo = 0;
+  double previous = -1.0;
+  for (int f = 0; f < frames; ++f) {
+    const std::size_t i = 2 * static_cast<std::size_t>(f) + 1;
+    if (i >= vo.size()) break;
+    const double t = vo[i].t_s;
+    const Pose odom = sim::toCorePose(vo[i].odom_to_vest), before = sim::toCorePose(vo[i - 1].odom_to_vest);
+    for (; next_vo < vo.size() && vo[next_vo].t_s <= t; ++next_vo)
+      localizer.observeOdometry(vo[next_vo].t_s, sim::toCorePose(vo[next_vo].odom_to_vest));
+    if (f == 0) {
+      const sim::Pose vest = w.walk.vestInMap(t);
+      localizer.setInitialPose(t, {vest.t[0], vest.t[1], vest.yaw()}, cv::Matx33d::diag({1e-4, 1e-4, 1e-4}), odom);
+    }
+    const TrackState state = localizer.trackState(previous);
+    const TrackPrediction p =
+        predictNodes(state, t, odom, &before, t - vo[i - 1].t_s, camera_in_base, w.camera, w.surveyed, params.tracker);
+    const double exposure_s = w.scenario.conditions.exposure_ms * 1e-3;
+    const sim::ExposurePath path = [&](double x) { return w.walk.cameraInMap(t - exposure_s / 2 + x * exposure_s); };
+    const sim::RenderedFrame frame = w.renderer.render(path, w.scenario.conditions, 3000 + f);
+    if (p.valid && p.targetNode()->from_last_fix) {
+      ++score->anchored;
+      const PredictedNode& target = *p.targetNode();
+      const sim::NodeInView* truth = nullptr;
+      for (const auto& n : frame.nodes)
+        if (n.id == target.node_id && n.whole) truth = &n;
+      if (truth) {
+        ++score->with_truth;
+        bool inside = true;
+        const double half = 0.5 * truth->code_px;
+        for (const auto& c : truth->cell_centres)
+          for (const cv::Point2d& corner : {cv::Point2d(c[0] - half, c[1] - half), cv::Point2d(c[0] + half, c[1] + half)})
+            inside = inside && target.window.contains(cv::Point(static_cast<int>(std::floor(corner.x)),
+                                                                static_cast<int>(std::floor(corner.y))));
+        score->contained += inside;
+        NodeGrid at_truth;
+        at_truth.found = true;
+        at_truth.lattice_px[4] = cv::Point2f(static_cast<float>(truth->cell_centres[4][0]),
+                                             static_cast<float>(truth->cell_centres[4][1]));
+        score->within_gate += gridMatchesPrediction(at_truth, target, params.tracker);
+        const cv::Vec2d e(truth->cell_centres[4][0] - target.cells_px[4].x, truth->cell_centres[4][1] - target.cells_px[4].y);
+        const cv::Matx22d& c = target.centre_covariance;
+        score->nees2.push_back(0.5 * (e.t() * c.inv() * e)(0));
+        const double frame_area = static_cast<double>(w.camera.imageSize().area());
+        score->sigma_px.push_back(std::sqrt(c(0, 0) + c(1, 1)));
+        score->fraction.push_back(clipToImage(target.window, w.camera.imageSize()).area() / frame_area);
+        // The same node from the same state, without the fix's camera.
+        const TrackPrediction q =
+            predictNodes(state, t, odom, &before, t - vo[i - 1].t_s, camera_in_base, w.camera, w.surveyed, planar);
+        for (const PredictedNode& n : q.nodes)
+          if (n.node_id == target.node_id) {
+            score->planar_sigma_px.push_back(std::sqrt(n.centre_covariance(0, 0) + n.centre_covariance(1, 1)));
+            score->planar_fraction.push_back(clipToImage(n.window, w.camera.imageSize()).area() / frame_area);
+          }
+      }
+    }
+    const PipelineResult r = pipeline.process(frame.image, p.valid ? &p : nullptr);
+    if (r.fix) localizer.process({t, &r.pose, camera_in_base, true, odom});
+    previous = t;
+  }
+}
+
+double medianOf(std::vector<double> v) {
+  if (v.empty()) return NAN;
+  std::nth_element(v.begin(), v.begin() + v.size() / 2, v.end());
+  return v[v.size() / 2];
+}
+
+}  // namespace
+
+// The last fix's node predicted from that fix's camera (TrackState::camera_anchor), through the real
+// Pipeline and Localizer on rendered walks: the window still holds the true node, the true centre lies
+// within the verification gate, the predicted covariance matches the centre's error (NEES), and the
+// window is far smaller than the planar prediction's from the same state.
+TEST(NodeTracker, PredictionFromTheLastFixHoldsTheNodeInASmallerWindow) {
+  AnchorScore total;
+  for (const char* scenario : {"fast", "crouch"}) {
+    AnchorScore s;
+    scoreAnchoredWalk(scenario, 23, 80, &s);
+    std::printf("%s: anchored predictions %d, with the node whole %d, window holds it %d, within the gate %d; centre "
+                "sigma median %.2f px (planar %.2f px), window median %.3f %% of the frame (planar %.3f %%), NEES/2 "
+                "median %.2f\n",
+                scenario, s.anchored, s.with_truth, s.contained, s.within_gate, medianOf(s.sigma_px),
+                medianOf(s.planar_sigma_px), 100 * medianOf(s.fraction), 100 * medianOf(s.planar_fraction),
+                medianOf(s.nees2));
+    total.anchored += s.anchored;
+    total.with_truth += s.with_truth;
+    total.contained += s.contained;
+    total.within_gate += s.within_gate;
+    for (std::vector<double> AnchorScore::*v : {&AnchorScore::sigma_px, &AnchorScore::planar_sigma_px,
+                                                &AnchorScore::fraction, &AnchorScore::planar_fraction,
+                                                &AnchorScore::nees2})
+      (total.*v).insert((total.*v).end(), (s.*v).begin(), (s.*v).end());
+  }
+  double nees_mean = 0;
+  for (double v : total.nees2) nees_mean += v / total.nees2.size();
+  std::printf("all: anchored %d, whole %d, contained %d, within the gate %d; sigma median %.2f px (planar %.2f px); "
+              "NEES/2 mean %.2f\n", total.anchored, total.with_truth, total.contained, total.within_gate,
+              medianOf(total.sigma_px), medianOf(total.planar_sigma_px), nees_mean);
+  ASSERT_GT(total.with_truth, 90);
+  EXPECT_EQ(total.contained, total.with_truth);
+  EXPECT_GE(total.within_gate, 0.99 * total.with_truth);
+  EXPECT_LT(medianOf(total.sigma_px), 0.5 * medianOf(total.planar_sigma_px));
+  EXPECT_LT(medianOf(total.fraction), medianOf(total.planar_fraction));
+  // Conservative by design: the odometry's relative error is modelled on all three axes (the simulator's
+  // tilt has none), so NEES/2 sits well under 1; over 3 the window would claim too much.
+  EXPECT_GT(nees_mean, 0.05);
+  EXPECT_LT(nees_mean, 3.0);
 }

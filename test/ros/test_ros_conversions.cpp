@@ -471,3 +471,60 @@ TEST(JointNodes, PredictionsAndGridsRoundTripAndMalformedOnesAreRefused) {
   bad.joint_lattice_px[0] = std::numeric_limits<float>::infinity();
   EXPECT_FALSE(jointGridsFromMsg(bad, &back, &error));
 }
+
+// The tracking state with the last fix's camera goes through the message unchanged; a broken camera
+// anchor (not finite, a quaternion that is not unit, a negative variance) refuses the whole state.
+TEST(TrackingStateMsg, CameraAnchorRoundTripsAndBrokenOnesAreRefused) {
+  TrackState state;
+  state.trusted = true;
+  state.anchor_stamp_s = 12.5;
+  state.anchor_base_in_map = {1.0, 2.0, 0.3};
+  state.anchor_covariance = cv::Matx33d::diag({1e-5, 2e-5, 3e-6});
+  state.camera_anchor = true;
+  state.camera_anchor_node_id = 4242;
+  state.camera_anchor_stamp_s = 12.5;
+  state.camera_anchor_in_map = Pose::fromRvecTvec({2.9, 0.1, -0.2}, {1.1, 2.2, 0.9});
+  for (int i = 0; i < 6; ++i)
+    for (int j = 0; j < 6; ++j) state.camera_anchor_covariance(i, j) = i == j ? 1e-6 * (i + 1) : 1e-8 * (i + j);
+  state.camera_anchor_base_in_odom = Pose::fromRvecTvec({0.01, -0.02, 1.4}, {-3.0, 4.0, 1.05});
+  state.mount_position_sigma_m = 0.004;
+  state.mount_rotation_sigma_rad = 0.006;
+  TrackingState msg;
+  fillTrackingStateMsg(state, &msg);
+  TrackState back;
+  std::string error;
+  ASSERT_TRUE(trackStateFromMsg(msg, &back, &error)) << error;
+  EXPECT_TRUE(back.camera_anchor);
+  EXPECT_EQ(back.camera_anchor_node_id, 4242);
+  EXPECT_DOUBLE_EQ(back.camera_anchor_stamp_s, 12.5);
+  for (const auto& pair : {std::make_pair(state.camera_anchor_in_map, back.camera_anchor_in_map),
+                           std::make_pair(state.camera_anchor_base_in_odom, back.camera_anchor_base_in_odom)}) {
+    EXPECT_LT(cv::norm(pair.first.translation - pair.second.translation), 1e-12);
+    EXPECT_LT(pair.first.angleTo(pair.second), 1e-9);
+  }
+  for (int i = 0; i < 36; ++i)
+    EXPECT_DOUBLE_EQ(back.camera_anchor_covariance(i / 6, i % 6), state.camera_anchor_covariance(i / 6, i % 6));
+  EXPECT_DOUBLE_EQ(back.mount_position_sigma_m, 0.004);
+  EXPECT_DOUBLE_EQ(back.mount_rotation_sigma_rad, 0.006);
+
+  TrackingState broken = msg;
+  broken.camera_anchor_in_map.position.y = std::numeric_limits<double>::quiet_NaN();
+  EXPECT_FALSE(trackStateFromMsg(broken, &back, &error));
+  EXPECT_NE(error.find("camera anchor"), std::string::npos) << error;
+  broken = msg;
+  broken.camera_anchor_base_in_odom.orientation.w *= 2.0;
+  EXPECT_FALSE(trackStateFromMsg(broken, &back, &error));
+  EXPECT_NE(error.find("unit"), std::string::npos) << error;
+  broken = msg;
+  broken.camera_anchor_covariance[14] = -1e-6;
+  EXPECT_FALSE(trackStateFromMsg(broken, &back, &error));
+  broken = msg;
+  broken.mount_rotation_sigma = -0.1;
+  EXPECT_FALSE(trackStateFromMsg(broken, &back, &error));
+  // Without the flag the anchor's fields are not read (an older publisher leaves them zero).
+  broken = msg;
+  broken.camera_anchor = false;
+  broken.camera_anchor_in_map.orientation.w = 0.0;
+  ASSERT_TRUE(trackStateFromMsg(broken, &back, &error)) << error;
+  EXPECT_FALSE(back.camera_anchor);
+}

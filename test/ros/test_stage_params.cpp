@@ -47,6 +47,8 @@ TEST(StageParams, TrackerDefaultsAgree) {
   EXPECT_SAME_DEFAULT(max_footprint_m);
   EXPECT_SAME_DEFAULT(height_sigma_m);
   EXPECT_SAME_DEFAULT(tilt_sigma_rad);
+  EXPECT_SAME_DEFAULT(max_joint_nodes);
+  EXPECT_SAME_DEFAULT(anchor_on_last_fix);
   EXPECT_FALSE(from_cfg.search_on_miss);  // the nodelets search the next frame instead
   EXPECT_EQ(from_cfg.validate(), "");
 }

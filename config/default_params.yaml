@@ -85,6 +85,8 @@ pose_estimator:
   use_normal_prior: true  # resolve the planar flip with the mount's floor-normal prior
   normal_prior_min_difference_rad: 0.0  # the floor-normal prior decides the flip only when one solution's normal is this much closer, radians [0.0, 1.5]
   max_rms_px: 2.5  # RMS reprojection error above which the fix is bad_geometry, pixels [0.1, 20.0]
+  cell_outlier_ratio: 0.0  # opt-in (0 = off): a verified grid drops its worst cell, down to min_cells, while that cell's reprojection residual is over this many times the fit's median residual (a code partly covered) and over min_outlier_residual_px (README: Known limits) [0.0, 100.0]
+  min_outlier_residual_px: 1.0  # a cell residual under this is never an outlier (cell_outlier_ratio), pixels [0.0, 20.0]
   min_depth_m: 0.1  # a node nearer than this is bad_geometry, metres [0.0, 10.0]
   max_depth_m: 6.0  # a node farther than this is bad_geometry, metres [0.0, 100.0]
   min_pixel_sigma_px: 0.08  # floor of the image noise the covariance assumes, pixels [0.0, 5.0]

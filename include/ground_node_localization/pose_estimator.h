@@ -49,6 +49,11 @@ struct PoseEstimatorParams {
                                      ///< solution's normal is this much closer to it than the other's (0: always;
                                      ///< looking straight down neither is closer and the flip stays a guess)
   double max_rms_px = 2.5;           ///< [0.1, 20] above: bad_geometry
+  double cell_outlier_ratio = 0.0;   ///< [0, 100] > 0 (opt-in, README "Known limits"): a labelled (verified) grid
+                                     ///< drops its worst cell, down to its min_cells, while that cell's residual
+                                     ///< is over this many times the fit's median residual (a code half under a
+                                     ///< shoe) ...
+  double min_outlier_residual_px = 1.0;  ///< [0, 20] ... and over this; an RMS over max_rms_px drops it too
   double min_depth_m = 0.1;          ///< [0, 10] a node nearer than this (or behind the camera): bad_geometry
   double max_depth_m = 6.0;          ///< [min, 100] a node farther than this: bad_geometry
   double min_pixel_sigma_px = 0.08;  ///< [0, 5] floor of the image noise the covariance assumes

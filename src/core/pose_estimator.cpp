@@ -114,6 +114,10 @@ std::string PoseEstimatorParams::validate() const {
   check(normal_prior_min_difference_rad >= 0 && normal_prior_min_difference_rad <= 1.5,
         "normal_prior_min_difference_rad", normal_prior_min_difference_rad, "in [0, 1.5]");
   check(max_rms_px >= 0.1 && max_rms_px <= 20, "max_rms_px", max_rms_px, "in [0.1, 20]");
+  check(cell_outlier_ratio == 0 || (cell_outlier_ratio >= 1.5 && cell_outlier_ratio <= 100), "cell_outlier_ratio",
+        cell_outlier_ratio, "0 (off) or in [1.5, 100]");
+  check(min_outlier_residual_px >= 0 && min_outlier_residual_px <= 20, "min_outlier_residual_px",
+        min_outlier_residual_px, "in [0, 20]");
   check(min_depth_m >= 0 && min_depth_m <= 10, "min_depth_m", min_depth_m, "in [0, 10]");
   check(max_depth_m >= min_depth_m && max_depth_m <= 100, "max_depth_m", max_depth_m, "in [min_depth_m, 100]");
   check(min_pixel_sigma_px >= 0 && min_pixel_sigma_px <= 5, "min_pixel_sigma_px", min_pixel_sigma_px, "in [0, 5]");
@@ -341,12 +345,20 @@ PoseResult PoseEstimator::estimate(const cv::Mat& image, const CameraModel& came
       return a.rms < b.rms;
     });
     // A labelled grid's cells are named by the prediction, not by the lattice: one whose code an occluder
-    // half covers is measured off. While the fit is bad and more than min_cells remain, drop the worst.
-    const bool bad_fit = solutions.empty() || !solutions[0].plausible || solutions[0].rms > params_.max_rms_px;
-    if (!grid.labelled || !bad_fit || solutions.empty() || static_cast<int>(object_points.size()) <= fewest_cells)
-      break;
+    // half covers is measured off. While the fit is bad, or (opt-in, cell_outlier_ratio) one cell's
+    // residual stands out from the others' (a fit RMS under max_rms_px can hide one cell 5 px off among
+    // eight good ones), and more than min_cells remain, drop the worst.
+    if (!grid.labelled || solutions.empty() || static_cast<int>(object_points.size()) <= fewest_cells) break;
     const std::vector<double>& residuals = solutions[0].residuals_px;
-    used[point_cells[std::max_element(residuals.begin(), residuals.end()) - residuals.begin()]] = false;
+    const auto worst = std::max_element(residuals.begin(), residuals.end());
+    std::vector<double> sorted = residuals;
+    std::nth_element(sorted.begin(), sorted.begin() + sorted.size() / 2, sorted.end());
+    const double median = sorted[sorted.size() / 2];
+    const bool outlier = params_.cell_outlier_ratio > 0 && *worst > params_.min_outlier_residual_px &&
+                         *worst > params_.cell_outlier_ratio * median;
+    const bool bad_fit = !solutions[0].plausible || solutions[0].rms > params_.max_rms_px || outlier;
+    if (!bad_fit) break;
+    used[point_cells[worst - residuals.begin()]] = false;
   }
   result.cells_used = used;
   if (solutions.empty() || !solutions[0].plausible)

@@ -69,6 +69,8 @@ PoseEstimatorParams toParams(const PoseEstimatorConfig& c) {
   p.flip_error_ratio = c.flip_error_ratio;
   p.use_normal_prior = c.use_normal_prior;
   p.max_rms_px = c.max_rms_px;
+  p.cell_outlier_ratio = c.cell_outlier_ratio;
+  p.min_outlier_residual_px = c.min_outlier_residual_px;
   p.min_depth_m = c.min_depth_m;
   p.max_depth_m = c.max_depth_m;
   p.min_pixel_sigma_px = c.min_pixel_sigma_px;

@@ -112,6 +112,26 @@ void printScore(const char* label, const Score& s, double literal_median_ms, dou
 
 // The sticker's image foreshortening: the ratio of the singular values of its mean side vectors
 // (1: seen square-on, 0.3: squashed to 0.3 along one direction).
+// The used cell farthest from its rendered centre, in cell pitches (a lattice one pitch off shows as about
+// 1); -1 without a fix or without the fix's node in the frame.
+double worstCellPitches(const PipelineResult& r, const sim::RenderedFrame& frame, long long node_id) {
+  if (!r.fix) return -1.0;
+  for (const auto& n : frame.nodes) {
+    if (n.id != node_id) continue;
+    const double pitch_px = 0.25 * (cv::norm(n.cell_centres[1] - n.cell_centres[0]) +
+                                    cv::norm(n.cell_centres[2] - n.cell_centres[1]) +
+                                    cv::norm(n.cell_centres[3] - n.cell_centres[0]) +
+                                    cv::norm(n.cell_centres[6] - n.cell_centres[3]));
+    double worst = 0.0;
+    for (int k = 0; k < 9; ++k)
+      if (r.pose.cells_used[k])
+        worst = std::max(worst, cv::norm(cv::Vec2d(r.pose.image_points[k].x, r.pose.image_points[k].y) -
+                                         n.cell_centres[k]));
+    return worst / std::max(1e-9, pitch_px);
+  }
+  return -1.0;
+}
+
 double stickerAspect(const sim::NodeInView& n) {
   const cv::Vec2d u = 0.5 * ((n.sticker_corners[1] - n.sticker_corners[0]) + (n.sticker_corners[2] - n.sticker_corners[3]));
   const cv::Vec2d v = 0.5 * ((n.sticker_corners[3] - n.sticker_corners[0]) + (n.sticker_corners[2] - n.sticker_corners[1]));
@@ -188,6 +208,7 @@ int runTrackingBenchmark(const TrackingBenchmarkOptions& options) {
       if (options.oblique_stretch >= 1) params[v].grid.oblique_stretch = options.oblique_stretch;
       if (options.max_joint_nodes > 0) params[v].tracker.max_joint_nodes = options.max_joint_nodes;
       if (options.anchor_on_last_fix >= 0) params[v].tracker.anchor_on_last_fix = options.anchor_on_last_fix == 1;
+      if (options.cell_outlier_ratio >= 0) params[v].estimator.cell_outlier_ratio = options.cell_outlier_ratio;
       pipelines[v] = std::make_unique<Pipeline>(surveyed, camera, params[v]);
       localizers[v] = std::make_unique<Localizer>(surveyed, LocalizerParams());
     }
@@ -281,7 +302,8 @@ int runTrackingBenchmark(const TrackingBenchmarkOptions& options) {
                                          out.base_in_map.translation[1] - vest_truth.t[1]);
         if (options.verbose && (whole || partial))
           std::printf("  frame %s t %.2f %s pred %s (%zu nodes predicted, most cells in view %d) tracked %d fix %d "
-                      "error %.2f cm cells %d reason %s/%s loc %s [%s] true code %.1f px blur %.1f px aspect %.2f\n",
+                      "error %.2f cm cells %d (worst %.2f pitch) reason %s/%s loc %s [%s] true code %.1f px blur %.1f px "
+                      "aspect %.2f\n",
                       variantName(variants[v]), mid, whole ? "whole" : "partial",
                       prediction.valid ? "valid" : prediction.reason.c_str(), prediction.nodes.size(),
                       prediction.nodes.empty() ? 0 : std::max_element(prediction.nodes.begin(), prediction.nodes.end(),
@@ -289,6 +311,7 @@ int runTrackingBenchmark(const TrackingBenchmarkOptions& options) {
                                                                         return a.cells_in_view < b.cells_in_view;
                                                                       })->cells_in_view,
                       r.found_by == FoundBy::kTracking, r.fix, 100 * published_error_m, r.fix ? r.pose.cellsUsed() : 0,
+                      worstCellPitches(r, frame, out.node_id),
                       reasonName(r.reason), r.tracking_reason.c_str(),
                       out.reason.c_str(), r.detail.c_str(), whole ? whole->code_px : 0.0, whole ? whole->blur_px : 0.0,
                       whole ? stickerAspect(*whole) : 0.0);

@@ -325,6 +325,36 @@ TEST(Pipeline, LabelledGridDropsItsWorstCell) {
   EXPECT_LT(error, clean_error + 0.003);  // the still's calibration error is in both
   grid.min_cells = 9;  // none may go: the bad fit stands
   EXPECT_FALSE(estimator.estimate(still.image, camera, grid, nullptr).fix);
+
+  // Pulled 4 px only, the fit's RMS stays under max_rms_px: with cell_outlier_ratio (opt-in) the cell's own
+  // residual, over that many times the others' median, still drops it from a labelled grid, and the pose is
+  // the clean one's; with the default, the RMS test alone keeps it.
+  grid.lattice_px[5] -= cv::Point2f(12.0f, -5.0f);
+  grid.lattice_px[5] += cv::Point2f(4.0f, 0.0f);
+  grid.min_cells = 5;
+  grid.labelled = false;
+  const PoseResult kept = estimator.estimate(still.image, camera, grid, nullptr);
+  ASSERT_TRUE(kept.fix) << "RMS " << kept.reprojection_error_px << " px";
+  EXPECT_LT(kept.reprojection_error_px, PoseEstimatorParams().max_rms_px);
+  double kept_error = 0;
+  nearestCandidate(kept, still.truth.camera_in_node, &kept_error);
+  grid.labelled = true;
+  PoseEstimatorParams outlier_test;
+  outlier_test.cell_outlier_ratio = 3.0;
+  const PoseResult dropped = PoseEstimator(map.model(), &map, outlier_test).estimate(still.image, camera, grid, nullptr);
+  ASSERT_TRUE(dropped.fix) << dropped.detail;
+  EXPECT_FALSE(dropped.cells_used[5]);
+  EXPECT_EQ(dropped.cellsUsed(), 8);
+  double dropped_error = 0;
+  nearestCandidate(dropped, still.truth.camera_in_node, &dropped_error);
+  const PoseResult rms_kept = estimator.estimate(still.image, camera, grid, nullptr);
+  ASSERT_TRUE(rms_kept.fix);
+  EXPECT_EQ(rms_kept.cellsUsed(), 9) << "with the RMS test alone the pulled cell stays";
+  std::printf("[ measured ] a cell pulled 4 px (RMS %.2f px): camera position error with it %.2f mm, after dropping it "
+              "%.2f mm (clean %.2f mm)\n", kept.reprojection_error_px, 1000 * kept_error, 1000 * dropped_error,
+              1000 * clean_error);
+  EXPECT_LT(dropped_error, clean_error + 0.003);
+  EXPECT_LT(dropped_error, kept_error);
 }
 
 TEST(Pipeline, CraftedMisreadsAreRefused) {

@@ -94,6 +94,8 @@ TEST(StageParams, PoseEstimatorDefaultsAgree) {
   EXPECT_SAME_DEFAULT(flip_error_ratio);
   EXPECT_SAME_DEFAULT(use_normal_prior);
   EXPECT_SAME_DEFAULT(max_rms_px);
+  EXPECT_SAME_DEFAULT(cell_outlier_ratio);
+  EXPECT_SAME_DEFAULT(min_outlier_residual_px);
   EXPECT_SAME_DEFAULT(min_depth_m);
   EXPECT_SAME_DEFAULT(max_depth_m);
   EXPECT_SAME_DEFAULT(min_pixel_sigma_px);

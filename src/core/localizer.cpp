@@ -13,6 +13,14 @@ double wrapAngle(double a) { return std::remainder(a, 2.0 * M_PI); }
 
 Pose2D planar(const Pose& pose) { return Pose2D::fromPose(pose); }
 
+// A 6 x 6 covariance (position, then small rotations) seen in a frame turned by `turn`.
+cv::Matx66d turnedCovariance(const cv::Matx33d& turn, const cv::Matx66d& covariance) {
+  cv::Matx66d rotate = cv::Matx66d::zeros();
+  for (int r = 0; r < 3; ++r)
+    for (int c = 0; c < 3; ++c) rotate(r, c) = rotate(r + 3, c + 3) = turn(r, c);
+  return rotate * covariance * rotate.t();
+}
+
 // The candidates of `vision` in the map with candidate `first` first, and its covariance.
 WearerPose wearerWithFirst(const PoseResult& vision, int first, const GroundNode& node, double floor_height,
                            const Pose& camera_in_base, const SurveyUncertainty& survey,
@@ -22,16 +30,11 @@ WearerPose wearerWithFirst(const PoseResult& vision, int first, const GroundNode
   for (std::size_t k = 0; k < n; ++k) reordered.push_back(vision.camera_in_node[(first + k) % n]);
   // Candidate k is candidate 0 turned about the node's z axis: its covariance (node frame) turns alike.
   const cv::Matx33d turn = reordered[0].rotation * vision.camera_in_node[0].rotation.t();
-  cv::Matx66d rotate = cv::Matx66d::zeros();
-  for (int r = 0; r < 3; ++r)
-    for (int c = 0; c < 3; ++c) rotate(r, c) = rotate(r + 3, c + 3) = turn(r, c);
   // A fix from several nodes holds every node's survey share already (the target's included).
   SurveyUncertainty node_survey = survey;
   if (vision.survey_in_covariance) node_survey.position_sigma_m = node_survey.yaw_sigma_rad = 0.0;
-  const cv::Matx66d& camera_covariance = vision.covariance;
-  const cv::Matx66d& camera_recurring = vision.calibration_covariance;
-  const cv::Matx66d covariance = rotate * camera_covariance * rotate.t();
-  const cv::Matx66d calibration = rotate * camera_recurring * rotate.t();
+  const cv::Matx66d covariance = turnedCovariance(turn, vision.covariance);
+  const cv::Matx66d calibration = turnedCovariance(turn, vision.calibration_covariance);
   WearerPose out = wearerPoseInMap(reordered, covariance, node, floor_height, camera_in_base, node_survey, calibration);
   const Pose camera_in_map = nodeInMap(node, floor_height) * reordered[0];
   addMountUncertainty(camera_in_map, camera_in_base, mount, &out.covariance);
@@ -638,10 +641,7 @@ LocalizerResult Localizer::process(const LocalizerFrame& frame) {
       const Pose node_pose = nodeInMap(*node, floor_height);
       // The covariance is camera_in_node[0]'s, in the node frame; the chosen candidate's turns with it.
       const cv::Matx33d turn = node_pose.rotation * camera_in_node.rotation * vision.camera_in_node[0].rotation.t();
-      cv::Matx66d rotate = cv::Matx66d::zeros();
-      for (int r = 0; r < 3; ++r)
-        for (int c = 0; c < 3; ++c) rotate(r, c) = rotate(r + 3, c + 3) = turn(r, c);
-      cv::Matx66d independent = rotate * (vision.covariance - vision.calibration_covariance) * rotate.t();
+      cv::Matx66d independent = turnedCovariance(turn, vision.covariance - vision.calibration_covariance);
       independent = 0.5 * (independent + independent.t());
       camera_anchor_ = {true, frame.stamp_s, node->id, node_pose * camera_in_node, independent, frame.base_in_odom};
     }

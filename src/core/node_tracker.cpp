@@ -171,8 +171,9 @@ TrackPrediction predictNodes(const TrackState& state, double stamp_s, const Pose
                         std::fabs(state.camera_anchor_stamp_s - state.anchor_stamp_s) < 1e-6 &&
                         finitePose(state.camera_anchor_in_map) && finitePose(state.camera_anchor_base_in_odom) &&
                         finitePose(base_in_odom);
-  AnchoredCamera anchor_camera{state.camera_anchor_in_map, state.camera_anchor_base_in_odom.inverse() * base_in_odom,
-                               camera_in_base};
+  const AnchoredCamera anchor_camera{state.camera_anchor_in_map,
+                                     state.camera_anchor_base_in_odom.inverse() * base_in_odom, camera_in_base};
+  const Pose anchored_camera_in_map = anchor_camera.at(-1, 0.0);
   // Its uncertainty: the fix's own (independent) part, then the odometry's relative error over the motion:
   // the scale error on the displacement, the heading random walk on all three axes over the time since,
   // and the mount's error, which the motion carried through it brings back in (its rotation times the
@@ -215,7 +216,7 @@ TrackPrediction predictNodes(const TrackState& state, double stamp_s, const Pose
   std::vector<Raw> seen;
   for (const GroundNode* node : map.withinRadius(eye[0], eye[1], params.max_footprint_m)) {
     const bool from_fix = anchored && node->id == state.camera_anchor_node_id;
-    Projection p = projectNode(*node, map.floorHeight(), model, from_fix ? anchor_camera.at(-1, 0.0) : camera_in_map,
+    Projection p = projectNode(*node, map.floorHeight(), model, from_fix ? anchored_camera_in_map : camera_in_map,
                                camera);
     if (!p.in_front) continue;
     // The sticker's bounding box must meet the image (cv::Rect's | ignores empty rectangles: by hand).
@@ -253,7 +254,7 @@ TrackPrediction predictNodes(const TrackState& state, double stamp_s, const Pose
     pn.from_last_fix = raw.from_last_fix;
     const int n_params = raw.from_last_fix ? 12 : 6;
     const cv::Matx<double, 12, 12>& node_sigma = raw.from_last_fix ? anchored_sigma : planar_sigma;
-    const Pose node_camera = raw.from_last_fix ? anchor_camera.at(-1, 0.0) : camera_in_map;
+    const Pose& node_camera = raw.from_last_fix ? anchored_camera_in_map : camera_in_map;
     std::array<cv::Matx<double, 2, 12>, 5> jac;
     for (auto& j : jac) j = cv::Matx<double, 2, 12>::zeros();
     bool jacobian_ok = true;

@@ -34,6 +34,16 @@ struct WindowScore {
   std::vector<double> fractions;   // window area / frame area
 };
 
+// Every true cell, with half a code around it, inside the window.
+bool windowHoldsCells(const cv::Rect& window, const sim::NodeInView& truth) {
+  const double half = 0.5 * truth.code_px;
+  for (const auto& c : truth.cell_centres)
+    for (const cv::Point2d& corner : {cv::Point2d(c[0] - half, c[1] - half), cv::Point2d(c[0] + half, c[1] + half)})
+      if (!window.contains(cv::Point(static_cast<int>(std::floor(corner.x)), static_cast<int>(std::floor(corner.y)))))
+        return false;
+  return true;
+}
+
 // One scenario: a fix every `fix_every_s` (on the frames with a whole node), the prediction on every
 // frame between.
 void scoreScenario(const std::string& scenario, std::uint64_t seed, double fix_every_s, WindowScore* score) {
@@ -81,13 +91,7 @@ void scoreScenario(const std::string& scenario, std::uint64_t seed, double fix_e
           ++score->wrong_target;
         } else if (truth->whole) {
           ++score->predicted_with_truth;
-          // Every true cell, with half a code around it, inside the window.
-          bool inside = true;
-          const double half = 0.5 * truth->code_px;
-          for (const auto& c : truth->cell_centres)
-            for (const cv::Point2d& corner : {cv::Point2d(c[0] - half, c[1] - half), cv::Point2d(c[0] + half, c[1] + half)})
-              inside = inside && target.window.contains(cv::Point(static_cast<int>(std::floor(corner.x)),
-                                                                  static_cast<int>(std::floor(corner.y))));
+          const bool inside = windowHoldsCells(target.window, *truth);
           score->contained += inside;
           if (!inside) {
             const sim::Pose vest = walk.vestInMap(t);
@@ -332,13 +336,7 @@ void scoreAnchoredWalk(const std::string& scenario, std::uint64_t seed, int fram
         if (n.id == target.node_id && n.whole) truth = &n;
       if (truth) {
         ++score->with_truth;
-        bool inside = true;
-        const double half = 0.5 * truth->code_px;
-        for (const auto& c : truth->cell_centres)
-          for (const cv::Point2d& corner : {cv::Point2d(c[0] - half, c[1] - half), cv::Point2d(c[0] + half, c[1] + half)})
-            inside = inside && target.window.contains(cv::Point(static_cast<int>(std::floor(corner.x)),
-                                                                static_cast<int>(std::floor(corner.y))));
-        score->contained += inside;
+        score->contained += windowHoldsCells(target.window, *truth);
         NodeGrid at_truth;
         at_truth.found = true;
         at_truth.lattice_px[4] = cv::Point2f(static_cast<float>(truth->cell_centres[4][0]),

@@ -63,6 +63,7 @@ add_library(${PROJECT_NAME}_core
   src/core/code_reader.cpp
   src/core/datamatrix_encoder.cpp
   src/core/grid_finder.cpp
+  src/core/grid_blur_fit.cpp
   src/core/localizer.cpp
   src/core/node_detector.cpp
   src/core/node_map.cpp

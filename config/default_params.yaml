@@ -73,6 +73,11 @@ code_reader:
   refine_window: 0.8  # sub-pixel refinement window, fraction of the cell pitch [0.3, 1.0]
   oblique_stretch: 1.0  # when no grid is found upright, search the region once more stretched vertically by this factor: nodes seen at a slant of about 1 / it (2.5: slants of 0.25 - 0.55, as when crouching); 1: upright only (opt-in until a planted-sticker acceptance seen with 2.5 is understood) [1.0, 4.0]
   edge_weight: 0.0  # verification: weight of the sticker's edge in the lattice score (its white margin past the outer cells, and the floor one pitch beyond them, where no cell answers); a lattice one pitch off puts the margin on the floor or those places on real cells (0: not scored; 1 is opt-in: with it the live fusion_bag_partial rostest lost a far, oblique node half under a pallet edge in 5 of 12 runs, README Known limits) [0.0, 2.0]
+  blur_fit_min_pitches: 0.6  # verification: when the predicted smear is at least this many cell pitches, the whole smeared sticker is fitted first (the cells run into bands), the lattice only when that fails; 0: never (exposure_s must be the camera's: the predicted smear is the odometry's motion times it) [0.0, 10.0]
+  blur_fit_iterations: 12  # Gauss-Newton iterations of the smeared-sticker fit [1, 50]
+  blur_fit_min_r2: 0.6  # the fitted smeared sticker must explain this share of the grey levels' variance around it [0.0, 1.0]
+  blur_fit_sigma_px: 0.25  # image error of a cell placed by the smeared-sticker fit, raw pixels (the covariance's floor) [0.1, 20.0]
+  blur_fit_sigma_per_blur: 0.0  # added to blur_fit_sigma_px per pixel of smear (0: none) [0.0, 1.0]
 
 pose_estimator:
   # --- identification

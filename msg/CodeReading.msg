@@ -15,6 +15,10 @@ bool grid_labelled                     # verified against a prediction: grid_lat
 bool[9] grid_cell_found                # which cells were measured (all for a searched grid; fewer: a partial node)
 uint8 grid_min_cells                   # labelled: the fewest cells a pose may come from (outlier cells dropped down to it)
 float32[] grid_peaks_px                # u v pairs: correlation peaks (annotation)
+bool grid_by_blur_model                # placed by the smeared-sticker fit (GridFinder::fitBlurred), not cell by cell
+float32 grid_pixel_sigma_px            # > 0: each cell's image error, raw pixels (that fit's cells share one placement)
+geometry_msgs/Pose grid_prior_node_in_camera  # grid_by_blur_model: the predicted pose whose tilt the fix keeps
+float32 grid_prior_tilt_sigma_rad      # its roll and pitch sigma (0: none)
 bool attempted                         # false: skipped (see skipped_because)
 string skipped_because                 # blurred, no_roi, disabled
 bool timed_out                         # the time budget ended the search

@@ -41,6 +41,10 @@ float32[2] blur_px                     # expected travel of a cell during the ex
 float32 gate_sigmas                    # the verified centre must lie within this many sigmas ...
 float32 gate_floor_px                  # ... with this floor on the spread (window_margin_px)
 int32 min_cells                        # cells a verified grid needs
+float32[8] predicted_corners_px        # u v of the sticker's corners, node frame (-,-) (+,-) (+,+) (-,+), raw pixels
+geometry_msgs/Pose predicted_node_in_camera  # the predicted pose behind the cells (optical frame): the tilt a
+                                       # smeared sticker's fit keeps (GridFinder::fitBlurred)
+float32 predicted_tilt_sigma_rad       # of that pose's roll and pitch against the floor (0: no pose)
 # Several nodes in view (tracked frames): the other predicted nodes that CodeReader verifies beside the
 # target, for one PnP over all of them (max_joint_nodes - 1 at most; empty otherwise). Node i's values
 # sit at i * 18 (cells), i * 4 (covariance, window), i * 2 (blur), i (the rest); gate and min_cells as

@@ -48,6 +48,14 @@ struct GridFinderParams {
                                      ///< them, where no cell answers): a lattice one pitch off puts the margin on
                                      ///< the floor or the floor places on real cells. 0 (default): not scored;
                                      ///< opt-in (1) until the fusion_bag_partial rostest's drop is understood
+  double blur_fit_min_pitches = 0.6; ///< [0, 10] verification: when the predicted smear is at least this many
+                                     ///< cell pitches, the cells run into bands: the whole smeared sticker is
+                                     ///< fitted first (fitBlurred), the lattice only when that fails; 0: never
+  int blur_fit_iterations = 12;      ///< [1, 50] Gauss-Newton iterations of that fit
+  double blur_fit_min_r2 = 0.6;      ///< [0, 1] the fitted picture must explain this share of the grey levels'
+                                     ///< variance around the sticker (the floor's texture is the rest)
+  double blur_fit_sigma_px = 0.25;   ///< [0.1, 20] image error of a cell placed by that fit, raw pixels, ...
+  double blur_fit_sigma_per_blur = 0.0;  ///< [0, 1] ... plus this share of the smear's length (0: none)
 
   std::string validate() const;
 };
@@ -59,6 +67,7 @@ constexpr double kCellInViewMarginCodes = 0.6;
 
 struct GridPrediction {
   std::array<cv::Point2f, 9> cells_px{};  ///< predicted cell centres, raw pixels, the node's cell order 0..8
+  std::array<cv::Point2f, 4> corners_px{};  ///< predicted sticker corners, raw pixels, node frame (-,-) (+,-) (+,+) (-,+)
   cv::Rect window;                        ///< where the cells must be, raw pixels (unclipped)
   double code_px = 0.0;                   ///< predicted code side, raw pixels
   double search_radius_px = 0.0;          ///< how far the grid may lie from the prediction, raw pixels
@@ -67,6 +76,8 @@ struct GridPrediction {
                                           ///< does not clearly prefer the best one
   cv::Vec2d blur_px{0.0, 0.0};            ///< expected travel of a cell during the exposure, raw pixels
   int min_cells = 9;                      ///< cells to find (fewer than 9: a node cut by the border or occluded)
+  Pose node_in_camera;                    ///< the predicted pose (optical frame), for fitBlurred's tilt
+  double tilt_sigma_rad = 0.0;            ///< of its roll and pitch against the floor; 0: no pose predicted
 };
 
 class GridFinder {
@@ -83,10 +94,20 @@ class GridFinder {
   /// and may be partial (cell_found); found when at least min_cells cells are. Thread-safe (const).
   NodeGrid verify(const cv::Mat& image, const GridPrediction& prediction, const CameraModel& camera) const;
 
+  /// Verification under heavy motion blur: the whole sticker (paper, solid cell, the codes' mean grey),
+  /// smeared along prediction.blur_px (its length searched from 0.5 to 2.5 times the predicted), is
+  /// aligned to the image (translation search within search_radius_px, then a similarity correction
+  /// and the grey levels by Gauss-Newton); the cells follow
+  /// from the corrected placement. Labelled, by_blur_model, pixel_sigma_px set. Thread-safe (const).
+  NodeGrid fitBlurred(const cv::Mat& image, const GridPrediction& prediction) const;
+  /// Whether the prediction's smear (at least blur_fit_min_pitches) calls for fitBlurred before the lattice.
+  bool blurCallsForModel(const GridPrediction& prediction) const;
+
   const GridFinderParams& params() const { return params_; }
 
  private:
   void refineCentres(const cv::Mat& image, std::array<cv::Point2d, 9>* lattice) const;
+  NodeGrid fitBlurredUnchecked(const cv::Mat& image, const GridPrediction& prediction) const;
   bool cellResponse(const cv::Mat& view, double code_px, const cv::Vec2d& blur_px, cv::Mat* response,
                     double* scale) const;
 

@@ -107,6 +107,9 @@ struct PredictedNode {
   int cells_in_view = 0;                     ///< cells inside the image with 0.4 code to spare (at the mean)
   bool unambiguous = false;                  ///< no other map node's centre inside the window
   bool from_last_fix = false;                ///< predicted from the last fix's camera (TrackState::camera_anchor)
+  Pose node_in_camera;                       ///< from the planar pose's camera (optical frame; the odometry's tilt)
+  double tilt_sigma_rad = 0.0;               ///< of that camera's roll and pitch against the floor: the
+                                             ///< odometry's tilt and the mount's rotation
 };
 
 struct TrackPrediction {

@@ -53,31 +53,6 @@ class Stopwatch {
   std::chrono::steady_clock::time_point start_;
 };
 
-/// The 3 x 3 cell centres found by GridFinder::find, before the orientation is known. In
-/// "lattice order" 3 * r + c (row r along the node's -y, column c along +x) with the handedness a
-/// camera above the floor sees, so the order is the cell order of one of the node's four turns.
-struct NodeGrid {
-  bool found = false;
-  FailureReason reason = FailureReason::kNone;  ///< kNoGrid, kNodeAtBorder, ... when not found
-  std::string detail;
-  std::array<cv::Point2f, 9> lattice_px{};      ///< raw pixels, sub-pixel refined
-  double code_px = 0.0;                         ///< code side hypothesis that found it, raw pixels
-  bool by_find_circles_grid = false;            ///< false: the lattice fallback found it
-  std::vector<cv::Point2f> peaks_px;            ///< correlation peak centroids, raw pixels (annotation)
-  /// Verified against a prediction (GridFinder::verify): lattice_px is in the node's own cell order, and
-  /// only the cells with cell_found hold measured centres (the others are predicted).
-  bool labelled = false;
-  std::array<bool, 9> cell_found{{true, true, true, true, true, true, true, true, true}};
-  /// Labelled grids: the fewest cells a pose may come from. PoseEstimator drops the cell that fits
-  /// worst (a code half under a shoe, its centre pulled off) while the fit is bad and more remain.
-  int min_cells = 9;
-  int cellsFound() const {
-    int n = 0;
-    for (bool f : cell_found) n += f;
-    return n;
-  }
-  StageTimes times;                             ///< "grid" (search) or "verify"
-};
 
 /// Unit quaternion (x, y, z, w), w >= 0, of a rotation matrix (Shepperd's method: stable near 180 deg).
 cv::Vec4d quaternionFromRotation(const cv::Matx33d& rotation);
@@ -106,6 +81,41 @@ struct Pose {
   /// The rotation with its heading (yaw about +z) taken out: roll and pitch, which gravity fixes and
   /// an odometry knows.
   cv::Matx33d tilt() const;
+};
+
+/// The 3 x 3 cell centres found by GridFinder::find, before the orientation is known. In
+/// "lattice order" 3 * r + c (row r along the node's -y, column c along +x) with the handedness a
+/// camera above the floor sees, so the order is the cell order of one of the node's four turns.
+struct NodeGrid {
+  bool found = false;
+  FailureReason reason = FailureReason::kNone;  ///< kNoGrid, kNodeAtBorder, ... when not found
+  std::string detail;
+  std::array<cv::Point2f, 9> lattice_px{};      ///< raw pixels, sub-pixel refined
+  double code_px = 0.0;                         ///< code side hypothesis that found it, raw pixels
+  bool by_find_circles_grid = false;            ///< false: the lattice fallback found it
+  std::vector<cv::Point2f> peaks_px;            ///< correlation peak centroids, raw pixels (annotation)
+  /// Verified against a prediction (GridFinder::verify): lattice_px is in the node's own cell order, and
+  /// only the cells with cell_found hold measured centres (the others are predicted).
+  bool labelled = false;
+  std::array<bool, 9> cell_found{{true, true, true, true, true, true, true, true, true}};
+  /// Labelled grids: the fewest cells a pose may come from. PoseEstimator drops the cell that fits
+  /// worst (a code half under a shoe, its centre pulled off) while the fit is bad and more remain.
+  int min_cells = 9;
+  /// Placed by the smeared-sticker fit (GridFinder::fitBlurred), not measured cell by cell.
+  bool by_blur_model = false;
+  /// > 0: the image error of each cell, raw pixels, when the residuals cannot tell it (the cells of
+  /// fitBlurred lie on one placement); PoseEstimator's covariance assumes at least this.
+  double pixel_sigma_px = 0.0;
+  /// fitBlurred: the predicted pose (optical frame) whose tilt against the floor the fix keeps, and
+  /// that tilt's sigma (0: none). A similarity correction of a smeared picture does not measure a tilt.
+  Pose prior_node_in_camera;
+  double prior_tilt_sigma_rad = 0.0;
+  int cellsFound() const {
+    int n = 0;
+    for (bool f : cell_found) n += f;
+    return n;
+  }
+  StageTimes times;                             ///< "grid" (search) or "verify"
 };
 
 }  // namespace ground_node_localization

@@ -150,6 +150,13 @@ std::string GridFinderParams::validate() const {
   check(refine_window >= 0.3 && refine_window <= 1.0, "refine_window", refine_window, "in [0.3, 1]");
   check(oblique_stretch >= 1.0 && oblique_stretch <= 4.0, "oblique_stretch", oblique_stretch, "in [1, 4]");
   check(edge_weight >= 0.0 && edge_weight <= 2.0, "edge_weight", edge_weight, "in [0, 2]");
+  check(blur_fit_min_pitches >= 0.0 && blur_fit_min_pitches <= 10.0, "blur_fit_min_pitches", blur_fit_min_pitches,
+        "in [0, 10]");
+  check(blur_fit_iterations >= 1 && blur_fit_iterations <= 50, "blur_fit_iterations", blur_fit_iterations, "in [1, 50]");
+  check(blur_fit_min_r2 >= 0.0 && blur_fit_min_r2 <= 1.0, "blur_fit_min_r2", blur_fit_min_r2, "in [0, 1]");
+  check(blur_fit_sigma_px >= 0.1 && blur_fit_sigma_px <= 20.0, "blur_fit_sigma_px", blur_fit_sigma_px, "in [0.1, 20]");
+  check(blur_fit_sigma_per_blur >= 0.0 && blur_fit_sigma_per_blur <= 1.0, "blur_fit_sigma_per_blur",
+        blur_fit_sigma_per_blur, "in [0, 1]");
   return why.str();
 }
 

@@ -154,16 +154,14 @@ TrackPrediction predictNodes(const TrackState& state, double stamp_s, const Pose
   const cv::Matx33d tilt = base_in_odom.tilt();
   const Pose camera_in_map = baseInMap(out.wearer.base_in_map, tilt, z) * camera_in_base;
 
-  // The earlier camera, for the blur: the same correction map -> odom applied to the earlier odometry.
-  bool have_before = base_in_odom_before != nullptr && before_dt_s > 0;
-  Pose camera_before;
-  if (have_before) {
-    const Pose2D correction = out.wearer.base_in_map.compose(odom.inverse());
-    const Pose2D before = correction.compose(Pose2D::fromPose(*base_in_odom_before));
-    const double z_before = z + (base_in_odom_before->translation[2] - base_in_odom.translation[2]);
-    camera_before = baseInMap(before, base_in_odom_before->tilt(), z_before) * camera_in_base;
-    have_before = std::isfinite(before.x) && std::isfinite(before.y) && std::isfinite(z_before);
-  }
+  // The camera's motion back to the earlier odometry reading, for the blur: applied to whichever camera
+  // a node is predicted from (the planar pose's or the last fix's), so that the blur is the motion alone
+  // and not the difference between the two predictions.
+  bool have_before = base_in_odom_before != nullptr && before_dt_s > 0 && finitePose(base_in_odom) &&
+                     finitePose(*base_in_odom_before);
+  Pose camera_motion_back;
+  if (have_before)
+    camera_motion_back = camera_in_base.inverse() * base_in_odom.inverse() * *base_in_odom_before * camera_in_base;
 
   // The last fix's node, predicted from that fix's camera (TrackState::camera_anchor): only while the
   // fix is the fusion's anchor, so that both describe the same moment.
@@ -304,8 +302,13 @@ TrackPrediction predictNodes(const TrackState& state, double stamp_s, const Pose
                          node_in_camera.rotation(1, 0), node_in_camera.rotation(1, 1), node_in_camera.translation[1],
                          node_in_camera.rotation(2, 0), node_in_camera.rotation(2, 1), node_in_camera.translation[2]);
     pn.homography = k * rt;
+    // The pose a smeared sticker's fit keeps the tilt of: always the planar pose's camera, whose tilt is
+    // the odometry's (gravity) through the mount, with that sigma. The last fix's camera carries its own
+    // PnP's tilt, which a single node leaves uncertain by a degree or more.
+    pn.node_in_camera = camera_in_map.inverse() * node_in_map;
+    pn.tilt_sigma_rad = std::hypot(params.tilt_sigma_rad, state.mount_rotation_sigma_rad);
     if (have_before) {
-      const Projection b = projectNode(*raw.node, map.floorHeight(), model, camera_before, camera);
+      const Projection b = projectNode(*raw.node, map.floorHeight(), model, node_camera * camera_motion_back, camera);
       if (b.in_front) pn.blur_px = cv::Vec2d(p.centre.x - b.centre.x, p.centre.y - b.centre.y) * (params.exposure_s / before_dt_s);
     }
     out.nodes.push_back(pn);
@@ -393,6 +396,9 @@ NodeRoi roiFromPrediction(const cv::Mat& image, const PredictedNode& node, const
 GridPrediction gridPredictionOf(const PredictedNode& node, const TrackerParams& params) {
   GridPrediction out;
   out.cells_px = node.cells_px;
+  out.corners_px = node.corners_px;
+  out.node_in_camera = node.node_in_camera;
+  out.tilt_sigma_rad = node.tilt_sigma_rad;
   out.window = node.window;
   out.code_px = node.code_px;
   const cv::Matx22d& c = node.centre_covariance;

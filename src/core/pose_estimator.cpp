@@ -41,7 +41,8 @@ struct PnpCovariance {
 };
 
 PnpCovariance pnpCovariance(const std::vector<cv::Point3d>& object_points, const cv::Vec3d& rvec, const cv::Vec3d& tvec,
-                            double rms, const CameraModel& camera, const PoseEstimatorParams& params) {
+                            double rms, const CameraModel& camera, const PoseEstimatorParams& params,
+                            double min_sigma_px) {
   PnpCovariance out;
   const int n_points = static_cast<int>(object_points.size());
   cv::Mat jacobian;
@@ -51,7 +52,8 @@ PnpCovariance pnpCovariance(const std::vector<cv::Point3d>& object_points, const
   out.j_pose = jacobian.colRange(0, 6).clone();
   const cv::Mat j_cal = jacobian.colRange(6, 10).clone();
   const double dof = std::max(1.0, 2.0 * n_points - 6);
-  const double sigma2 = std::max(params.min_pixel_sigma_px * params.min_pixel_sigma_px, rms * rms * n_points / dof);
+  const double floor_px = std::max(params.min_pixel_sigma_px, min_sigma_px);
+  const double sigma2 = std::max(floor_px * floor_px, rms * rms * n_points / dof);
   out.jtj_inv = (out.j_pose.t() * out.j_pose).inv(cv::DECOMP_SVD);
   out.cov_params = sigma2 * out.jtj_inv;
   const cv::Mat sensitivity = out.jtj_inv * out.j_pose.t() * j_cal;  // d(params) / d(calibration)
@@ -82,6 +84,122 @@ cv::Mat cameraPoseJacobian(const cv::Vec3d& rvec, const cv::Vec3d& tvec) {
     }
   }
   return j_out;
+}
+
+// A fix whose tilt against the floor is the prediction's (a smeared sticker placed by a similarity:
+// its picture is too soft to measure a tilt, and a free PnP turns pixel errors into centimetres of
+// position through it). Solves the camera's position and heading in the node frame from the cells,
+// the tilt held; the covariance has the pixels' share and the tilt's (its sigma, refitted), and the
+// calibration's share separately (fx, fy, cx, cy through the same solve).
+struct TiltHeldFit {
+  bool ok = false;
+  Pose camera_in_node;
+  double rms = 0.0;
+  cv::Matx66d covariance = cv::Matx66d::zeros(), calibration = cv::Matx66d::zeros();
+};
+
+TiltHeldFit fitWithTiltHeld(const std::vector<cv::Point3d>& object_points, const std::vector<cv::Point2d>& image_points,
+                            const Pose& prior_camera_in_node, double tilt_sigma_rad, double pixel_sigma_px,
+                            const CameraModel& camera, const PoseEstimatorParams& params) {
+  TiltHeldFit out;
+  const int n = static_cast<int>(object_points.size());
+  // Parameters: camera position offset (3, node frame) and a turn about the node's +z, applied to `base`.
+  auto apply = [](const Pose& base, const cv::Vec4d& q) {
+    Pose p = Pose::rotationZ(q[3]) * Pose{base.rotation, cv::Vec3d(0, 0, 0)};
+    p.translation = base.translation + cv::Vec3d(q[0], q[1], q[2]);
+    return p;
+  };
+  auto residuals = [&](const Pose& camera_in_node, cv::Mat* r) {
+    const Pose node_in_camera = camera_in_node.inverse();
+    cv::Vec3d rvec;
+    cv::Rodrigues(node_in_camera.rotation, rvec);
+    std::vector<cv::Point2d> projected;
+    cv::projectPoints(object_points, rvec, node_in_camera.translation, camera.cameraMatrix(), camera.distortion(),
+                      projected);
+    r->create(2 * n, 1, CV_64F);
+    for (int i = 0; i < n; ++i) {
+      r->at<double>(2 * i) = image_points[i].x - projected[i].x;
+      r->at<double>(2 * i + 1) = image_points[i].y - projected[i].y;
+    }
+  };
+  auto jacobian = [&](const Pose& base, cv::Mat* j) {
+    cv::Mat r0, r1;
+    residuals(base, &r0);
+    j->create(2 * n, 4, CV_64F);
+    for (int k = 0; k < 4; ++k) {
+      cv::Vec4d dq(0, 0, 0, 0);
+      dq[k] = 1e-6;
+      residuals(apply(base, dq), &r1);
+      j->col(k) = -(r1 - r0) / 1e-6;  // d(projection) / d(parameter)
+    }
+  };
+  auto solve = [&](const Pose& start, Pose* solved) {
+    Pose p = start;
+    for (int iteration = 0; iteration < 20; ++iteration) {
+      cv::Mat r, j;
+      residuals(p, &r);
+      jacobian(p, &j);
+      cv::Mat step;
+      if (!cv::solve(j.t() * j, j.t() * r, step, cv::DECOMP_SVD)) return false;
+      const cv::Vec4d dq(step.at<double>(0), step.at<double>(1), step.at<double>(2), step.at<double>(3));
+      if (!std::isfinite(dq[0] + dq[1] + dq[2] + dq[3])) return false;
+      p = apply(p, dq);
+      if (cv::norm(cv::Vec3d(dq[0], dq[1], dq[2])) < 1e-7 && std::abs(dq[3]) < 1e-8) break;
+    }
+    *solved = p;
+    return true;
+  };
+  if (n < 3 || !solve(prior_camera_in_node, &out.camera_in_node)) return out;
+  cv::Mat r, j;
+  residuals(out.camera_in_node, &r);
+  out.rms = std::sqrt(r.dot(r) / n);
+  jacobian(out.camera_in_node, &j);
+  const cv::Mat jtj_inv = (j.t() * j).inv(cv::DECOMP_SVD);
+  const double dof = std::max(1.0, 2.0 * n - 4);
+  const double floor_px = std::max(params.min_pixel_sigma_px, pixel_sigma_px);
+  const double sigma2 = std::max(floor_px * floor_px, out.rms * out.rms * n / dof);
+  // Into PoseResult::covariance's order (position, small rotations about the node's axes): the
+  // parameters fill position and the z rotation.
+  cv::Mat to_state = cv::Mat::zeros(6, 4, CV_64F);
+  for (int k = 0; k < 3; ++k) to_state.at<double>(k, k) = 1.0;
+  to_state.at<double>(5, 3) = 1.0;
+  cv::Mat cov = to_state * (sigma2 * jtj_inv) * to_state.t();
+  // The tilt's share: the fit redone with the tilt turned by one sigma about the node's x and y.
+  for (int axis = 0; axis < 2 && tilt_sigma_rad > 0; ++axis) {
+    cv::Vec3d w(0, 0, 0);
+    w[axis] = tilt_sigma_rad;
+    cv::Matx33d turn;
+    cv::Rodrigues(w, turn);
+    Pose tilted = out.camera_in_node;
+    tilted.rotation = turn * tilted.rotation;
+    Pose refit;
+    if (!solve(tilted, &refit)) return out;
+    cv::Mat column = cv::Mat::zeros(6, 1, CV_64F);
+    for (int k = 0; k < 3; ++k) column.at<double>(k) = refit.translation[k] - out.camera_in_node.translation[k];
+    column.at<double>(3 + axis) = tilt_sigma_rad;
+    const cv::Matx33d d = refit.rotation * tilted.rotation.t();
+    column.at<double>(5) = 0.5 * (d(1, 0) - d(0, 1));
+    cov += column * column.t();
+  }
+  // The calibration's share through the same solve.
+  {
+    const Pose node_in_camera = out.camera_in_node.inverse();
+    cv::Vec3d rvec;
+    cv::Rodrigues(node_in_camera.rotation, rvec);
+    std::vector<cv::Point2d> projected;
+    cv::Mat full;
+    cv::projectPoints(object_points, rvec, node_in_camera.translation, camera.cameraMatrix(), camera.distortion(),
+                      projected, full);
+    const cv::Mat sensitivity = jtj_inv * j.t() * full.colRange(6, 10);
+    const cv::Mat cal = to_state * sensitivity * calibrationCovariance(camera, params) * sensitivity.t() * to_state.t();
+    cov += cal;
+    for (int a = 0; a < 6; ++a)
+      for (int b = 0; b < 6; ++b) out.calibration(a, b) = 0.5 * (cal.at<double>(a, b) + cal.at<double>(b, a));
+  }
+  for (int a = 0; a < 6; ++a)
+    for (int b = 0; b < 6; ++b) out.covariance(a, b) = 0.5 * (cov.at<double>(a, b) + cov.at<double>(b, a));
+  out.ok = std::isfinite(out.rms) && out.camera_in_node.translation[2] > 0;
+  return out;
 }
 
 }  // namespace
@@ -151,6 +269,7 @@ PoseResult PoseEstimator::estimate(const cv::Mat& image, const CameraModel& came
   };
   result.grid.peaks_px = grid.peaks_px;
   result.grid.by_find_circles_grid = grid.by_find_circles_grid;
+  result.grid.by_blur_model = grid.by_blur_model;
   result.grid.code_px = grid.code_px;
   if (!grid.found) {
     result.reason = grid.reason;
@@ -393,25 +512,42 @@ PoseResult PoseEstimator::estimate(const cv::Mat& image, const CameraModel& came
         << "] m";
     return fail(FailureReason::kBadGeometry, why.str(), "pnp");
   }
-  const PnpCovariance pnp = pnpCovariance(object_points, best.rvec, best.tvec, best.rms, camera, params_);
-  const cv::Mat& cov_params = pnp.cov_params;
-  const cv::Mat& cal_params = pnp.cal_params;
-  const Pose camera_in_lattice = Pose::fromRvecTvec(best.rvec, best.tvec).inverse();
-  const cv::Mat j_out = cameraPoseJacobian(best.rvec, best.tvec);
-  cv::Mat cov_lattice = j_out * cov_params * j_out.t();
-  // Into the chosen labeling's node frame (turned about z): rotate both the position and the
-  // rotation blocks.
-  const Pose turn = Pose::rotationZ(-chosen_k * kPi / 2.0);  // lattice frame -> chosen node frame
-  cv::Mat rot6 = cv::Mat::zeros(6, 6, CV_64F);
-  for (int a = 0; a < 3; ++a)
-    for (int b = 0; b < 3; ++b) rot6.at<double>(a, b) = rot6.at<double>(a + 3, b + 3) = turn.rotation(a, b);
-  const cv::Mat cov_node = rot6 * cov_lattice * rot6.t();
-  const cv::Mat cal_node = rot6 * j_out * cal_params * j_out.t() * rot6.t();
-  for (int a = 0; a < 6; ++a)
-    for (int b = 0; b < 6; ++b) {
-      result.covariance(a, b) = 0.5 * (cov_node.at<double>(a, b) + cov_node.at<double>(b, a));
-      result.calibration_covariance(a, b) = 0.5 * (cal_node.at<double>(a, b) + cal_node.at<double>(b, a));
+  Pose camera_in_lattice = Pose::fromRvecTvec(best.rvec, best.tvec).inverse();
+  if (grid.by_blur_model && grid.prior_tilt_sigma_rad > 0 && chosen_k == 0) {
+    // The smeared sticker's cells: position and heading from them, the tilt the prediction's.
+    const TiltHeldFit held = fitWithTiltHeld(object_points, image_points, grid.prior_node_in_camera.inverse(),
+                                             grid.prior_tilt_sigma_rad, grid.pixel_sigma_px, camera, params_);
+    if (!held.ok) return fail(FailureReason::kBadGeometry, "the smeared sticker's fit with the predicted tilt failed", "pnp");
+    if (held.rms > params_.max_rms_px) {
+      std::ostringstream why;
+      why << "reprojection RMS " << held.rms << " px > max_rms_px " << params_.max_rms_px << " (predicted tilt held)";
+      return fail(FailureReason::kBadGeometry, why.str(), "pnp");
     }
+    camera_in_lattice = held.camera_in_node;
+    result.reprojection_error_px = static_cast<float>(held.rms);
+    result.covariance = held.covariance;
+    result.calibration_covariance = held.calibration;
+  } else {
+    const PnpCovariance pnp =
+        pnpCovariance(object_points, best.rvec, best.tvec, best.rms, camera, params_, grid.pixel_sigma_px);
+    const cv::Mat& cov_params = pnp.cov_params;
+    const cv::Mat& cal_params = pnp.cal_params;
+    const cv::Mat j_out = cameraPoseJacobian(best.rvec, best.tvec);
+    cv::Mat cov_lattice = j_out * cov_params * j_out.t();
+    // Into the chosen labeling's node frame (turned about z): rotate both the position and the
+    // rotation blocks.
+    const Pose turn = Pose::rotationZ(-chosen_k * kPi / 2.0);  // lattice frame -> chosen node frame
+    cv::Mat rot6 = cv::Mat::zeros(6, 6, CV_64F);
+    for (int a = 0; a < 3; ++a)
+      for (int b = 0; b < 3; ++b) rot6.at<double>(a, b) = rot6.at<double>(a + 3, b + 3) = turn.rotation(a, b);
+    const cv::Mat cov_node = rot6 * cov_lattice * rot6.t();
+    const cv::Mat cal_node = rot6 * j_out * cal_params * j_out.t() * rot6.t();
+    for (int a = 0; a < 6; ++a)
+      for (int b = 0; b < 6; ++b) {
+        result.covariance(a, b) = 0.5 * (cov_node.at<double>(a, b) + cov_node.at<double>(b, a));
+        result.calibration_covariance(a, b) = 0.5 * (cal_node.at<double>(a, b) + cal_node.at<double>(b, a));
+      }
+  }
 
   // The four candidates, chosen first: candidate i is labeling chosen_k + i.
   const GroundNode* node = node_id >= 0 && node_map_ ? node_map_->find(node_id) : nullptr;
@@ -484,7 +620,8 @@ PoseResult PoseEstimator::estimateJoint(const cv::Mat& image, const CameraModel&
   // a 2 mm survey error between two nodes would tilt the fit by far more than the pixels do. A node whose
   // residuals its own survey error does not explain (a grid a pitch off, a code under a shoe) leaves; the
   // target stays. The pixel noise is the target's own fit's (its residuals, floored at min_pixel_sigma_px).
-  const double pixel_var = std::max(params_.min_pixel_sigma_px * params_.min_pixel_sigma_px,
+  const double pixel_floor_px = std::max(params_.min_pixel_sigma_px, grid.pixel_sigma_px);
+  const double pixel_var = std::max(pixel_floor_px * pixel_floor_px,
                                     single.reprojection_error_px * single.reprojection_error_px * single.cellsUsed() /
                                         std::max(1.0, 2.0 * single.cellsUsed() - 6.0));
   const cv::Matx33d survey_var = cv::Matx33d::diag({survey.position_sigma_m * survey.position_sigma_m,
@@ -538,7 +675,7 @@ PoseResult PoseEstimator::estimateJoint(const cv::Mat& image, const CameraModel&
     cv::Rodrigues(target_in_camera_single.rotation, rvec_single);
     const cv::Vec3d tvec_single = target_in_camera_single.translation;
     const PnpCovariance own = pnpCovariance(target_points, rvec_single, tvec_single, single.reprojection_error_px,
-                                            camera, params_);
+                                            camera, params_, grid.pixel_sigma_px);
     for (std::size_t n = 1; n < nodes.size();) {
       rvec = rvec_single, tvec = tvec_single;
       object_points.clear(), point_node.clear();

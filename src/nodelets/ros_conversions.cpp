@@ -425,6 +425,12 @@ void fillPredictionMsg(const PredictedNode& node, const TrackerParams& params, N
   msg->gate_sigmas = static_cast<float>(params.window_sigmas);
   msg->gate_floor_px = static_cast<float>(params.window_margin_px);
   msg->min_cells = params.min_cells;
+  for (int i = 0; i < 4; ++i) {
+    msg->predicted_corners_px[2 * i] = node.corners_px[i].x;
+    msg->predicted_corners_px[2 * i + 1] = node.corners_px[i].y;
+  }
+  msg->predicted_node_in_camera = toPoseMsg(node.node_in_camera);
+  msg->predicted_tilt_sigma_rad = static_cast<float>(node.tilt_sigma_rad);
 }
 
 bool predictionFromMsg(const NodeRegion& msg, GridPrediction* prediction, PredictedNode* gate, TrackerParams* params) {
@@ -443,6 +449,20 @@ bool predictionFromMsg(const NodeRegion& msg, GridPrediction* prediction, Predic
   prediction->search_radius_px = msg.search_radius_px;
   prediction->blur_px = {msg.blur_px[0], msg.blur_px[1]};
   prediction->min_cells = msg.min_cells;
+  for (float v : msg.predicted_corners_px)
+    if (!finite(v)) return false;
+  for (int i = 0; i < 4; ++i) prediction->corners_px[i] = {msg.predicted_corners_px[2 * i], msg.predicted_corners_px[2 * i + 1]};
+  // The predicted pose is optional (a smeared fit's tilt): one that is not finite or not a unit
+  // quaternion leaves none (tilt sigma 0), so that the fit cannot hold a broken tilt.
+  prediction->tilt_sigma_rad = 0.0;
+  const geometry_msgs::Pose& pose = msg.predicted_node_in_camera;
+  const double q_norm = std::sqrt(pose.orientation.x * pose.orientation.x + pose.orientation.y * pose.orientation.y +
+                                  pose.orientation.z * pose.orientation.z + pose.orientation.w * pose.orientation.w);
+  if (std::isfinite(pose.position.x + pose.position.y + pose.position.z) && std::fabs(q_norm - 1.0) < 1e-3 &&
+      finite(msg.predicted_tilt_sigma_rad) && msg.predicted_tilt_sigma_rad > 0) {
+    prediction->node_in_camera = fromPoseMsg(pose);
+    prediction->tilt_sigma_rad = msg.predicted_tilt_sigma_rad;
+  }
   prediction->centre_sigma_px = largestPositionSigma(
       msg.predicted_centre_covariance[0], msg.predicted_centre_covariance[1], msg.predicted_centre_covariance[3]);
   gate->node_id = msg.predicted_node_id;
@@ -673,6 +693,10 @@ void fillGridMsg(const NodeGrid& grid, CodeReading* msg) {
     msg->grid_peaks_px.push_back(p.x);
     msg->grid_peaks_px.push_back(p.y);
   }
+  msg->grid_by_blur_model = grid.by_blur_model;
+  msg->grid_pixel_sigma_px = static_cast<float>(grid.pixel_sigma_px);
+  msg->grid_prior_node_in_camera = toPoseMsg(grid.prior_node_in_camera);
+  msg->grid_prior_tilt_sigma_rad = static_cast<float>(grid.prior_tilt_sigma_rad);
   appendTimes(grid.times, &msg->stage_names, &msg->stage_ms);
 }
 
@@ -692,6 +716,17 @@ NodeGrid gridFromMsg(const CodeReading& msg) {
   grid.min_cells = msg.grid_labelled ? std::max(4, std::min(9, static_cast<int>(msg.grid_min_cells))) : 9;
   for (std::size_t i = 0; i + 1 < msg.grid_peaks_px.size(); i += 2)
     grid.peaks_px.emplace_back(msg.grid_peaks_px[i], msg.grid_peaks_px[i + 1]);
+  grid.by_blur_model = msg.grid_labelled && msg.grid_by_blur_model;
+  grid.pixel_sigma_px = std::isfinite(msg.grid_pixel_sigma_px) ? std::max(0.0f, msg.grid_pixel_sigma_px) : 0.0;
+  // A smeared grid's tilt only from a finite pose with a unit quaternion; otherwise none (a free PnP).
+  const geometry_msgs::Pose& pose = msg.grid_prior_node_in_camera;
+  const double q_norm = std::sqrt(pose.orientation.x * pose.orientation.x + pose.orientation.y * pose.orientation.y +
+                                  pose.orientation.z * pose.orientation.z + pose.orientation.w * pose.orientation.w);
+  if (grid.by_blur_model && std::isfinite(pose.position.x + pose.position.y + pose.position.z) &&
+      std::fabs(q_norm - 1.0) < 1e-3 && std::isfinite(msg.grid_prior_tilt_sigma_rad) && msg.grid_prior_tilt_sigma_rad > 0) {
+    grid.prior_node_in_camera = fromPoseMsg(pose);
+    grid.prior_tilt_sigma_rad = msg.grid_prior_tilt_sigma_rad;
+  }
   return grid;
 }
 

@@ -302,8 +302,8 @@ int runTrackingBenchmark(const TrackingBenchmarkOptions& options) {
                                          out.base_in_map.translation[1] - vest_truth.t[1]);
         if (options.verbose && (whole || partial))
           std::printf("  frame %s t %.2f %s pred %s (%zu nodes predicted, most cells in view %d) tracked %d fix %d "
-                      "error %.2f cm cells %d (worst %.2f pitch) reason %s/%s loc %s [%s] true code %.1f px blur %.1f px "
-                      "aspect %.2f\n",
+                      "error %.2f cm cells %d (worst %.2f pitch)%s fix alone %.2f cm sigma %.2f cm reason %s/%s loc %s [%s] "
+                      "true code %.1f px blur %.1f px (predicted %.1f) aspect %.2f\n",
                       variantName(variants[v]), mid, whole ? "whole" : "partial",
                       prediction.valid ? "valid" : prediction.reason.c_str(), prediction.nodes.size(),
                       prediction.nodes.empty() ? 0 : std::max_element(prediction.nodes.begin(), prediction.nodes.end(),
@@ -311,9 +311,15 @@ int runTrackingBenchmark(const TrackingBenchmarkOptions& options) {
                                                                         return a.cells_in_view < b.cells_in_view;
                                                                       })->cells_in_view,
                       r.found_by == FoundBy::kTracking, r.fix, 100 * published_error_m, r.fix ? r.pose.cellsUsed() : 0,
-                      worstCellPitches(r, frame, out.node_id),
+                      worstCellPitches(r, frame, out.node_id), r.fix && r.pose.grid.by_blur_model ? " smeared" : "",
+                      r.fix && !out.candidates.empty()
+                          ? 100 * std::hypot(out.candidates[0].translation[0] - vest_truth.t[0],
+                                             out.candidates[0].translation[1] - vest_truth.t[1])
+                          : NAN,
+                      r.fix ? 100 * out.fix_sigma_m : NAN,
                       reasonName(r.reason), r.tracking_reason.c_str(),
                       out.reason.c_str(), r.detail.c_str(), whole ? whole->code_px : 0.0, whole ? whole->blur_px : 0.0,
+                      prediction.targetNode() ? cv::norm(prediction.targetNode()->blur_px) : 0.0,
                       whole ? stickerAspect(*whole) : 0.0);
         if (whole || partial) s.frameWithNode(mid, r.fix && out.reason.empty());
         if (!options.dump_dir.empty() && variants[v] == Variant::kCombined && (whole || partial) &&

@@ -3,6 +3,7 @@
 // misread payloads refused, the decode budget, frames without a node.
 #include <algorithm>
 #include <chrono>
+#include <limits>
 #include <memory>
 #include <cmath>
 #include <cstdio>
@@ -190,6 +191,133 @@ TEST(GridFinder, VerificationNeverTakesTheLatticeOnePitchOff) {
   EXPECT_EQ(whole.wrong_with, 0);
   EXPECT_EQ(occluded.wrong_with, 0);
   EXPECT_GE(whole.found_with, whole.cases * 3 / 4) << "the edge score must not cost whole nodes";
+}
+
+// Smeared over one to two cell pitches (10 ms exposures at 2.6 - 5.1 m/s), the cells of a column run into
+// one band and no lattice answers; the smeared sticker's fit places the cells from a prediction 0.2 -
+// 0.3 pitch off. Also with a continuous smear (many sub-exposures, unlike the renderer's default of
+// 12 discrete copies), with the smear predicted 0.4 times too short, and never on bare floor.
+TEST(GridFinder, SmearedStickerIsFittedWhereTheCellsRunTogether) {
+  const NodeModel model;
+  const GridFinder finder(model, GridFinderParams());
+  int cases = 0, lattice_found = 0, fitted = 0, floor_cases = 0, floor_accepted = 0;
+  std::vector<double> errors_pitch;
+  for (int i = 0; i < 6; ++i)
+    for (int continuous = 0; continuous < 2; ++continuous) {
+      sim::StillRequest request = viewRequest(1.25, (i * 60 + 10) * kDeg, 3300 + i);
+      request.conditions.exposure_ms = 10.0;
+      if (continuous) request.conditions.max_sub_exposures = 96, request.conditions.sub_exposure_step_px = 0.5;
+      const double speed_m_s = 2.6 + 0.5 * i, heading = 0.7 * i;
+      request.linear_velocity = {speed_m_s * std::cos(heading), speed_m_s * std::sin(heading), 0.0};
+      const sim::Still still = sim::renderStill(request);
+      ASSERT_TRUE(still.truth.whole);
+      const CameraModel camera = cameraOf(still.calibrated);
+      const auto& t = still.truth.cell_centres;
+      const double pitch = 0.5 * cv::norm(cv::Point2d(t[2] - t[0]));
+      // The blur vector as the tracker predicts it: the node's travel in the image over the exposure.
+      const Pose mid = sim::toCorePose(still.truth.camera_in_node);
+      auto nodeAt = [&](double sign) {
+        Pose camera_then = mid;
+        camera_then.translation += sign * 0.5 * request.conditions.exposure_ms * 1e-3 * request.linear_velocity;
+        return camera.project({cv::Point3d(0, 0, 0)}, camera_then.inverse()).front();
+      };
+      const cv::Point2d travel = nodeAt(1.0) - nodeAt(-1.0);
+      ASSERT_GT(cv::norm(travel), 0.8 * pitch) << "the smear must reach a pitch for this test";
+      const cv::Point2d offset = (0.2 + 0.02 * i) * pitch * cv::Point2d(std::cos(1.3 * i), std::sin(1.3 * i));
+      GridPrediction prediction;
+      for (int k = 0; k < 9; ++k) prediction.cells_px[k] = cv::Point2f(cv::Point2d(t[k]) + offset);
+      for (int k = 0; k < 4; ++k) prediction.corners_px[k] = cv::Point2f(cv::Point2d(still.truth.sticker_corners[k]) + offset);
+      prediction.code_px = still.truth.code_px;
+      // Half the views with the smear predicted at 0.4 of its length (exposure_s left at 4 ms for a 10 ms
+      // exposure): the fit's length search must find it.
+      const double predicted_share = i % 2 ? 0.4 : 1.0;
+      prediction.blur_px = predicted_share * cv::Vec2d(travel.x, travel.y);
+      prediction.search_radius_px = 0.6 * pitch;
+      prediction.centre_sigma_px = 0.15 * pitch;
+      prediction.min_cells = 5;
+      std::vector<cv::Point2f> cells(prediction.cells_px.begin(), prediction.cells_px.end());
+      const cv::Rect box = cv::boundingRect(cells);
+      const int grow = static_cast<int>(1.5 * pitch);
+      prediction.window = cv::Rect(box.x - grow, box.y - grow, box.width + 2 * grow, box.height + 2 * grow);
+      ++cases;
+      if (predicted_share == 1.0) ASSERT_TRUE(finder.blurCallsForModel(prediction));
+      const NodeGrid lattice = finder.verify(still.image, prediction, camera);
+      lattice_found += lattice.found;
+      const NodeGrid grid = finder.fitBlurred(still.image, prediction);
+      if (grid.found) {
+        ++fitted;
+        EXPECT_TRUE(grid.labelled && grid.by_blur_model);
+        EXPECT_GT(grid.pixel_sigma_px, 0.0);
+        double worst = 0.0;
+        for (int k = 0; k < 9; ++k)
+          if (grid.cell_found[k]) worst = std::max(worst, cv::norm(cv::Point2d(grid.lattice_px[k]) - cv::Point2d(t[k])));
+        errors_pitch.push_back(worst / pitch);
+      }
+      // Bare floor: the prediction four pitches off the sticker, searched only 0.3 pitch around.
+      GridPrediction floor_only = prediction;
+      const cv::Point2d away = 4.0 * pitch * cv::Point2d(-offset.y, offset.x) / cv::norm(offset);
+      for (auto& c : floor_only.cells_px) c = cv::Point2f(cv::Point2d(c) + away);
+      for (auto& c : floor_only.corners_px) c = cv::Point2f(cv::Point2d(c) + away);
+      floor_only.window += cv::Point(cvRound(away.x), cvRound(away.y));
+      floor_only.search_radius_px = 0.3 * pitch;
+      const bool in_image = cv::Rect(0, 0, still.image.cols, still.image.rows).contains(cv::Point(floor_only.cells_px[4]));
+      if (in_image) {
+        ++floor_cases;
+        floor_accepted += finder.fitBlurred(still.image, floor_only).found;
+      }
+    }
+  std::sort(errors_pitch.begin(), errors_pitch.end());
+  const double worst = errors_pitch.empty() ? 1.0 : errors_pitch.back();
+  const double median = errors_pitch.empty() ? 1.0 : errors_pitch[errors_pitch.size() / 2];
+  std::printf("smeared 0.8 - 2 pitches: %d cases; the lattice verified %d, the smeared-sticker fit %d; its worst cell "
+              "median %.3f, max %.3f pitch; bare floor accepted %d of %d\n",
+              cases, lattice_found, fitted, median, worst, floor_accepted, floor_cases);
+  EXPECT_GE(fitted, cases - 1);
+  EXPECT_LT(median, 0.1);
+  EXPECT_LT(worst, 0.25);
+  EXPECT_GT(floor_cases, 0);
+  EXPECT_EQ(floor_accepted, 0);
+}
+
+// The smeared-sticker fit takes whatever a prediction holds (an odometry jump, a degenerate view):
+// NaN, infinite, huge or collapsed corners and smears, windows far outside the image. It must refuse
+// them, not throw or hang.
+TEST(GridFinder, SmearedFitRefusesBrokenPredictions) {
+  const NodeModel model;
+  const GridFinder finder(model, GridFinderParams());
+  cv::Mat image(1024, 1280, CV_8UC1);
+  cv::RNG rng(77);
+  rng.fill(image, cv::RNG::UNIFORM, 0, 256);
+  const float specials[] = {0.0f, -1e9f, 1e9f, std::numeric_limits<float>::quiet_NaN(),
+                            std::numeric_limits<float>::infinity(), 640.0f, 641.0f};
+  int refused = 0, cases = 0;
+  for (int i = 0; i < 150; ++i) {
+    GridPrediction p;
+    auto value = [&](double lo, double hi) {
+      return rng.uniform(0, 4) == 0 ? specials[rng.uniform(0, 7)] : static_cast<float>(rng.uniform(lo, hi));
+    };
+    const cv::Point2f centre(value(-200, 1500), value(-200, 1200));
+    const float size = value(0, 400), turn = value(0, 7);
+    for (int k = 0; k < 9; ++k)
+      p.cells_px[k] = centre + cv::Point2f(size * 0.3f * ((k % 3) - 1) * std::cos(turn), size * 0.3f * ((k / 3) - 1));
+    for (int k = 0; k < 4; ++k)
+      p.corners_px[k] = centre + cv::Point2f(size * 0.5f * (k == 1 || k == 2 ? 1 : -1), size * 0.5f * (k >= 2 ? 1 : -1));
+    if (rng.uniform(0, 5) == 0) p.corners_px[2] = p.corners_px[1];  // collapsed
+    p.code_px = value(0, 60);
+    p.blur_px = cv::Vec2d(value(-800, 800), value(-800, 800));
+    p.search_radius_px = value(0, 2000);
+    p.window = cv::Rect(static_cast<int>(rng.uniform(-5000, 5000)), static_cast<int>(rng.uniform(-5000, 5000)),
+                        rng.uniform(0, 5000), rng.uniform(0, 5000));
+    p.min_cells = rng.uniform(-3, 12);
+    p.tilt_sigma_rad = value(0, 1);
+    ++cases;
+    ASSERT_NO_THROW({
+      (void)finder.blurCallsForModel(p);
+      refused += !finder.fitBlurred(image, p).found;
+    }) << "case " << i;
+  }
+  std::printf("broken predictions: %d of %d refused\n", refused, cases);
+  EXPECT_GE(refused, cases * 9 / 10) << "noise is no sticker";
 }
 
 TEST(Pipeline, GridAndOrientationThroughAFullTurnIn5DegreeSteps) {

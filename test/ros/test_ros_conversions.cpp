@@ -394,6 +394,60 @@ TEST(GridMsg, LabelledPartialGridRoundTrips) {
   EXPECT_EQ(searched.min_cells, 9);
 }
 
+// The smeared-sticker fit: the predicted corners and pose travel NodeDetector -> CodeReader in the region,
+// the fit's grid (its pixel sigma and the tilt it keeps) CodeReader -> PoseEstimator; a pose that is not
+// finite or not a unit quaternion leaves none (the fix then has no tilt to hold), and corners that are
+// not finite refuse the prediction.
+TEST(GridMsg, SmearedFitsPredictionAndGridRoundTrip) {
+  PredictedNode node;
+  node.node_id = 42;
+  for (int k = 0; k < 9; ++k) node.cells_px[k] = cv::Point2f(300.0f + 20.0f * (k % 3), 200.0f + 20.0f * (k / 3));
+  for (int i = 0; i < 4; ++i) node.corners_px[i] = cv::Point2f(280.0f + 80.0f * (i == 1 || i == 2), 180.0f + 80.0f * (i >= 2));
+  node.code_px = 10.0;
+  node.centre_covariance = cv::Matx22d(4, 0, 0, 4);
+  node.window = cv::Rect(250, 150, 140, 140);
+  node.blur_px = cv::Vec2d(30.0, -4.0);
+  node.node_in_camera = Pose::fromRvecTvec(cv::Vec3d(3.0, 0.1, -0.2), cv::Vec3d(0.05, -0.1, 1.2));
+  node.tilt_sigma_rad = 0.006;
+  TrackerParams params;
+  NodeRegion region;
+  region.found = true;
+  fillPredictionMsg(node, params, &region);
+  GridPrediction prediction;
+  PredictedNode gate;
+  TrackerParams gate_params;
+  ASSERT_TRUE(predictionFromMsg(region, &prediction, &gate, &gate_params));
+  for (int i = 0; i < 4; ++i) EXPECT_FLOAT_EQ(prediction.corners_px[i].x, node.corners_px[i].x) << i;
+  EXPECT_NEAR(prediction.tilt_sigma_rad, 0.006, 1e-7);
+  EXPECT_LT(cv::norm(prediction.node_in_camera.translation - node.node_in_camera.translation), 1e-9);
+  EXPECT_LT(node.node_in_camera.angleTo(prediction.node_in_camera), 1e-6);
+  NodeRegion broken_pose = region;
+  broken_pose.predicted_node_in_camera.orientation.w = 7.0;
+  ASSERT_TRUE(predictionFromMsg(broken_pose, &prediction, &gate, &gate_params));
+  EXPECT_EQ(prediction.tilt_sigma_rad, 0.0) << "a pose with a quaternion that is not unit is no pose";
+  NodeRegion broken_corners = region;
+  broken_corners.predicted_corners_px[3] = std::numeric_limits<float>::quiet_NaN();
+  EXPECT_FALSE(predictionFromMsg(broken_corners, &prediction, &gate, &gate_params));
+
+  NodeGrid grid;
+  grid.found = grid.labelled = grid.by_blur_model = true;
+  grid.pixel_sigma_px = 0.25;
+  grid.prior_node_in_camera = node.node_in_camera;
+  grid.prior_tilt_sigma_rad = 0.006;
+  CodeReading reading;
+  fillGridMsg(grid, &reading);
+  NodeGrid back = gridFromMsg(reading);
+  EXPECT_TRUE(back.by_blur_model);
+  EXPECT_NEAR(back.pixel_sigma_px, 0.25, 1e-7);
+  EXPECT_NEAR(back.prior_tilt_sigma_rad, 0.006, 1e-7);
+  EXPECT_LT(node.node_in_camera.angleTo(back.prior_node_in_camera), 1e-6);
+  reading.grid_prior_node_in_camera.position.z = std::numeric_limits<double>::infinity();
+  back = gridFromMsg(reading);
+  EXPECT_EQ(back.prior_tilt_sigma_rad, 0.0) << "a pose that is not finite is no pose";
+  reading.grid_labelled = false;
+  EXPECT_FALSE(gridFromMsg(reading).by_blur_model) << "only a verified (labelled) grid is a smeared fit";
+}
+
 // Several nodes in view: the other predicted nodes travel NodeDetector -> CodeReader in the region, their
 // verified grids CodeReader -> PoseEstimator in the code reading, unchanged; arrays of the wrong length
 // or a value that is not finite are refused with the reason, and nothing of them is used.

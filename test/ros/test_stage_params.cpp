@@ -155,6 +155,11 @@ TEST(StageParams, GridDefaultsAgree) {  // CodeReader's config holds PoseEstimat
   EXPECT_SAME_DEFAULT(refine_edges);
   EXPECT_SAME_DEFAULT(oblique_stretch);
   EXPECT_SAME_DEFAULT(edge_weight);
+  EXPECT_SAME_DEFAULT(blur_fit_min_pitches);
+  EXPECT_SAME_DEFAULT(blur_fit_iterations);
+  EXPECT_SAME_DEFAULT(blur_fit_min_r2);
+  EXPECT_SAME_DEFAULT(blur_fit_sigma_px);
+  EXPECT_SAME_DEFAULT(blur_fit_sigma_per_blur);
   EXPECT_EQ(from_cfg.validate(), "");
 }
 

@@ -62,8 +62,8 @@ add_library(${PROJECT_NAME}_core
   src/core/camera_model.cpp
   src/core/code_reader.cpp
   src/core/datamatrix_encoder.cpp
-  src/core/grid_finder.cpp
   src/core/grid_blur_fit.cpp
+  src/core/grid_finder.cpp
   src/core/localizer.cpp
   src/core/node_detector.cpp
   src/core/node_map.cpp
@@ -343,6 +343,12 @@ if(CATKIN_ENABLE_TESTING)
       # A partial node's fix turns the heading more than a whole one's (fewer cells): after a gap map -> odom
       # corrects by up to 12 cm at the next fix (measured).
       set(extra_args min_partial_fix_fraction:=0.2 max_correction_step_m:=0.15)
+    endif()
+    if(scenario STREQUAL "mixed")
+      # After the mixed walk's longest gap without a fix (fast walking at 160 lux) map -> odom corrects by
+      # 10.1 - 10.2 cm at the next fix (measured, live and in CI, since the predicted blur vector was fixed);
+      # tf map -> vest stays within its drift bound throughout (worst 4.4 cm).
+      set(extra_args max_correction_step_m:=0.12)
     endif()
     if(scenario STREQUAL "dense")
       # Poses from several nodes: measured 139 / 245 on a 20 s bag of the same walk (seed 3).

@@ -121,6 +121,9 @@ pose_estimator:
   odometry_overrides_orientation: true  # a clear odometry prediction beats a corner orientation (a decoded code's orientation is never overridden)
   disagreement_policy: 0  # what a decoded id the odometry prediction contradicts does: 0 = trust_odometry (use the node the projection names; count a misread); 1 = refuse (no pose from that frame); 2 = trust_decoded (use the decoded node (the fusion gate may hold it back)) [0, 2]
   disagreement_distance: 0.4  # a decoded node this far from the back-projected node centre disagrees with the odometry, metres [0.01, 5.0]
+  use_tilt_prior: true  # condition each fix on the odometry's roll and pitch of the base (gravity): a partial or far node's few cells barely tell a tilt of the camera from a shift of it
+  odometry_tilt_sigma: 0.003  # uncertainty of the odometry's roll and pitch, radians (node_detector tilt_sigma_rad says the same to the tracker); 0: no tilt prior [0.0, 0.2]
+  tilt_prior_max_sigmas: 4.0  # a fix whose tilt differs from the odometry's by more than this many sigmas of both is refused (tilt_disagrees_with_odometry: a planar flip of a few cells, or an odometry frame that is not level) [1.0, 20.0]
   odometry_timeout: 0.2  # a frame waits at most this long (wall time since it arrived) for odometry at its stamp, then goes on without; odometry silent longer empties keep_out until a trusted fix, seconds [0.01, 5.0]
   require_start_confirmation: true  # a start from one decoded node publishes no pose and no keep_out until a second node agrees with it (initialpose and start_node confirm at once); false trusts the first decoded node: no protection from a planted sticker at the start
   max_odometry_speed: 4.0  # an odometry step faster than this is a reset (VO restart, relocation): keep_out empty until a trusted fix, metres per second [0.5, 100.0]

@@ -71,6 +71,14 @@ struct LocalizerParams {
                                          ///< (an operator's word: it confirms the start)
   bool start_yaw_known = false;          ///< with a start node: the wearer's heading at start is known
   double start_yaw_rad = 0.0;            ///< that heading (map frame), chooses the candidate within 45 degrees
+  bool use_tilt_prior = true;            ///< [bool] each fix is conditioned on the odometry's roll and pitch of the
+                                         ///< base (gravity): a partial or far node's few cells barely tell a tilt
+                                         ///< of the camera from a shift of it
+  double odometry_tilt_sigma_rad = 0.003;  ///< [0, 0.2] uncertainty of that roll and pitch (node_detector's
+                                         ///< tilt_sigma_rad says the same to the tracker); 0: no prior
+  double tilt_prior_max_sigmas = 4.0;    ///< [1, 20] a fix whose tilt differs from the odometry's by more than this
+                                         ///< many sigmas of both is refused (tilt_disagrees_with_odometry): a
+                                         ///< planar flip of a few cells, or an odometry frame that is not level
   double height_filter_gain = 0.2;       ///< [0, 1] low-pass gain of the map -> odom height offset (map z of the
                                          ///< odom origin) per accepted fix; the first fix sets it
 
@@ -111,6 +119,7 @@ struct LocalizerResult {
   std::string identification_detail;   ///< why projection named no node, when it was tried
   bool relocated = false;              ///< the estimate moved to another explanation (unconfirmed until a third node)
   bool relocation_undone = false;      ///< a decoded node agreed with the estimate before the relocation: undone
+  bool tilt_prior_used = false;        ///< the fix was conditioned on the odometry's tilt (use_tilt_prior)
   bool confirmed = false;              ///< this fix confirmed the start or a relocation
 };
 

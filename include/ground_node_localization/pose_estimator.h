@@ -116,6 +116,9 @@ struct PoseResult {
     return n;
   }
   float flip_error_ratio = 0.0f;           ///< RMS of the rejected IPPE solution / RMS of the chosen one
+  /// A smeared sticker's fix that kept the prediction's tilt (the odometry's through the mount): the
+  /// Localizer's tilt prior would count that tilt twice.
+  bool tilt_held = false;
   std::vector<DecodedCode> accepted_codes;
   std::vector<DecodedCode> refused_codes;  ///< including those refused here for their grid position
   /// Several nodes in view (estimateJoint): the node camera_in_node is relative to (the predicted

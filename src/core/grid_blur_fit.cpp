@@ -179,15 +179,19 @@ NodeGrid GridFinder::fitBlurredUnchecked(const cv::Mat& image, const GridPredict
   cv::Mat kernel;  // the smear in use (chosen among kSmearFactors below)
   // The blurred albedo (paper and cells, 0 off the sticker) and the blurred floor share (1 off it)
   // with the sticker placed by `correction` (work pixels, applied after plane_to_work); `sharp_only`:
-  // without the smear.
-  auto render = [&](const cv::Matx33d& correction, cv::Mat* albedo, cv::Mat* floor, bool sharp_only = false) {
+  // without the smear. Only `region` is rendered (the rest is floor): the fit reads the pixels its
+  // footprint covers, and the smear reaches only its kernel's half length beyond them.
+  auto render = [&](const cv::Matx33d& correction, cv::Mat* albedo, cv::Mat* floor, bool sharp_only,
+                    const cv::Rect& region) {
     const cv::Matx33d work_to_plane = (correction * plane_to_work).inv();
     albedo->create(work.size(), CV_32F);
     floor->create(work.size(), CV_32F);
-    for (int y = 0; y < work.rows; ++y) {
+    albedo->setTo(0.0f);
+    floor->setTo(1.0f);
+    for (int y = region.y; y < region.br().y; ++y) {
       float* a_row = albedo->ptr<float>(y);
       float* f_row = floor->ptr<float>(y);
-      for (int x = 0; x < work.cols; ++x) {
+      for (int x = region.x; x < region.br().x; ++x) {
         double a = 0.0, f = 0.0;
         for (int s = 0; s < 4; ++s) {  // 2 x 2 samples per pixel
           const cv::Vec3d p = work_to_plane * cv::Vec3d(x - 0.25 + 0.5 * (s % 2), y - 0.25 + 0.5 * (s / 2), 1.0);
@@ -200,8 +204,9 @@ NodeGrid GridFinder::fitBlurredUnchecked(const cv::Mat& image, const GridPredict
       }
     }
     if (!kernel.empty() && !sharp_only) {
-      cv::filter2D(*albedo, *albedo, CV_32F, kernel, cv::Point(-1, -1), 0, cv::BORDER_REPLICATE);
-      cv::filter2D(*floor, *floor, CV_32F, kernel, cv::Point(-1, -1), 0, cv::BORDER_REPLICATE);
+      cv::Mat a = (*albedo)(region), f = (*floor)(region);
+      cv::filter2D(a, a, CV_32F, kernel, cv::Point(-1, -1), 0, cv::BORDER_REPLICATE);
+      cv::filter2D(f, f, CV_32F, kernel, cv::Point(-1, -1), 0, cv::BORDER_REPLICATE);
     }
   };
 
@@ -219,7 +224,7 @@ NodeGrid GridFinder::fitBlurredUnchecked(const cv::Mat& image, const GridPredict
   // any value between ink and paper; the correlation is blind to gain and offset), smeared by each
   // length factor, correlated over the search disc; the best pair wins.
   cv::Mat albedo, floor, sharp_albedo, sharp_floor;
-  render(cv::Matx33d::eye(), &sharp_albedo, &sharp_floor, true);
+  render(cv::Matx33d::eye(), &sharp_albedo, &sharp_floor, true, cv::Rect(0, 0, work.cols, work.rows));
   const double radius_work = radius_raw * scale;
   double best = -2.0, best_factor = 1.0;
   cv::Point2d shift(0, 0);
@@ -254,13 +259,17 @@ NodeGrid GridFinder::fitBlurredUnchecked(const cv::Mat& image, const GridPredict
   cv::Matx<double, 7, 7> normal;
   double sse = 0.0;
   int used = 0;
+  // How far the smear and the slope (Sobel) reach beyond the pixels the fit reads, work pixels.
+  const int reach = 2 + (kernel.empty() ? 0 : std::max(kernel.cols, kernel.rows) / 2 + 1);
   for (int iteration = 0; iteration < params_.blur_fit_iterations; ++iteration) {
-    render(correction, &albedo, &floor);
     // The pixels the picture covers now (its footprint moved with the correction).
     const cv::Rect box = (footprint_work + cv::Point(static_cast<int>(std::lround(correction(0, 2))),
                                                      static_cast<int>(std::lround(correction(1, 2))))) &
                          cv::Rect(1, 1, work.cols - 2, work.rows - 2);
     if (box.width < 8 || box.height < 8) return fail(FailureReason::kNodeAtBorder, "the fit left the image");
+    const cv::Rect region = cv::Rect(box.x - reach, box.y - reach, box.width + 2 * reach, box.height + 2 * reach) &
+                            cv::Rect(0, 0, work.cols, work.rows);
+    render(correction, &albedo, &floor, false, region);
     if (!levels_known) {
       // The grey levels alone at the first placement (linear least squares).
       cv::Matx33d ata = cv::Matx33d::zeros();

@@ -21,10 +21,66 @@ cv::Matx66d turnedCovariance(const cv::Matx33d& turn, const cv::Matx66d& covaria
   return rotate * covariance * rotate.t();
 }
 
-// The candidates of `vision` in the map with candidate `first` first, and its covariance.
+// The odometry's roll and pitch of the base against gravity, a prior on each fix's
+// (LocalizerParams::use_tilt_prior).
+struct TiltPrior {
+  bool valid = false;
+  cv::Matx33d base_tilt = cv::Matx33d::eye();  // Pose::tilt() of base_in_odom: the odom frame is level
+  double sigma_rad = 0.0;
+  double max_sigmas = 0.0;
+};
+
+// `base` and its covariance (ROS order, rotation about the map's axes, left of the rotation) conditioned
+// on the prior's tilt: a Kalman update by a measurement of the rotation about the map's x and y. A
+// partial node's few cells, or a far node's, barely tell a tilt of the camera from a shift; the
+// odometry's tilt takes that ambiguity out. The mount's error is already in `covariance` (it tilts the
+// base derived from the camera), so the prior is the odometry's alone. Its share joins `recurring`: the
+// odometry's tilt error changes slowly. False (nothing changed) when the two tilts disagree by more than
+// max_sigmas of both (`disagrees` then says so), or the algebra fails.
+bool conditionOnTilt(const TiltPrior& prior, Pose* base, cv::Matx66d* covariance, cv::Matx66d* recurring,
+                     bool* disagrees) {
+  *disagrees = false;
+  const double yaw = std::atan2(base->rotation(1, 0), base->rotation(0, 0));
+  const cv::Matx33d d = Pose::rotationZ(yaw).rotation * prior.base_tilt * base->rotation.t();
+  const cv::Vec2d innovation(0.5 * (d(2, 1) - d(1, 2)), 0.5 * (d(0, 2) - d(2, 0)));
+  const cv::Matx66d& p = *covariance;
+  const double prior_var = prior.sigma_rad * prior.sigma_rad;
+  const cv::Matx22d s(p(3, 3) + prior_var, p(3, 4), p(4, 3), p(4, 4) + prior_var);
+  bool invertible = false;
+  const cv::Matx22d s_inv = s.inv(cv::DECOMP_LU, &invertible);
+  if (!invertible || !std::isfinite(innovation[0] + innovation[1])) return false;
+  const double mahalanobis2 = (innovation.t() * s_inv * innovation)(0);
+  if (!(mahalanobis2 <= prior.max_sigmas * prior.max_sigmas)) {
+    *disagrees = std::isfinite(mahalanobis2);
+    return false;
+  }
+  cv::Matx<double, 6, 2> p_h;  // P H^T: H picks the rotations about x and y
+  for (int r = 0; r < 6; ++r) p_h(r, 0) = p(r, 3), p_h(r, 1) = p(r, 4);
+  const cv::Matx<double, 6, 2> gain = p_h * s_inv;
+  const cv::Vec6d step = gain * innovation;
+  if (!std::isfinite(cv::norm(step))) return false;
+  cv::Matx66d keep = cv::Matx66d::eye();  // I - K H
+  for (int r = 0; r < 6; ++r) keep(r, 3) -= gain(r, 0), keep(r, 4) -= gain(r, 1);
+  const cv::Matx66d prior_share = prior_var * gain * gain.t();
+  // Joseph form: symmetric and positive semi-definite whatever the gain's rounding.
+  const cv::Matx66d updated = keep * p * keep.t() + prior_share;
+  const cv::Matx66d updated_recurring = keep * (*recurring) * keep.t() + prior_share;
+  cv::Matx33d turn;
+  cv::Rodrigues(cv::Vec3d(step[3], step[4], step[5]), turn);
+  base->rotation = turn * base->rotation;
+  base->translation += cv::Vec3d(step[0], step[1], step[2]);
+  *covariance = 0.5 * (updated + updated.t());
+  *recurring = 0.5 * (updated_recurring + updated_recurring.t());
+  return true;
+}
+
+enum class TiltOutcome { kNotUsed, kUsed, kDisagrees };
+
+// The candidates of `vision` in the map with candidate `first` first, and its covariance; conditioned
+// on `tilt` when it is valid (`outcome`: whether it was, or disagreed).
 WearerPose wearerWithFirst(const PoseResult& vision, int first, const GroundNode& node, double floor_height,
                            const Pose& camera_in_base, const SurveyUncertainty& survey,
-                           const MountUncertainty& mount) {
+                           const MountUncertainty& mount, const TiltPrior& tilt, TiltOutcome* outcome = nullptr) {
   const std::size_t n = vision.camera_in_node.size();
   std::vector<Pose> reordered;
   for (std::size_t k = 0; k < n; ++k) reordered.push_back(vision.camera_in_node[(first + k) % n]);
@@ -39,6 +95,24 @@ WearerPose wearerWithFirst(const PoseResult& vision, int first, const GroundNode
   const Pose camera_in_map = nodeInMap(node, floor_height) * reordered[0];
   addMountUncertainty(camera_in_map, camera_in_base, mount, &out.covariance);
   addMountUncertainty(camera_in_map, camera_in_base, mount, &out.recurring_covariance);
+  TiltOutcome ignored;
+  if (!outcome) outcome = &ignored;
+  *outcome = TiltOutcome::kNotUsed;
+  Pose base = out.base_in_map[0];
+  if (!tilt.valid) return out;
+  bool disagrees = false;
+  if (!conditionOnTilt(tilt, &base, &out.covariance, &out.recurring_covariance, &disagrees)) {
+    if (disagrees) *outcome = TiltOutcome::kDisagrees;
+    return out;
+  }
+  // The other candidates are the corrected camera turned about the node's z, as before.
+  const Pose node_pose = nodeInMap(node, floor_height);
+  const Pose corrected_camera_in_node = node_pose.inverse() * base * camera_in_base;
+  const Pose base_from_camera = camera_in_base.inverse();
+  for (std::size_t k = 0; k < n; ++k)
+    out.base_in_map[k] =
+        node_pose * (reordered[k] * reordered[0].inverse()) * corrected_camera_in_node * base_from_camera;
+  *outcome = TiltOutcome::kUsed;
   return out;
 }
 
@@ -82,6 +156,8 @@ std::string LocalizerParams::validate() const {
   check("max_odometry_speed_m_s", max_odometry_speed_m_s, 0.5, 100);
   check("max_odometry_yaw_rate_rad_s", max_odometry_yaw_rate_rad_s, 0.5, 100);
   check("height_filter_gain", height_filter_gain, 0, 1);
+  check("odometry_tilt_sigma_rad", odometry_tilt_sigma_rad, 0, 0.2);
+  check("tilt_prior_max_sigmas", tilt_prior_max_sigmas, 1, 20);
   check("survey position sigma", survey.position_sigma_m, 0, 0.5);
   check("survey yaw sigma", survey.yaw_sigma_rad, 0, 0.2);
   check("mount position sigma", mount.position_sigma_m, 0, 0.5);
@@ -363,6 +439,13 @@ LocalizerResult Localizer::process(const LocalizerFrame& frame) {
     path_m = odometer_.at(frame.stamp_s, odom);
     prediction = fusion_.predict(frame.stamp_s, odom, path_m);
   }
+  TiltPrior tilt;
+  if (frame.have_odometry && params_.use_tilt_prior && !vision.tilt_held) {
+    tilt.base_tilt = frame.base_in_odom.tilt();
+    tilt.sigma_rad = params_.odometry_tilt_sigma_rad;
+    tilt.max_sigmas = params_.tilt_prior_max_sigmas;
+    tilt.valid = std::isfinite(cv::sum(cv::Mat(tilt.base_tilt))[0]) && tilt.sigma_rad > 0;
+  }
 
   // --- 2. the node
   Identification projected;
@@ -454,7 +537,10 @@ LocalizerResult Localizer::process(const LocalizerFrame& frame) {
       takeDecoded();
       return;
     }
-    const WearerPose w = wearerWithFirst(vision, 0, *decoded, floor_height, frame.camera_in_base, params_.survey, params_.mount);
+    TiltOutcome decoded_tilt = TiltOutcome::kNotUsed;
+    const WearerPose w = wearerWithFirst(vision, 0, *decoded, floor_height, frame.camera_in_base, params_.survey,
+                                         params_.mount, tilt, &decoded_tilt);
+    if (decoded_tilt == TiltOutcome::kDisagrees) return;  // a flipped fix: it neither challenges nor settles
     const Pose2D fix = planar(w.base_in_map[0]);
     const cv::Matx33d cov = planarBlock(w.covariance);
     if (untrusted_reason_ == "relocation_unconfirmed" && before_relocation_.initialised() &&
@@ -519,7 +605,17 @@ LocalizerResult Localizer::process(const LocalizerFrame& frame) {
   out.node_id = node->id;
 
   // --- 3. the candidate
-  const WearerPose as_seen = wearerWithFirst(vision, 0, *node, floor_height, frame.camera_in_base, params_.survey, params_.mount);
+  TiltOutcome tilt_outcome = TiltOutcome::kNotUsed;
+  const WearerPose as_seen = wearerWithFirst(vision, 0, *node, floor_height, frame.camera_in_base, params_.survey,
+                                             params_.mount, tilt, &tilt_outcome);
+  out.tilt_prior_used = tilt_outcome == TiltOutcome::kUsed;
+  if (tilt_outcome == TiltOutcome::kDisagrees) {
+    // The fix's tilt and the odometry's are far apart: a planar flip of a few cells (the other IPPE
+    // solution), or an odometry frame that is not level. Either way the fix is not to be trusted.
+    out.candidates = as_seen.base_in_map;
+    out.reason = "tilt_disagrees_with_odometry";
+    return out;
+  }
   std::vector<Pose2D> candidates;
   for (const Pose& p : as_seen.base_in_map) candidates.push_back(planar(p));
   const bool image_oriented = vision.oriented_by != OrientationSource::kAmbiguous;
@@ -573,7 +669,7 @@ LocalizerResult Localizer::process(const LocalizerFrame& frame) {
   }
   // The candidates go out even without a choice (the node is known), chosen first when there is one.
   const WearerPose wearer = chosen > 0 ? wearerWithFirst(vision, chosen, *node, floor_height, frame.camera_in_base,
-                                                         params_.survey, params_.mount)
+                                                         params_.survey, params_.mount, tilt)
                                        : as_seen;
   out.candidates = wearer.base_in_map;
   if (chosen < 0) return out;

@@ -524,6 +524,7 @@ PoseResult PoseEstimator::estimate(const cv::Mat& image, const CameraModel& came
       return fail(FailureReason::kBadGeometry, why.str(), "pnp");
     }
     camera_in_lattice = held.camera_in_node;
+    result.tilt_held = true;
     result.reprojection_error_px = static_cast<float>(held.rms);
     result.covariance = held.covariance;
     result.calibration_covariance = held.calibration;

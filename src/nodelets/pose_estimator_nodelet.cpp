@@ -718,6 +718,15 @@ void PoseEstimatorNodelet::finishJob(Job& job, bool have_odometry, const Pose& b
     diagnostics_.setWarning("a decoded id disagreed with the odometry prediction (misread or planted sticker?)");
   }
   if (result.orientation_conflict) diagnostics_.total("orientations contradicted by odometry");
+  if (result.tilt_prior_used) diagnostics_.count("fixes conditioned on the odometry's tilt");
+  if (result.reason == "tilt_disagrees_with_odometry") {
+    diagnostics_.total("fixes refused: tilt disagrees with odometry");
+    NODELET_WARN_THROTTLE(10.0,
+                          "a fix's tilt disagrees with the odometry's roll and pitch by more than "
+                          "tilt_prior_max_sigmas: a planar flip of a few cells, or %s is not level (if so, set "
+                          "use_tilt_prior false)",
+                          odom_frame_.c_str());
+  }
   if (result.fused && result.verdict == FixVerdict::kDoubtful) diagnostics_.total("fixes held back as doubtful");
   if (result.fused && result.verdict == FixVerdict::kRecovered) diagnostics_.total("fusion restarts");
   if (result.identified_by == NodeSource::kProjected) diagnostics_.count("identified by projection");

@@ -95,6 +95,9 @@ LocalizerParams localizerParams(const PoseEstimatorConfig& c) {
   p.keep_out_sigmas = c.keep_out_sigmas;
   p.require_start_confirmation = c.require_start_confirmation;
   p.odometry_timeout_s = c.odometry_timeout;
+  p.use_tilt_prior = c.use_tilt_prior;
+  p.odometry_tilt_sigma_rad = c.odometry_tilt_sigma;
+  p.tilt_prior_max_sigmas = c.tilt_prior_max_sigmas;
   p.max_odometry_speed_m_s = c.max_odometry_speed;
   p.max_odometry_yaw_rate_rad_s = c.max_odometry_yaw_rate_deg * M_PI / 180.0;
   p.max_fix_sigma_m = c.max_fix_sigma;

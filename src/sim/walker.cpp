@@ -389,7 +389,17 @@ std::vector<OdometrySample> simulateOdometry(const Walk& walk, const OdometryOpt
   // odom starts at the vest with x = y = yaw = 0 (roll, pitch and height are observable).
   const cv::Matx33d& r0 = previous_truth.R;
   Pose odom = Pose::fromXyzRpy(0, 0, previous_truth.t[2], std::atan2(r0(2, 1), r0(2, 2)), -std::asin(r0(2, 0)), 0);
-  out.push_back({0.0, odom, {0, 0, 0}, {0, 0, 0}});
+  // The gravity estimate's error (about odom x and y), from a stream of its own: the draws above stay.
+  std::mt19937_64 tilt_rng(mixSeed(seed, 0x7117));
+  const double tilt_sigma = options.tilt_error_sigma_rad;
+  const double tilt_keep = options.tilt_error_time_s > 0 ? std::exp(-dt / options.tilt_error_time_s) : 0.0;
+  double tilt_error[2] = {tilt_sigma * normal(tilt_rng), tilt_sigma * normal(tilt_rng)};
+  auto reported = [&](const Pose& p) {
+    Pose r = p;
+    r.R = Pose::axisAngle({1, 0, 0}, tilt_error[0]) * Pose::axisAngle({0, 1, 0}, tilt_error[1]) * p.R;
+    return r;
+  };
+  out.push_back({0.0, reported(odom), {0, 0, 0}, {0, 0, 0}});
   for (int k = 1; k < count; ++k) {
     const double t = k * dt;
     const Pose truth = walk.vestInMap(t);
@@ -399,9 +409,10 @@ std::vector<OdometrySample> simulateOdometry(const Walk& walk, const OdometryOpt
     const double heading_error = options.heading_random_walk * std::sqrt(dt) * normal(rng);
     measured.R = increment.R * Pose::axisAngle({0, 0, 1}, heading_error);
     odom = odom * measured;
+    for (double& e : tilt_error) e = tilt_keep * e + std::sqrt(1 - tilt_keep * tilt_keep) * tilt_sigma * normal(tilt_rng);
     OdometrySample sample;
     sample.t_s = t;
-    sample.odom_to_vest = odom;
+    sample.odom_to_vest = reported(odom);
     sample.linear_velocity = measured.R.t() * measured.t * (1.0 / dt);  // in the new vest frame
     cv::Vec3d rotation_vector;
     {

@@ -119,7 +119,7 @@ int main(int argc, char** argv) {
   bool no_literal = false, calibrate_blur = false, tracking = false, verbose = false, occluders = false;
   std::string dump_dir;
   double edge_weight = -1.0, oblique_stretch = -1.0, node_spacing = 0.0, cell_outlier_ratio = -1.0;
-  long long max_joint_nodes = 0, anchor_on_last_fix = -1;
+  long long max_joint_nodes = 0, anchor_on_last_fix = -1, tilt_prior = -1;
   bool other_imaging = false;
   std::string scenarios_option, camera_option = "1280x1024@2400";
   double duration_option = 20.0, lux_option = 0.0;
@@ -148,6 +148,9 @@ int main(int argc, char** argv) {
       ("anchor-on-last-fix", tool_options::rangedInteger(&anchor_on_last_fix, 0, 1, "anchor-on-last-fix")->value_name("0|1"),
        "with --tracking: node_detector anchor_on_last_fix instead of its default (0: every node predicted from the "
        "fused planar pose)")
+      ("tilt-prior", tool_options::rangedInteger(&tilt_prior, 0, 1, "tilt-prior")->value_name("0|1"),
+       "with --tracking: pose_estimator use_tilt_prior instead of its default (0: each fix keeps its own tilt, not "
+       "conditioned on the odometry's)")
       ("cell-outlier-ratio", po::value(&cell_outlier_ratio)->value_name("R"),
        "with --tracking: pose_estimator cell_outlier_ratio R instead of its default (0: cells dropped only for "
        "the RMS)")
@@ -169,7 +172,7 @@ int main(int argc, char** argv) {
                             "       benchmark_pipeline --tracking [--scenarios A,B] [--duration S] [--seed S] [--no-literal] [--verbose] [--occluders]\n"
                             "                             [--camera WxH@F] [--other-imaging] [--lux L] [--edge-weight W]\n"
                             "                             [--oblique-stretch S] [--node-spacing M] [--max-joint-nodes N]\n"
-                            "                             [--anchor-on-last-fix 0|1] [--cell-outlier-ratio R]\n"
+                            "                             [--anchor-on-last-fix 0|1] [--tilt-prior 0|1] [--cell-outlier-ratio R]\n"
                             "                             [--dump-misses DIR]\n\n"
                             "Times the core pipeline on one core over a simulated 1280 x 1024 walk, ours against the "
                             "paper's literal variant\non the same frames, and scores accuracy on sharp frames.\n");
@@ -194,6 +197,7 @@ int main(int argc, char** argv) {
     t.node_spacing_m = node_spacing;
     t.max_joint_nodes = static_cast<int>(max_joint_nodes);
     t.anchor_on_last_fix = static_cast<int>(anchor_on_last_fix);
+    t.tilt_prior = static_cast<int>(tilt_prior);
     if (cell_outlier_ratio != -1.0 && cell_outlier_ratio != 0.0 &&
         !(cell_outlier_ratio >= 1.5 && cell_outlier_ratio <= 100.0)) {
       std::fprintf(stderr, "benchmark_pipeline: --cell-outlier-ratio must be 0 (off) or in [1.5, 100]\n");

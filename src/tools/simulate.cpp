@@ -266,7 +266,7 @@ Options parse(int argc, char** argv) {
     o.warehouse.survey_position_sigma_m = o.warehouse.survey_yaw_sigma_rad = 0;
     o.calibration = {0, 0, 0};
     o.mount_error_m = o.mount_error_rad = 0;
-    o.odometry.scale_error = o.odometry.heading_random_walk = 0;
+    o.odometry.scale_error = o.odometry.heading_random_walk = o.odometry.tilt_error_sigma_rad = 0;
   }
   if (o.out.empty() == o.stills_dir.empty()) refuse("give exactly one of --out FILE.bag and --stills DIR");
   if (!o.out.empty() && (o.out.size() < 5 || o.out.substr(o.out.size() - 4) != ".bag"))

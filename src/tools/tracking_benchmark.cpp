@@ -193,7 +193,9 @@ int runTrackingBenchmark(const TrackingBenchmarkOptions& options) {
     walk_options.duration_s = options.duration_s;
     const sim::Walk walk(*warehouse, scenario, walk_options, options.seed);
     const std::vector<sim::OdometrySample> vo = sim::simulateOdometry(walk, sim::OdometryOptions(), options.seed);
-    const Pose camera_in_base = sim::toCorePose(walk_options.mount);
+    // The mount as a user calibrates it: off by 5 mm and 0.3 degrees (ground-node.md), as in simulate's bags.
+    const Pose camera_in_base =
+        sim::toCorePose(sim::perturbPose(walk_options.mount, 0.005, 0.3 * M_PI / 180.0, options.seed));
     const double exposure_s = scenario.conditions.exposure_ms * 1e-3;  // --other-imaging keeps the exposure
     const std::vector<sim::FloorOccluder> pallets =
         options.occluders ? sim::palletOccluders(*warehouse, walk.startNodeId()) : std::vector<sim::FloorOccluder>();
@@ -210,7 +212,9 @@ int runTrackingBenchmark(const TrackingBenchmarkOptions& options) {
       if (options.anchor_on_last_fix >= 0) params[v].tracker.anchor_on_last_fix = options.anchor_on_last_fix == 1;
       if (options.cell_outlier_ratio >= 0) params[v].estimator.cell_outlier_ratio = options.cell_outlier_ratio;
       pipelines[v] = std::make_unique<Pipeline>(surveyed, camera, params[v]);
-      localizers[v] = std::make_unique<Localizer>(surveyed, LocalizerParams());
+      LocalizerParams localizer_params;
+      if (options.tilt_prior >= 0) localizer_params.use_tilt_prior = options.tilt_prior == 1;
+      localizers[v] = std::make_unique<Localizer>(surveyed, localizer_params);
     }
     std::unique_ptr<Pipeline> literal;
     if (options.literal) literal = std::make_unique<Pipeline>(surveyed, camera, PipelineParams::paperLiteral());
@@ -300,11 +304,11 @@ int runTrackingBenchmark(const TrackingBenchmarkOptions& options) {
         if (r.fix && out.reason.empty())
           published_error_m = std::hypot(out.base_in_map.translation[0] - vest_truth.t[0],
                                          out.base_in_map.translation[1] - vest_truth.t[1]);
-        if (options.verbose && (whole || partial))
+        if (options.verbose && (whole || partial || r.fix))
           std::printf("  frame %s t %.2f %s pred %s (%zu nodes predicted, most cells in view %d) tracked %d fix %d "
-                      "error %.2f cm cells %d (worst %.2f pitch)%s fix alone %.2f cm sigma %.2f cm reason %s/%s loc %s [%s] "
+                      "error %.2f cm cells %d (worst %.2f pitch)%s%s fix alone %.2f cm sigma %.2f cm reason %s/%s loc %s [%s] "
                       "true code %.1f px blur %.1f px (predicted %.1f) aspect %.2f\n",
-                      variantName(variants[v]), mid, whole ? "whole" : "partial",
+                      variantName(variants[v]), mid, whole ? "whole" : partial ? "partial" : "few-cells",
                       prediction.valid ? "valid" : prediction.reason.c_str(), prediction.nodes.size(),
                       prediction.nodes.empty() ? 0 : std::max_element(prediction.nodes.begin(), prediction.nodes.end(),
                                                                       [](const PredictedNode& a, const PredictedNode& b) {
@@ -312,7 +316,7 @@ int runTrackingBenchmark(const TrackingBenchmarkOptions& options) {
                                                                       })->cells_in_view,
                       r.found_by == FoundBy::kTracking, r.fix, 100 * published_error_m, r.fix ? r.pose.cellsUsed() : 0,
                       worstCellPitches(r, frame, out.node_id), r.fix && r.pose.grid.by_blur_model ? " smeared" : "",
-                      r.fix && !out.candidates.empty()
+                      out.tilt_prior_used ? " tilt-prior" : "", r.fix && !out.candidates.empty()
                           ? 100 * std::hypot(out.candidates[0].translation[0] - vest_truth.t[0],
                                              out.candidates[0].translation[1] - vest_truth.t[1])
                           : NAN,

@@ -28,6 +28,7 @@ struct TrackingBenchmarkOptions {
                                   ///< nodes in view below about 0.7 m with the reference device)
   int max_joint_nodes = 0;        ///< > 0: TrackerParams::max_joint_nodes instead of its default (an A/B run)
   int anchor_on_last_fix = -1;    ///< 0 or 1: TrackerParams::anchor_on_last_fix instead of its default
+  int tilt_prior = -1;            ///< 0 or 1: LocalizerParams::use_tilt_prior instead of its default
   double cell_outlier_ratio = -1.0;  ///< >= 0: PoseEstimatorParams::cell_outlier_ratio instead of its default
   std::string dump_dir;      ///< non-empty: the frames with a node that the combined variant gave no fix for,
                              ///< as DIR/SCENARIO_T.png (with --verbose's line for the frame), to look at

@@ -782,6 +782,107 @@ TEST(WearerPose, MountUncertaintyMatchesMonteCarlo) {
   }
 }
 
+// A fix whose camera tilt is poorly measured (a partial node's few cells: the camera turned about the
+// node moves its image little) is conditioned on the odometry's tilt of the base. Each draw: a mount
+// error (the calibration's sigma), a camera turned about the node by 1.5 degrees of sigma (the fix's
+// stated covariance says so), the odometry's roll and pitch with 0.003 rad of noise. With the prior the
+// position error falls several-fold and stays within its covariance (NEES); without, it is the tilt's
+// lever. An odometry tilt 20 sigmas off the fix's refuses the fix (a planar flip looks like that).
+TEST(Localizer, TiltPriorTakesOutAPartialNodesTiltShiftAmbiguity) {
+  const NodeMap map = gridMap(3);
+  const GroundNode& node = map.nodes()[45];
+  const Pose node_pose = nodeInMap(node, 0.0);
+  std::mt19937 rng(17);
+  std::normal_distribution<double> n01;
+  const double ambiguity_rad = 1.5 * kDeg, odometry_tilt_rad = 0.003, noise_m = 0.001;
+  LocalizerParams params;
+  const MountUncertainty mount_sigma = params.mount;
+  double error2[2] = {0, 0}, nees[2] = {0, 0};
+  int used[2] = {0, 0};
+  const int draws = 400;
+  for (int i = 0; i < draws; ++i) {
+    const double yaw = 2 * M_PI * (i + 0.5) / draws;
+    Pose base = poseXyzYaw(node.x + 0.6 * std::cos(yaw), node.y + 0.6 * std::sin(yaw), 1.0, yaw);
+    base.rotation = base.rotation * Pose::fromRvecTvec({0.02 * n01(rng), 0.02 * n01(rng), 0.0}, {0, 0, 0}).rotation;
+    const Pose mount_error = Pose::fromRvecTvec(
+        {mount_sigma.rotation_sigma_rad * n01(rng), mount_sigma.rotation_sigma_rad * n01(rng),
+         mount_sigma.rotation_sigma_rad * n01(rng)},
+        {mount_sigma.position_sigma_m * n01(rng), mount_sigma.position_sigma_m * n01(rng),
+         mount_sigma.position_sigma_m * n01(rng)});
+    const Pose true_camera_in_node = node_pose.inverse() * base * mount() * mount_error;
+    // The fix: turned about the node's x and y (left, node frame) by the ambiguity, plus a little noise.
+    const cv::Vec3d turn(ambiguity_rad * n01(rng), ambiguity_rad * n01(rng), 0.0);
+    Pose measured = Pose::fromRvecTvec(turn, {0, 0, 0}) * true_camera_in_node;
+    measured.translation += cv::Vec3d(noise_m * n01(rng), noise_m * n01(rng), noise_m * n01(rng));
+    PoseResult v;
+    v.fix = true;
+    for (int k = 0; k < 4; ++k) v.camera_in_node.push_back(Pose::rotationZ(k * M_PI / 2) * measured);
+    // Its covariance: the ambiguity (d pose / d turn about x, y: position w x p, rotation w) and the noise.
+    v.covariance = cv::Matx66d::zeros();
+    const cv::Vec3d p = measured.translation;
+    for (int axis = 0; axis < 2; ++axis) {
+      cv::Vec3d w(0, 0, 0);
+      w[axis] = 1.0;
+      const cv::Vec3d dp = w.cross(p);
+      const cv::Vec6d column(dp[0], dp[1], dp[2], w[0], w[1], w[2]);
+      v.covariance += ambiguity_rad * ambiguity_rad * column * column.t();
+    }
+    for (int k = 0; k < 3; ++k) v.covariance(k, k) += noise_m * noise_m, v.covariance(k + 3, k + 3) += 1e-8;
+    v.oriented_by = OrientationSource::kCode;
+    v.node_id = node.id;
+    v.identified_by = IdentificationSource::kDecoded;
+    Pose odometry = poseXyzYaw(0.0, 0.0, 1.0, 0.3);
+    odometry.rotation = odometry.rotation * base.tilt() *
+                        Pose::fromRvecTvec({odometry_tilt_rad * n01(rng), odometry_tilt_rad * n01(rng), 0.0}, {0, 0, 0})
+                            .rotation;
+    for (int with = 0; with < 2; ++with) {
+      params.use_tilt_prior = with == 1;
+      Localizer localizer(map, params);
+      const LocalizerResult r = localizer.process({0.0, &v, mount(), true, odometry});
+      ASSERT_FALSE(r.candidates.empty()) << r.reason;
+      used[with] += r.tilt_prior_used;
+      const cv::Vec2d d(r.candidates[0].translation[0] - base.translation[0],
+                        r.candidates[0].translation[1] - base.translation[1]);
+      error2[with] += d.dot(d) / draws;
+      const cv::Matx22d c(r.covariance(0, 0), r.covariance(0, 1), r.covariance(1, 0), r.covariance(1, 1));
+      nees[with] += (d.t() * c.inv() * d)(0) / 2.0 / draws;
+    }
+  }
+  const double rms_without = std::sqrt(error2[0]), rms_with = std::sqrt(error2[1]);
+  std::printf("position error RMS without the tilt prior %.1f mm (NEES/2 %.2f), with %.1f mm (NEES/2 %.2f), used %d / %d\n",
+              1000 * rms_without, nees[0], 1000 * rms_with, nees[1], used[1], draws);
+  EXPECT_EQ(used[0], 0);
+  EXPECT_GE(used[1], 0.99 * draws);
+  EXPECT_GT(rms_without, 0.02);        // the tilt's lever: 1.5 degrees at about 1.2 m
+  EXPECT_LT(rms_with, 0.3 * rms_without);
+  EXPECT_GT(nees[1], 0.6);
+  EXPECT_LT(nees[1], 1.6);
+  EXPECT_GT(nees[0], 0.6);
+  EXPECT_LT(nees[0], 1.6);
+
+  // An odometry tilt 20 sigmas off the fix's: no pose from it, the candidates as measured.
+  PoseResult v;
+  v.fix = true;
+  const Pose base = poseXyzYaw(node.x + 0.6, node.y, 1.0, 0.0);
+  const Pose camera_in_node = node_pose.inverse() * base * mount();
+  for (int k = 0; k < 4; ++k) v.camera_in_node.push_back(Pose::rotationZ(k * M_PI / 2) * camera_in_node);
+  for (int k = 0; k < 3; ++k) v.covariance(k, k) = 1e-6, v.covariance(k + 3, k + 3) = 1e-6;
+  v.oriented_by = OrientationSource::kCode;
+  v.node_id = node.id;
+  v.identified_by = IdentificationSource::kDecoded;
+  Pose odometry = poseXyzYaw(0.0, 0.0, 1.0, 0.0);
+  odometry.rotation = odometry.rotation * Pose::fromRvecTvec({0.0, 20 * 0.003, 0.0}, {0, 0, 0}).rotation;
+  params.use_tilt_prior = true;
+  Localizer localizer(map, params);
+  const LocalizerResult r = localizer.process({0.0, &v, mount(), true, odometry});
+  EXPECT_EQ(r.reason, "tilt_disagrees_with_odometry");
+  EXPECT_FALSE(r.fused);
+  EXPECT_FALSE(r.tilt_prior_used);
+  ASSERT_FALSE(r.candidates.empty());
+  EXPECT_NEAR(r.candidates[0].translation[0], base.translation[0], 1e-9);
+  EXPECT_NEAR(r.candidates[0].translation[1], base.translation[1], 1e-9);
+}
+
 // The self-confirming failure: the odometry carries an undetected error of one node pitch (here while
 // no node is in view) and its sigma stays small. On a regular grid of aligned nodes geometry alone
 // cannot see it: the projection names the neighbouring node and the fixes agree with the wrong

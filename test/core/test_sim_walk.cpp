@@ -220,8 +220,8 @@ TEST(SimWalk, GaitBobsSwaysAndNeverEntersARack) {
 
 TEST(SimOdometry, DriftsByTheConfiguredAmountAndNoMore) {
   auto warehouse = defaultWarehouse();
-  sim::OdometryOptions options;  // 2 % scale, 0.3 deg / sqrt(s)
-  std::vector<double> heading_increments;
+  sim::OdometryOptions options;  // 2 % scale, 0.3 deg / sqrt(s), 0.003 rad of roll and pitch
+  std::vector<double> heading_increments, tilt_errors;
   for (std::uint64_t seed = 1; seed <= 24; ++seed) {
     sim::WalkOptions walk_options;
     walk_options.duration_s = 50;
@@ -239,6 +239,10 @@ TEST(SimOdometry, DriftsByTheConfiguredAmountAndNoMore) {
         const double error = std::remainder(vo[k].odom_to_vest.yaw() - truth_yaw, 2 * M_PI);
         heading_increments.push_back(error - previous_error);
         previous_error = error;
+        // The gravity estimate's error: the vertical as the odometry and the truth see it in the vest.
+        const cv::Vec3d up_vo = vo[k].odom_to_vest.R.t() * cv::Vec3d(0, 0, 1);
+        const cv::Vec3d up_truth = walk.vestInMap(vo[k].t_s).R.t() * cv::Vec3d(0, 0, 1);
+        tilt_errors.push_back(std::acos(std::min(1.0, up_vo.dot(up_truth))));
       }
     }
     ASSERT_GT(travelled_truth, 10.0);
@@ -246,15 +250,21 @@ TEST(SimOdometry, DriftsByTheConfiguredAmountAndNoMore) {
   }
   EXPECT_NEAR(standardDeviation(heading_increments), 0.3 * kDeg, 0.03 * kDeg);
   EXPECT_NEAR(mean(heading_increments), 0.0, 0.03 * kDeg);
+  // Roll and pitch each off by tilt_error_sigma_rad: the tilt's RMS is sqrt(2) times it.
+  double tilt_square = 0;
+  for (double e : tilt_errors) tilt_square += e * e / tilt_errors.size();
+  EXPECT_NEAR(std::sqrt(tilt_square), std::sqrt(2.0) * options.tilt_error_sigma_rad,
+              0.2 * std::sqrt(2.0) * options.tilt_error_sigma_rad);
   // Zero drift: odometry is the true motion.
   sim::WalkOptions walk_options;
   walk_options.duration_s = 20;
   const sim::Walk walk(*warehouse, sim::scenarioByName("fast"), walk_options, 3);
-  const auto exact = sim::simulateOdometry(walk, {30.0, 0.0, 0.0}, 3);
+  const auto exact = sim::simulateOdometry(walk, {30.0, 0.0, 0.0, 0.0}, 3);
   const sim::Pose map_to_odom = walk.vestInMap(0) * exact.front().odom_to_vest.inverse();
   for (const auto& s : exact) {
     const sim::Pose truth = walk.vestInMap(s.t_s);
     EXPECT_LT(cv::norm((map_to_odom * s.odom_to_vest).t - truth.t), 1e-6);
+    EXPECT_LT(cv::norm(cv::Mat((map_to_odom * s.odom_to_vest).R - truth.R)), 1e-6);
   }
   EXPECT_NEAR(exact[1].t_s - exact[0].t_s, 1.0 / 30, 1e-12);
 }

@@ -110,6 +110,9 @@ TEST(StageParams, LocalizerDefaultsAgree) {
   EXPECT_SAME_DEFAULT(keep_out_sigmas);
   EXPECT_SAME_DEFAULT(require_start_confirmation);
   EXPECT_SAME_DEFAULT(odometry_timeout_s);
+  EXPECT_SAME_DEFAULT(use_tilt_prior);
+  EXPECT_SAME_DEFAULT(odometry_tilt_sigma_rad);
+  EXPECT_SAME_DEFAULT(tilt_prior_max_sigmas);
   EXPECT_SAME_DEFAULT(max_odometry_speed_m_s);
   EXPECT_NEAR(from_cfg.max_odometry_yaw_rate_rad_s, core.max_odometry_yaw_rate_rad_s, 0.01);
   EXPECT_SAME_DEFAULT(fusion.max_fix_age_s);

@@ -98,6 +98,12 @@ struct OdometryOptions {
   double rate_hz = 30.0;
   double scale_error = 0.02;                              ///< |travelled_vo / travelled - 1|
   double heading_random_walk = 0.3 * M_PI / 180.0;        ///< rad / sqrt(s)
+  /// Error of the reported roll and pitch (the gravity estimate), each axis, radians (1 sigma): a
+  /// first-order Gauss-Markov process with tilt_error_time_s, as a VIO's drifts. It tilts the reported
+  /// orientation only; the position integrates the true increments. The Localizer's tilt prior and the
+  /// tracker assume 0.003 rad (odometry_tilt_sigma, tilt_sigma_rad).
+  double tilt_error_sigma_rad = 0.003;
+  double tilt_error_time_s = 10.0;                        ///< its correlation time, seconds
 };
 
 struct OdometrySample {
@@ -108,8 +114,8 @@ struct OdometrySample {
 };
 
 /// Visual odometry of the vest: the true increments with a constant scale error (exactly
-/// +-scale_error, sign from the seed) and a heading random walk. odom starts at the vest's
-/// true pose with x = y = yaw = 0.
+/// +-scale_error, sign from the seed), a heading random walk, and a slowly varying roll and pitch
+/// error in the reported orientation. odom starts at the vest's true pose with x = y = yaw = 0.
 std::vector<OdometrySample> simulateOdometry(const Walk& walk, const OdometryOptions& options, std::uint64_t seed,
                                              double* scale_factor = nullptr);
 

@@ -5,6 +5,8 @@
 #include <sstream>
 #include <stdexcept>
 
+#include <opencv2/calib3d.hpp>
+
 namespace ground_node_localization {
 
 namespace {

@@ -336,8 +336,9 @@ if(CATKIN_ENABLE_TESTING)
       set(extra_args planted:=true max_correction_step_m:=0.15)
     endif()
     if(scenario STREQUAL "crouch")
-      # Measured 0.24: close to the node the mount's error dominates, one draw per bag, and the stated mount
-      # uncertainty (5 mm, 0.3 deg per axis) is larger than this bag's (5 mm, 0.3 deg in all).
+      # Measured 0.24 with a stated mount uncertainty of 5 mm / 0.3 deg per axis: close to the node the mount's
+      # error dominates, one draw per bag, and this bag's is 5 mm / 0.3 deg in all (2.9 mm / 0.17 deg per
+      # axis). The defaults are now 4 mm / 0.25 deg (wearer_pose.h MountUncertainty).
       set(extra_args min_nees:=0.2)
     endif()
     if(scenario STREQUAL "partial")

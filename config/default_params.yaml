@@ -73,6 +73,7 @@ code_reader:
   refine_window: 0.8  # sub-pixel refinement window, fraction of the cell pitch [0.3, 1.0]
   oblique_stretch: 1.0  # when no grid is found upright, search the region once more stretched vertically by this factor: nodes seen at a slant of about 1 / it (2.5: slants of 0.25 - 0.55, as when crouching); 1: upright only (opt-in until a planted-sticker acceptance seen with 2.5 is understood) [1.0, 4.0]
   edge_weight: 0.0  # verification: weight of the sticker's edge in the lattice score (its white margin past the outer cells, and the floor one pitch beyond them, where no cell answers); a lattice one pitch off puts the margin on the floor or those places on real cells (0: not scored; 1 is opt-in: with it the live fusion_bag_partial rostest lost a far, oblique node half under a pallet edge in 5 of 12 runs, README Known limits) [0.0, 2.0]
+  margin_paper_ratio: 0.8  # verification, when lattices a pitch apart fit about equally (a node cut by the border or an occluder): the one whose white margin past its outer cells is paper (its grey on average at least this fraction of the paper's between the cells) is taken if it alone is; one pitch off, that margin lies on the floor (0: never, such a frame gives no fix) [0.0, 1.0]
   blur_fit_min_pitches: 0.6  # verification: when the predicted smear is at least this many cell pitches, the whole smeared sticker is fitted first (the cells run into bands), the lattice only when that fails; 0: never (exposure_s must be the camera's: the predicted smear is the odometry's motion times it) [0.0, 10.0]
   blur_fit_iterations: 12  # Gauss-Newton iterations of the smeared-sticker fit [1, 50]
   blur_fit_min_r2: 0.6  # the fitted smeared sticker must explain this share of the grey levels' variance around it [0.0, 1.0]
@@ -100,8 +101,8 @@ pose_estimator:
   # --- output
   survey_position_sigma_m: 0.002  # how well node positions are surveyed (covariance), metres [0.0, 0.5]
   survey_yaw_sigma_deg: 0.2  # how well node headings are surveyed (covariance), degrees [0.0, 10.0]
-  mount_position_sigma_m: 0.005  # how well the camera mount's position is calibrated (covariance), metres [0.0, 0.5]
-  mount_rotation_sigma_deg: 0.3  # how well the camera mount's rotation is calibrated (covariance), degrees [0.0, 10.0]
+  mount_position_sigma_m: 0.004  # how well the camera mount's position is calibrated, sigma per axis (covariance), metres [0.0, 0.5]
+  mount_rotation_sigma_deg: 0.25  # how well the camera mount's rotation is calibrated, sigma per axis (covariance), degrees [0.0, 10.0]
   # --- fusion
   max_fix_age: 20.0  # seconds after the last absolute fix beyond which no node is named by projection and keep_out empties [0.0, 3600.0]
   projection_max_distance: 0.4  # a back-projected node centre farther than this from every map node names none, metres [0.01, 5.0]

@@ -87,8 +87,8 @@ struct TrackState {
   /// the prediction alike), map frame: position (m), then small rotations (rad) about the map's axes.
   cv::Matx66d camera_anchor_covariance = cv::Matx66d::zeros();
   Pose camera_anchor_base_in_odom;   ///< the odometry's full pose at that fix
-  double mount_position_sigma_m = 0.005;     ///< the mount's uncertainty: the odometry's motion, carried
-  double mount_rotation_sigma_rad = 0.3 * M_PI / 180.0;  ///< into the camera through the mount, errs by it
+  double mount_position_sigma_m = 0.004;     ///< the mount's uncertainty: the odometry's motion, carried
+  double mount_rotation_sigma_rad = 0.25 * M_PI / 180.0;  ///< into the camera through the mount, errs by it
 };
 
 /// One map node as the prediction expects it in the frame.

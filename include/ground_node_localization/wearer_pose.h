@@ -39,10 +39,13 @@ WearerPose wearerPoseInMap(const std::vector<Pose>& camera_in_node, const cv::Ma
                            const SurveyUncertainty& survey,
                            const cv::Matx66d& camera_in_node_recurring_covariance = cv::Matx66d::zeros());
 
-/// How well the mount (base -> camera) is calibrated (ground-node.md: about 5 mm and 0.3 degrees).
+/// How well the mount (base -> camera) is calibrated: a sigma per axis. ground-node.md says the mount is
+/// off by about 5 mm and 0.3 degrees. Read as the error's size in all, that is 2.9 mm and 0.17 degrees per
+/// axis; read per axis, 5 mm and 0.3 degrees. The defaults, 4 mm and 0.25 degrees, lie between the two
+/// readings, so the published covariance stays honest (NEES/2 0.5 - 2) under either.
 struct MountUncertainty {
-  double position_sigma_m = 0.005;
-  double rotation_sigma_rad = 0.3 * M_PI / 180.0;
+  double position_sigma_m = 0.004;
+  double rotation_sigma_rad = 0.25 * M_PI / 180.0;
 };
 
 /// Adds the mount's calibration uncertainty to `covariance`, the covariance (ROS order, map frame)

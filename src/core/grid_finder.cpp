@@ -150,6 +150,7 @@ std::string GridFinderParams::validate() const {
   check(refine_window >= 0.3 && refine_window <= 1.0, "refine_window", refine_window, "in [0.3, 1]");
   check(oblique_stretch >= 1.0 && oblique_stretch <= 4.0, "oblique_stretch", oblique_stretch, "in [1, 4]");
   check(edge_weight >= 0.0 && edge_weight <= 2.0, "edge_weight", edge_weight, "in [0, 2]");
+  check(margin_paper_ratio >= 0.0 && margin_paper_ratio <= 1.0, "margin_paper_ratio", margin_paper_ratio, "in [0, 1]");
   check(blur_fit_min_pitches >= 0.0 && blur_fit_min_pitches <= 10.0, "blur_fit_min_pitches", blur_fit_min_pitches,
         "in [0, 10]");
   check(blur_fit_iterations >= 1 && blur_fit_iterations <= 50, "blur_fit_iterations", blur_fit_iterations, "in [1, 50]");
@@ -649,7 +650,7 @@ NodeGrid GridFinder::verify(const cv::Mat& image, const GridPrediction& predicti
       model_.cell_pitch;
   const bool has_margin = 0.5 * model_.sticker_size > model_.cell_pitch + 0.5 * model_.cell_size;
   std::vector<cv::Point2d> outside, margins;
-  for (int k = 0; k < 9 && params_.edge_weight > 0; ++k) {
+  for (int k = 0; k < 9 && (params_.edge_weight > 0 || params_.margin_paper_ratio > 0); ++k) {
     if (!visible[k]) continue;
     const int r = k / 3, c = k % 3;
     std::vector<cv::Point2d> outwards;  // one pitch outwards from cell k
@@ -709,17 +710,68 @@ NodeGrid GridFinder::verify(const cv::Mat& image, const GridPrediction& predicti
   // The prediction's own preference, in sigmas (work pixels).
   const double sigma_work = std::max(1.0, prediction.centre_sigma_px * scale);
   const double best_sigmas = std::hypot(best.dx, best.dy) / sigma_work;
+  std::vector<Shift> rivals;  // shifts a pitch or more from the best that fit about as well
   for (const Shift& sh : shifts) {
     if (std::hypot(sh.dx - best.dx, sh.dy - best.dy) < 0.5 * pitch_work) continue;
     if (sh.score < 0.6 * best.score || ++far_checked > 8) break;
     if (std::hypot(sh.dx, sh.dy) / sigma_work > best_sigmas + 2.0) continue;  // the prediction rules it out
     if ((darkCells(cellResponses(sh.dx, sh.dy)) >= best_dark && sh.score > 0.8 * best.score) ||
         sh.score > 0.9 * best.score)
+      rivals.push_back(sh);
+  }
+  if (!rivals.empty()) {
+    // A node cut by the border or an occluder shows a row or column fewer, and a lattice one pitch off
+    // fits about as well: towards the border it takes the cut row's remains for cells, inwards the floor
+    // past the sticker (darker than paper, it answers like a cell). The sticker's edge tells them apart:
+    // past the true outer cells a white margin, then one pitch out no cell. Only a tiebreak: a lattice is
+    // taken when it alone shows that edge; otherwise the frame gives no fix.
+    const int box = std::max(1, static_cast<int>(std::lround(0.1 * prediction.code_px)));
+    auto grey = [&](const cv::Point2d& work, const Shift& at) {  // raw grey around a work point; -1 off the image
+      const int x = static_cast<int>(std::lround((work.x + at.dx + 0.5) / scale - 0.5 + rect.x));
+      const int y = static_cast<int>(std::lround((work.y + at.dy + 0.5) / scale - 0.5 + rect.y));
+      const cv::Rect r = cv::Rect(x - box, y - box, 2 * box + 1, 2 * box + 1) & cv::Rect(0, 0, image.cols, image.rows);
+      return r.width > box && r.height > box ? cv::mean(image(r))[0] : -1.0;
+    };
+    std::vector<Shift> candidates{best};
+    candidates.insert(candidates.end(), rivals.begin(), rivals.end());
+    double paper = 0.0;  // the paper's grey: the brightest of the candidates' median gaps
+    for (const Shift& c : candidates) {
+      std::vector<double> g;
+      for (const cv::Point2d& p : gaps)
+        if (const double v = grey(p, c); v >= 0) g.push_back(v);
+      if (g.empty()) continue;
+      std::nth_element(g.begin(), g.begin() + g.size() / 2, g.end());
+      paper = std::max(paper, g[g.size() / 2]);
+    }
+    int passing = -1;
+    bool unique = params_.margin_paper_ratio > 0 && paper > 0;
+    for (std::size_t i = 0; i < candidates.size() && unique; ++i) {
+      double sum = 0.0;
+      int n = 0;
+      for (const cv::Point2d& m : margins)
+        if (const double v = grey(m, candidates[i]); v >= 0) sum += std::min(1.0, v / paper), ++n;
+      if (n < 2 || sum / n < params_.margin_paper_ratio) continue;
+      // ... and one pitch past them no cell: a lattice a pitch towards the border has real cells there.
+      if (std::any_of(outside.begin(), outside.end(), [&](const cv::Point2d& o) {
+            return sample(o.x + candidates[i].dx, o.y + candidates[i].dy) >= dark;
+          }))
+        continue;
+      if (passing < 0)
+        passing = static_cast<int>(i);
+      else if (std::hypot(candidates[i].dx - candidates[passing].dx, candidates[i].dy - candidates[passing].dy) >=
+               0.5 * pitch_work)
+        unique = false;
+    }
+    if (passing < 0 || !unique) {
+      const Shift& sh = rivals.front();
       return fail(FailureReason::kNoGrid, "the lattice is ambiguous within the prediction's uncertainty (" +
                                               std::to_string(best_dark) + " dark cells at the best shift, as many " +
                                               std::to_string(static_cast<int>(std::lround(std::hypot(sh.dx - best.dx, sh.dy - best.dy) / scale))) +
                                               " px away; prediction sigma " +
-                                              std::to_string(static_cast<int>(std::lround(prediction.centre_sigma_px))) + " px)");
+                                              std::to_string(static_cast<int>(std::lround(prediction.centre_sigma_px))) +
+                                              " px; the sticker's edge does not tell them apart)");
+    }
+    best = candidates[passing];
   }
 
   // Each cell: the strongest response near its shifted place.

@@ -129,6 +129,7 @@ GridFinderParams gridParams(const CodeReaderConfig& c) {
   p.refine_edges = c.refine_edges;
   p.oblique_stretch = c.oblique_stretch;
   p.edge_weight = c.edge_weight;
+  p.margin_paper_ratio = c.margin_paper_ratio;
   p.blur_fit_min_pitches = c.blur_fit_min_pitches;
   p.blur_fit_iterations = c.blur_fit_iterations;
   p.blur_fit_min_r2 = c.blur_fit_min_r2;

@@ -119,6 +119,7 @@ int main(int argc, char** argv) {
   bool no_literal = false, calibrate_blur = false, tracking = false, verbose = false, occluders = false;
   std::string dump_dir;
   double edge_weight = -1.0, oblique_stretch = -1.0, node_spacing = 0.0, cell_outlier_ratio = -1.0;
+  std::string mount_sigma_option;
   long long max_joint_nodes = 0, anchor_on_last_fix = -1, tilt_prior = -1;
   bool other_imaging = false;
   std::string scenarios_option, camera_option = "1280x1024@2400";
@@ -154,6 +155,9 @@ int main(int argc, char** argv) {
       ("cell-outlier-ratio", po::value(&cell_outlier_ratio)->value_name("R"),
        "with --tracking: pose_estimator cell_outlier_ratio R instead of its default (0: cells dropped only for "
        "the RMS)")
+      ("mount-sigma", po::value(&mount_sigma_option)->value_name("M,DEG"),
+       "with --tracking: pose_estimator mount_position_sigma_m M and mount_rotation_sigma_deg DEG instead of their "
+       "defaults (the benchmark's mount is off by 5 mm and 0.3 degrees in total)")
       ("dump-misses", po::value(&dump_dir)->value_name("DIR"),
        "with --tracking: write each frame with a node that got no fix (combined variant) as DIR/SCENARIO_T.png")
       ("occluders", po::bool_switch(&occluders),
@@ -173,7 +177,7 @@ int main(int argc, char** argv) {
                             "                             [--camera WxH@F] [--other-imaging] [--lux L] [--edge-weight W]\n"
                             "                             [--oblique-stretch S] [--node-spacing M] [--max-joint-nodes N]\n"
                             "                             [--anchor-on-last-fix 0|1] [--tilt-prior 0|1] [--cell-outlier-ratio R]\n"
-                            "                             [--dump-misses DIR]\n\n"
+                            "                             [--mount-sigma M,DEG] [--dump-misses DIR]\n\n"
                             "Times the core pipeline on one core over a simulated 1280 x 1024 walk, ours against the "
                             "paper's literal variant\non the same frames, and scores accuracy on sharp frames.\n");
   const int frames = static_cast<int>(frames_option);
@@ -204,6 +208,18 @@ int main(int argc, char** argv) {
       return 2;
     }
     t.cell_outlier_ratio = cell_outlier_ratio;
+    if (!mount_sigma_option.empty()) {
+      double m = -1, deg = -1;
+      char tail = 0;
+      if (std::sscanf(mount_sigma_option.c_str(), "%lf,%lf%c", &m, &deg, &tail) != 2 || !(m >= 0 && m <= 0.5) ||
+          !(deg >= 0 && deg <= 10)) {
+        std::fprintf(stderr,
+                     "benchmark_pipeline: --mount-sigma must be M,DEG with M in [0, 0.5] m and DEG in [0, 10]\n");
+        return 2;
+      }
+      t.mount_sigma_m = m;
+      t.mount_sigma_rad = deg * M_PI / 180.0;
+    }
     t.occluders = occluders;
     t.other_imaging = other_imaging;
     if (lux_option != 0.0 && !(lux_option >= 1.0 && lux_option <= 100000.0)) {

@@ -214,6 +214,8 @@ int runTrackingBenchmark(const TrackingBenchmarkOptions& options) {
       pipelines[v] = std::make_unique<Pipeline>(surveyed, camera, params[v]);
       LocalizerParams localizer_params;
       if (options.tilt_prior >= 0) localizer_params.use_tilt_prior = options.tilt_prior == 1;
+      if (options.mount_sigma_m >= 0) localizer_params.mount.position_sigma_m = options.mount_sigma_m;
+      if (options.mount_sigma_rad >= 0) localizer_params.mount.rotation_sigma_rad = options.mount_sigma_rad;
       localizers[v] = std::make_unique<Localizer>(surveyed, localizer_params);
     }
     std::unique_ptr<Pipeline> literal;

@@ -30,6 +30,8 @@ struct TrackingBenchmarkOptions {
   int anchor_on_last_fix = -1;    ///< 0 or 1: TrackerParams::anchor_on_last_fix instead of its default
   int tilt_prior = -1;            ///< 0 or 1: LocalizerParams::use_tilt_prior instead of its default
   double cell_outlier_ratio = -1.0;  ///< >= 0: PoseEstimatorParams::cell_outlier_ratio instead of its default
+  double mount_sigma_m = -1.0;    ///< >= 0: LocalizerParams::mount.position_sigma_m instead of its default
+  double mount_sigma_rad = -1.0;  ///< >= 0: LocalizerParams::mount.rotation_sigma_rad instead of its default
   std::string dump_dir;      ///< non-empty: the frames with a node that the combined variant gave no fix for,
                              ///< as DIR/SCENARIO_T.png (with --verbose's line for the frame), to look at
 };

@@ -2,6 +2,7 @@
 // orientation through a full turn, the four candidates, orientation from code and corner,
 // misread payloads refused, the decode budget, frames without a node.
 #include <algorithm>
+#include <array>
 #include <chrono>
 #include <limits>
 #include <memory>
@@ -191,6 +192,93 @@ TEST(GridFinder, VerificationNeverTakesTheLatticeOnePitchOff) {
   EXPECT_EQ(whole.wrong_with, 0);
   EXPECT_EQ(occluded.wrong_with, 0);
   EXPECT_GE(whole.found_with, whole.cases * 3 / 4) << "the edge score must not cost whole nodes";
+}
+
+// A node cut by the image border (a row or column outside the image, its remains at the edge or not),
+// the prediction 0.3 or 0.5 pitch off across the cut with a sigma of half a pitch. A lattice one pitch
+// off then fits about as well as the true one (six dark cells each), and verification used to give up
+// (seed 8's partial nodes, README). The sticker's edge (margin_paper_ratio) tells them apart. A found
+// lattice must be the true one (each found cell within 0.3 pitch of its rendered centre).
+TEST(GridFinder, VerificationReadsANodeCutByTheBorderFromTheStickersEdge) {
+  const NodeModel model;
+  GridFinderParams with_params, without_params;
+  without_params.margin_paper_ratio = 0.0;
+  const GridFinder with(model, with_params), without(model, without_params);
+  int cases = 0, found_with = 0, wrong_with = 0, found_without = 0, wrong_without = 0;
+  for (int i = 0; i < 24; ++i) {
+    // Near (codes of about 30 px, as at the image's bottom), the rows about along the cut (within 12 deg).
+    sim::StillRequest request = viewRequest(1.05, (90 * (i % 4) + 8 * (i / 4) - 12) * kDeg, 3500 + i);
+    // Walking at 1.5 m/s: a smear of about a third of a pitch, as predicted (the tracker's blur vector).
+    const double speed_m_s = 1.5, heading = 0.9 * i;
+    request.linear_velocity = {speed_m_s * std::cos(heading), speed_m_s * std::sin(heading), 0.0};
+    const sim::Still still = sim::renderStill(request);
+    ASSERT_TRUE(still.truth.whole);
+    const CameraModel camera = cameraOf(still.calibrated);
+    cv::Vec2d blur_px;
+    {
+      const Pose mid = sim::toCorePose(still.truth.camera_in_node);
+      auto nodeAt = [&](double sign) {
+        Pose camera_then = mid;
+        camera_then.translation += sign * 0.5 * request.conditions.exposure_ms * 1e-3 * request.linear_velocity;
+        return camera.project({cv::Point3d(0, 0, 0)}, camera_then.inverse()).front();
+      };
+      const cv::Point2d travel = nodeAt(1.0) - nodeAt(-1.0);
+      blur_px = cv::Vec2d(travel.x, travel.y);
+    }
+    const int side = i % 4;  // the border that cuts: left, top, right, bottom
+    const bool along_x = side % 2 == 0;
+    const double sign = side < 2 ? 1.0 : -1.0;  // towards the image's inside
+    std::vector<double> across;
+    for (const auto& c : still.truth.cell_centres) across.push_back(sign * (along_x ? c[0] : c[1]));
+    std::sort(across.begin(), across.end());
+    // Three cells at the border: their centres 0.2 or 0.35 pitch inside (most of each cell in view, not
+    // counted so by a prediction a third of a pitch or more outwards), or halfway to the next cells.
+    const double f = (i / 4) % 3 == 0 ? -0.2 : (i / 4) % 3 == 1 ? -0.35 : 0.5;
+    const double cut = sign * (across[2] + f * (across[3] - across[2]));
+    cv::Rect crop(0, 0, still.image.cols, still.image.rows);
+    if (side == 0) crop.x = static_cast<int>(std::ceil(cut)), crop.width -= crop.x;
+    if (side == 1) crop.y = static_cast<int>(std::ceil(cut)), crop.height -= crop.y;
+    if (side == 2) crop.width = static_cast<int>(std::floor(cut));
+    if (side == 3) crop.height = static_cast<int>(std::floor(cut));
+    const cv::Mat image = still.image(crop).clone();
+    std::array<cv::Point2d, 9> t;
+    for (int k = 0; k < 9; ++k)
+      t[k] = cv::Point2d(still.truth.cell_centres[k][0] - crop.x, still.truth.cell_centres[k][1] - crop.y);
+    const double pitch = 0.5 * cv::norm(t[2] - t[0]);
+    const cv::Point2d inwards = along_x ? cv::Point2d(sign, 0) : cv::Point2d(0, sign);
+    for (double offset : {0.3, -0.3, -0.4, -0.5}) {
+      GridPrediction prediction;
+      for (int k = 0; k < 9; ++k) prediction.cells_px[k] = cv::Point2f(t[k] + offset * pitch * inwards);
+      prediction.code_px = still.truth.code_px;
+      prediction.blur_px = blur_px;
+      prediction.search_radius_px = 1.6 * pitch;
+      prediction.centre_sigma_px = 0.5 * pitch;
+      prediction.min_cells = 5;
+      std::vector<cv::Point2f> cells(prediction.cells_px.begin(), prediction.cells_px.end());
+      const cv::Rect box = cv::boundingRect(cells);
+      const int grow = static_cast<int>(2.5 * pitch);
+      prediction.window = cv::Rect(box.x - grow, box.y - grow, box.width + 2 * grow, box.height + 2 * grow);
+      auto judge = [&](const NodeGrid& grid, int* found, int* wrong) {
+        if (!grid.found) return;
+        ++*found;
+        double worst = 0;
+        for (int k = 0; k < 9; ++k)
+          if (grid.cell_found[k]) worst = std::max(worst, cv::norm(cv::Point2d(grid.lattice_px[k]) - t[k]));
+        if (worst > 0.3 * pitch) ++*wrong;
+      };
+      ++cases;
+      judge(with.verify(image, prediction, camera), &found_with, &wrong_with);
+      judge(without.verify(image, prediction, camera), &found_without, &wrong_without);
+    }
+  }
+  std::printf("nodes cut by the border, prediction 0.3 - 0.5 pitch off: %d cases; found with the edge tiebreak %d "
+              "(one pitch off %d), without %d (one pitch off %d)\n",
+              cases, found_with, wrong_with, found_without, wrong_without);
+  EXPECT_EQ(wrong_with, 0);
+  EXPECT_EQ(wrong_without, 0);
+  // Measured: 61 of 96 with the tiebreak, 46 without (the rest have fewer than 5 cells predicted in view).
+  EXPECT_GE(found_with, cases / 2);
+  EXPECT_GE(found_with, found_without + 8) << "if the lattice alone finds these, the test no longer tests the tiebreak";
 }
 
 // Smeared over one to two cell pitches (10 ms exposures at 2.6 - 5.1 m/s), the cells of a column run into

@@ -158,6 +158,7 @@ TEST(StageParams, GridDefaultsAgree) {  // CodeReader's config holds PoseEstimat
   EXPECT_SAME_DEFAULT(refine_edges);
   EXPECT_SAME_DEFAULT(oblique_stretch);
   EXPECT_SAME_DEFAULT(edge_weight);
+  EXPECT_SAME_DEFAULT(margin_paper_ratio);
   EXPECT_SAME_DEFAULT(blur_fit_min_pitches);
   EXPECT_SAME_DEFAULT(blur_fit_iterations);
   EXPECT_SAME_DEFAULT(blur_fit_min_r2);

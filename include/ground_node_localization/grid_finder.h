@@ -48,11 +48,11 @@ struct GridFinderParams {
                                      ///< them, where no cell answers): a lattice one pitch off puts the margin on
                                      ///< the floor or the floor places on real cells. 0 (default): not scored;
                                      ///< opt-in (1) until the fusion_bag_partial rostest's drop is understood
-  double margin_paper_ratio = 0.8;   ///< [0, 1] verification, when lattices a pitch apart fit about equally (a
-                                     ///< node cut by the border or an occluder): the one whose white margin past
-                                     ///< its outer cells is paper, its grey on average at least this fraction of
-                                     ///< the paper's between the cells, is taken if it alone is; one pitch off,
-                                     ///< that margin lies on the floor. 0: never (such a frame gives no fix)
+  double margin_paper_ratio = 0.8;   ///< [0, 1] verification, when lattices a pitch apart fit about equally on a
+                                     ///< node cut by the border: the one whose white margin past its outer cells
+                                     ///< is paper (each point's grey at least this fraction of the paper's between
+                                     ///< the cells) and with no cell a pitch beyond is taken if it alone is; one
+                                     ///< pitch off, one or the other fails. 0: never (such a frame gives no fix)
   double blur_fit_min_pitches = 0.6; ///< [0, 10] verification: when the predicted smear is at least this many
                                      ///< cell pitches, the cells run into bands: the whole smeared sticker is
                                      ///< fitted first (fitBlurred), the lattice only when that fails; 0: never

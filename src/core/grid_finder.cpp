@@ -744,9 +744,12 @@ NodeGrid GridFinder::verify(const cv::Mat& image, const GridPrediction& predicti
       paper = std::max(paper, g[g.size() / 2]);
     }
     int passing = -1;
-    bool unique = params_.margin_paper_ratio > 0 && paper > 0;
+    // Only for a node the border cuts: over an occluder (a shoe, a pallet's edge) the true lattice's
+    // margin can be covered while a lattice a pitch off shows paper (measured: 6-cell fixes 3 - 4 cm off
+    // on the fast walk with --occluders when this ran on whole nodes too).
+    bool unique = params_.margin_paper_ratio > 0 && paper > 0 && visible_count < 9;
     for (std::size_t i = 0; i < candidates.size() && unique; ++i) {
-      double sum = 0.0;
+      double sum = 0.0;  // the margin's mean grey, a share of the paper's
       int n = 0;
       for (const cv::Point2d& m : margins)
         if (const double v = grey(m, candidates[i]); v >= 0) sum += std::min(1.0, v / paper), ++n;

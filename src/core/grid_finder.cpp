@@ -720,11 +720,11 @@ NodeGrid GridFinder::verify(const cv::Mat& image, const GridPrediction& predicti
       rivals.push_back(sh);
   }
   if (!rivals.empty()) {
-    // A node cut by the border or an occluder shows a row or column fewer, and a lattice one pitch off
-    // fits about as well: towards the border it takes the cut row's remains for cells, inwards the floor
-    // past the sticker (darker than paper, it answers like a cell). The sticker's edge tells them apart:
-    // past the true outer cells a white margin, then one pitch out no cell. Only a tiebreak: a lattice is
-    // taken when it alone shows that edge; otherwise the frame gives no fix.
+    // A node cut by the border shows a row or column fewer, and a lattice one pitch off fits about as
+    // well: towards the border it takes the cut row's remains for cells, inwards the floor past the
+    // sticker (darker than paper, it answers like a cell). The sticker's edge tells them apart: past the
+    // true outer cells a white margin, then one pitch out no cell. Only a tiebreak: a lattice is taken
+    // when it alone shows that edge; otherwise the frame gives no fix.
     const int box = std::max(1, static_cast<int>(std::lround(0.1 * prediction.code_px)));
     auto grey = [&](const cv::Point2d& work, const Shift& at) {  // raw grey around a work point; -1 off the image
       const int x = static_cast<int>(std::lround((work.x + at.dx + 0.5) / scale - 0.5 + rect.x));

@@ -42,6 +42,37 @@ int nearestCandidate(const PoseResult& pose, const sim::Pose& truth, double* err
   return best;
 }
 
+// Verification's input as the tracker gives it: the cells at `cells_px` (the node's cell order), the
+// centre's sigma and the search radius in cell pitches, the window the cells' box grown by
+// `grow_pitches`, five cells needed.
+GridPrediction predictionAt(const std::array<cv::Point2d, 9>& cells_px, double code_px, double pitch_px,
+                            double sigma_pitches, double radius_pitches, double grow_pitches) {
+  GridPrediction prediction;
+  for (int k = 0; k < 9; ++k) prediction.cells_px[k] = cv::Point2f(cells_px[k]);
+  prediction.code_px = code_px;
+  prediction.search_radius_px = radius_pitches * pitch_px;
+  prediction.centre_sigma_px = sigma_pitches * pitch_px;
+  prediction.min_cells = 5;
+  const std::vector<cv::Point2f> cells(prediction.cells_px.begin(), prediction.cells_px.end());
+  const cv::Rect box = cv::boundingRect(cells);
+  const int grow = static_cast<int>(grow_pitches * pitch_px);
+  prediction.window = cv::Rect(box.x - grow, box.y - grow, box.width + 2 * grow, box.height + 2 * grow);
+  return prediction;
+}
+
+// The node's travel in the image over the still's exposure (raw pixels): the blur vector as the
+// tracker predicts it from the odometry's motion.
+cv::Vec2d travelOverExposure(const sim::StillRequest& request, const sim::Still& still, const CameraModel& camera) {
+  const Pose mid = sim::toCorePose(still.truth.camera_in_node);
+  auto nodeAt = [&](double sign) {
+    Pose camera_then = mid;
+    camera_then.translation += sign * 0.5 * request.conditions.exposure_ms * 1e-3 * request.linear_velocity;
+    return camera.project({cv::Point3d(0, 0, 0)}, camera_then.inverse()).front();
+  };
+  const cv::Point2d travel = nodeAt(1.0) - nodeAt(-1.0);
+  return cv::Vec2d(travel.x, travel.y);
+}
+
 }  // namespace
 
 TEST(Pipeline, PoseErrorOnSharpViewsAt1To1_5m) {
@@ -159,16 +190,9 @@ TEST(GridFinder, VerificationNeverTakesTheLatticeOnePitchOff) {
       shoe.emplace_back(cvRound(p.x), cvRound(p.y));
     cv::fillConvexPoly(shod, shoe, cv::Scalar(18));
     for (double offset : {0.3, -0.3, 0.5, -0.5}) {
-      GridPrediction prediction;
-      for (int k = 0; k < 9; ++k) prediction.cells_px[k] = cv::Point2f(cv::Point2d(t[k]) + offset * x_step);
-      prediction.code_px = still.truth.code_px;
-      prediction.search_radius_px = 1.6 * pitch;
-      prediction.centre_sigma_px = 0.5 * pitch;
-      prediction.min_cells = 5;
-      std::vector<cv::Point2f> cells(prediction.cells_px.begin(), prediction.cells_px.end());
-      const cv::Rect box = cv::boundingRect(cells);
-      const int grow = static_cast<int>(2.5 * pitch);
-      prediction.window = cv::Rect(box.x - grow, box.y - grow, box.width + 2 * grow, box.height + 2 * grow);
+      std::array<cv::Point2d, 9> predicted;
+      for (int k = 0; k < 9; ++k) predicted[k] = cv::Point2d(t[k]) + offset * x_step;
+      const GridPrediction prediction = predictionAt(predicted, still.truth.code_px, pitch, 0.5, 1.6, 2.5);
       auto judge = [&](const NodeGrid& grid, int* found, int* wrong) {
         if (!grid.found) return;
         ++*found;
@@ -214,17 +238,7 @@ TEST(GridFinder, VerificationReadsANodeCutByTheBorderFromTheStickersEdge) {
     const sim::Still still = sim::renderStill(request);
     ASSERT_TRUE(still.truth.whole);
     const CameraModel camera = cameraOf(still.calibrated);
-    cv::Vec2d blur_px;
-    {
-      const Pose mid = sim::toCorePose(still.truth.camera_in_node);
-      auto nodeAt = [&](double sign) {
-        Pose camera_then = mid;
-        camera_then.translation += sign * 0.5 * request.conditions.exposure_ms * 1e-3 * request.linear_velocity;
-        return camera.project({cv::Point3d(0, 0, 0)}, camera_then.inverse()).front();
-      };
-      const cv::Point2d travel = nodeAt(1.0) - nodeAt(-1.0);
-      blur_px = cv::Vec2d(travel.x, travel.y);
-    }
+    const cv::Vec2d blur_px = travelOverExposure(request, still, camera);
     const int side = i % 4;  // the border that cuts: left, top, right, bottom
     const bool along_x = side % 2 == 0;
     const double sign = side < 2 ? 1.0 : -1.0;  // towards the image's inside
@@ -247,17 +261,10 @@ TEST(GridFinder, VerificationReadsANodeCutByTheBorderFromTheStickersEdge) {
     const double pitch = 0.5 * cv::norm(t[2] - t[0]);
     const cv::Point2d inwards = along_x ? cv::Point2d(sign, 0) : cv::Point2d(0, sign);
     for (double offset : {0.3, -0.3, -0.4, -0.5}) {
-      GridPrediction prediction;
-      for (int k = 0; k < 9; ++k) prediction.cells_px[k] = cv::Point2f(t[k] + offset * pitch * inwards);
-      prediction.code_px = still.truth.code_px;
+      std::array<cv::Point2d, 9> predicted;
+      for (int k = 0; k < 9; ++k) predicted[k] = t[k] + offset * pitch * inwards;
+      GridPrediction prediction = predictionAt(predicted, still.truth.code_px, pitch, 0.5, 1.6, 2.5);
       prediction.blur_px = blur_px;
-      prediction.search_radius_px = 1.6 * pitch;
-      prediction.centre_sigma_px = 0.5 * pitch;
-      prediction.min_cells = 5;
-      std::vector<cv::Point2f> cells(prediction.cells_px.begin(), prediction.cells_px.end());
-      const cv::Rect box = cv::boundingRect(cells);
-      const int grow = static_cast<int>(2.5 * pitch);
-      prediction.window = cv::Rect(box.x - grow, box.y - grow, box.width + 2 * grow, box.height + 2 * grow);
       auto judge = [&](const NodeGrid& grid, int* found, int* wrong) {
         if (!grid.found) return;
         ++*found;
@@ -302,33 +309,21 @@ TEST(GridFinder, SmearedStickerIsFittedWhereTheCellsRunTogether) {
       const CameraModel camera = cameraOf(still.calibrated);
       const auto& t = still.truth.cell_centres;
       const double pitch = 0.5 * cv::norm(cv::Point2d(t[2] - t[0]));
-      // The blur vector as the tracker predicts it: the node's travel in the image over the exposure.
-      const Pose mid = sim::toCorePose(still.truth.camera_in_node);
-      auto nodeAt = [&](double sign) {
-        Pose camera_then = mid;
-        camera_then.translation += sign * 0.5 * request.conditions.exposure_ms * 1e-3 * request.linear_velocity;
-        return camera.project({cv::Point3d(0, 0, 0)}, camera_then.inverse()).front();
-      };
-      const cv::Point2d travel = nodeAt(1.0) - nodeAt(-1.0);
+      const cv::Vec2d travel = travelOverExposure(request, still, camera);
       ASSERT_GT(cv::norm(travel), 0.8 * pitch) << "the smear must reach a pitch for this test";
       const cv::Point2d offset = (0.2 + 0.02 * i) * pitch * cv::Point2d(std::cos(1.3 * i), std::sin(1.3 * i));
-      GridPrediction prediction;
-      for (int k = 0; k < 9; ++k) prediction.cells_px[k] = cv::Point2f(cv::Point2d(t[k]) + offset);
+      std::array<cv::Point2d, 9> predicted;
+      for (int k = 0; k < 9; ++k) predicted[k] = cv::Point2d(t[k]) + offset;
+      GridPrediction prediction = predictionAt(predicted, still.truth.code_px, pitch, 0.15, 0.6, 1.5);
       for (int k = 0; k < 4; ++k) prediction.corners_px[k] = cv::Point2f(cv::Point2d(still.truth.sticker_corners[k]) + offset);
-      prediction.code_px = still.truth.code_px;
       // Half the views with the smear predicted at 0.4 of its length (exposure_s left at 4 ms for a 10 ms
       // exposure): the fit's length search must find it.
       const double predicted_share = i % 2 ? 0.4 : 1.0;
-      prediction.blur_px = predicted_share * cv::Vec2d(travel.x, travel.y);
-      prediction.search_radius_px = 0.6 * pitch;
-      prediction.centre_sigma_px = 0.15 * pitch;
-      prediction.min_cells = 5;
-      std::vector<cv::Point2f> cells(prediction.cells_px.begin(), prediction.cells_px.end());
-      const cv::Rect box = cv::boundingRect(cells);
-      const int grow = static_cast<int>(1.5 * pitch);
-      prediction.window = cv::Rect(box.x - grow, box.y - grow, box.width + 2 * grow, box.height + 2 * grow);
+      prediction.blur_px = predicted_share * travel;
       ++cases;
-      if (predicted_share == 1.0) ASSERT_TRUE(finder.blurCallsForModel(prediction));
+      if (predicted_share == 1.0) {
+        ASSERT_TRUE(finder.blurCallsForModel(prediction));
+      }
       const NodeGrid lattice = finder.verify(still.image, prediction, camera);
       lattice_found += lattice.found;
       const NodeGrid grid = finder.fitBlurred(still.image, prediction);

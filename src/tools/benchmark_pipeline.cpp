@@ -119,6 +119,7 @@ int main(int argc, char** argv) {
   bool no_literal = false, calibrate_blur = false, tracking = false, verbose = false, occluders = false;
   std::string dump_dir;
   double edge_weight = -1.0, oblique_stretch = -1.0, node_spacing = 0.0, cell_outlier_ratio = -1.0;
+  double margin_paper_ratio = -1.0;
   std::string mount_sigma_option;
   long long max_joint_nodes = 0, anchor_on_last_fix = -1, tilt_prior = -1;
   bool other_imaging = false;
@@ -141,6 +142,9 @@ int main(int argc, char** argv) {
        "with --tracking: code_reader edge_weight W instead of its default (an A/B run on the same frames)")
       ("oblique-stretch", po::value(&oblique_stretch)->value_name("S"),
        "with --tracking: code_reader oblique_stretch S instead of its default")
+      ("margin-paper-ratio", po::value(&margin_paper_ratio)->value_name("R"),
+       "with --tracking: code_reader margin_paper_ratio R instead of its default (0: lattices a pitch apart on a "
+       "node cut by the border stay ambiguous)")
       ("node-spacing", po::value(&node_spacing)->value_name("M"),
        "with --tracking: the warehouse's node grid pitch in metres instead of 1.2 (below about 0.7 m several nodes "
        "share the reference view)")
@@ -177,7 +181,7 @@ int main(int argc, char** argv) {
                             "                             [--camera WxH@F] [--other-imaging] [--lux L] [--edge-weight W]\n"
                             "                             [--oblique-stretch S] [--node-spacing M] [--max-joint-nodes N]\n"
                             "                             [--anchor-on-last-fix 0|1] [--tilt-prior 0|1] [--cell-outlier-ratio R]\n"
-                            "                             [--mount-sigma M,DEG] [--dump-misses DIR]\n\n"
+                            "                             [--mount-sigma M,DEG] [--margin-paper-ratio R] [--dump-misses DIR]\n\n"
                             "Times the core pipeline on one core over a simulated 1280 x 1024 walk, ours against the "
                             "paper's literal variant\non the same frames, and scores accuracy on sharp frames.\n");
   const int frames = static_cast<int>(frames_option);
@@ -194,6 +198,11 @@ int main(int argc, char** argv) {
     t.dump_dir = dump_dir;
     t.edge_weight = edge_weight;
     t.oblique_stretch = oblique_stretch;
+    if (margin_paper_ratio != -1.0 && !(margin_paper_ratio >= 0.0 && margin_paper_ratio <= 1.0)) {
+      std::fprintf(stderr, "benchmark_pipeline: --margin-paper-ratio must be in [0, 1]\n");
+      return 2;
+    }
+    t.margin_paper_ratio = margin_paper_ratio;
     if (node_spacing != 0.0 && !(node_spacing >= 0.2 && node_spacing <= 10.0)) {
       std::fprintf(stderr, "benchmark_pipeline: --node-spacing must be in [0.2, 10] m\n");
       return 2;

@@ -208,6 +208,7 @@ int runTrackingBenchmark(const TrackingBenchmarkOptions& options) {
       params[v].tracker.search_on_miss = variants[v] == Variant::kCombined;
       if (options.edge_weight >= 0) params[v].grid.edge_weight = options.edge_weight;
       if (options.oblique_stretch >= 1) params[v].grid.oblique_stretch = options.oblique_stretch;
+      if (options.margin_paper_ratio >= 0) params[v].grid.margin_paper_ratio = options.margin_paper_ratio;
       if (options.max_joint_nodes > 0) params[v].tracker.max_joint_nodes = options.max_joint_nodes;
       if (options.anchor_on_last_fix >= 0) params[v].tracker.anchor_on_last_fix = options.anchor_on_last_fix == 1;
       if (options.cell_outlier_ratio >= 0) params[v].estimator.cell_outlier_ratio = options.cell_outlier_ratio;

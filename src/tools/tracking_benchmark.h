@@ -24,6 +24,7 @@ struct TrackingBenchmarkOptions {
                              ///< count the cells the occluders leave visible
   double edge_weight = -1.0;      ///< >= 0: GridFinderParams::edge_weight instead of its default (an A/B run)
   double oblique_stretch = -1.0;  ///< >= 1: GridFinderParams::oblique_stretch instead of its default
+  double margin_paper_ratio = -1.0;  ///< >= 0: GridFinderParams::margin_paper_ratio instead of its default
   double node_spacing_m = 0.0;    ///< > 0: the warehouse's node grid pitch instead of its default (several
                                   ///< nodes in view below about 0.7 m with the reference device)
   int max_joint_nodes = 0;        ///< > 0: TrackerParams::max_joint_nodes instead of its default (an A/B run)

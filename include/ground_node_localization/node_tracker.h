@@ -30,6 +30,7 @@
 #include "ground_node_localization/node_map.h"
 #include "ground_node_localization/odometry_fusion.h"
 #include "ground_node_localization/pipeline_types.h"
+#include "ground_node_localization/wearer_pose.h"
 
 namespace ground_node_localization {
 
@@ -87,8 +88,10 @@ struct TrackState {
   /// the prediction alike), map frame: position (m), then small rotations (rad) about the map's axes.
   cv::Matx66d camera_anchor_covariance = cv::Matx66d::zeros();
   Pose camera_anchor_base_in_odom;   ///< the odometry's full pose at that fix
-  double mount_position_sigma_m = 0.004;     ///< the mount's uncertainty: the odometry's motion, carried
-  double mount_rotation_sigma_rad = 0.25 * M_PI / 180.0;  ///< into the camera through the mount, errs by it
+  double mount_position_sigma_m = MountUncertainty().position_sigma_m;  ///< the mount's uncertainty: the
+  double mount_rotation_sigma_rad = MountUncertainty().rotation_sigma_rad;  ///< odometry's motion, carried into
+                                                                            ///< the camera through the mount,
+                                                                            ///< errs by it
 };
 
 /// One map node as the prediction expects it in the frame.

@@ -618,6 +618,9 @@ NodeGrid GridFinder::verify(const cv::Mat& image, const GridPrediction& predicti
   std::array<cv::Point2d, 9> q;
   for (int k = 0; k < 9; ++k)
     q[k] = cv::Point2d((seed[k].x - rect.x + 0.5) * scale - 0.5, (seed[k].y - rect.y + 0.5) * scale - 0.5);
+  auto toRaw = [&](double x, double y) {  // work pixels -> raw pixels
+    return cv::Point2d((x + 0.5) / scale - 0.5 + rect.x, (y + 0.5) / scale - 0.5 + rect.y);
+  };
   auto sample = [&](double x, double y) {
     const int ix = static_cast<int>(std::lround(x)), iy = static_cast<int>(std::lround(y));
     if (ix < 0 || iy < 0 || ix >= response.cols || iy >= response.rows) return 0.0f;
@@ -650,7 +653,8 @@ NodeGrid GridFinder::verify(const cv::Mat& image, const GridPrediction& predicti
       model_.cell_pitch;
   const bool has_margin = 0.5 * model_.sticker_size > model_.cell_pitch + 0.5 * model_.cell_size;
   std::vector<cv::Point2d> outside, margins;
-  for (int k = 0; k < 9 && (params_.edge_weight > 0 || params_.margin_paper_ratio > 0); ++k) {
+  const bool edge_tiebreak = params_.margin_paper_ratio > 0 && visible_count < 9;  // see the rivals below
+  for (int k = 0; k < 9 && (params_.edge_weight > 0 || edge_tiebreak); ++k) {
     if (!visible[k]) continue;
     const int r = k / 3, c = k % 3;
     std::vector<cv::Point2d> outwards;  // one pitch outwards from cell k
@@ -724,46 +728,50 @@ NodeGrid GridFinder::verify(const cv::Mat& image, const GridPrediction& predicti
     // well: towards the border it takes the cut row's remains for cells, inwards the floor past the
     // sticker (darker than paper, it answers like a cell). The sticker's edge tells them apart: past the
     // true outer cells a white margin, then one pitch out no cell. Only a tiebreak: a lattice is taken
-    // when it alone shows that edge; otherwise the frame gives no fix.
-    const int box = std::max(1, static_cast<int>(std::lround(0.1 * prediction.code_px)));
-    auto grey = [&](const cv::Point2d& work, const Shift& at) {  // raw grey around a work point; -1 off the image
-      const int x = static_cast<int>(std::lround((work.x + at.dx + 0.5) / scale - 0.5 + rect.x));
-      const int y = static_cast<int>(std::lround((work.y + at.dy + 0.5) / scale - 0.5 + rect.y));
-      const cv::Rect r = cv::Rect(x - box, y - box, 2 * box + 1, 2 * box + 1) & cv::Rect(0, 0, image.cols, image.rows);
-      return r.width > box && r.height > box ? cv::mean(image(r))[0] : -1.0;
-    };
-    std::vector<Shift> candidates{best};
-    candidates.insert(candidates.end(), rivals.begin(), rivals.end());
-    double paper = 0.0;  // the paper's grey: the brightest of the candidates' median gaps
-    for (const Shift& c : candidates) {
-      std::vector<double> g;
-      for (const cv::Point2d& p : gaps)
-        if (const double v = grey(p, c); v >= 0) g.push_back(v);
-      if (g.empty()) continue;
-      std::nth_element(g.begin(), g.begin() + g.size() / 2, g.end());
-      paper = std::max(paper, g[g.size() / 2]);
-    }
+    // when it alone shows that edge; otherwise the frame gives no fix. Not on whole nodes: over an
+    // occluder (a shoe, a pallet's edge) the true lattice's margin can be covered while a lattice a pitch
+    // off shows paper (measured: 6-cell fixes 3 - 4 cm off on the fast walk with --occluders when this
+    // ran on whole nodes too).
     int passing = -1;
-    // Only for a node the border cuts: over an occluder (a shoe, a pallet's edge) the true lattice's
-    // margin can be covered while a lattice a pitch off shows paper (measured: 6-cell fixes 3 - 4 cm off
-    // on the fast walk with --occluders when this ran on whole nodes too).
-    bool unique = params_.margin_paper_ratio > 0 && paper > 0 && visible_count < 9;
-    for (std::size_t i = 0; i < candidates.size() && unique; ++i) {
-      double sum = 0.0;  // the margin's mean grey, a share of the paper's
-      int n = 0;
-      for (const cv::Point2d& m : margins)
-        if (const double v = grey(m, candidates[i]); v >= 0) sum += std::min(1.0, v / paper), ++n;
-      if (n < 2 || sum / n < params_.margin_paper_ratio) continue;
-      // ... and one pitch past them no cell: a lattice a pitch towards the border has real cells there.
-      if (std::any_of(outside.begin(), outside.end(), [&](const cv::Point2d& o) {
-            return sample(o.x + candidates[i].dx, o.y + candidates[i].dy) >= dark;
-          }))
-        continue;
-      if (passing < 0)
-        passing = static_cast<int>(i);
-      else if (std::hypot(candidates[i].dx - candidates[passing].dx, candidates[i].dy - candidates[passing].dy) >=
-               0.5 * pitch_work)
-        unique = false;
+    bool unique = edge_tiebreak;
+    if (unique) {
+      const int box = std::max(1, static_cast<int>(std::lround(0.1 * prediction.code_px)));
+      auto grey = [&](const cv::Point2d& work, const Shift& at) {  // raw grey around a work point; -1 off the image
+        const cv::Point2d raw = toRaw(work.x + at.dx, work.y + at.dy);
+        const int x = static_cast<int>(std::lround(raw.x)), y = static_cast<int>(std::lround(raw.y));
+        const cv::Rect r = cv::Rect(x - box, y - box, 2 * box + 1, 2 * box + 1) & cv::Rect(0, 0, image.cols, image.rows);
+        return r.width > box && r.height > box ? cv::mean(image(r))[0] : -1.0;
+      };
+      std::vector<Shift> candidates{best};
+      candidates.insert(candidates.end(), rivals.begin(), rivals.end());
+      double paper = 0.0;  // the paper's grey: the brightest of the candidates' median gaps
+      for (const Shift& c : candidates) {
+        std::vector<double> g;
+        for (const cv::Point2d& p : gaps)
+          if (const double v = grey(p, c); v >= 0) g.push_back(v);
+        if (g.empty()) continue;
+        std::nth_element(g.begin(), g.begin() + g.size() / 2, g.end());
+        paper = std::max(paper, g[g.size() / 2]);
+      }
+      unique = paper > 0;
+      for (std::size_t i = 0; i < candidates.size() && unique; ++i) {
+        double sum = 0.0;  // the margin's mean grey, a share of the paper's
+        int n = 0;
+        for (const cv::Point2d& m : margins)
+          if (const double v = grey(m, candidates[i]); v >= 0) sum += std::min(1.0, v / paper), ++n;
+        if (n < 2 || sum / n < params_.margin_paper_ratio) continue;
+        // ... and one pitch past them no cell: a lattice a pitch towards the border has real cells there.
+        if (std::any_of(outside.begin(), outside.end(), [&](const cv::Point2d& o) {
+              return sample(o.x + candidates[i].dx, o.y + candidates[i].dy) >= dark;
+            }))
+          continue;
+        if (passing < 0)
+          passing = static_cast<int>(i);
+        else if (std::hypot(candidates[i].dx - candidates[passing].dx, candidates[i].dy - candidates[passing].dy) >=
+                 0.5 * pitch_work)
+          unique = false;
+      }
+      if (passing >= 0 && unique) best = candidates[static_cast<std::size_t>(passing)];
     }
     if (passing < 0 || !unique) {
       const Shift& sh = rivals.front();
@@ -774,7 +782,6 @@ NodeGrid GridFinder::verify(const cv::Mat& image, const GridPrediction& predicti
                                               std::to_string(static_cast<int>(std::lround(prediction.centre_sigma_px))) +
                                               " px; the sticker's edge does not tell them apart)");
     }
-    best = candidates[passing];
   }
 
   // Each cell: the strongest response near its shifted place.
@@ -798,7 +805,7 @@ NodeGrid GridFinder::verify(const cv::Mat& image, const GridPrediction& predicti
       visible_responses.push_back(strongest);
     }
     cell_response[k] = strongest;
-    lattice[k] = cv::Point2d((at.x + 0.5) / scale - 0.5 + rect.x, (at.y + 0.5) / scale - 0.5 + rect.y);
+    lattice[k] = toRaw(at.x, at.y);
   }
   std::nth_element(visible_responses.begin(), visible_responses.begin() + visible_responses.size() / 2,
                    visible_responses.end());

@@ -308,6 +308,11 @@ if(CATKIN_ENABLE_TESTING)
   add_dependencies(tests ${GNL_TEST_LOCALIZATION_BAG})
   add_bag_rostest(localization_bag test/localization_bag.test DEPENDENCIES ${GNL_TEST_LOCALIZATION_BAG} test_bags
     ARGS bag:=${TEST_BAG_DIR}/standing.bag node_map:=${TEST_BAG_DIR}/standing_nodes.yaml)
+  # The same walk with the start confirmation the defaults require: one node never confirms, so its poses
+  # go out untrusted (publish_unconfirmed_start) with an empty keep_out and no map -> odom.
+  add_bag_rostest(unconfirmed_start_bag test/localization_bag.test DEPENDENCIES ${GNL_TEST_LOCALIZATION_BAG} test_bags
+    ARGS bag:=${TEST_BAG_DIR}/standing.bag node_map:=${TEST_BAG_DIR}/standing_nodes.yaml
+         require_start_confirmation:=true expect_trusted:=false test_name:=unconfirmed_start_bag)
   add_bag_rostest(pose_rate_bag test/pose_rate_bag.test DEPENDENCIES test_bags
     ARGS bag:=${TEST_BAG_DIR}/standing.bag node_map:=${TEST_BAG_DIR}/standing_nodes.yaml)
   add_bag_rostest(fix_rate_bag test/fix_rate_bag.test DEPENDENCIES test_bags

@@ -64,9 +64,12 @@ struct LocalizerParams {
                                          ///< is invalid until a trusted fix restarts it
   double max_odometry_speed_m_s = 4.0;   ///< [0.5, 100] a faster odometry step is a reset (VO restart, relocation)
   double max_odometry_yaw_rate_rad_s = 10.0;  ///< [0.5, 100] (573 deg/s) likewise for the heading
-  bool require_start_confirmation = true;  ///< [bool] a start from one decoded node stays unconfirmed (no pose, no
-                                           ///< keep-out) until a second node agrees; false trusts the first decoded
-                                           ///< node at once (no protection from a planted sticker at the start)
+  bool require_start_confirmation = true;  ///< [bool] a start from one decoded node stays unconfirmed (no keep-out,
+                                           ///< no map -> odom) until a second node agrees; false trusts the first
+                                           ///< decoded node at once (no protection from a planted sticker at the start)
+  bool publish_unconfirmed_start = true;  ///< [bool] the poses of an unconfirmed start are published (LocalizerResult
+                                          ///< trusted false): a wearer standing on one node has a pose; false: none
+                                          ///< until the start is confirmed (reason start_unconfirmed)
   long long start_node_id = -1;          ///< -1: none; else the first unread node seen before any fix is this one
                                          ///< (an operator's word: it confirms the start)
   bool start_yaw_known = false;          ///< with a start node: the wearer's heading at start is known
@@ -121,6 +124,8 @@ struct LocalizerResult {
   bool relocation_undone = false;      ///< a decoded node agreed with the estimate before the relocation: undone
   bool tilt_prior_used = false;        ///< the fix was conditioned on the odometry's tilt (use_tilt_prior)
   bool confirmed = false;              ///< this fix confirmed the start or a relocation
+  bool trusted = true;                 ///< false: a pose of a start nothing confirmed yet (publish_unconfirmed_start):
+                                       ///< published, but keep_out stays empty and no tf goes out
 };
 
 /// The keep-out zone of the planner (interface.md `ground_node/keep_out`, "The keep-out contract").
@@ -182,6 +187,11 @@ class Localizer {
   /// Whether the estimate may be trusted: initialised, its start confirmed (a second decoded node agreed
   /// through the odometry, or initialpose / start node), no unconfirmed relocation, no odometry reset.
   bool trusted() const { return fusion_.initialised() && untrusted_reason_.empty(); }
+  /// An unconfirmed start whose poses are published (publish_unconfirmed_start, and no trusted bound
+  /// contradicted it); it is tracked too (trackState).
+  bool unconfirmedStartPublished() const {
+    return untrusted_reason_ == "start_unconfirmed" && params_.publish_unconfirmed_start && start_publishable_;
+  }
   /// Why not trusted() ("" when it is): the KeepOutCircle reasons.
   std::string untrustedReason() const;
   /// The correction map -> odom (planar from the fusion, plus the height offset); false while the
@@ -253,6 +263,7 @@ class Localizer {
   Bound trusted_bound_;                // the latest trusted position (a zone or a fix): confirms fixes
   Bound fix_without_odometry_;         // the latest trusted fix made without odometry: a zone of its own
   Bound pending_without_odometry_;     // an unconfirmed decoded fix without odometry
+  bool start_publishable_ = false;  // the unconfirmed start contradicts no trusted bound (publish_unconfirmed_start)
   double last_fix_stamp_s_ = -1.0;
 };
 

@@ -288,6 +288,10 @@ TrackState Localizer::trackState(double stamp_s) const {
   TrackState state;
   state.stamp_s = stamp_s;
   state.reason = untrustedReason();
+  // An unconfirmed start is tracked like a trusted estimate (issue 13's validity rules: no reset, no
+  // unconfirmed relocation, odometry fresh): its poses are published untrusted anyway, and a decoded
+  // code still overrides the predicted node, so tracking names nothing the search would not.
+  if (state.reason == "start_unconfirmed" && unconfirmedStartPublished()) state.reason.clear();
   if (state.reason.empty() && !have_height_offset_) state.reason = "no_height";
   state.trusted = state.reason.empty();
   state.anchor_stamp_s = fusion_.lastFixStamp();
@@ -405,6 +409,8 @@ void Localizer::afterAcceptedFix(double stamp_s, const LocalizerResult& out, boo
     } else {
       untrusted_reason_ = "start_unconfirmed";
       start_node_id_ = out.node_id;
+      // Published untrusted only when nothing trusted says otherwise (a start, not a jump away from a bound).
+      start_publishable_ = !trusted_bound_.valid;
     }
   } else if (out.verdict == FixVerdict::kFused && decoded) {
     if (untrusted_reason_ == "decoded_disagreement") {
@@ -800,12 +806,24 @@ LocalizerResult Localizer::process(const LocalizerFrame& frame) {
       pending_without_odometry_ = Bound();
     } else {
       if (decoded_node) pending_without_odometry_ = bound;
-      out.reason = "start_unconfirmed";
-      return out;
+      // A start (nothing trusted before) may be published untrusted; a decoded fix a trusted bound
+      // contradicts may not: it is a planted sticker or a misread.
+      const bool start = !trusted_bound_.valid && (decoded_node || out.identified_by == NodeSource::kDecoded);
+      if (!(start && params_.publish_unconfirmed_start)) {
+        out.reason = "start_unconfirmed";
+        return out;
+      }
+      out.trusted = false;
     }
   }
-  // A start or a relocation nothing confirmed yet publishes no pose: a planted sticker would make it wrong.
-  if (frame.have_odometry && out.reason.empty() && !untrusted_reason_.empty()) out.reason = untrusted_reason_;
+  // A relocation nothing confirmed yet publishes no pose: a planted sticker would make it wrong. A start
+  // does (publish_unconfirmed_start), untrusted: no keep-out and no tf until a second node confirms it.
+  if (frame.have_odometry && out.reason.empty() && !untrusted_reason_.empty()) {
+    if (untrusted_reason_ == "start_unconfirmed" && unconfirmedStartPublished())
+      out.trusted = false;
+    else
+      out.reason = untrusted_reason_;
+  }
   if (out.reason.empty()) last_fix_stamp_s_ = frame.stamp_s;
   return out;
 }

@@ -748,7 +748,10 @@ void PoseEstimatorNodelet::finishJob(Job& job, bool have_odometry, const Pose& b
   for (int r = 0; r < 6; ++r)
     for (int c = 0; c < 6; ++c) out.pose.covariance[6 * r + c] = result.covariance(r, c);
 
-  if (tf_mode_ == TfMode::kMapToBase) {
+  // An unconfirmed start's pose goes out (publish_unconfirmed_start), its tf does not: tf users get no pose
+  // before keep_out has a zone.
+  if (!result.trusted) diagnostics_.count("poses of an unconfirmed start");
+  if (tf_mode_ == TfMode::kMapToBase && result.trusted) {
     if (tf_buffer_->canTransform(odom_frame_, base_frame_, ros::Time(0))) {
       const std::string message = "tf_mode map_to_base refused: " + odom_frame_ + " -> " + base_frame_ +
                                   " exists (odometry runs), so " + base_frame_ +

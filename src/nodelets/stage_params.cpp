@@ -94,6 +94,7 @@ LocalizerParams localizerParams(const PoseEstimatorConfig& c) {
   p.keep_out_radius_m = c.keep_out_radius;
   p.keep_out_sigmas = c.keep_out_sigmas;
   p.require_start_confirmation = c.require_start_confirmation;
+  p.publish_unconfirmed_start = c.publish_unconfirmed_start;
   p.odometry_timeout_s = c.odometry_timeout;
   p.use_tilt_prior = c.use_tilt_prior;
   p.odometry_tilt_sigma_rad = c.odometry_tilt_sigma;

@@ -294,7 +294,7 @@ TEST(Localizer, PlantedMisreadDoesNotMovePose) {
     if (planted) shown = f.node->id + 20 * 6 + 3;  // 7.2 m and 3.6 m away in the grid
     const PoseResult v = vision(f, rng, shown >= 0, shown);
     const LocalizerResult r = localizer.process({f.t, &v, mount(), true, f.base_in_odom});
-    started = started || r.reason.empty();
+    started = started || (r.reason.empty() && r.trusted);  // decoded nodes until the start is confirmed
     planted_frames += planted;
     disagreements += r.disagreement;
     if (planted && r.reason.empty()) {
@@ -324,7 +324,7 @@ TEST(Localizer, RefusePolicyGivesNoPoseOnDisagreement) {
     const long long shown = !started ? f.node->id : planted ? f.node->id + 20 * 6 + 3 : -1;
     const PoseResult v = vision(f, rng, shown >= 0, shown);
     const LocalizerResult r = localizer.process({f.t, &v, mount(), true, f.base_in_odom});
-    started = started || r.reason.empty();
+    started = started || (r.reason.empty() && r.trusted);
     if (planted) {
       EXPECT_EQ(r.reason, "decoded_disagrees_with_odometry");
       ++refused;
@@ -334,42 +334,65 @@ TEST(Localizer, RefusePolicyGivesNoPoseOnDisagreement) {
 }
 
 // The walk starts on a planted sticker (nothing to contradict it yet): that start stays unconfirmed,
-// so it publishes no pose and no keep-out; the first real decoded node contradicts it and starts
-// again, and a second real node confirms. No wrong pose is ever published.
-TEST(Localizer, PlantedStickerAtStartNeverGivesAPose) {
+// so no keep-out and no map -> odom; the first real decoded node contradicts it and starts again, and
+// a second real node confirms. Its poses go out untrusted (publish_unconfirmed_start, the default; a
+// planted start's are wrong, which is why nothing else trusts them), or not at all (false). No trusted
+// pose is ever wrong.
+TEST(Localizer, PlantedStickerAtStartNeverGivesATrustedPose) {
   const NodeMap map = gridMap(5);
-  Localizer localizer(map, LocalizerParams());
-  std::mt19937 rng(13);
-  double confirmed_at = -1;
-  int wrong = 0, poses = 0, planted_frames = 0;
-  long long first_node = -1;
-  for (const Frame& f : walk(map, 3, 40.0)) {
-    localizer.observeOdometry(f.t, f.base_in_odom);
-    if (!f.node) continue;
-    if (first_node < 0) first_node = f.node->id;
-    long long shown = -1;
-    if (f.node->id == first_node && f.t < 3) shown = f.node->id + 20 * 6 + 3, ++planted_frames;  // 7.2, 3.6 m off
-    else if (f.t > 5 && rng() % 4 == 0) shown = f.node->id;
-    const PoseResult v = vision(f, rng, shown >= 0, shown);
-    const LocalizerResult r = localizer.process({f.t, &v, mount(), true, f.base_in_odom});
-    if (r.confirmed && confirmed_at < 0) confirmed_at = f.t;
-    if (confirmed_at < 0) {
-      EXPECT_NE(r.reason, "") << "a pose before the start was confirmed, at " << f.t;
-      EXPECT_FALSE(localizer.keepOut(f.t, true, f.t, f.base_in_odom).valid);
-      Pose ignored;
-      EXPECT_FALSE(localizer.mapToOdom(&ignored));
+  for (const bool publish_unconfirmed : {true, false}) {
+    SCOPED_TRACE(publish_unconfirmed ? "publish_unconfirmed_start" : "no pose until confirmed");
+    LocalizerParams params;
+    params.publish_unconfirmed_start = publish_unconfirmed;
+    Localizer localizer(map, params);
+    std::mt19937 rng(13);
+    double confirmed_at = -1;
+    int wrong = 0, poses = 0, planted_frames = 0, unconfirmed_poses = 0, unconfirmed_wrong = 0;
+    long long first_node = -1;
+    for (const Frame& f : walk(map, 3, 40.0)) {
+      localizer.observeOdometry(f.t, f.base_in_odom);
+      if (!f.node) continue;
+      if (first_node < 0) first_node = f.node->id;
+      long long shown = -1;
+      if (f.node->id == first_node && f.t < 3) shown = f.node->id + 20 * 6 + 3, ++planted_frames;  // 7.2, 3.6 m off
+      else if (f.t > 5 && rng() % 4 == 0) shown = f.node->id;
+      const PoseResult v = vision(f, rng, shown >= 0, shown);
+      const LocalizerResult r = localizer.process({f.t, &v, mount(), true, f.base_in_odom});
+      if (r.confirmed && confirmed_at < 0) confirmed_at = f.t;
+      Score s;
+      score(f, r, &s);
+      if (confirmed_at < 0) {
+        if (publish_unconfirmed) {
+          EXPECT_TRUE(!r.reason.empty() || !r.trusted) << "a trusted pose before the start was confirmed, at " << f.t;
+        } else {
+          EXPECT_NE(r.reason, "") << "a pose before the start was confirmed, at " << f.t;
+        }
+        EXPECT_FALSE(localizer.keepOut(f.t, true, f.t, f.base_in_odom).valid);
+        Pose ignored;
+        EXPECT_FALSE(localizer.mapToOdom(&ignored));
+        unconfirmed_poses += s.poses;
+        unconfirmed_wrong += s.wrong;
+        continue;
+      }
+      EXPECT_TRUE(r.trusted) << "at " << f.t;
+      wrong += s.wrong;
+      poses += s.poses;
     }
-    Score s;
-    score(f, r, &s);
-    wrong += s.wrong;
-    poses += s.poses;
+    ASSERT_GT(planted_frames, 3);
+    ASSERT_GE(confirmed_at, 5.0) << "never confirmed, or confirmed by the planted sticker";
+    EXPECT_LT(confirmed_at, 15.0);
+    EXPECT_EQ(wrong, 0);
+    EXPECT_GT(poses, 100);
+    if (publish_unconfirmed) {
+      EXPECT_GT(unconfirmed_wrong, 0);  // the planted start's: the reason none of them is trusted
+      EXPECT_GT(unconfirmed_poses, unconfirmed_wrong);  // the real node's restart, published before it is confirmed
+    } else {
+      EXPECT_EQ(unconfirmed_poses, 0);
+    }
+    std::printf("%s: confirmed at %.1f s, %d poses after it, none wrong; %d untrusted before it (%d wrong)\n",
+                publish_unconfirmed ? "publish_unconfirmed_start" : "no pose until confirmed", confirmed_at, poses,
+                unconfirmed_poses, unconfirmed_wrong);
   }
-  ASSERT_GT(planted_frames, 3);
-  ASSERT_GE(confirmed_at, 5.0) << "never confirmed, or confirmed by the planted sticker";
-  EXPECT_LT(confirmed_at, 15.0);
-  EXPECT_EQ(wrong, 0);
-  EXPECT_GT(poses, 100);
-  std::printf("confirmed at %.1f s, %d poses, none wrong\n", confirmed_at, poses);
 }
 
 // Two planted stickers at a consistent offset, seen one after the other mid-walk, agree with each
@@ -435,7 +458,8 @@ TEST(Localizer, KeepOutGrowsThenEmpties) {
     localizer.observeOdometry(f.t, f.base_in_odom);
     if (!f.node) continue;
     const PoseResult v = vision(f, rng, true, f.node->id);
-    if (localizer.process({f.t, &v, mount(), true, f.base_in_odom}).reason.empty()) {
+    const LocalizerResult r = localizer.process({f.t, &v, mount(), true, f.base_in_odom});
+    if (r.reason.empty() && r.trusted) {
       fix_t = f.t;
       break;
     }
@@ -489,7 +513,8 @@ TEST(Localizer, WorksWithoutOdometry) {
     const LocalizerResult r = localizer.process({f.t, &v, mount(), false, Pose()});
     confirmed = confirmed || r.confirmed;
     if (decoded && oriented && !confirmed) {
-      EXPECT_EQ(r.reason, "start_unconfirmed");
+      EXPECT_EQ(r.reason, "");  // the start's pose is published (publish_unconfirmed_start), untrusted
+      EXPECT_FALSE(r.trusted);
       EXPECT_FALSE(localizer.keepOut(f.t, false, 0.0, Pose()).valid);
       ++refused;
     } else if (decoded && oriented) {
@@ -724,25 +749,44 @@ TEST(Localizer, KeepOutSigmaCountsTheOdometryAge) {
   EXPECT_EQ(localizer.keepOut(last->t + 0.25, true, last->t, last->base_in_odom).reason, "odometry_silent");
 }
 
-// One decoded node alone never makes the zone valid nor publishes a pose; initialpose does at once.
+// One decoded node alone never makes the zone valid (nor map -> odom): its poses go out untrusted
+// (publish_unconfirmed_start), or not at all; initialpose makes the zone valid at once.
 TEST(Localizer, StartIsConfirmedBeforeTheZoneIsValid) {
   const NodeMap map = gridMap(15);
   const std::vector<Frame> frames = walk(map, 11, 5.0);
   std::size_t i = 0;
   while (!frames[i].node) ++i;
   const Frame& f = frames[i];
-  std::mt19937 rng(22);
-  Localizer localizer(map, LocalizerParams());
-  for (int k = 0; k < 10; ++k) {  // the same node, read again and again (standing on it)
-    localizer.observeOdometry(f.t + 0.05 * k, f.base_in_odom);
-    const PoseResult v = vision(f, rng, true, f.node->id);
-    EXPECT_EQ(localizer.process({f.t + 0.05 * k, &v, mount(), true, f.base_in_odom}).reason, "start_unconfirmed");
-    EXPECT_EQ(localizer.keepOut(f.t + 0.05 * k, true, f.t + 0.05 * k, f.base_in_odom).reason, "start_unconfirmed");
+  for (const bool publish_unconfirmed : {true, false}) {
+    SCOPED_TRACE(publish_unconfirmed ? "publish_unconfirmed_start" : "no pose until confirmed");
+    std::mt19937 rng(22);
+    LocalizerParams params;
+    params.publish_unconfirmed_start = publish_unconfirmed;
+    Localizer localizer(map, params);
+    for (int k = 0; k < 10; ++k) {  // the same node, read again and again (standing on it)
+      localizer.observeOdometry(f.t + 0.05 * k, f.base_in_odom);
+      const PoseResult v = vision(f, rng, true, f.node->id);
+      const LocalizerResult r = localizer.process({f.t + 0.05 * k, &v, mount(), true, f.base_in_odom});
+      if (publish_unconfirmed) {
+        EXPECT_EQ(r.reason, "");
+        EXPECT_FALSE(r.trusted);
+        EXPECT_LT(std::hypot(r.base_in_map.translation[0] - f.base_in_map.translation[0],
+                             r.base_in_map.translation[1] - f.base_in_map.translation[1]), 0.03);
+      } else {
+        EXPECT_EQ(r.reason, "start_unconfirmed");
+      }
+      EXPECT_EQ(localizer.keepOut(f.t + 0.05 * k, true, f.t + 0.05 * k, f.base_in_odom).reason, "start_unconfirmed");
+      Pose ignored;
+      EXPECT_FALSE(localizer.mapToOdom(&ignored));
+      // Tracked while its poses are published; not otherwise.
+      const TrackState state = localizer.trackState(f.t + 0.05 * k);
+      EXPECT_EQ(state.trusted, publish_unconfirmed) << state.reason;
+    }
+    localizer.setInitialPose(f.t + 0.5, Pose2D::fromPose(f.base_in_map),
+                             cv::Matx33d(0.05 * 0.05, 0, 0, 0, 0.05 * 0.05, 0, 0, 0, std::pow(3 * kDeg, 2)),
+                             f.base_in_odom);
+    EXPECT_TRUE(localizer.keepOut(f.t + 0.5, true, f.t + 0.5, f.base_in_odom).valid);
   }
-  localizer.setInitialPose(f.t + 0.5, Pose2D::fromPose(f.base_in_map),
-                           cv::Matx33d(0.05 * 0.05, 0, 0, 0, 0.05 * 0.05, 0, 0, 0, std::pow(3 * kDeg, 2)),
-                           f.base_in_odom);
-  EXPECT_TRUE(localizer.keepOut(f.t + 0.5, true, f.t + 0.5, f.base_in_odom).valid);
 }
 
 // The mount term of the covariance matches Monte Carlo: random mount errors of the stated size

@@ -544,6 +544,7 @@ class KeepOutContract(unittest.TestCase):
         # The start confirmed: per segment, no zone before a second decoded node (another id).
         unconfirmed = []
         confirm_times = []
+        confirm_stamps = {}  # per segment: the stamp of the frame that confirmed the start
         receipt_tolerance_s = param("confirm_receipt_tolerance_s", 0.05)
         if not cls.sidecar.get("start_known"):
             for seg in sorted(set(m["seg"] for m in keep_out)):
@@ -555,6 +556,7 @@ class KeepOutContract(unittest.TestCase):
                 confirm = second["r"] if second else float("inf")
                 confirm_stamp = second["stamp"] if second else float("inf")
                 confirm_times.append(confirm)
+                confirm_stamps[seg] = confirm_stamp
                 # Two topics reach this judge on two connections: a zone published just after the
                 # confirming detection may be received just before it. Such a zone is stamped at or
                 # after the confirming frame; one stamped before it, or received earlier than the
@@ -593,6 +595,14 @@ class KeepOutContract(unittest.TestCase):
             x, y, yaw = cls.truth.at(p["stamp"])
             return math.hypot(p["x"] - x, p["y"] - y) <= wrong_m and abs(angle_diff(p["yaw"], yaw)) <= wrong_rad
 
+        # The poses of an unconfirmed start go out untrusted (publish_unconfirmed_start): on a planted start
+        # they are wrong by construction, which is why keep_out and tf wait for the confirmation. That case
+        # judges the trusted poses only and reports the others; every other case judges all of them.
+        before_confirmation = [p for p in poses if p["stamp"] < confirm_stamps.get(p["seg"], -1.0)]
+        res["unconfirmed_start_poses"] = len(before_confirmation)
+        res["unconfirmed_start_wrong_poses"] = sum(1 for p in before_confirmation if not is_right(p))
+        if any(f["kind"] == "planted_start" for f in cls.sidecar["faults"]):
+            poses = [p for p in poses if p["stamp"] >= confirm_stamps.get(p["seg"], -1.0)]
         wrong = [p for p in poses if not is_right(p)]
         res["poses"] = len(poses)
         res["wrong_poses"] = len(wrong)
@@ -690,11 +700,12 @@ class KeepOutContract(unittest.TestCase):
             return "-" if v is None else "%.1f %%" % (100.0 * v)
 
         print("fault %s: %d keep_out, %d non-empty, contained %s, sigma honest %s, stale %d, required-empty "
-              "violations %d/%d, start unconfirmed %d, available %s, %d poses, %d wrong, recovery %s, manager %s"
+              "violations %d/%d, start unconfirmed %d, available %s, %d poses, %d wrong (before the start was "
+              "confirmed %d, %d wrong), recovery %s, manager %s"
               % (cls.case, res["messages"], res["non_empty"], pct(res["contained_fraction"]),
                  pct(res["sigma_honest_fraction"]), res["stale"], res["required_empty_violations"],
                  res["required_empty"], res["start_unconfirmed_non_empty"], pct(res["availability_fraction"]),
-                 res["poses"], res["wrong_poses"],
+                 res["poses"], res["wrong_poses"], res["unconfirmed_start_poses"], res["unconfirmed_start_wrong_poses"],
                  "-" if res["recovery_s"] is None else "%.2f s" % res["recovery_s"],
                  "alive" if res.get("manager_alive_end") else "DEAD"))
         sys.stdout.flush()

@@ -95,9 +95,28 @@ class BagRun {
     return false;
   }
 
+  std::size_t zoneCount() {
+    std::lock_guard<std::mutex> lock(mutex_);
+    return std::count_if(keep_outs_.begin(), keep_outs_.end(), [](const auto& k) { return !k->polygon.points.empty(); });
+  }
+
   std::size_t fixCount() {
     std::lock_guard<std::mutex> lock(mutex_);
     return poses_.size();
+  }
+
+  // When the start was confirmed: the newest pose stamped at or before the first zone on keep_out (the
+  // poses before it are an unconfirmed start's, published untrusted: publish_unconfirmed_start, no tf).
+  // No zone at all: the first pose. Call with mutex_ held.
+  ros::Time confirmedAt() const {
+    if (poses_.empty()) return ros::Time();
+    const auto zone = std::find_if(keep_outs_.begin(), keep_outs_.end(),
+                                   [](const auto& k) { return !k->polygon.points.empty(); });
+    if (zone == keep_outs_.end()) return poses_.front()->header.stamp;
+    ros::Time at = poses_.front()->header.stamp;
+    for (const auto& p : poses_)
+      if (p->header.stamp <= (*zone)->header.stamp) at = std::max(at, p->header.stamp);
+    return at;
   }
 
   void ignoreOdometry(const nav_msgs::OdometryConstPtr&) {}
@@ -191,9 +210,26 @@ TEST(LocalizationBag, PoseMatchesGroundTruth) {
   const double max_tf_error_m = pnh.param("max_tf_error_m", 0.05);
   int tf_ok = 0, tf_frames = 0;
   double tf_worst = 0.0;
-  if (!run.poses_.empty()) {
+  // expect_trusted false: a start nothing can confirm (standing on one node, require_start_confirmation):
+  // its poses go out (publish_unconfirmed_start), but never a zone nor tf map -> odom.
+  if (!pnh.param("expect_trusted", true)) {
     for (const ros::Time& stamp : run.image_stamps_) {
-      if (stamp < run.poses_.front()->header.stamp + ros::Duration(0.5)) continue;
+      ++tf_frames;
+      tf_ok += run.tf_buffer_.canTransform("map", "odom", stamp);
+    }
+    int zones = 0;
+    for (const auto& k : run.keep_outs_) zones += !k->polygon.points.empty();
+    EXPECT_EQ(tf_ok, 0) << "tf map -> odom from a start nothing confirmed";
+    EXPECT_GT(run.keep_outs_.size(), 50u);
+    EXPECT_EQ(zones, 0) << "a keep_out zone from a start nothing confirmed";
+    EXPECT_NE(run.pose_status_.message.find("start_unconfirmed"), std::string::npos) << run.pose_status_.message;
+    std::printf("[ measured ] unconfirmed start: %zu poses, tf map -> odom at %d of %d image stamps, %d zones of "
+                "%zu keep_out messages; diagnostics '%s'\n",
+                run.poses_.size(), tf_ok, tf_frames, zones, run.keep_outs_.size(), run.pose_status_.message.c_str());
+  } else if (!run.poses_.empty()) {
+    const ros::Time confirmed = run.confirmedAt();  // tf map -> odom from then on
+    for (const ros::Time& stamp : run.image_stamps_) {
+      if (stamp < confirmed + ros::Duration(0.5)) continue;
       ++tf_frames;
       geometry_msgs::TransformStamped t;
       try {
@@ -431,14 +467,16 @@ TEST(LocalizationBag, FusionOnDriftingWalk) {
     }
   }
   // --- fixes per frame with a whole node in view, once the start is confirmed (keep-out contract: a
-  // second decoded node must agree with the first through the odometry before any pose goes out).
-  ASSERT_FALSE(run.poses_.empty()) << "no pose: the start was never confirmed";
-  const ros::Time confirmed = run.poses_.front()->header.stamp;
+  // second decoded node must agree with the first through the odometry before keep_out has a zone;
+  // the poses before go out untrusted), and before it.
+  ASSERT_FALSE(run.poses_.empty()) << "no pose";
+  const ros::Time confirmed = run.confirmedAt();
   const double start_confirmation_s = (confirmed - run.image_stamps_.front()).toSec();
-  int frames_with_node = 0, fixes_with_node = 0, frames_before_confirmation = 0;
+  int frames_with_node = 0, fixes_with_node = 0, frames_before_confirmation = 0, fixes_before_confirmation = 0;
   for (const auto& t : truth_nodes) {
     if (t.first < confirmed.toNSec()) {
       ++frames_before_confirmation;
+      fixes_before_confirmation += pose_stamps.count(t.first) > 0;
       continue;
     }
     ++frames_with_node;
@@ -499,7 +537,7 @@ TEST(LocalizationBag, FusionOnDriftingWalk) {
       const auto at = path_at.lower_bound(t.toNSec());
       return at == path_at.end() ? (path_at.empty() ? 0.0 : path_at.rbegin()->second) : at->second;
     };
-    ros::Time last_fix = run.poses_.front()->header.stamp;
+    ros::Time last_fix = confirmed;
     bool have_previous_correction = false;
     geometry_msgs::Transform previous_correction;
     for (const ros::Time& stamp : run.image_stamps_) {
@@ -511,7 +549,7 @@ TEST(LocalizationBag, FusionOnDriftingWalk) {
         ++next_fix_in_tf;
       }
       const double path_since_fix = std::max(0.0, pathAt(stamp) - pathAt(last_fix));
-      if (stamp < run.poses_.front()->header.stamp + ros::Duration(0.5)) continue;
+      if (stamp < confirmed + ros::Duration(0.5)) continue;
       ++tf_frames;
       geometry_msgs::TransformStamped t, correction;
       try {
@@ -548,18 +586,18 @@ TEST(LocalizationBag, FusionOnDriftingWalk) {
   int odom_frames = 0, odom_ok = 0;
   if (!run.poses_.empty()) {
     for (const ros::Time& stamp : run.odometry_stamps_) {
-      if (stamp < run.poses_.front()->header.stamp + ros::Duration(0.5) ||
-          stamp > run.image_stamps_.back() - ros::Duration(0.5))
+      if (stamp < confirmed + ros::Duration(0.5) || stamp > run.image_stamps_.back() - ros::Duration(0.5))
         continue;
       ++odom_frames;
       odom_ok += run.tf_buffer_.canTransform("map", "vest", stamp);
     }
   }
 
-  std::printf("[ measured ] start confirmed %.2f s after the first image (%d frames with a whole node before); "
+  std::printf("[ measured ] start confirmed %.2f s after the first image (%d frames with a whole node before, "
+              "fixes on %d of them: the unconfirmed start's poses); "
               "after it %d frames with a whole node, %zu poses, fixes on %d (%.1f %%), wrong %d; error median "
               "%.4f p95 %.4f max %.4f m; NEES/2 mean %.2f (n %zu)\n",
-              start_confirmation_s, frames_before_confirmation, frames_with_node, run.poses_.size(), fixes_with_node,
+              start_confirmation_s, frames_before_confirmation, fixes_before_confirmation, frames_with_node, run.poses_.size(), fixes_with_node,
               100.0 * fixes_with_node / frames_with_node, wrong, percentile(errors, 0.5), percentile(errors, 0.95),
               percentile(errors, 1.0), nees_mean, nees.size());
   if (!visible_cells.empty())
@@ -623,8 +661,11 @@ TEST(LocalizationBag, KeepOutEmptiesWhenFixesStop) {
   ros::NodeHandle pnh("~");
   const double max_fix_age_s = pnh.param("max_fix_age_s", 3.0);
   const ros::WallTime deadline = ros::WallTime::now() + ros::WallDuration(60.0);
-  while (run.fixCount() < 5 && ros::WallTime::now() < deadline) ros::WallDuration(0.05).sleep();
+  // Fixes and a zone: the poses of an unconfirmed start come before any zone (publish_unconfirmed_start).
+  while ((run.fixCount() < 5 || run.zoneCount() == 0) && ros::WallTime::now() < deadline)
+    ros::WallDuration(0.05).sleep();
   ASSERT_GE(run.fixCount(), 5u) << "no fixes: the bag does not suit this test";
+  ASSERT_GT(run.zoneCount(), 0u) << "no keep_out zone: the start was never confirmed";
   ASSERT_TRUE(run.waitForSimTime(ros::Time::now() + ros::Duration(1.0), 30.0));
   int inside = 0, circles = 0;
   {

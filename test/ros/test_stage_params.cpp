@@ -109,6 +109,7 @@ TEST(StageParams, LocalizerDefaultsAgree) {
   const LocalizerParams core;
   EXPECT_SAME_DEFAULT(keep_out_sigmas);
   EXPECT_SAME_DEFAULT(require_start_confirmation);
+  EXPECT_SAME_DEFAULT(publish_unconfirmed_start);
   EXPECT_SAME_DEFAULT(odometry_timeout_s);
   EXPECT_SAME_DEFAULT(use_tilt_prior);
   EXPECT_SAME_DEFAULT(odometry_tilt_sigma_rad);

@@ -599,16 +599,32 @@ NodeGrid GridFinder::verify(const cv::Mat& image, const GridPrediction& predicti
   const double pitch_raw = 0.25 * (cv::norm(seed[3] - seed[4]) + cv::norm(seed[5] - seed[4]) + cv::norm(seed[1] - seed[4]) +
                                    cv::norm(seed[7] - seed[4]));
   const double margin = kCellInViewMarginCodes * prediction.code_px;
-  std::array<bool, 9> visible{};
-  int visible_count = 0;
+  auto inView = [&](const cv::Point2d& p, double m) {
+    return p.x >= m && p.y >= m && p.x <= image.cols - 1 - m && p.y <= image.rows - 1 - m;
+  };
+  // Which cells the image shows depends on where the lattice lies: within the search's reach (up to a
+  // pitch) of the border it may be a row more than at the predicted place (a node entering the view
+  // after a gap, the prediction a row off at two sigmas). When too few cells are in view where predicted,
+  // the search scores every cell it may show (off the window a cell answers nothing), and the cells in
+  // view are those at the best shift. Not otherwise: a cut row scored beside the visible ones makes the
+  // lattice a pitch inwards fit about as well (measured: partial fixes lost on the backward walk).
+  const double reach = std::min(std::max(0.0, prediction.search_radius_px), pitch_raw);
+  std::array<bool, 9> visible{}, scored{};
+  int visible_count = 0, scored_count = 0;
+  bool border_band = false;
   for (int k = 0; k < 9; ++k) {
-    visible[k] = seed[k].x >= margin && seed[k].y >= margin && seed[k].x <= image.cols - 1 - margin &&
-                 seed[k].y <= image.rows - 1 - margin;
+    visible[k] = inView(seed[k], margin);
+    scored[k] = inView(seed[k], margin - reach);
+    border_band = border_band || scored[k] != inView(seed[k], margin + reach);
     visible_count += visible[k];
+    scored_count += scored[k];
   }
   const int min_cells = std::max(4, std::min(9, prediction.min_cells));
-  if (visible_count < min_cells)
-    return fail(FailureReason::kNodeAtBorder, std::to_string(visible_count) + " of the 9 cells are in view, " +
+  border_band = border_band && visible_count < min_cells;
+  if (!border_band) scored = visible, scored_count = visible_count;
+  if (scored_count < min_cells)
+    return fail(FailureReason::kNodeAtBorder, std::to_string(visible_count) + " of the 9 cells are in view (" +
+                                                  std::to_string(scored_count) + " within the search), " +
                                                   std::to_string(min_cells) + " needed");
 
   cv::Mat response;
@@ -640,11 +656,6 @@ NodeGrid GridFinder::verify(const cv::Mat& image, const GridPrediction& predicti
   // The white paper between neighbouring cells (their midpoints) answers negatively at the true place,
   // and positively where a shifted lattice puts a cell or the dark floor: it sharpens the score.
   std::vector<cv::Point2d> gaps;
-  for (int k = 0; k < 9; ++k) {
-    const int r = k / 3, c = k % 3;
-    if (c < 2 && visible[k] && visible[k + 1]) gaps.push_back(0.5 * (q[k] + q[k + 1]));
-    if (r < 2 && visible[k] && visible[k + 3]) gaps.push_back(0.5 * (q[k] + q[k + 3]));
-  }
   // The sticker's edge, past each outer visible cell: its white margin (midway between the cell's edge
   // and the sticker's), and one pitch out the floor past the edge, where no cell answers. A lattice one
   // pitch off puts the one on the floor and the other on real cells (or on an occluder's edge).
@@ -653,24 +664,34 @@ NodeGrid GridFinder::verify(const cv::Mat& image, const GridPrediction& predicti
       model_.cell_pitch;
   const bool has_margin = 0.5 * model_.sticker_size > model_.cell_pitch + 0.5 * model_.cell_size;
   std::vector<cv::Point2d> outside, margins;
-  const bool edge_tiebreak = params_.margin_paper_ratio > 0 && visible_count < 9;  // see the rivals below
-  for (int k = 0; k < 9 && (params_.edge_weight > 0 || edge_tiebreak); ++k) {
-    if (!visible[k]) continue;
-    const int r = k / 3, c = k % 3;
-    std::vector<cv::Point2d> outwards;  // one pitch outwards from cell k
-    if (r == 0) outwards.push_back(q[k] - q[k + 3]);
-    if (r == 2) outwards.push_back(q[k] - q[k - 3]);
-    if (c == 0) outwards.push_back(q[k] - q[k + 1]);
-    if (c == 2) outwards.push_back(q[k] - q[k - 1]);
-    for (const cv::Point2d& out : outwards) {
-      outside.push_back(q[k] + out);
-      if (has_margin) margins.push_back(q[k] + margin_pitches * out);
+  bool edge_tiebreak = false;  // see the rivals below
+  auto buildPoints = [&](const std::array<bool, 9>& cells, int count) {
+    gaps.clear(), outside.clear(), margins.clear();
+    edge_tiebreak = params_.margin_paper_ratio > 0 && count < 9;
+    for (int k = 0; k < 9; ++k) {
+      const int r = k / 3, c = k % 3;
+      if (c < 2 && cells[k] && cells[k + 1]) gaps.push_back(0.5 * (q[k] + q[k + 1]));
+      if (r < 2 && cells[k] && cells[k + 3]) gaps.push_back(0.5 * (q[k] + q[k + 3]));
     }
-  }
+    for (int k = 0; k < 9 && (params_.edge_weight > 0 || edge_tiebreak); ++k) {
+      if (!cells[k]) continue;
+      const int r = k / 3, c = k % 3;
+      std::vector<cv::Point2d> outwards;  // one pitch outwards from cell k
+      if (r == 0) outwards.push_back(q[k] - q[k + 3]);
+      if (r == 2) outwards.push_back(q[k] - q[k - 3]);
+      if (c == 0) outwards.push_back(q[k] - q[k + 1]);
+      if (c == 2) outwards.push_back(q[k] - q[k - 1]);
+      for (const cv::Point2d& out : outwards) {
+        outside.push_back(q[k] + out);
+        if (has_margin) margins.push_back(q[k] + margin_pitches * out);
+      }
+    }
+  };
+  buildPoints(scored, scored_count);
   auto cellScore = [&](int dx, int dy) {
     double score = 0.0;
     for (int k = 0; k < 9; ++k)
-      if (visible[k]) score += sample(q[k].x + dx, q[k].y + dy);
+      if (scored[k]) score += sample(q[k].x + dx, q[k].y + dy);
     return score;
   };
   auto gapScore = [&](int dx, int dy) {
@@ -689,6 +710,17 @@ NodeGrid GridFinder::verify(const cv::Mat& image, const GridPrediction& predicti
       shifts.push_back({dx, dy, cellScore(dx, dy) + gapScore(dx, dy)});
       if (shifts.back().score > best.score) best = shifts.back();
     }
+  if (border_band) {  // the cells in view where the search put the lattice
+    visible_count = 0;
+    for (int k = 0; k < 9; ++k) {
+      visible[k] = inView(toRaw(q[k].x + best.dx, q[k].y + best.dy), margin);
+      visible_count += visible[k];
+    }
+    if (visible_count < min_cells)
+      return fail(FailureReason::kNodeAtBorder, std::to_string(visible_count) + " of the 9 cells are in view where "
+                                                    "the lattice fits best, " + std::to_string(min_cells) + " needed");
+    buildPoints(visible, visible_count);
+  }
   auto cellResponses = [&](int dx, int dy) {
     std::vector<double> r;
     for (int k = 0; k < 9; ++k)

@@ -289,6 +289,15 @@ TrackPrediction predictNodes(const TrackState& state, double stamp_s, const Pose
       lo_v = std::min(lo_v, p.grid[i].y - dv), hi_v = std::max(hi_v, p.grid[i].y + dv);
     }
     pn.centre_covariance = jac[4] * node_sigma * jac[4].t();
+    {  // as GridFinder::verify's search reaches: its radius, at most a pitch
+      const cv::Matx22d& cc = pn.centre_covariance;
+      const double radius = params.window_sigmas * largestPositionSigma(cc(0, 0), cc(0, 1), cc(1, 1)) +
+                            params.window_margin_px;
+      const double pitch = 0.5 * (cv::norm(p.cells[4] - p.cells[3]) + cv::norm(p.cells[4] - p.cells[1]));
+      const double m = cell_margin - std::min(radius, pitch);
+      for (const auto& c : p.cells)
+        pn.cells_reachable += c.x >= m && c.y >= m && c.x <= size.width - 1 - m && c.y <= size.height - 1 - m;
+    }
     const double clamp = 4.0 * (size.width + size.height);  // keeps an absurd window representable
     lo_u = std::max(lo_u, -clamp), lo_v = std::max(lo_v, -clamp), hi_u = std::min(hi_u, clamp), hi_v = std::min(hi_v, clamp);
     pn.window = cv::Rect(static_cast<int>(std::floor(lo_u)), static_cast<int>(std::floor(lo_v)),
@@ -328,6 +337,10 @@ TrackPrediction predictNodes(const TrackState& state, double stamp_s, const Pose
     if (out.nodes[i].whole_in_view) out.target = static_cast<int>(i);
   for (std::size_t i = 0; i < out.nodes.size() && out.target < 0; ++i)
     if (out.nodes[i].cells_in_view >= params.min_cells) out.target = static_cast<int>(i);
+  // Else a node the search may find enough cells of (verification takes the cells in view where the
+  // lattice fits): the first frame of a node entering the view after a gap.
+  for (std::size_t i = 0; i < out.nodes.size() && out.target < 0; ++i)
+    if (out.nodes[i].cells_reachable >= params.min_cells) out.target = static_cast<int>(i);
   if (out.target < 0) {
     out.reason = "no_node_in_view";
     return out;

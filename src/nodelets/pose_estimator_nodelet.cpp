@@ -669,8 +669,10 @@ void PoseEstimatorNodelet::finishJob(Job& job, bool have_odometry, const Pose& b
   auto publish = [&]() {
     // The state the next frame is predicted from, before this frame's detection (interface: frame k
     // uses the state after the last published NodeDetection).
+    // A tracked node at the border with too few of its cells in view (node_at_border: one entering the
+    // view, often tried a frame early from the search's reach) says nothing against the prediction.
     if (detection.found_by == NodeDetection::FOUND_BY_TRACKING)
-      track_misses_ = pose_published ? 0 : track_misses_ + 1;
+      track_misses_ = pose_published ? 0 : detection.reason == "node_at_border" ? track_misses_ : track_misses_ + 1;
     else
       track_misses_ = 0;
     TrackingStatePtr tracking(new TrackingState);

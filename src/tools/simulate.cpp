@@ -32,6 +32,7 @@
 #include <sensor_msgs/Image.h>
 #include <tf2_msgs/TFMessage.h>
 
+#include "ground_node_localization/sim/geometry.h"
 #include "ground_node_localization/sim/statistics.h"
 #include "ground_node_localization/sim/still.h"
 #include "ground_node_localization/sim/walker.h"
@@ -74,7 +75,7 @@ struct Options {
   double lux = -1, exposure_ms = -1, gain = -1e9;
   sim::WarehouseOptions warehouse;
   sim::CalibrationError calibration;
-  double mount_error_m = 0.005, mount_error_rad = 0.3 * kDeg;
+  double mount_error_m = sim::kMountErrorM, mount_error_rad = sim::kMountErrorRad;
   sim::OdometryOptions odometry;
   bool decode_stats = true;
   sim::FloorStyle floor;

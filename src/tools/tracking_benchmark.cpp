@@ -13,6 +13,7 @@
 #include "ground_node_localization/localizer.h"
 #include "ground_node_localization/node_tracker.h"
 #include "ground_node_localization/pipeline.h"
+#include "ground_node_localization/sim/geometry.h"
 #include "ground_node_localization/sim/renderer.h"
 #include "ground_node_localization/sim/walker.h"
 #include "ground_node_localization/sim/warehouse.h"
@@ -195,7 +196,7 @@ int runTrackingBenchmark(const TrackingBenchmarkOptions& options) {
     const std::vector<sim::OdometrySample> vo = sim::simulateOdometry(walk, sim::OdometryOptions(), options.seed);
     // The mount as a user calibrates it: off by 5 mm and 0.3 degrees (ground-node.md), as in simulate's bags.
     const Pose camera_in_base =
-        sim::toCorePose(sim::perturbPose(walk_options.mount, 0.005, 0.3 * M_PI / 180.0, options.seed));
+        sim::toCorePose(sim::perturbPose(walk_options.mount, sim::kMountErrorM, sim::kMountErrorRad, options.seed));
     const double exposure_s = scenario.conditions.exposure_ms * 1e-3;  // --other-imaging keeps the exposure
     const std::vector<sim::FloorOccluder> pallets =
         options.occluders ? sim::palletOccluders(*warehouse, walk.startNodeId()) : std::vector<sim::FloorOccluder>();

@@ -31,6 +31,8 @@ struct WindowScore {
   int predicted_with_truth = 0;    // ... whose target is wholly in view in truth
   int contained = 0;               // ... whose window holds all four true corners
   int wrong_target = 0;            // a valid prediction whose node is not in view at all
+  int reach_not_in_view = 0;       // ... but the target was only within the search's reach of the view
+                                   // (cells_reachable): a node entering after a gap, tried and not there
   std::vector<double> fractions;   // window area / frame area
 };
 
@@ -87,7 +89,9 @@ void scoreScenario(const std::string& scenario, std::uint64_t seed, double fix_e
         const sim::NodeInView* truth = nullptr;
         for (const auto& v : views)
           if (v.id == target.node_id) truth = &v;
-        if (!truth) {
+        if (!truth && !target.whole_in_view && target.cells_in_view < params.min_cells) {
+          ++score->reach_not_in_view;
+        } else if (!truth) {
           ++score->wrong_target;
         } else if (truth->whole) {
           ++score->predicted_with_truth;
@@ -137,14 +141,15 @@ TEST(NodeTracker, WindowHoldsTheTrueNodeAndStaysSmall) {
       WindowScore s;
       scoreScenario(scenario, 21, fix_every_s, &s);
       std::printf("%-8s fix every %.1f s: frames with a whole node %d, predicted %d (truth whole %d, contained %d, "
-                  "wrong target %d)\n",
+                  "wrong target %d, a node within reach not in view %d)\n",
                   scenario, fix_every_s, s.frames_with_whole_node, s.predicted, s.predicted_with_truth,
-                  s.contained, s.wrong_target);
+                  s.contained, s.wrong_target, s.reach_not_in_view);
       total.frames_with_whole_node += s.frames_with_whole_node;
       total.predicted += s.predicted;
       total.predicted_with_truth += s.predicted_with_truth;
       total.contained += s.contained;
       total.wrong_target += s.wrong_target;
+      total.reach_not_in_view += s.reach_not_in_view;
       total.fractions.insert(total.fractions.end(), s.fractions.begin(), s.fractions.end());
     }
   }
@@ -152,11 +157,12 @@ TEST(NodeTracker, WindowHoldsTheTrueNodeAndStaysSmall) {
   const double contained = static_cast<double>(total.contained) / total.predicted_with_truth;
   std::nth_element(total.fractions.begin(), total.fractions.begin() + total.fractions.size() / 2, total.fractions.end());
   const double median = total.fractions[total.fractions.size() / 2];
-  std::printf("all: predicted %d, contained %.4f, median window %.4f of the frame, wrong target %d\n", total.predicted,
-              contained, median, total.wrong_target);
+  std::printf("all: predicted %d, contained %.4f, median window %.4f of the frame, wrong target %d, a node within "
+              "reach not in view %d\n", total.predicted, contained, median, total.wrong_target, total.reach_not_in_view);
   EXPECT_GE(contained, 0.999);
   EXPECT_LT(median, 0.05);
   EXPECT_EQ(total.wrong_target, 0);
+  EXPECT_LE(total.reach_not_in_view, 0.005 * total.predicted);  // tried for nothing: rare
 }
 
 TEST(NodeTracker, NoPredictionWhileUntrustedOrDisabled) {

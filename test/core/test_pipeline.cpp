@@ -283,9 +283,66 @@ TEST(GridFinder, VerificationReadsANodeCutByTheBorderFromTheStickersEdge) {
               cases, found_with, wrong_with, found_without, wrong_without);
   EXPECT_EQ(wrong_with, 0);
   EXPECT_EQ(wrong_without, 0);
-  // Measured: 61 of 96 with the tiebreak, 46 without (the rest have fewer than 5 cells predicted in view).
+  // Measured: 96 of 96 with the tiebreak, 81 without (61 and 46 while verification counted the cells in
+  // view at the predicted place, not where the lattice fits: 5 needed).
   EXPECT_GE(found_with, cases / 2);
   EXPECT_GE(found_with, found_without + 8) << "if the lattice alone finds these, the test no longer tests the tiebreak";
+}
+
+// A node entering the view after a gap: two rows in view (the border halfway between the outer and the
+// middle row), the prediction 0.6 - 1.0 pitch outwards (two sigmas of a prediction carried a metre), so
+// that it puts the inner row where the middle one is and only three cells in view. Verification takes
+// the cells in view where the lattice fits, not where it was predicted: found, and never a pitch off.
+// (Before, every case failed: "3 of the 9 cells are in view, 5 needed".)
+TEST(GridFinder, VerificationFindsANodeEnteringTheViewWithThePredictionARowOff) {
+  const NodeModel model;
+  const GridFinder finder(model, GridFinderParams());
+  int cases = 0, found = 0, wrong = 0, six = 0;
+  for (int i = 0; i < 16; ++i) {
+    sim::StillRequest request = viewRequest(1.05, (90 * (i % 4) + 6 * (i / 4) - 9) * kDeg, 3600 + i);
+    const sim::Still still = sim::renderStill(request);
+    ASSERT_TRUE(still.truth.whole);
+    const CameraModel camera = cameraOf(still.calibrated);
+    const int side = i % 4;  // the border that cuts: left, top, right, bottom
+    const bool along_x = side % 2 == 0;
+    const double sign = side < 2 ? 1.0 : -1.0;  // towards the image's inside
+    std::vector<double> across;
+    for (const auto& c : still.truth.cell_centres) across.push_back(sign * (along_x ? c[0] : c[1]));
+    std::sort(across.begin(), across.end());
+    const double cut = sign * 0.5 * (across[2] + across[3]);  // halfway between the outer and the middle row
+    cv::Rect crop(0, 0, still.image.cols, still.image.rows);
+    if (side == 0) crop.x = static_cast<int>(std::ceil(cut)), crop.width -= crop.x;
+    if (side == 1) crop.y = static_cast<int>(std::ceil(cut)), crop.height -= crop.y;
+    if (side == 2) crop.width = static_cast<int>(std::floor(cut));
+    if (side == 3) crop.height = static_cast<int>(std::floor(cut));
+    const cv::Mat image = still.image(crop).clone();
+    std::array<cv::Point2d, 9> t;
+    for (int k = 0; k < 9; ++k)
+      t[k] = cv::Point2d(still.truth.cell_centres[k][0] - crop.x, still.truth.cell_centres[k][1] - crop.y);
+    const double pitch = 0.5 * cv::norm(t[2] - t[0]);
+    const cv::Point2d inwards = along_x ? cv::Point2d(sign, 0) : cv::Point2d(0, sign);
+    // Along the border too: the prediction is off in both directions.
+    const cv::Point2d along = along_x ? cv::Point2d(0, 1) : cv::Point2d(1, 0);
+    for (double offset : {-0.6, -0.8, -0.9, -1.0}) {
+      std::array<cv::Point2d, 9> predicted;
+      for (int k = 0; k < 9; ++k) predicted[k] = t[k] + offset * pitch * inwards + 0.15 * pitch * (i % 3 - 1) * along;
+      const GridPrediction prediction = predictionAt(predicted, still.truth.code_px, pitch, 0.5, 1.6, 2.5);
+      ++cases;
+      const NodeGrid grid = finder.verify(image, prediction, camera);
+      if (!grid.found) continue;
+      ++found;
+      double worst = 0;
+      int cells = 0;
+      for (int k = 0; k < 9; ++k)
+        if (grid.cell_found[k]) worst = std::max(worst, cv::norm(cv::Point2d(grid.lattice_px[k]) - t[k])), ++cells;
+      wrong += worst > 0.3 * pitch;
+      six += cells == 6;
+    }
+  }
+  std::printf("a node entering the view, two rows in it, the prediction 0.6 - 1.0 pitch outwards: %d cases, found "
+              "%d (%d with all six cells), one pitch off %d\n", cases, found, six, wrong);
+  EXPECT_EQ(wrong, 0);
+  EXPECT_GE(found, cases / 2);
 }
 
 // Smeared over one to two cell pitches (10 ms exposures at 2.6 - 5.1 m/s), the cells of a column run into

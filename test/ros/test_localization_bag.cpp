@@ -247,8 +247,9 @@ TEST(LocalizationBag, PoseMatchesGroundTruth) {
     }
     EXPECT_GE(tf_ok, 0.95 * tf_frames) << "tf map -> vest missing at image stamps";
   }
-  std::printf("[ measured ] tf map -> vest at %d of %d image stamps after the first fix, worst error %.4f m\n", tf_ok,
-              tf_frames, tf_worst);
+  if (pnh.param("expect_trusted", true))
+    std::printf("[ measured ] tf map -> vest at %d of %d image stamps after the confirmed start, worst error %.4f m\n",
+                tf_ok, tf_frames, tf_worst);
   std::printf("[ measured ] %zu images, %zu detections, %zu fixes; position error mean %.4f m, max %.4f m; "
               "yaw error max %.3f deg\n",
               run.image_stamps_.size(), run.detections_.size(), run.poses_.size(),

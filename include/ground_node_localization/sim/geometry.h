@@ -82,6 +82,11 @@ struct CalibrationError {
 /// The calibration a user would have measured for `truth`: off by `error`.
 CameraIntrinsics perturbCalibration(const CameraIntrinsics& truth, const CalibrationError& error, std::uint64_t seed);
 
+/// The mount's calibration error the simulator's bags and the tracking benchmark use: ground-node.md's
+/// "off by about 5 mm and 0.3 degrees", read as the error's size (perturbPose).
+constexpr double kMountErrorM = 0.005;
+constexpr double kMountErrorRad = 0.3 * 3.14159265358979323846 / 180.0;
+
 /// A rigid mount known only approximately: `truth` moved by exactly `translation_m` in a random
 /// direction and rotated by exactly `rotation_rad` about a random axis.
 Pose perturbPose(const Pose& truth, double translation_m, double rotation_rad, std::uint64_t seed);

@@ -73,6 +73,38 @@ cv::Vec2d travelOverExposure(const sim::StillRequest& request, const sim::Still&
   return cv::Vec2d(travel.x, travel.y);
 }
 
+// A still cut by one image border (`side`: left, top, right, bottom) between the node's outer and middle
+// rows: at `fraction` of the way from the outer row's centres to the middle row's (negative: outside the
+// outer row). The cells' true centres in the cut image, the pitch, the direction into the image.
+struct CutView {
+  cv::Mat image;
+  std::array<cv::Point2d, 9> cells;
+  double pitch = 0.0;
+  cv::Point2d inwards;
+  bool along_x = false;  // the cut runs along y (left or right border)
+};
+
+CutView cutAt(const sim::Still& still, int side, double fraction) {
+  CutView view;
+  view.along_x = side % 2 == 0;
+  const double sign = side < 2 ? 1.0 : -1.0;  // towards the image's inside
+  std::vector<double> across;
+  for (const auto& c : still.truth.cell_centres) across.push_back(sign * (view.along_x ? c[0] : c[1]));
+  std::sort(across.begin(), across.end());
+  const double cut = sign * (across[2] + fraction * (across[3] - across[2]));
+  cv::Rect crop(0, 0, still.image.cols, still.image.rows);
+  if (side == 0) crop.x = static_cast<int>(std::ceil(cut)), crop.width -= crop.x;
+  if (side == 1) crop.y = static_cast<int>(std::ceil(cut)), crop.height -= crop.y;
+  if (side == 2) crop.width = static_cast<int>(std::floor(cut));
+  if (side == 3) crop.height = static_cast<int>(std::floor(cut));
+  view.image = still.image(crop).clone();
+  for (int k = 0; k < 9; ++k)
+    view.cells[k] = cv::Point2d(still.truth.cell_centres[k][0] - crop.x, still.truth.cell_centres[k][1] - crop.y);
+  view.pitch = 0.5 * cv::norm(view.cells[2] - view.cells[0]);
+  view.inwards = view.along_x ? cv::Point2d(sign, 0) : cv::Point2d(0, sign);
+  return view;
+}
+
 }  // namespace
 
 TEST(Pipeline, PoseErrorOnSharpViewsAt1To1_5m) {
@@ -239,30 +271,16 @@ TEST(GridFinder, VerificationReadsANodeCutByTheBorderFromTheStickersEdge) {
     ASSERT_TRUE(still.truth.whole);
     const CameraModel camera = cameraOf(still.calibrated);
     const cv::Vec2d blur_px = travelOverExposure(request, still, camera);
-    const int side = i % 4;  // the border that cuts: left, top, right, bottom
-    const bool along_x = side % 2 == 0;
-    const double sign = side < 2 ? 1.0 : -1.0;  // towards the image's inside
-    std::vector<double> across;
-    for (const auto& c : still.truth.cell_centres) across.push_back(sign * (along_x ? c[0] : c[1]));
-    std::sort(across.begin(), across.end());
-    // Three cells at the border: their centres 0.2 or 0.35 pitch inside (most of each cell in view, not
-    // counted so by a prediction a third of a pitch or more outwards), or halfway to the next cells.
-    const double f = (i / 4) % 3 == 0 ? -0.2 : (i / 4) % 3 == 1 ? -0.35 : 0.5;
-    const double cut = sign * (across[2] + f * (across[3] - across[2]));
-    cv::Rect crop(0, 0, still.image.cols, still.image.rows);
-    if (side == 0) crop.x = static_cast<int>(std::ceil(cut)), crop.width -= crop.x;
-    if (side == 1) crop.y = static_cast<int>(std::ceil(cut)), crop.height -= crop.y;
-    if (side == 2) crop.width = static_cast<int>(std::floor(cut));
-    if (side == 3) crop.height = static_cast<int>(std::floor(cut));
-    const cv::Mat image = still.image(crop).clone();
-    std::array<cv::Point2d, 9> t;
-    for (int k = 0; k < 9; ++k)
-      t[k] = cv::Point2d(still.truth.cell_centres[k][0] - crop.x, still.truth.cell_centres[k][1] - crop.y);
-    const double pitch = 0.5 * cv::norm(t[2] - t[0]);
-    const cv::Point2d inwards = along_x ? cv::Point2d(sign, 0) : cv::Point2d(0, sign);
+    // The border that cuts (left, top, right, bottom) past three cells: their centres 0.2 or 0.35 pitch
+    // inside (most of each cell in view, not counted so by a prediction a third of a pitch or more
+    // outwards), or halfway to the next cells.
+    const CutView view = cutAt(still, i % 4, (i / 4) % 3 == 0 ? -0.2 : (i / 4) % 3 == 1 ? -0.35 : 0.5);
+    const cv::Mat& image = view.image;
+    const std::array<cv::Point2d, 9>& t = view.cells;
+    const double pitch = view.pitch;
     for (double offset : {0.3, -0.3, -0.4, -0.5}) {
       std::array<cv::Point2d, 9> predicted;
-      for (int k = 0; k < 9; ++k) predicted[k] = t[k] + offset * pitch * inwards;
+      for (int k = 0; k < 9; ++k) predicted[k] = t[k] + offset * pitch * view.inwards;
       GridPrediction prediction = predictionAt(predicted, still.truth.code_px, pitch, 0.5, 1.6, 2.5);
       prediction.blur_px = blur_px;
       auto judge = [&](const NodeGrid& grid, int* found, int* wrong) {
@@ -303,26 +321,14 @@ TEST(GridFinder, VerificationFindsANodeEnteringTheViewWithThePredictionARowOff) 
     const sim::Still still = sim::renderStill(request);
     ASSERT_TRUE(still.truth.whole);
     const CameraModel camera = cameraOf(still.calibrated);
-    const int side = i % 4;  // the border that cuts: left, top, right, bottom
-    const bool along_x = side % 2 == 0;
-    const double sign = side < 2 ? 1.0 : -1.0;  // towards the image's inside
-    std::vector<double> across;
-    for (const auto& c : still.truth.cell_centres) across.push_back(sign * (along_x ? c[0] : c[1]));
-    std::sort(across.begin(), across.end());
-    const double cut = sign * 0.5 * (across[2] + across[3]);  // halfway between the outer and the middle row
-    cv::Rect crop(0, 0, still.image.cols, still.image.rows);
-    if (side == 0) crop.x = static_cast<int>(std::ceil(cut)), crop.width -= crop.x;
-    if (side == 1) crop.y = static_cast<int>(std::ceil(cut)), crop.height -= crop.y;
-    if (side == 2) crop.width = static_cast<int>(std::floor(cut));
-    if (side == 3) crop.height = static_cast<int>(std::floor(cut));
-    const cv::Mat image = still.image(crop).clone();
-    std::array<cv::Point2d, 9> t;
-    for (int k = 0; k < 9; ++k)
-      t[k] = cv::Point2d(still.truth.cell_centres[k][0] - crop.x, still.truth.cell_centres[k][1] - crop.y);
-    const double pitch = 0.5 * cv::norm(t[2] - t[0]);
-    const cv::Point2d inwards = along_x ? cv::Point2d(sign, 0) : cv::Point2d(0, sign);
+    // The border (left, top, right, bottom) halfway between the outer and the middle row.
+    const CutView view = cutAt(still, i % 4, 0.5);
+    const cv::Mat& image = view.image;
+    const std::array<cv::Point2d, 9>& t = view.cells;
+    const double pitch = view.pitch;
+    const cv::Point2d inwards = view.inwards;
     // Along the border too: the prediction is off in both directions.
-    const cv::Point2d along = along_x ? cv::Point2d(0, 1) : cv::Point2d(1, 0);
+    const cv::Point2d along = view.along_x ? cv::Point2d(0, 1) : cv::Point2d(1, 0);
     for (double offset : {-0.6, -0.8, -0.9, -1.0}) {
       std::array<cv::Point2d, 9> predicted;
       for (int k = 0; k < 9; ++k) predicted[k] = t[k] + offset * pitch * inwards + 0.15 * pitch * (i % 3 - 1) * along;

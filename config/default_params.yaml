@@ -126,7 +126,8 @@ pose_estimator:
   odometry_tilt_sigma: 0.003  # uncertainty of the odometry's roll and pitch, radians (node_detector tilt_sigma_rad says the same to the tracker); 0: no tilt prior [0.0, 0.2]
   tilt_prior_max_sigmas: 4.0  # a fix whose tilt differs from the odometry's by more than this many sigmas of both is refused (tilt_disagrees_with_odometry: a planar flip of a few cells, or an odometry frame that is not level) [1.0, 20.0]
   odometry_timeout: 0.2  # a frame waits at most this long (wall time since it arrived) for odometry at its stamp, then goes on without; odometry silent longer empties keep_out until a trusted fix, seconds [0.01, 5.0]
-  require_start_confirmation: true  # a start from one decoded node publishes no pose and no keep_out until a second node agrees with it (initialpose and start_node confirm at once); false trusts the first decoded node: no protection from a planted sticker at the start
+  require_start_confirmation: true  # a start from one decoded node gives no keep_out and no map -> odom until a second node agrees with it (initialpose and start_node confirm at once); false trusts the first decoded node: no protection from a planted sticker at the start
+  publish_unconfirmed_start: true  # the poses of a start not yet confirmed go out on ground_node/pose (keep_out stays empty, no tf): a wearer standing on one node has a pose; false: no pose until the start is confirmed
   max_odometry_speed: 4.0  # an odometry step faster than this is a reset (VO restart, relocation): keep_out empty until a trusted fix, metres per second [0.5, 100.0]
   max_odometry_yaw_rate_deg: 573.0  # an odometry turn faster than this is a reset, like max_odometry_speed, degrees per second [30.0, 5000.0]
   max_stamp_ahead: 0.5  # an image stamped further than this ahead of the ROS clock is refused (a camera clock running ahead), seconds [0.0, 60.0]

@@ -66,9 +66,11 @@ struct GridFinderParams {
 };
 
 /// What verification (GridFinder::verify) is seeded with: a node predicted by the tracker (node_tracker.h).
-/// Verification counts a cell as in view when its predicted centre lies this many code sides inside the
-/// image: the whole code, a tenth of it to spare.
-constexpr double kCellInViewMarginCodes = 0.6;
+/// Verification counts a cell as in view when its centre lies this many code sides inside the image: the
+/// whole code (as evaluate's truth counts a visible cell) and a twentieth to spare. 0.6 lost the frames
+/// whose border row lay within its tenth; 0.5 measured cells the border cuts (one tracked fix 8.8 cm off
+/// in NodeTracker.VerificationFindsThePredictedNodeNeverAWrongOne).
+constexpr double kCellInViewMarginCodes = 0.55;
 
 struct GridPrediction {
   std::array<cv::Point2f, 9> cells_px{};  ///< predicted cell centres, raw pixels, the node's cell order 0..8

@@ -107,7 +107,7 @@ struct PredictedNode {
   cv::Vec2d blur_px{0.0, 0.0};               ///< expected travel of the centre during the exposure, pixels
   double distance_m = 0.0;                   ///< optical centre to the node origin
   bool whole_in_view = false;                ///< all four corners inside the image (at the mean)
-  int cells_in_view = 0;                     ///< cells inside the image with 0.4 code to spare (at the mean)
+  int cells_in_view = 0;                     ///< cells inside the image with 0.35 code to spare (at the mean)
   int cells_reachable = 0;                   ///< ... within the search's reach (its radius, at most a pitch) of
                                              ///< the mean: a node entering the view whose prediction is a row off
   bool unambiguous = false;                  ///< no other map node's centre inside the window

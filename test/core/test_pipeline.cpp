@@ -301,7 +301,7 @@ TEST(GridFinder, VerificationReadsANodeCutByTheBorderFromTheStickersEdge) {
               cases, found_with, wrong_with, found_without, wrong_without);
   EXPECT_EQ(wrong_with, 0);
   EXPECT_EQ(wrong_without, 0);
-  // Measured: 96 of 96 with the tiebreak, 81 without (61 and 46 while verification counted the cells in
+  // Measured: 96 of 96 with the tiebreak, 83 without (61 and 46 while verification counted the cells in
   // view at the predicted place, not where the lattice fits: 5 needed).
   EXPECT_GE(found_with, cases / 2);
   EXPECT_GE(found_with, found_without + 8) << "if the lattice alone finds these, the test no longer tests the tiebreak";

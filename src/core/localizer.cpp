@@ -291,7 +291,7 @@ TrackState Localizer::trackState(double stamp_s) const {
   // An unconfirmed start is tracked like a trusted estimate (issue 13's validity rules: no reset, no
   // unconfirmed relocation, odometry fresh): its poses are published untrusted anyway, and a decoded
   // code still overrides the predicted node, so tracking names nothing the search would not.
-  if (state.reason == "start_unconfirmed" && unconfirmedStartPublished()) state.reason.clear();
+  if (unconfirmedStartPublished()) state.reason.clear();
   if (state.reason.empty() && !have_height_offset_) state.reason = "no_height";
   state.trusted = state.reason.empty();
   state.anchor_stamp_s = fusion_.lastFixStamp();
@@ -819,7 +819,7 @@ LocalizerResult Localizer::process(const LocalizerFrame& frame) {
   // A relocation nothing confirmed yet publishes no pose: a planted sticker would make it wrong. A start
   // does (publish_unconfirmed_start), untrusted: no keep-out and no tf until a second node confirms it.
   if (frame.have_odometry && out.reason.empty() && !untrusted_reason_.empty()) {
-    if (untrusted_reason_ == "start_unconfirmed" && unconfirmedStartPublished())
+    if (unconfirmedStartPublished())
       out.trusted = false;
     else
       out.reason = untrusted_reason_;

@@ -114,6 +114,15 @@ std::string TrackerParams::validate() const {
   return why.str();
 }
 
+namespace {
+// How far verification searches for a predicted node's grid: window_sigmas of its centre's largest
+// sigma, plus window_margin_px (raw pixels).
+double searchRadiusPx(const cv::Matx22d& centre_covariance, const TrackerParams& params) {
+  const cv::Matx22d& c = centre_covariance;
+  return params.window_sigmas * largestPositionSigma(c(0, 0), c(0, 1), c(1, 1)) + params.window_margin_px;
+}
+}  // namespace
+
 TrackPrediction predictNodes(const TrackState& state, double stamp_s, const Pose& base_in_odom,
                              const Pose* base_in_odom_before, double before_dt_s, const Pose& camera_in_base,
                              const CameraModel& camera, const NodeMap& map, const TrackerParams& params) {
@@ -244,9 +253,12 @@ TrackPrediction predictNodes(const TrackState& state, double stamp_s, const Pose
     pn.code_px = polygonSide(p.corners) * model.cell_size / model.sticker_size;
     // A fifth of a code looser than verification's own test: the prediction is a few pixels off at the border.
     const double cell_margin = (kCellInViewMarginCodes - 0.2) * pn.code_px;
-    for (const auto& c : p.cells)
-      pn.cells_in_view += c.x >= cell_margin && c.y >= cell_margin && c.x <= size.width - 1 - cell_margin &&
-                          c.y <= size.height - 1 - cell_margin;
+    auto cellsInside = [&](double m) {  // cells at least m pixels inside the image
+      return static_cast<int>(std::count_if(p.cells.begin(), p.cells.end(), [&](const cv::Point2d& c) {
+        return c.x >= m && c.y >= m && c.x <= size.width - 1 - m && c.y <= size.height - 1 - m;
+      }));
+    };
+    pn.cells_in_view = cellsInside(cell_margin);
     // Jacobians of the five points (corners, centre) in the prediction's parameters, finite differences:
     // the planar pose's 6 (x, y, yaw, height, tilt) or, for the last fix's node, the anchored camera's 12.
     pn.from_last_fix = raw.from_last_fix;
@@ -290,13 +302,8 @@ TrackPrediction predictNodes(const TrackState& state, double stamp_s, const Pose
     }
     pn.centre_covariance = jac[4] * node_sigma * jac[4].t();
     {  // as GridFinder::verify's search reaches: its radius, at most a pitch
-      const cv::Matx22d& cc = pn.centre_covariance;
-      const double radius = params.window_sigmas * largestPositionSigma(cc(0, 0), cc(0, 1), cc(1, 1)) +
-                            params.window_margin_px;
       const double pitch = 0.5 * (cv::norm(p.cells[4] - p.cells[3]) + cv::norm(p.cells[4] - p.cells[1]));
-      const double m = cell_margin - std::min(radius, pitch);
-      for (const auto& c : p.cells)
-        pn.cells_reachable += c.x >= m && c.y >= m && c.x <= size.width - 1 - m && c.y <= size.height - 1 - m;
+      pn.cells_reachable = cellsInside(cell_margin - std::min(searchRadiusPx(pn.centre_covariance, params), pitch));
     }
     const double clamp = 4.0 * (size.width + size.height);  // keeps an absurd window representable
     lo_u = std::max(lo_u, -clamp), lo_v = std::max(lo_v, -clamp), hi_u = std::min(hi_u, clamp), hi_v = std::min(hi_v, clamp);
@@ -416,7 +423,7 @@ GridPrediction gridPredictionOf(const PredictedNode& node, const TrackerParams& 
   out.code_px = node.code_px;
   const cv::Matx22d& c = node.centre_covariance;
   out.centre_sigma_px = largestPositionSigma(c(0, 0), c(0, 1), c(1, 1));
-  out.search_radius_px = params.window_sigmas * out.centre_sigma_px + params.window_margin_px;
+  out.search_radius_px = searchRadiusPx(c, params);
   out.blur_px = node.blur_px;
   out.min_cells = params.min_cells;
   return out;

@@ -66,11 +66,17 @@ struct GridFinderParams {
 };
 
 /// What verification (GridFinder::verify) is seeded with: a node predicted by the tracker (node_tracker.h).
-/// Verification counts a cell as in view when its centre lies this many code sides inside the image: the
-/// whole code (as evaluate's truth counts a visible cell) and a twentieth to spare. 0.6 lost the frames
-/// whose border row lay within its tenth; 0.5 measured cells the border cuts (one tracked fix 8.8 cm off
-/// in NodeTracker.VerificationFindsThePredictedNodeNeverAWrongOne).
+/// Verification scores the cells whose predicted centre lies this many code sides inside the image: the
+/// whole code and a twentieth to spare (0.6 lost the frames whose border row lay within its tenth; 0.5
+/// scored cells the border cuts: one tracked fix 8.8 cm off in
+/// NodeTracker.VerificationFindsThePredictedNodeNeverAWrongOne).
 constexpr double kCellInViewMarginCodes = 0.55;
+/// Which cells it measures is decided where the lattice fits: each cell whose centre lies this many code
+/// sides inside the image there is refined, and counts only when the code around its refined centre lies
+/// whole in the image. Lenient, because the fitted place of a cell next to the border leans outwards (up to
+/// a quarter code measured on the standing walk, whose node sat in that band for seconds); a code the border
+/// cuts has its refined centre in the part left in view, less than half a code inside, and is refused.
+constexpr double kCellCandidateMarginCodes = 0.25;
 
 struct GridPrediction {
   std::array<cv::Point2f, 9> cells_px{};  ///< predicted cell centres, raw pixels, the node's cell order 0..8

@@ -710,15 +710,30 @@ NodeGrid GridFinder::verify(const cv::Mat& image, const GridPrediction& predicti
       shifts.push_back({dx, dy, cellScore(dx, dy) + gapScore(dx, dy)});
       if (shifts.back().score > best.score) best = shifts.back();
     }
+  // The cells worth measuring where the lattice fits: a cell may lie a few pixels further in than the
+  // shift says (the response of a cell at the border leans outwards), so the test is lenient here; a
+  // measured cell counts only when its refined code lies whole in the image (below).
+  const double candidate_margin = kCellCandidateMarginCodes * prediction.code_px;
+  std::array<bool, 9> candidate{};
+  auto countCandidates = [&](const Shift& at) {
+    int count = 0;
+    for (int k = 0; k < 9; ++k) {
+      candidate[k] = inView(toRaw(q[k].x + at.dx, q[k].y + at.dy), candidate_margin);
+      count += candidate[k];
+    }
+    return count;
+  };
   if (border_band) {  // the cells in view where the search put the lattice
     visible_count = 0;
     for (int k = 0; k < 9; ++k) {
       visible[k] = inView(toRaw(q[k].x + best.dx, q[k].y + best.dy), margin);
       visible_count += visible[k];
     }
-    if (visible_count < min_cells)
-      return fail(FailureReason::kNodeAtBorder, std::to_string(visible_count) + " of the 9 cells are in view where "
+    const int candidate_count = countCandidates(best);
+    if (candidate_count < min_cells)
+      return fail(FailureReason::kNodeAtBorder, std::to_string(candidate_count) + " of the 9 cells are in view where "
                                                     "the lattice fits best, " + std::to_string(min_cells) + " needed");
+    if (visible_count == 0) visible = candidate, visible_count = candidate_count;
     buildPoints(visible, visible_count);
   }
   auto cellResponses = [&](int dx, int dy) {
@@ -817,6 +832,7 @@ NodeGrid GridFinder::verify(const cv::Mat& image, const GridPrediction& predicti
   }
 
   // Each cell: the strongest response near its shifted place.
+  countCandidates(best);
   const int local = std::max(1, static_cast<int>(std::lround(0.2 * pitch_work)));
   std::array<double, 9> cell_response{};
   std::array<cv::Point2d, 9> lattice;
@@ -825,7 +841,7 @@ NodeGrid GridFinder::verify(const cv::Mat& image, const GridPrediction& predicti
     const cv::Point2d centre(q[k].x + best.dx, q[k].y + best.dy);
     cv::Point2d at = centre;
     double strongest = -1e9;
-    if (visible[k]) {
+    if (candidate[k]) {
       for (int dy = -local; dy <= local; ++dy)
         for (int dx = -local; dx <= local; ++dx) {
           const double r = sample(centre.x + dx, centre.y + dy);
@@ -845,15 +861,30 @@ NodeGrid GridFinder::verify(const cv::Mat& image, const GridPrediction& predicti
   const double cell_threshold = std::max(0.15, 0.4 * median);
   const std::array<cv::Point2d, 9> before_refinement = lattice;
   refineCentres(image, &lattice);
+  // A code the border cuts has its refined centre in the part left in view, less than half a code from
+  // the border: its four corners, placed around the refined centre along the lattice, leave the image
+  // (evaluate's truth counts a cell as visible by the same corners).
+  cv::Point2d x_axis, y_axis;
+  latticeAxes(lattice, &x_axis, &y_axis);
+  const double code_per_pitch = model_.cell_size / model_.cell_pitch;
+  const cv::Point2d half_diagonal_a = 0.5 * code_per_pitch * (x_axis + y_axis);
+  const cv::Point2d half_diagonal_b = 0.5 * code_per_pitch * (x_axis - y_axis);
+  auto codeInImage = [&](const cv::Point2d& centre) {
+    for (const cv::Point2d& corner : {centre + half_diagonal_a, centre - half_diagonal_a, centre + half_diagonal_b,
+                                      centre - half_diagonal_b})
+      if (corner.x < -0.5 || corner.y < -0.5 || corner.x > image.cols - 0.5 || corner.y > image.rows - 0.5)
+        return false;
+    return true;
+  };
   int found = 0;
   for (int k = 0; k < 9; ++k) {
-    result.cell_found[k] = visible[k] && cell_response[k] >= cell_threshold &&
-                           cv::norm(lattice[k] - before_refinement[k]) <= 0.35 * pitch_raw;
+    result.cell_found[k] = candidate[k] && cell_response[k] >= cell_threshold &&
+                           cv::norm(lattice[k] - before_refinement[k]) <= 0.35 * pitch_raw && codeInImage(lattice[k]);
     if (!result.cell_found[k]) lattice[k] = before_refinement[k];  // predicted (shifted): not a measurement
     found += result.cell_found[k];
   }
   if (found < min_cells)
-    return fail(visible_count < 9 ? FailureReason::kNodeAtBorder : FailureReason::kNoGrid,
+    return fail(std::count(candidate.begin(), candidate.end(), true) < 9 || visible_count < 9 ? FailureReason::kNodeAtBorder : FailureReason::kNoGrid,
                 std::to_string(found) + " cells verified, " + std::to_string(min_cells) + " needed");
   for (int k = 0; k < 9; ++k) {
     result.lattice_px[k] = cv::Point2f(lattice[k]);

@@ -250,24 +250,16 @@ int runTrackingBenchmark(const TrackingBenchmarkOptions& options) {
         initialised = true;
       }
       // Truth: a node wholly in view (and, with occluders, all nine codes visible), else one with at
-      // least five codes in view (visible).
+      // least five codes visible: whole in the image (its four corners, as evaluate counts them) and not
+      // covered by an occluder.
       const sim::NodeInView* whole = nullptr;
       bool partial = false;
-      std::map<long long, int> visible;  // with occluders: cells the occluders leave visible, per node
-      if (options.occluders)
-        for (const sim::NodeCells& c : renderer.cellsInView(path, occluders))
-          visible[c.id] = __builtin_popcount(c.visible_mask);
+      std::map<long long, int> visible;  // cells visible, per node
+      for (const sim::NodeCells& c : renderer.cellsInView(path, occluders))
+        visible[c.id] = __builtin_popcount(c.visible_mask);
       for (const auto& n : frame.nodes) {
-        int cells = 0;
-        if (options.occluders) {
-          const auto v = visible.find(n.id);
-          cells = v == visible.end() ? 0 : v->second;
-        } else {
-          for (const auto& c : n.cell_centres)
-            cells += c[0] >= kCellInViewMarginCodes * n.code_px && c[1] >= kCellInViewMarginCodes * n.code_px &&
-                     c[0] <= optics.width - 1 - kCellInViewMarginCodes * n.code_px &&
-                     c[1] <= optics.height - 1 - kCellInViewMarginCodes * n.code_px;
-        }
+        const auto v = visible.find(n.id);
+        const int cells = v == visible.end() ? 0 : v->second;
         if (n.whole && !whole && (!options.occluders || cells == 9)) whole = &n;
         partial = partial || (!n.whole && cells >= 5) || (n.whole && cells >= 5 && cells < 9);
       }

@@ -86,6 +86,7 @@ pose_estimator:
   # --- orientation
   corner_std_ratio: 0.6  # corner orientation when the lowest corner std-dev is below this fraction of the second lowest [0.0, 1.0]
   corner_window: 0.6  # side of the sampled corner window, fraction of the cell size [0.2, 1.0]
+  solid_cell_ratio: 0.75  # a tracked node's verified grid is refused as a pitch off when a cell other than 0 is the darkest and the next darkest has less than this share of its darkness below the paper (0: never) [0.0, 1.0]
   # --- pose
   flip_error_ratio: 1.5  # the IPPE solution with the lower RMS wins outright above this RMS ratio; else the floor-normal prior [1.0, 100.0]
   use_normal_prior: true  # resolve the planar flip with the mount's floor-normal prior

@@ -39,6 +39,9 @@ struct PoseEstimatorParams {
   double corner_std_ratio = 0.6;     ///< [0, 1] corner orientation when the lowest corner std-dev is below
                                      ///< this fraction of the second lowest
   double corner_window = 0.6;        ///< [0.2, 1] side of the sampled corner window, fraction of the cell size
+  double solid_cell_ratio = 0.75;    ///< [0, 1] a verified (labelled) grid is refused as a pitch off when a cell
+                                     ///< other than 0 is the darkest and the next darkest has less than this
+                                     ///< share of its darkness below the paper (0: never)
   // --- pose
   double flip_error_ratio = 1.5;     ///< [1, 100] the IPPE solution with the lower RMS wins outright when the
                                      ///< other's RMS is this many times larger; else the normal prior decides

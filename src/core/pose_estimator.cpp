@@ -202,6 +202,48 @@ TiltHeldFit fitWithTiltHeld(const std::vector<cv::Point3d>& object_points, const
   return out;
 }
 
+// The measured cell of a labelled lattice that is clearly the darkest, when it is not cell 0 (the solid
+// orientation square), else -1. Darkness is the paper's grey (the median of the midpoints between
+// measured neighbours) minus the cell's mean grey over kSolidCellWindow of the code: a code is about half
+// dark, blurred or not. "Clearly": the next darkest measured cell has less than `ratio` of its darkness
+// (0: never). Measured on the 60 s walks and the test bags (3305 tracked fixes with the solid cell
+// measured): the darkest code has 0.63 of the solid's darkness (median; 0.71 at the 99th percentile); of
+// two codes the lighter has at least 0.79 of the darker's wherever cell 0 was not measured; the lattices
+// a pitch off in fusion_bag_partial gave 0.57 - 0.59.
+constexpr double kSolidCellWindow = 0.9;
+int misplacedSolidCell(const cv::Mat& image, const Lattice& lattice, const std::array<bool, 9>& found,
+                       const cv::Point2d& x_axis, const cv::Point2d& y_axis, const NodeModel& model, double ratio) {
+  if (!(ratio > 0)) return -1;
+  std::vector<double> gaps;
+  auto greyAt = [&](const cv::Point2d& p) {
+    const int x = static_cast<int>(std::lround(p.x)), y = static_cast<int>(std::lround(p.y));
+    if (x >= 0 && y >= 0 && x < image.cols && y < image.rows) gaps.push_back(image.at<unsigned char>(y, x));
+  };
+  for (int cell = 0; cell < 9; ++cell) {
+    if (!found[cell]) continue;
+    if (cell % 3 < 2 && found[cell + 1]) greyAt(0.5 * (lattice[cell] + lattice[cell + 1]));
+    if (cell / 3 < 2 && found[cell + 3]) greyAt(0.5 * (lattice[cell] + lattice[cell + 3]));
+  }
+  if (gaps.empty()) return -1;
+  std::nth_element(gaps.begin(), gaps.begin() + gaps.size() / 2, gaps.end());
+  const double paper = gaps[gaps.size() / 2];
+  const double half = 0.5 * kSolidCellWindow * model.cell_size / model.cell_pitch;
+  int darkest = -1;
+  double most = -1e9, next = -1e9;
+  for (int cell = 0; cell < 9; ++cell) {
+    if (!found[cell]) continue;
+    double sum = 0;
+    int n = 0;
+    visitCell(image, lattice[cell], x_axis, y_axis, half, [&](int, int, unsigned char v) { sum += v, ++n; });
+    if (n == 0) continue;
+    const double darkness = paper - sum / n;
+    if (darkness > most) next = most, most = darkness, darkest = cell;
+    else if (darkness > next) next = darkness;
+  }
+  if (darkest <= 0 || !(most > 0) || next >= ratio * most) return -1;
+  return darkest;
+}
+
 }  // namespace
 
 const char* orientationName(OrientationSource source) {
@@ -226,6 +268,7 @@ std::string PoseEstimatorParams::validate() const {
         "in [1, 8]");
   check(corner_std_ratio >= 0 && corner_std_ratio <= 1, "corner_std_ratio", corner_std_ratio, "in [0, 1]");
   check(corner_window >= 0.2 && corner_window <= 1, "corner_window", corner_window, "in [0.2, 1]");
+  check(solid_cell_ratio >= 0 && solid_cell_ratio <= 1, "solid_cell_ratio", solid_cell_ratio, "in [0, 1]");
   check(flip_error_ratio >= 1 && flip_error_ratio <= 100, "flip_error_ratio", flip_error_ratio, "in [1, 100]");
   check(cv::norm(floor_normal_in_camera) > 1e-6, "floor_normal_in_camera", cv::norm(floor_normal_in_camera),
         "a non-zero vector");
@@ -354,20 +397,22 @@ PoseResult PoseEstimator::estimate(const cv::Mat& image, const CameraModel& came
   // still orient the grid (a misread does not turn the finder L), the id then stays unknown.
   if (node_id >= 0 && static_cast<int>(result.accepted_codes.size()) < params_.min_codes_to_identify) node_id = -1;
 
-  // Corner standard deviations (raw image, grid-aligned windows inside the cells).
-  const int corner_cells[4] = {0, 2, 6, 8};  // lattice order
-  std::array<double, 4> corner_std{};
+  // Standard deviations of the grey inside the cells (raw image, grid-aligned windows): the solid cell 0
+  // is the one without texture.
   const double corner_half = 0.5 * params_.corner_window * model_.cell_size / model_.cell_pitch;
-  for (int i = 0; i < 4; ++i) {
+  auto cellStd = [&](int cell) {
     double s = 0, s2 = 0;
     int n = 0;
-    visitCell(image, lattice[corner_cells[i]], x_axis, y_axis, corner_half, [&](int, int, unsigned char v) {
+    visitCell(image, lattice[cell], x_axis, y_axis, corner_half, [&](int, int, unsigned char v) {
       s += v;
       s2 += static_cast<double>(v) * v;
       ++n;
     });
-    corner_std[i] = n > 1 ? std::sqrt(std::max(0.0, (s2 - s * s / n) / (n - 1))) : 0.0;
-  }
+    return n > 1 ? std::sqrt(std::max(0.0, (s2 - s * s / n) / (n - 1))) : 0.0;
+  };
+  const int corner_cells[4] = {0, 2, 6, 8};  // lattice order
+  std::array<double, 4> corner_std{};
+  for (int i = 0; i < 4; ++i) corner_std[i] = cellStd(corner_cells[i]);
   // The labeling that puts lattice corner i into cell 0.
   auto labelForCorner = [&](int i) {
     for (int kk = 0; kk < 4; ++kk)
@@ -383,7 +428,17 @@ PoseResult PoseEstimator::estimate(const cv::Mat& image, const CameraModel& came
     result.oriented_by = OrientationSource::kCode;
     result.candidate_margin = static_cast<float>(code_votes.begin()->second + 1);
   } else if (grid.labelled) {
-    // Verified against a prediction: the lattice order is the node's own cell order.
+    // Verified against a prediction: the lattice order is the node's own cell order. A lattice a pitch
+    // off fits a node whose border row is cut or covered about as well (it takes the floor past the
+    // sticker for a row of cells), and the prediction's window holds both. The solid cell 0 tells: the
+    // darkest cell by its mean grey (a code is about half dark, in blur too), so when a measured cell
+    // other than 0 is clearly the darkest, the lattice is off by that cell's offset.
+    const int solid = misplacedSolidCell(image, lattice, grid.cell_found, x_axis, y_axis, model_, params_.solid_cell_ratio);
+    if (solid > 0)
+      return fail(FailureReason::kNoGrid,
+                  "the verified lattice is a pitch off: its cell " + std::to_string(solid) +
+                      ", not cell 0, is the solid orientation square (solid_cell_ratio)",
+                  "orientation");
     chosen_k = 0;
     result.oriented_by = OrientationSource::kPrediction;
     result.candidate_margin = 1.0f;

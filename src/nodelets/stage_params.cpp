@@ -66,6 +66,7 @@ PoseEstimatorParams toParams(const PoseEstimatorConfig& c) {
   p.normal_prior_min_difference_rad = c.normal_prior_min_difference_rad;
   p.corner_std_ratio = c.corner_std_ratio;
   p.corner_window = c.corner_window;
+  p.solid_cell_ratio = c.solid_cell_ratio;
   p.flip_error_ratio = c.flip_error_ratio;
   p.use_normal_prior = c.use_normal_prior;
   p.max_rms_px = c.max_rms_px;

@@ -582,6 +582,20 @@ TEST(Pipeline, LabelledGridDropsItsWorstCell) {
   const PoseResult clean = estimator.estimate(still.image, camera, grid, nullptr);
   ASSERT_TRUE(clean.fix);
   nearestCandidate(clean, still.truth.camera_in_node, &clean_error);
+  // A labelled grid is in the node's own cell order (cell 0 the solid square); the search's lattice is in one
+  // of the four turns of it, so put each point at the index of the true cell it lies on.
+  NodeGrid searched_grid = grid;
+  for (int k = 0; k < 9; ++k) {
+    int nearest = 0;
+    for (int c = 1; c < 9; ++c) {
+      const auto gap = [&](int cell) {
+        return cv::norm(cv::Vec2d(searched_grid.lattice_px[k].x, searched_grid.lattice_px[k].y) -
+                        still.truth.cell_centres[cell]);
+      };
+      if (gap(c) < gap(nearest)) nearest = c;
+    }
+    grid.lattice_px[nearest] = searched_grid.lattice_px[k];
+  }
   grid.lattice_px[5] += cv::Point2f(12.0f, -5.0f);
   const PoseResult searched = estimator.estimate(still.image, camera, grid, nullptr);
   EXPECT_FALSE(searched.fix);
@@ -629,6 +643,70 @@ TEST(Pipeline, LabelledGridDropsItsWorstCell) {
               1000 * clean_error);
   EXPECT_LT(dropped_error, clean_error + 0.003);
   EXPECT_LT(dropped_error, kept_error);
+}
+
+// A labelled grid a pitch off: the lattice's cell 1 or 3 (or 4) on the true cell 0, its outer row or column
+// on the paper margin and the floor past the sticker, as verification may place it on a node whose far row
+// is cut or covered. The solid cell in a cell other than 0 refuses it (solid_cell_ratio); the true
+// labelling passes, with cell 0 measured or not (covered). Near, far, oblique and smeared views.
+TEST(Pipeline, LabelledGridAPitchOffIsRefusedByTheSolidCell) {
+  PoseEstimatorParams off_params;
+  off_params.solid_cell_ratio = 0.0;
+  int views = 0, refused = 0, right_accepted = 0, covered_accepted = 0, accepted_without_check = 0;
+  for (int i = 0; i < 24; ++i) {
+    const double distance = 0.9 + 0.05 * (i % 12);
+    sim::StillRequest request = viewRequest(distance, (i * 37 + 5) * kDeg, 4100 + i, i % 3 == 0 ? 35.0 : 50.0);
+    if (i % 4 == 1) request.linear_velocity = {0.6, 0.3, 0.0};  // smeared over a few pixels
+    const sim::Still still = sim::renderStill(request);
+    if (!still.truth.whole) continue;
+    ++views;
+    const NodeMap map = mapWith(request);
+    const CameraModel camera = cameraOf(still.calibrated);
+    PoseEstimator estimator(map.model(), &map, PoseEstimatorParams());
+    PoseEstimator unchecked(map.model(), &map, off_params);
+    auto truthAt = [&](int row, int col) {  // a true cell centre, extrapolated a pitch beyond the node
+      const auto& t = still.truth.cell_centres;
+      const int r = std::clamp(row, 0, 2), c = std::clamp(col, 0, 2);
+      cv::Vec2d p = t[3 * r + c];
+      if (row < 0) p += t[c] - t[3 + c];
+      if (col < 0) p += t[3 * r] - t[3 * r + 1];
+      return cv::Point2f(static_cast<float>(p[0]), static_cast<float>(p[1]));
+    };
+    NodeGrid grid;
+    grid.found = grid.labelled = true;
+    grid.min_cells = 5;
+    grid.code_px = still.truth.code_px;
+    for (int k = 0; k < 9; ++k) grid.lattice_px[k] = truthAt(k / 3, k % 3);
+    const PoseResult right = estimator.estimate(still.image, camera, grid, nullptr);
+    right_accepted += right.fix;
+    EXPECT_TRUE(right.fix) << "view " << i << ": " << right.detail;
+    grid.cell_found[0] = false;  // cell 0 under a shoe: no evidence either way
+    const PoseResult covered = estimator.estimate(still.image, camera, grid, nullptr);
+    covered_accepted += covered.fix;
+    EXPECT_TRUE(covered.fix) << "view " << i << ": " << covered.detail;
+    const int shifts[3][2] = {{1, 0}, {0, 1}, {1, 1}};  // rows, columns: the solid cell lands in 3, 1, 4
+    for (const auto& shift : shifts) {
+      for (int k = 0; k < 9; ++k) {
+        const int r = k / 3 - shift[0], c = k % 3 - shift[1];
+        grid.lattice_px[k] = truthAt(r, c);
+        grid.cell_found[k] = r >= 0 && c >= 0;  // the cells on true cells; the rest lie off the codes
+      }
+      const PoseResult off = estimator.estimate(still.image, camera, grid, nullptr);
+      refused += !off.fix;
+      EXPECT_FALSE(off.fix) << "view " << i << ", a pitch off by " << shift[0] << " row(s), " << shift[1]
+                            << " column(s)";
+      if (!off.fix) {
+        EXPECT_EQ(off.reason, FailureReason::kNoGrid);
+      }
+      accepted_without_check += unchecked.estimate(still.image, camera, grid, nullptr).fix;
+    }
+    grid.cell_found.fill(true);
+  }
+  std::printf("[ measured ] %d views: true labelling accepted %d, with cell 0 covered %d; a pitch off refused %d of "
+              "%d (accepted %d of them with solid_cell_ratio 0)\n",
+              views, right_accepted, covered_accepted, refused, 3 * views, accepted_without_check);
+  EXPECT_GE(views, 16);
+  EXPECT_GT(accepted_without_check, 0) << "the check must be what refuses them";
 }
 
 TEST(Pipeline, CraftedMisreadsAreRefused) {

@@ -91,6 +91,7 @@ TEST(StageParams, PoseEstimatorDefaultsAgree) {
   EXPECT_SAME_DEFAULT(normal_prior_min_difference_rad);
   EXPECT_SAME_DEFAULT(corner_std_ratio);
   EXPECT_SAME_DEFAULT(corner_window);
+  EXPECT_SAME_DEFAULT(solid_cell_ratio);
   EXPECT_SAME_DEFAULT(flip_error_ratio);
   EXPECT_SAME_DEFAULT(use_normal_prior);
   EXPECT_SAME_DEFAULT(max_rms_px);

@@ -10,12 +10,16 @@ import rostest
 
 
 class BadNodeMap(unittest.TestCase):
+    launches = 0
+
     def launch(self, text, launch_file="node_map.launch", extra=()):
         path = os.path.join(tempfile.mkdtemp(), "bad_nodes.yaml")
         with open(path, "w") as f:
             f.write(text)
-        # A launch of its own under this test's master, in a namespace of its own.
-        env = dict(os.environ, ROS_NAMESPACE="bad_map_%d" % os.getpid())
+        # A launch of its own under this test's master, in a namespace of its own: the master keeps the
+        # parameters an earlier launch loaded.
+        BadNodeMap.launches += 1
+        env = dict(os.environ, ROS_NAMESPACE="bad_map_%d_%d" % (os.getpid(), BadNodeMap.launches))
         proc = subprocess.run(
             ["roslaunch", "--wait", "ground_node_localization", launch_file, "node_map:=" + path, "manager:="]
             + list(extra),
@@ -41,6 +45,18 @@ class BadNodeMap(unittest.TestCase):
                              ["params:=" + params, "markers:=false"])
         self.assertIn("decimation = 99", out)
         self.assertIn("REQUIRED process", out)
+
+    def test_out_of_range_tracker_and_fusion_parameters_stop_the_pipeline(self):
+        # The tracker's (NodeDetector) and the fusion's (PoseEstimator) parameters live in the same configs but
+        # are other core structs: they are checked at start-up as well, by name, not only refused by the core.
+        for text, expected in (("node_detector:\n  exposure_s: 0.5\n", "exposure_s = 0.5: must be in [0, 0.1]"),
+                               ("pose_estimator:\n  tilt_prior_max_sigmas: 1000.0\n",
+                                "tilt_prior_max_sigmas = 1000")):
+            params = self.params_file(text)
+            _, out = self.launch("frame_id: map\nnodes:\n  - {id: 1, x: 0, y: 0, yaw: 0}\n", "localization.launch",
+                                 ["params:=" + params, "markers:=false"])
+            self.assertIn(expected, out)
+            self.assertIn("REQUIRED process", out)
 
     def params_file(self, text):
         path = os.path.join(tempfile.mkdtemp(), "site_params.yaml")

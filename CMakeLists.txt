@@ -347,8 +347,9 @@ if(CATKIN_ENABLE_TESTING)
       set(extra_args min_nees:=0.2)
     endif()
     if(scenario STREQUAL "partial")
-      # Fixes on frames with 5 to 8 cells of a node visible: goal 0.8 (issue 13), measured 0.29 - 0.43 (4 - 6 / 14)
-      # live: half of them are one far, oblique node under a pallet edge whose verification is on a knife edge.
+      # Fixes on frames with 5 to 8 cells of a node visible: goal 0.8 (issue 13), measured 0.36 (5 / 14) live: half
+      # of them are one far, oblique node under a pallet edge, verified a pitch off (3 cm fixes) until the solid
+      # cell check (solid_cell_ratio) refused that lattice; 10 / 14 before it.
       # A partial node's fix turns the heading more than a whole one's (fewer cells): after a gap map -> odom
       # corrects by up to 12 cm at the next fix (measured).
       set(extra_args min_partial_fix_fraction:=0.2 max_correction_step_m:=0.15)

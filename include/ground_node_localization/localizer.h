@@ -79,10 +79,10 @@ struct LocalizerParams {
                                          ///< of the camera from a shift of it
   double odometry_tilt_sigma_rad = 0.003;  ///< [0, 0.2] uncertainty of that roll and pitch (node_detector's
                                          ///< tilt_sigma_rad says the same to the tracker); 0: no prior
-  double tilt_prior_max_sigmas = 6.0;    ///< [1, 20] a fix whose tilt differs from the odometry's by more than this
+  double tilt_prior_max_sigmas = 4.0;    ///< [1, 20] a fix whose tilt differs from the odometry's by more than this
                                          ///< many sigmas of both is refused (tilt_disagrees_with_odometry): a
-                                         ///< planar flip of a few cells, or an odometry frame that is not level.
-                                         ///< A lattice under 15 - 40 px of smear tilts by 4 - 6 (4 refused them)
+                                         ///< planar flip of a few cells, a lattice a pitch off, or an odometry
+                                         ///< frame that is not level (README: Known limits, the tilt gate)
   double height_filter_gain = 0.2;       ///< [0, 1] low-pass gain of the map -> odom height offset (map z of the
                                          ///< odom origin) per accepted fix; the first fix sets it
 

@@ -831,8 +831,8 @@ NodeGrid GridFinder::verify(const cv::Mat& image, const GridPrediction& predicti
     }
   }
 
-  // Each cell: the strongest response near its shifted place.
-  countCandidates(best);
+  // Each cell: the strongest response near its shifted place (the best shift may have changed since).
+  const int candidate_count = countCandidates(best);
   const int local = std::max(1, static_cast<int>(std::lround(0.2 * pitch_work)));
   std::array<double, 9> cell_response{};
   std::array<cv::Point2d, 9> lattice;
@@ -884,7 +884,7 @@ NodeGrid GridFinder::verify(const cv::Mat& image, const GridPrediction& predicti
     found += result.cell_found[k];
   }
   if (found < min_cells)
-    return fail(std::count(candidate.begin(), candidate.end(), true) < 9 || visible_count < 9 ? FailureReason::kNodeAtBorder : FailureReason::kNoGrid,
+    return fail(candidate_count < 9 || visible_count < 9 ? FailureReason::kNodeAtBorder : FailureReason::kNoGrid,
                 std::to_string(found) + " cells verified, " + std::to_string(min_cells) + " needed");
   for (int k = 0; k < 9; ++k) {
     result.lattice_px[k] = cv::Point2f(lattice[k]);

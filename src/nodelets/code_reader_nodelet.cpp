@@ -100,11 +100,7 @@ void CodeReaderNodelet::onInit() {
   pending_enabled_ = config.enabled;
   pending_decode_without_grid_ = config.decode_without_grid;
   accepted_config_ = config;
-  const std::string grid_invalid = pending_grid_params_.validate();
-  if (!grid_invalid.empty()) {
-    NODELET_FATAL("Parameter out of range: %s (see cfg/CodeReader.cfg)", grid_invalid.c_str());
-    throw std::runtime_error("invalid parameter: " + grid_invalid);
-  }
+  requireValid(pending_grid_params_.validate(), getName(), "cfg/CodeReader.cfg");
   reconfigure_server_.reset(new dynamic_reconfigure::Server<Config>(config_mutex_, pnh));
   reconfigure_server_->setCallback(
       boost::bind(&CodeReaderNodelet::onReconfigure, this, boost::placeholders::_1, boost::placeholders::_2));

@@ -154,11 +154,7 @@ void NodeDetectorNodelet::onInit() {
   pending_params_ = toParams(accepted_config_);
   pending_tracker_params_ = trackerParams(accepted_config_);
   // The tracker's parameters come from the same config; startupConfig checked only NodeDetectorParams.
-  const std::string tracker_invalid = pending_tracker_params_.validate();
-  if (!tracker_invalid.empty()) {
-    NODELET_FATAL("Parameter out of range: %s (see cfg/NodeDetector.cfg)", tracker_invalid.c_str());
-    throw std::runtime_error("invalid parameter: " + tracker_invalid);
-  }
+  requireValid(pending_tracker_params_.validate(), getName(), "cfg/NodeDetector.cfg");
   pending_max_track_misses_ = accepted_config_.max_track_misses;
   reconfigure_server_.reset(new dynamic_reconfigure::Server<Config>(config_mutex_, pnh));
   reconfigure_server_->setCallback(

@@ -26,16 +26,20 @@ void checkParamsFileParam(const ros::NodeHandle& private_nh, const std::string& 
 /// The .cfg defaults overridden by the parameter server (the params YAML), validated by the core
 /// before a reconfigure server could clamp them silently; logs FATAL and throws when out of range
 /// or when the parameter file itself does not validate (checkParamsFileParam).
+/// Logs FATAL and throws when `invalid` (a core struct's validate()) is not empty: the start-up check
+/// of a core struct beyond the one startupConfig checks (the tracker's, the fusion's, the grid's).
+inline void requireValid(const std::string& invalid, const std::string& nodelet_name, const char* cfg_file) {
+  if (invalid.empty()) return;
+  ROS_FATAL("[%s] Parameter out of range: %s (see %s)", nodelet_name.c_str(), invalid.c_str(), cfg_file);
+  throw std::runtime_error("invalid parameter: " + invalid);
+}
+
 template <class Config>
 Config startupConfig(const ros::NodeHandle& private_nh, const std::string& nodelet_name, const char* cfg_file) {
   checkParamsFileParam(private_nh, nodelet_name);
   Config config = Config::__getDefault__();
   config.__fromServer__(private_nh);
-  const std::string invalid = toParams(config).validate();
-  if (!invalid.empty()) {
-    ROS_FATAL("[%s] Parameter out of range: %s (see %s)", nodelet_name.c_str(), invalid.c_str(), cfg_file);
-    throw std::runtime_error("invalid parameter: " + invalid);
-  }
+  requireValid(toParams(config).validate(), nodelet_name, cfg_file);
   return config;
 }
 

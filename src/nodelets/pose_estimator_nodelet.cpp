@@ -211,11 +211,7 @@ void PoseEstimatorNodelet::onInit() {
     if (localizer_params.start_yaw_known) localizer_params.start_yaw_rad = start_yaw_deg * M_PI / 180.0;
   }
   // The fusion's parameters come from the same config; startupConfig checked only PoseEstimatorParams.
-  const std::string localizer_invalid = localizer_params.validate();
-  if (!localizer_invalid.empty()) {
-    NODELET_FATAL("Parameter out of range: %s (see cfg/PoseEstimator.cfg)", localizer_invalid.c_str());
-    throw std::runtime_error("invalid parameter: " + localizer_invalid);
-  }
+  requireValid(localizer_params.validate(), getName(), "cfg/PoseEstimator.cfg");
   pending_localizer_params_ = localizer_params;
   accepted_config_ = config;
   pending_odometry_timeout_s_ = config.odometry_timeout;

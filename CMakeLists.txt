@@ -62,6 +62,7 @@ add_library(${PROJECT_NAME}_core
   src/core/camera_model.cpp
   src/core/code_reader.cpp
   src/core/datamatrix_encoder.cpp
+  src/core/exposure_estimator.cpp
   src/core/grid_blur_fit.cpp
   src/core/grid_finder.cpp
   src/core/localizer.cpp
@@ -220,6 +221,8 @@ if(CATKIN_ENABLE_TESTING)
   target_link_libraries(${PROJECT_NAME}_test_odometry_wait_queue ${PROJECT_NAME}_core gtest_main pthread)
   gnl_add_gtest(test_pose_covariance test/core/test_pose_covariance.cpp)
   target_link_libraries(${PROJECT_NAME}_test_pose_covariance ${PROJECT_NAME}_core gtest_main)
+  gnl_add_gtest(test_exposure_estimator test/core/test_exposure_estimator.cpp)
+  target_link_libraries(${PROJECT_NAME}_test_exposure_estimator ${PROJECT_NAME}_core gtest_main)
 
   gnl_add_gtest(test_ros_conversions test/ros/test_ros_conversions.cpp src/nodelets/ros_conversions.cpp)
   add_dependencies(${PROJECT_NAME}_test_ros_conversions ${PROJECT_NAME}_generate_messages_cpp)

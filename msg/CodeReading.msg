@@ -17,6 +17,8 @@ uint8 grid_min_cells                   # labelled: the fewest cells a pose may c
 float32[] grid_peaks_px                # u v pairs: correlation peaks (annotation)
 bool grid_by_blur_model                # placed by the smeared-sticker fit (GridFinder::fitBlurred), not cell by cell
 float32 grid_pixel_sigma_px            # > 0: each cell's image error, raw pixels (that fit's cells share one placement)
+float32 grid_smear_factor              # grid_by_blur_model: the fitted smear's length over region.blur_px's (the
+                                       # exposure the smear shows is region.exposure_s times this); 0 otherwise
 geometry_msgs/Pose grid_prior_node_in_camera  # grid_by_blur_model: the predicted pose whose tilt the fix keeps
 float32 grid_prior_tilt_sigma_rad      # its roll and pitch sigma (0: none)
 bool attempted                         # false: skipped (see skipped_because)

@@ -23,6 +23,8 @@ float64 mount_rotation_sigma      # radians
 float64 vo_scale_error            # the fusion's drift model (PoseEstimator's parameters)
 float64 vo_heading_rw_deg_per_sqrt_s
 float64 max_fix_age               # seconds
+float64 measured_exposure_s       # the camera's exposure as the smeared-sticker fits measured it, seconds (0: none
+                                  # yet); NodeDetector's blur vectors use it when learn_exposure
 float64 projection_max_distance   # metres
 float64 odometry_timeout          # seconds: how long NodeDetector waits for the odometry at an image stamp
 uint32 track_misses               # consecutive tracked frames without a fix (NodeDetector searches after max_track_misses)

@@ -78,6 +78,9 @@ constexpr double kCellInViewMarginCodes = 0.55;
 /// cuts has its refined centre in the part left in view, less than half a code inside, and is refused.
 constexpr double kCellCandidateMarginCodes = 0.25;
 
+/// fitBlurred searches the smear's length from 0.5 to this many times the predicted one.
+constexpr double kBlurFitMaxSmearFactor = 2.5;
+
 struct GridPrediction {
   std::array<cv::Point2f, 9> cells_px{};  ///< predicted cell centres, raw pixels, the node's cell order 0..8
   std::array<cv::Point2f, 4> corners_px{};  ///< predicted sticker corners, raw pixels, node frame (-,-) (+,-) (+,+) (-,+)
@@ -113,8 +116,13 @@ class GridFinder {
   /// and the grey levels by Gauss-Newton); the cells follow
   /// from the corrected placement. Labelled, by_blur_model, pixel_sigma_px set. Thread-safe (const).
   NodeGrid fitBlurred(const cv::Mat& image, const GridPrediction& prediction) const;
-  /// Whether the prediction's smear (at least blur_fit_min_pitches) calls for fitBlurred before the lattice.
-  bool blurCallsForModel(const GridPrediction& prediction) const;
+  /// Whether the prediction's smear, times `smear_factor`, reaches blur_fit_min_pitches (and not past the
+  /// longest smear fitted): with 1, whether fitBlurred runs before the lattice; with a larger factor,
+  /// whether a smear that much longer than predicted would call for it.
+  bool blurCallsForModel(const GridPrediction& prediction, double smear_factor = 1.0) const;
+  /// Whether a fitted grid's own smear (smear_factor times the predicted) calls for the smeared-sticker
+  /// model: a fit tried after the lattice failed counts only then.
+  bool fittedSmearCallsForModel(const GridPrediction& prediction, const NodeGrid& grid) const;
 
   const GridFinderParams& params() const { return params_; }
 

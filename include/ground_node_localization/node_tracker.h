@@ -42,6 +42,8 @@ struct TrackerParams {
   double max_window_fraction = 0.35; ///< [0.001, 1] a window larger than this fraction of the frame: no
                                      ///< prediction (the search costs less than a huge window)
   double exposure_s = 0.004;         ///< [0, 0.1] exposure time, for the expected motion-blur vector
+  bool learn_exposure = true;        ///< [bool] once a smeared sticker was fitted, the exposure its smear
+                                     ///< measured (TrackState::measured_exposure_s) replaces exposure_s
   double code_px_tolerance = 0.25;   ///< [0.05, 1] the grid search tries code sides within this fraction of
                                      ///< the predicted one
   bool search_on_miss = true;        ///< [bool] search the whole frame when verification finds no grid
@@ -73,6 +75,8 @@ struct TrackState {
   double anchor_odom_z_m = 0.0;      ///< the base's odom z at the anchor (the height change since scales the
                                      ///< odometry's error)
   OdometryFusionParams fusion;       ///< the drift model the prediction grows with
+  double measured_exposure_s = 0.0;  ///< the exposure the smeared-sticker fits measured (ExposureEstimator);
+                                     ///< 0: none yet
 
   // The last fix's camera. The node that fix measured is predicted from it and the odometry's full 3-D
   // motion since, not from the fused planar pose: what the fix and the prediction share (that node's
@@ -126,6 +130,7 @@ struct TrackPrediction {
   int target = -1;                    ///< index into nodes: the nearest node wholly in view, else the nearest
                                       ///< with at least min_cells cells in view
   double window_fraction = 0.0;       ///< the target window's area over the frame's
+  double exposure_s = 0.0;            ///< the exposure the blur vectors assume (blurExposureS)
   const PredictedNode* targetNode() const { return target >= 0 ? &nodes[static_cast<std::size_t>(target)] : nullptr; }
 };
 
@@ -135,6 +140,10 @@ struct TrackPrediction {
 TrackPrediction predictNodes(const TrackState& state, double stamp_s, const Pose& base_in_odom,
                              const Pose* base_in_odom_before, double before_dt_s, const Pose& camera_in_base,
                              const CameraModel& camera, const NodeMap& map, const TrackerParams& params);
+
+/// The exposure a prediction's blur vectors assume: the measured one when learn_exposure and one was
+/// measured, else exposure_s.
+double blurExposureS(const TrackState& state, const TrackerParams& params);
 
 /// Several nodes in view: the indices (into prediction.nodes) of the other nodes to verify beside the
 /// target and solve with it, nearest first, at most max_joint_nodes - 1: each unambiguous, with at
@@ -154,5 +163,17 @@ GridPrediction gridPredictionOf(const PredictedNode& node, const TrackerParams& 
 /// predicted centre (Mahalanobis, with window_margin_px as a floor on the spread). `distance_sigmas`: how far.
 bool gridMatchesPrediction(const NodeGrid& grid, const PredictedNode& node, const TrackerParams& params,
                            double* distance_sigmas = nullptr);
+
+/// A tracked frame's grid for the predicted node `gate` (`prediction` = gridPredictionOf(gate)):
+/// - the smeared-sticker fit first, when the predicted smear calls for it;
+/// - the lattice (GridFinder::verify) when it does not or the fit fails;
+/// - the fit once more when the lattice fails and a smear up to kBlurFitMaxSmearFactor times the
+///   predicted would call for it (an exposure longer than assumed); counted only when its own fitted
+///   smear calls for the model.
+/// A grid counts only where the prediction puts the node (gridMatchesPrediction); otherwise found is
+/// false with reason and detail. `distance_sigmas` (optional): the last grid's distance from the prediction.
+NodeGrid verifyPredictedNode(const GridFinder& finder, const cv::Mat& image, const GridPrediction& prediction,
+                             const PredictedNode& gate, const TrackerParams& params, const CameraModel& camera,
+                             double* distance_sigmas = nullptr);
 
 }  // namespace ground_node_localization

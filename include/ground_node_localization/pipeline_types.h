@@ -103,6 +103,9 @@ struct NodeGrid {
   int min_cells = 9;
   /// Placed by the smeared-sticker fit (GridFinder::fitBlurred), not measured cell by cell.
   bool by_blur_model = false;
+  /// fitBlurred: the fitted smear's length over the predicted one (the prediction assumed an exposure;
+  /// this factor times it is the exposure the smear shows, ExposureEstimator). 0 otherwise.
+  double smear_factor = 0.0;
   /// > 0: the image error of each cell, raw pixels, when the residuals cannot tell it (the cells of
   /// fitBlurred lie on one placement); PoseEstimator's covariance assumes at least this.
   double pixel_sigma_px = 0.0;

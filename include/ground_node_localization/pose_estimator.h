@@ -77,6 +77,7 @@ struct GridDebug {
   std::vector<cv::Point2f> peaks_px;  ///< correlation peak centroids, raw pixels
   bool by_find_circles_grid = false;  ///< false: the lattice fallback found it
   bool by_blur_model = false;         ///< placed by the smeared-sticker fit (GridFinder::fitBlurred)
+  double smear_factor = 0.0;          ///< that fit's smear over the predicted one (NodeGrid::smear_factor)
   double code_px = 0.0;               ///< code side hypothesis that found the grid, raw pixels
   std::array<float, 4> corner_std{};  ///< intensity std-dev of corner cells 0, 2, 6, 8 (in the chosen order)
 };

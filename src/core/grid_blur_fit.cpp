@@ -21,8 +21,9 @@ namespace {
 constexpr double kMaxSmearPitches = 5.0;     // longer smears are not fitted
 // The smear's length is searched over these factors of the predicted one: the predicted vector is the
 // odometry's motion times exposure_s, which a camera's auto-exposure (or a default) can get wrong.
-constexpr double kSmearFactors[] = {0.5, 0.75, 1.0, 1.5, 2.0, 2.5};
-constexpr double kMaxSmearFactor = 2.5;
+constexpr double kSmearFactors[] = {0.5, 0.75, 1.0, 1.5, 2.0, kBlurFitMaxSmearFactor};
+constexpr double kMaxSmearFactor = kBlurFitMaxSmearFactor;
+constexpr int kSmearFactorCount = sizeof(kSmearFactors) / sizeof(kSmearFactors[0]);
 constexpr int kMaxWorkPixels = 250 * 250;    // the fit's region at work scale, at most
 
 // The sticker's albedo at node-plane point (x, y) metres: 1 white paper, 0 the solid cell 0, 0.5 a
@@ -64,15 +65,43 @@ cv::Mat lineKernel(double length, const cv::Point2d& direction) {
 
 }  // namespace
 
-bool GridFinder::blurCallsForModel(const GridPrediction& prediction) const {
+namespace {
+
+double predictedPitchPx(const GridPrediction& prediction) {
+  return 0.5 * (cv::norm(prediction.cells_px[3] - prediction.cells_px[5]) +
+                cv::norm(prediction.cells_px[1] - prediction.cells_px[7])) / 2.0;
+}
+
+// The peak of the correlation over the discrete smear factors, refined by the parabola through the best
+// and its two neighbours (the factors are unevenly spaced); the best factor itself at either end.
+double refinedSmearFactor(const double (&correlation)[kSmearFactorCount]) {
+  int best = 0;
+  for (int k = 1; k < kSmearFactorCount; ++k)
+    if (correlation[k] > correlation[best]) best = k;
+  if (best == 0 || best == kSmearFactorCount - 1) return kSmearFactors[best];
+  const double x0 = kSmearFactors[best - 1], x1 = kSmearFactors[best], x2 = kSmearFactors[best + 1];
+  const double y0 = correlation[best - 1], y1 = correlation[best], y2 = correlation[best + 1];
+  const double d0 = (y1 - y0) / (x1 - x0), d1 = (y2 - y1) / (x2 - x1);
+  const double curvature = (d1 - d0) / (x2 - x0);  // half the second derivative
+  if (!(curvature < 0) || !std::isfinite(curvature)) return x1;
+  const double vertex = 0.5 * (x0 + x1) - d0 / (2.0 * curvature);
+  return std::min(std::max(vertex, x0), x2);
+}
+
+}  // namespace
+
+bool GridFinder::blurCallsForModel(const GridPrediction& prediction, double smear_factor) const {
   if (params_.blur_fit_min_pitches <= 0) return false;
   const double min_pitches = params_.blur_fit_min_pitches;
-  const double pitch_raw = 0.5 * (cv::norm(prediction.cells_px[3] - prediction.cells_px[5]) +
-                                  cv::norm(prediction.cells_px[1] - prediction.cells_px[7])) / 2.0;
+  const double pitch_raw = predictedPitchPx(prediction);
   const double blur = cv::norm(prediction.blur_px);
   // Past a few pitches of smear (a sticker is 3.3 pitches wide) the picture is a grey streak: no fit.
-  return std::isfinite(blur) && std::isfinite(pitch_raw) && pitch_raw > 0 &&
-         blur >= min_pitches * pitch_raw && blur <= kMaxSmearPitches * pitch_raw;
+  return std::isfinite(blur) && std::isfinite(pitch_raw) && pitch_raw > 0 && std::isfinite(smear_factor) &&
+         smear_factor * blur >= min_pitches * pitch_raw && blur <= kMaxSmearPitches * pitch_raw;
+}
+
+bool GridFinder::fittedSmearCallsForModel(const GridPrediction& prediction, const NodeGrid& grid) const {
+  return grid.found && grid.by_blur_model && grid.smear_factor > 0 && blurCallsForModel(prediction, grid.smear_factor);
 }
 
 NodeGrid GridFinder::fitBlurred(const cv::Mat& image, const GridPrediction& prediction) const {
@@ -227,8 +256,11 @@ NodeGrid GridFinder::fitBlurredUnchecked(const cv::Mat& image, const GridPredict
   render(cv::Matx33d::eye(), &sharp_albedo, &sharp_floor, true, cv::Rect(0, 0, work.cols, work.rows));
   const double radius_work = radius_raw * scale;
   double best = -2.0, best_factor = 1.0;
+  double best_by_factor[kSmearFactorCount];
   cv::Point2d shift(0, 0);
-  for (double factor : kSmearFactors) {
+  for (int f = 0; f < kSmearFactorCount; ++f) {
+    const double factor = kSmearFactors[f];
+    best_by_factor[f] = -2.0;
     const double length = factor * blur_work;
     cv::Mat smear = length >= 0.5 ? lineKernel(length, direction) : cv::Mat();
     cv::Mat picture;
@@ -245,6 +277,7 @@ NodeGrid GridFinder::fitBlurredUnchecked(const cv::Mat& image, const GridPredict
         const double dx = x - footprint_work.x, dy = y - footprint_work.y;
         if (dx * dx + dy * dy > radius_work * radius_work) continue;
         const float c = correlation.at<float>(y, x);
+        if (std::isfinite(c) && c > best_by_factor[f]) best_by_factor[f] = c;
         if (std::isfinite(c) && c > best) best = c, shift = cv::Point2d(dx, dy), best_factor = factor, kernel = smear;
       }
   }
@@ -364,6 +397,7 @@ NodeGrid GridFinder::fitBlurredUnchecked(const cv::Mat& image, const GridPredict
   result.code_px = prediction.code_px;
   result.min_cells = min_cells;
   result.by_blur_model = true;
+  result.smear_factor = refinedSmearFactor(best_by_factor);
   result.prior_node_in_camera = prediction.node_in_camera;
   result.prior_tilt_sigma_rad = prediction.tilt_sigma_rad;
   result.found = true;

@@ -150,6 +150,8 @@ TrackPrediction predictNodes(const TrackState& state, double stamp_s, const Pose
   OdometryFusion fusion(state.fusion);
   fusion.setPose(state.anchor_stamp_s, state.anchor_base_in_map, state.anchor_covariance, state.anchor_base_in_odom);
   const Pose2D motion = state.anchor_base_in_odom.inverse().compose(odom);
+  const double exposure_s = blurExposureS(state, params);
+  out.exposure_s = exposure_s;
   out.wearer = fusion.predict(stamp_s, odom, std::hypot(motion.x, motion.y));
   if (!out.wearer.valid) {
     out.reason = "fix_too_old";
@@ -325,7 +327,7 @@ TrackPrediction predictNodes(const TrackState& state, double stamp_s, const Pose
     pn.tilt_sigma_rad = std::hypot(params.tilt_sigma_rad, state.mount_rotation_sigma_rad);
     if (have_before) {
       const Projection b = projectNode(*raw.node, map.floorHeight(), model, node_camera * camera_motion_back, camera);
-      if (b.in_front) pn.blur_px = cv::Vec2d(p.centre.x - b.centre.x, p.centre.y - b.centre.y) * (params.exposure_s / before_dt_s);
+      if (b.in_front) pn.blur_px = cv::Vec2d(p.centre.x - b.centre.x, p.centre.y - b.centre.y) * (exposure_s / before_dt_s);
     }
     out.nodes.push_back(pn);
   }
@@ -429,6 +431,11 @@ GridPrediction gridPredictionOf(const PredictedNode& node, const TrackerParams& 
   return out;
 }
 
+double blurExposureS(const TrackState& state, const TrackerParams& params) {
+  const double measured = state.measured_exposure_s;
+  return params.learn_exposure && std::isfinite(measured) && measured > 0 ? measured : params.exposure_s;
+}
+
 bool gridMatchesPrediction(const NodeGrid& grid, const PredictedNode& node, const TrackerParams& params,
                            double* distance_sigmas) {
   if (!grid.found) return false;
@@ -441,6 +448,54 @@ bool gridMatchesPrediction(const NodeGrid& grid, const PredictedNode& node, cons
   const double m = std::sqrt(std::max(0.0, m2));
   if (distance_sigmas) *distance_sigmas = m;
   return std::isfinite(m) && m <= params.window_sigmas;
+}
+
+NodeGrid verifyPredictedNode(const GridFinder& finder, const cv::Mat& image, const GridPrediction& prediction,
+                             const PredictedNode& gate, const TrackerParams& params, const CameraModel& camera,
+                             double* distance_sigmas) {
+  double sigmas = 0.0;
+  std::string notes;  // why the smeared-sticker fits failed
+  StageTimes times;
+  // One try: the grid when it is the predicted node; else false, with a note why for a fit (`what`).
+  auto accepted = [&](NodeGrid* grid, const char* what) {
+    times.insert(times.end(), grid->times.begin(), grid->times.end());
+    if (grid->found && gridMatchesPrediction(*grid, gate, params, &sigmas)) return true;
+    if (what)  // a fit's detail begins with "blur model: "
+      notes += std::string("; ") + what +
+               (grid->found ? "blur model " + std::to_string(sigmas) + " sigma off the prediction" : grid->detail);
+    return false;
+  };
+  auto done = [&](NodeGrid grid) {
+    grid.times = times;
+    if (distance_sigmas) *distance_sigmas = sigmas;
+    return grid;
+  };
+  const bool model_first = finder.blurCallsForModel(prediction);
+  if (model_first) {
+    // Smeared over most of a pitch, the cells run into bands: the whole smeared sticker is fitted first
+    // (a lattice found in the bands can sit a fraction of a pitch off along the travel).
+    NodeGrid fitted = finder.fitBlurred(image, prediction);
+    if (accepted(&fitted, "")) return done(fitted);
+  }
+  NodeGrid lattice = finder.verify(image, prediction, camera);
+  if (accepted(&lattice, nullptr)) return done(lattice);
+  if (!model_first && finder.blurCallsForModel(prediction, kBlurFitMaxSmearFactor)) {
+    // The smear may be longer than predicted (the exposure assumed too short): the fit measures its length.
+    NodeGrid fitted = finder.fitBlurred(image, prediction);
+    if (fitted.found && !finder.fittedSmearCallsForModel(prediction, fitted)) {
+      fitted.found = false;
+      fitted.detail = "blur model: its smear (" + std::to_string(fitted.smear_factor) + " x the predicted) is too short for it";
+    }
+    if (accepted(&fitted, "after the lattice, ")) return done(fitted);
+  }
+  // The lattice's answer stands, with the notes of every try.
+  if (lattice.found) {
+    lattice.found = false;
+    lattice.reason = FailureReason::kNoGrid;
+    lattice.detail = "the verified grid lies " + std::to_string(sigmas) + " sigma off the prediction";
+  }
+  lattice.detail += notes;
+  return done(lattice);
 }
 
 }  // namespace ground_node_localization

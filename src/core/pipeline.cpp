@@ -148,34 +148,12 @@ PipelineResult Pipeline::process(const cv::Mat& input, const TrackPrediction* pr
     result.detection.roi = roiFromPrediction(*frame, target, node_map_.model(), params_.detector, params_.tracker);
     result.times.push_back({"predict_roi", lap.lapMs()});
     const GridPrediction grid_prediction = gridPredictionOf(target, params_.tracker);
-    double distance_sigmas = 0.0;
-    std::string blur_note;
-    if (grid_finder_.blurCallsForModel(grid_prediction)) {
-      // Smeared over most of a pitch, the cells run into bands: the whole smeared sticker is fitted
-      // first (a lattice found in the bands can sit a fraction of a pitch off along the travel).
-      grid = grid_finder_.fitBlurred(*frame, grid_prediction);
-      tracked = grid.found && gridMatchesPrediction(grid, target, params_.tracker, &distance_sigmas);
-      result.times.push_back({"verify_blurred", lap.lapMs()});
-      if (!tracked)
-        blur_note = "; " + (grid.found ? "blur model " + std::to_string(distance_sigmas) + " sigma off the prediction"
-                                       : grid.detail);
-    }
-    if (!tracked) {
-      grid = grid_finder_.verify(*frame, grid_prediction, working_camera_);
-      tracked = grid.found && gridMatchesPrediction(grid, target, params_.tracker, &distance_sigmas);
-      result.times.push_back({"verify", lap.lapMs()});
-      grid.detail += blur_note;
-    }
-    if (!tracked) {
-      result.tracking_reason = "verification_failed: " +
-                               (grid.found ? "the grid lies " + std::to_string(distance_sigmas) + " sigma off the prediction"
-                                           : std::string(reasonName(grid.reason)) + " (" + grid.detail + ")");
-      if (grid.found) {
-        grid.found = false;
-        grid.reason = FailureReason::kNoGrid;
-        grid.detail = "the verified grid is not where the prediction puts the node";
-      }
-    }
+    grid = verifyPredictedNode(grid_finder_, *frame, grid_prediction, target, params_.tracker, working_camera_);
+    tracked = grid.found;
+    result.times.insert(result.times.end(), grid.times.begin(), grid.times.end());
+    lap.lapMs();  // verification timed its own stages (above)
+    if (!tracked)
+      result.tracking_reason = "verification_failed: " + std::string(reasonName(grid.reason)) + " (" + grid.detail + ")";
   }
   if (tracked) {
     result.found_by = FoundBy::kTracking;

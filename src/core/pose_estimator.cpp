@@ -313,6 +313,7 @@ PoseResult PoseEstimator::estimate(const cv::Mat& image, const CameraModel& came
   result.grid.peaks_px = grid.peaks_px;
   result.grid.by_find_circles_grid = grid.by_find_circles_grid;
   result.grid.by_blur_model = grid.by_blur_model;
+  result.grid.smear_factor = grid.smear_factor;
   result.grid.code_px = grid.code_px;
   if (!grid.found) {
     result.reason = grid.reason;

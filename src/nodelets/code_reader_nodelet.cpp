@@ -204,29 +204,7 @@ void CodeReaderNodelet::frame(const sensor_msgs::ImageConstPtr& image, const Nod
     TrackerParams gate_params;
     NodeGrid grid;
     if (predictionFromMsg(*region, &prediction, &gate, &gate_params)) {
-      double distance_sigmas = 0.0;
-      std::string blur_note;
-      if (grid_finder_->blurCallsForModel(prediction)) {
-        // Smeared over most of a pitch: the whole smeared sticker first, the lattice when it fails.
-        grid = grid_finder_->fitBlurred(mono8, prediction);
-        if (grid.found && !gridMatchesPrediction(grid, gate, gate_params, &distance_sigmas)) {
-          grid.found = false;
-          blur_note = "; blur model " + std::to_string(distance_sigmas) + " sigma off the prediction";
-        } else if (!grid.found) {
-          blur_note = "; " + grid.detail;
-        }
-      }
-      if (!grid.found) {
-        const StageTimes blur_times = grid.times;
-        grid = grid_finder_->verify(mono8, prediction, *camera);
-        grid.times.insert(grid.times.begin(), blur_times.begin(), blur_times.end());
-        if (grid.found && !gridMatchesPrediction(grid, gate, gate_params, &distance_sigmas)) {
-          grid.found = false;
-          grid.reason = FailureReason::kNoGrid;
-          grid.detail = "the verified grid lies " + std::to_string(distance_sigmas) + " sigma off the prediction";
-        }
-        grid.detail += blur_note;
-      }
+      grid = verifyPredictedNode(*grid_finder_, mono8, prediction, gate, gate_params, *camera);
     } else if (region->found_by == NodeRegion::FOUND_BY_TRACKING) {
       grid.reason = FailureReason::kNoGrid;
       grid.detail = "the region's prediction is not usable (a field is not finite)";

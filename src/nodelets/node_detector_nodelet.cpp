@@ -464,6 +464,7 @@ void NodeDetectorNodelet::image(const sensor_msgs::ImageConstPtr& image, const S
   region->predicted_node_id = -1;
   if (tracked) {
     fillPredictionMsg(*prediction.targetNode(), tracker_params_, region.get());
+    region->exposure_s = static_cast<float>(prediction.exposure_s);
     fillJointPredictionsMsg(prediction, jointNodeIndices(prediction, mono8.size(), tracker_params_), tracker_params_,
                             region.get());
   } else {

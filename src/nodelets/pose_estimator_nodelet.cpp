@@ -40,6 +40,7 @@
 #include "ground_node_localization/NodeDetection.h"
 #include "ground_node_localization/PoseEstimatorConfig.h"
 #include "ground_node_localization/TrackingState.h"
+#include "ground_node_localization/exposure_estimator.h"
 #include "ground_node_localization/localizer.h"
 #include "ground_node_localization/odometry_wait_queue.h"
 #include "ground_node_localization/pipeline.h"
@@ -146,6 +147,7 @@ class PoseEstimatorNodelet : public nodelet::Nodelet {
   std::mutex publication_mutex_;
   std::mutex state_mutex_;
   std::unique_ptr<Localizer> localizer_;
+  ExposureEstimator exposure_;  // under state_mutex_: the exposure the smeared-sticker fits measured
   ros::Timer tf_timer_;
 
   message_filters::Subscriber<sensor_msgs::Image> image_sub_;
@@ -299,6 +301,7 @@ void PoseEstimatorNodelet::resetState(const std::string& why) {
   });
   std::lock_guard<std::mutex> lock(state_mutex_);
   localizer_->reset();
+  exposure_.reset();
 }
 
 bool PoseEstimatorNodelet::lookup(const std::string& target, const std::string& source, const ros::Time& stamp,
@@ -541,6 +544,19 @@ void PoseEstimatorNodelet::frame(const sensor_msgs::ImageConstPtr& image, const 
   detection.stage_names.insert(detection.stage_names.end(), codes->stage_names.begin(), codes->stage_names.end());
   detection.stage_ms.insert(detection.stage_ms.end(), codes->stage_ms.begin(), codes->stage_ms.end());
   for (const Code& c : codes->codes) (c.accepted ? detection.payloads : detection.rejected_payloads).push_back(c.payload);
+  // A tracked frame's smeared sticker, fitted: its smear measures the exposure (NodeDetector's
+  // learn_exposure predicts the next frames' blur with it).
+  if (codes->grid_found && codes->grid_by_blur_model && codes->region.found_by == NodeRegion::FOUND_BY_TRACKING) {
+    double measured_s = 0.0;
+    {
+      std::lock_guard<std::mutex> lock(state_mutex_);
+      exposure_.observe(codes->region.exposure_s, codes->grid_smear_factor);
+      measured_s = exposure_.exposureS();
+    }
+    char text[64];
+    std::snprintf(text, sizeof(text), "%.2f", measured_s * 1e3);
+    diagnostics_.set("exposure measured by the smear (ms)", text);
+  }
 
   // Every frame goes through the queue, so that detections leave in stamp order.
   auto enqueue = [&](const std::string& reason) {
@@ -682,7 +698,9 @@ void PoseEstimatorNodelet::finishJob(Job& job, bool have_odometry, const Pose& b
     tracking->header.frame_id = map_frame_;
     {
       std::lock_guard<std::mutex> lock(state_mutex_);
-      fillTrackingStateMsg(localizer_->trackState(detection.header.stamp.toSec()), tracking.get());
+      TrackState state = localizer_->trackState(detection.header.stamp.toSec());
+      state.measured_exposure_s = exposure_.exposureS();
+      fillTrackingStateMsg(state, tracking.get());
     }
     if (tf_mode_ != TfMode::kMapToOdom) {  // the prediction carries the estimate with the odometry
       tracking->trusted = false;

@@ -577,6 +577,7 @@ void fillTrackingStateMsg(const TrackState& state, TrackingState* msg) {
   msg->vo_scale_error = state.fusion.vo_scale_error;
   msg->vo_heading_rw_deg_per_sqrt_s = state.fusion.vo_heading_rw_deg_per_sqrt_s;
   msg->max_fix_age = state.fusion.max_fix_age_s;
+  msg->measured_exposure_s = state.measured_exposure_s;
   msg->projection_max_distance = state.fusion.projection_max_distance_m;
   msg->camera_anchor = state.camera_anchor;
   msg->camera_anchor_node_id = state.camera_anchor_node_id;
@@ -590,7 +591,8 @@ void fillTrackingStateMsg(const TrackState& state, TrackingState* msg) {
 
 bool trackStateFromMsg(const TrackingState& msg, TrackState* state, std::string* error) {
   std::vector<double> values = {msg.anchor_stamp, msg.odom_origin_z, msg.anchor_odom_z, msg.vo_scale_error,
-                                msg.vo_heading_rw_deg_per_sqrt_s, msg.max_fix_age, msg.projection_max_distance};
+                                msg.vo_heading_rw_deg_per_sqrt_s, msg.max_fix_age, msg.projection_max_distance,
+                                msg.measured_exposure_s};
   values.insert(values.end(), msg.anchor_base_in_map.begin(), msg.anchor_base_in_map.end());
   values.insert(values.end(), msg.anchor_covariance.begin(), msg.anchor_covariance.end());
   values.insert(values.end(), msg.anchor_base_in_odom.begin(), msg.anchor_base_in_odom.end());
@@ -611,6 +613,7 @@ bool trackStateFromMsg(const TrackingState& msg, TrackState* state, std::string*
   state->fusion.vo_scale_error = msg.vo_scale_error;
   state->fusion.vo_heading_rw_deg_per_sqrt_s = msg.vo_heading_rw_deg_per_sqrt_s;
   state->fusion.max_fix_age_s = msg.max_fix_age;
+  state->measured_exposure_s = std::max(0.0, msg.measured_exposure_s);  // negative: none
   state->fusion.projection_max_distance_m = msg.projection_max_distance;
   state->mount_position_sigma_m = msg.mount_position_sigma;
   state->mount_rotation_sigma_rad = msg.mount_rotation_sigma;
@@ -695,6 +698,7 @@ void fillGridMsg(const NodeGrid& grid, CodeReading* msg) {
   }
   msg->grid_by_blur_model = grid.by_blur_model;
   msg->grid_pixel_sigma_px = static_cast<float>(grid.pixel_sigma_px);
+  msg->grid_smear_factor = static_cast<float>(grid.smear_factor);
   msg->grid_prior_node_in_camera = toPoseMsg(grid.prior_node_in_camera);
   msg->grid_prior_tilt_sigma_rad = static_cast<float>(grid.prior_tilt_sigma_rad);
   appendTimes(grid.times, &msg->stage_names, &msg->stage_ms);
@@ -718,6 +722,7 @@ NodeGrid gridFromMsg(const CodeReading& msg) {
     grid.peaks_px.emplace_back(msg.grid_peaks_px[i], msg.grid_peaks_px[i + 1]);
   grid.by_blur_model = msg.grid_labelled && msg.grid_by_blur_model;
   grid.pixel_sigma_px = std::isfinite(msg.grid_pixel_sigma_px) ? std::max(0.0f, msg.grid_pixel_sigma_px) : 0.0;
+  grid.smear_factor = grid.by_blur_model && std::isfinite(msg.grid_smear_factor) ? std::max(0.0f, msg.grid_smear_factor) : 0.0;
   // A smeared grid's tilt only from a finite pose with a unit quaternion; otherwise none (a free PnP).
   const geometry_msgs::Pose& pose = msg.grid_prior_node_in_camera;
   const double q_norm = std::sqrt(pose.orientation.x * pose.orientation.x + pose.orientation.y * pose.orientation.y +

@@ -33,6 +33,7 @@ TrackerParams trackerParams(const NodeDetectorConfig& c) {
   p.window_margin_px = c.window_margin_px;
   p.max_window_fraction = c.max_window_fraction;
   p.exposure_s = c.exposure_s;
+  p.learn_exposure = c.learn_exposure;
   p.code_px_tolerance = c.code_px_tolerance;
   p.min_cells = c.min_cells;
   p.max_footprint_m = c.max_footprint_m;

@@ -10,6 +10,7 @@
 #include <opencv2/core.hpp>
 #include <opencv2/imgcodecs.hpp>
 
+#include "ground_node_localization/exposure_estimator.h"
 #include "ground_node_localization/localizer.h"
 #include "ground_node_localization/node_tracker.h"
 #include "ground_node_localization/pipeline.h"
@@ -204,8 +205,10 @@ int runTrackingBenchmark(const TrackingBenchmarkOptions& options) {
     PipelineParams params[3];
     std::unique_ptr<Pipeline> pipelines[3];
     std::unique_ptr<Localizer> localizers[3];
+    ExposureEstimator exposures[3];  // as PoseEstimator measures it from the smeared stickers fitted
     for (int v = 0; v < 3; ++v) {
-      params[v].tracker.exposure_s = exposure_s;
+      params[v].tracker.exposure_s = options.assumed_exposure_s > 0 ? options.assumed_exposure_s : exposure_s;
+      if (options.learn_exposure >= 0) params[v].tracker.learn_exposure = options.learn_exposure == 1;
       params[v].tracker.search_on_miss = variants[v] == Variant::kCombined;
       if (options.edge_weight >= 0) params[v].grid.edge_weight = options.edge_weight;
       if (options.oblique_stretch >= 1) params[v].grid.oblique_stretch = options.oblique_stretch;
@@ -275,9 +278,12 @@ int runTrackingBenchmark(const TrackingBenchmarkOptions& options) {
         Stopwatch watch;
         TrackPrediction prediction;
         const bool use_tracking = variants[v] != Variant::kSearch;
-        if (use_tracking)
-          prediction = predictNodes(localizer.trackState(previous_stamp), mid, odom, &odom_before, 1.0 / 30.0,
-                                    camera_in_base, camera, surveyed, params[v].tracker);
+        if (use_tracking) {
+          TrackState state = localizer.trackState(previous_stamp);
+          state.measured_exposure_s = exposures[v].exposureS();
+          prediction = predictNodes(state, mid, odom, &odom_before, 1.0 / 30.0, camera_in_base, camera, surveyed,
+                                    params[v].tracker);
+        }
         PipelineResult r;
         // Predict-then-verify alone searches only to acquire (no trusted track yet); with a track it
         // verifies the predicted node or gives nothing.
@@ -288,6 +294,7 @@ int runTrackingBenchmark(const TrackingBenchmarkOptions& options) {
         s.ms_all.push_back(ms);
         if (!frame.nodes.empty()) s.ms_with_node.push_back(ms);
         if (r.found_by == FoundBy::kTracking) {
+          if (r.pose.grid.by_blur_model) exposures[v].observe(prediction.exposure_s, r.pose.grid.smear_factor);
           ++s.tracked;
           s.tracked_with_orb += hasStage(r, "detect.orb");
         }

@@ -30,6 +30,9 @@ struct TrackingBenchmarkOptions {
   int max_joint_nodes = 0;        ///< > 0: TrackerParams::max_joint_nodes instead of its default (an A/B run)
   int anchor_on_last_fix = -1;    ///< 0 or 1: TrackerParams::anchor_on_last_fix instead of its default
   int tilt_prior = -1;            ///< 0 or 1: LocalizerParams::use_tilt_prior instead of its default
+  double assumed_exposure_s = 0.0;  ///< > 0: TrackerParams::exposure_s (the exposure the tracker assumes);
+                                    ///< 0: the scenario's own
+  int learn_exposure = -1;        ///< 0 or 1: TrackerParams::learn_exposure instead of its default
   double cell_outlier_ratio = -1.0;  ///< >= 0: PoseEstimatorParams::cell_outlier_ratio instead of its default
   double mount_sigma_m = -1.0;    ///< >= 0: LocalizerParams::mount.position_sigma_m instead of its default
   double mount_sigma_rad = -1.0;  ///< >= 0: LocalizerParams::mount.rotation_sigma_rad instead of its default

@@ -15,8 +15,10 @@
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
 
+#include "ground_node_localization/exposure_estimator.h"
 #include "ground_node_localization/grid_finder.h"
 #include "ground_node_localization/node_detector.h"
+#include "ground_node_localization/node_tracker.h"
 #include "ground_node_localization/pipeline.h"
 #include "ground_node_localization/sim/renderer.h"
 #include "ground_node_localization/sim/still.h"
@@ -359,7 +361,7 @@ TEST(GridFinder, SmearedStickerIsFittedWhereTheCellsRunTogether) {
   const NodeModel model;
   const GridFinder finder(model, GridFinderParams());
   int cases = 0, lattice_found = 0, fitted = 0, floor_cases = 0, floor_accepted = 0;
-  std::vector<double> errors_pitch;
+  std::vector<double> errors_pitch, smear_ratios;
   for (int i = 0; i < 6; ++i)
     for (int continuous = 0; continuous < 2; ++continuous) {
       sim::StillRequest request = viewRequest(1.25, (i * 60 + 10) * kDeg, 3300 + i);
@@ -394,6 +396,8 @@ TEST(GridFinder, SmearedStickerIsFittedWhereTheCellsRunTogether) {
         ++fitted;
         EXPECT_TRUE(grid.labelled && grid.by_blur_model);
         EXPECT_GT(grid.pixel_sigma_px, 0.0);
+        // The smear's length as fitted, over the true travel (1: measured exactly).
+        smear_ratios.push_back(grid.smear_factor * predicted_share);
         double worst = 0.0;
         for (int k = 0; k < 9; ++k)
           if (grid.cell_found[k]) worst = std::max(worst, cv::norm(cv::Point2d(grid.lattice_px[k]) - cv::Point2d(t[k])));
@@ -423,6 +427,108 @@ TEST(GridFinder, SmearedStickerIsFittedWhereTheCellsRunTogether) {
   EXPECT_LT(worst, 0.25);
   EXPECT_GT(floor_cases, 0);
   EXPECT_EQ(floor_accepted, 0);
+  // The fitted smear measures the exposure (ExposureEstimator): its length over the true travel.
+  std::sort(smear_ratios.begin(), smear_ratios.end());
+  ASSERT_FALSE(smear_ratios.empty());
+  const double ratio_median = smear_ratios[smear_ratios.size() / 2];
+  std::printf("fitted smear over the true travel: median %.3f, range %.3f - %.3f (%zu fits)\n", ratio_median,
+              smear_ratios.front(), smear_ratios.back(), smear_ratios.size());
+  EXPECT_NEAR(ratio_median, 1.0, 0.15);
+  EXPECT_GT(smear_ratios.front(), 0.6);
+  EXPECT_LT(smear_ratios.back(), 1.5);
+}
+
+// A camera whose exposure is 2.5 times the one assumed (10 ms against exposure_s's 4 ms default): the
+// predicted smear is 0.4 of the real one, too short to call for the smeared-sticker fit before the
+// lattice. Tracked verification (verifyPredictedNode) fits it after the lattice fails, and the fits'
+// smear measures the exposure (ExposureEstimator) within 15 %. Then, as the tracker does once one was
+// measured, the same views predicted with that exposure: every smeared one is fitted first, within a
+// quarter pitch. The slow views (under half a pitch of travel) stay the lattice's throughout.
+TEST(GridFinder, TrackedVerificationMeasuresAnExposureLongerThanAssumed) {
+  const NodeModel model;
+  const GridFinder finder(model, GridFinderParams());
+  const TrackerParams tracker;
+  const double real_exposure_ms = 10.0;
+  struct View {
+    sim::Still still;
+    CameraModel camera;
+    cv::Vec2d travel;
+    double pitch;
+    std::array<cv::Point2d, 9> predicted;
+    std::array<cv::Point2f, 4> corners;
+    bool slow;
+  };
+  std::vector<View> views;
+  for (int i = 0; i < 8; ++i) {
+    // Smeared views (about 0.8 - 1.6 pitches of travel) and, for every third, a slow one.
+    const bool slow = i % 3 == 2;
+    sim::StillRequest request = viewRequest(1.25, (i * 45 + 20) * kDeg, 3500 + i);
+    request.conditions.exposure_ms = real_exposure_ms;
+    const double speed_m_s = slow ? 0.4 : 2.8 + 0.3 * i, heading = 0.9 * i;
+    request.linear_velocity = {speed_m_s * std::cos(heading), speed_m_s * std::sin(heading), 0.0};
+    View v{sim::renderStill(request), CameraModel(), {}, 0.0, {}, {}, slow};
+    ASSERT_TRUE(v.still.truth.whole);
+    v.camera = cameraOf(v.still.calibrated);
+    const auto& t = v.still.truth.cell_centres;
+    v.pitch = 0.5 * cv::norm(cv::Point2d(t[2] - t[0]));
+    v.travel = travelOverExposure(request, v.still, v.camera);
+    const cv::Point2d offset = 0.2 * v.pitch * cv::Point2d(std::cos(1.1 * i), std::sin(1.1 * i));
+    for (int k = 0; k < 9; ++k) v.predicted[k] = cv::Point2d(t[k]) + offset;
+    for (int k = 0; k < 4; ++k) v.corners[k] = cv::Point2f(cv::Point2d(v.still.truth.sticker_corners[k]) + offset);
+    views.push_back(std::move(v));
+  }
+  ExposureEstimator exposure;
+  for (int pass = 0; pass < 2; ++pass) {
+    // Pass 0: exposure_s's default; pass 1: the exposure pass 0 measured.
+    const double assumed_s = pass == 0 ? tracker.exposure_s : exposure.exposureS();
+    int smeared = 0, tracked = 0, by_model = 0, model_first = 0, slow_by_model = 0;
+    double worst_by_model = 0.0, worst_all = 0.0;
+    for (const View& v : views) {
+      GridPrediction prediction = predictionAt(v.predicted, v.still.truth.code_px, v.pitch, 0.15, 0.6, 1.5);
+      prediction.corners_px = v.corners;
+      prediction.blur_px = v.travel * (assumed_s / (real_exposure_ms * 1e-3));
+      PredictedNode gate;
+      gate.node_id = 1;
+      gate.centre_px = cv::Point2f(v.predicted[4]);
+      gate.centre_covariance = cv::Matx22d::eye() * std::pow(0.15 * v.pitch, 2);
+      const NodeGrid grid = verifyPredictedNode(finder, v.still.image, prediction, gate, tracker, v.camera);
+      if (v.slow) {
+        EXPECT_TRUE(grid.found) << "pass " << pass << ": " << grid.detail;
+        slow_by_model += grid.found && grid.by_blur_model;
+        continue;
+      }
+      ++smeared;
+      model_first += finder.blurCallsForModel(prediction);
+      if (!grid.found) continue;
+      ++tracked;
+      double worst = 0.0;
+      for (int k = 0; k < 9; ++k)
+        if (grid.cell_found[k])
+          worst = std::max(worst, cv::norm(cv::Point2d(grid.lattice_px[k]) - cv::Point2d(v.still.truth.cell_centres[k])));
+      worst_all = std::max(worst_all, worst / v.pitch);
+      if (grid.by_blur_model) {
+        ++by_model;
+        worst_by_model = std::max(worst_by_model, worst / v.pitch);
+        if (pass == 0) exposure.observe(assumed_s, grid.smear_factor);
+      }
+    }
+    std::printf("exposure %.1f ms, assumed %.2f ms: %d smeared views, %d verified (%d by the smeared-sticker fit, %d "
+                "with it first), worst cell %.3f pitch (fits %.3f); slow views by the fit %d; measured %.2f ms\n",
+                real_exposure_ms, assumed_s * 1e3, smeared, tracked, by_model, model_first, worst_all, worst_by_model, slow_by_model,
+                exposure.exposureS() * 1e3);
+    EXPECT_GE(tracked, smeared - 1) << "pass " << pass;
+    EXPECT_GE(by_model, smeared / 2) << "pass " << pass;
+    EXPECT_LT(worst_by_model, 0.25) << "pass " << pass;
+    EXPECT_EQ(slow_by_model, 0) << "pass " << pass << ": a smear under half a pitch is the lattice's";
+    if (pass == 0) {
+      EXPECT_EQ(model_first, 0) << "the assumed exposure must be too short for the fit to run first";
+      EXPECT_NEAR(exposure.exposureS() * 1e3, real_exposure_ms, 0.15 * real_exposure_ms);
+    } else {
+      EXPECT_EQ(model_first, smeared);
+      EXPECT_EQ(tracked, smeared);
+      EXPECT_LT(worst_all, 0.25);
+    }
+  }
 }
 
 // The smeared-sticker fit takes whatever a prediction holds (an odometry jump, a degenerate view):

@@ -432,6 +432,7 @@ TEST(GridMsg, SmearedFitsPredictionAndGridRoundTrip) {
   NodeGrid grid;
   grid.found = grid.labelled = grid.by_blur_model = true;
   grid.pixel_sigma_px = 0.25;
+  grid.smear_factor = 1.7;
   grid.prior_node_in_camera = node.node_in_camera;
   grid.prior_tilt_sigma_rad = 0.006;
   CodeReading reading;
@@ -439,11 +440,14 @@ TEST(GridMsg, SmearedFitsPredictionAndGridRoundTrip) {
   NodeGrid back = gridFromMsg(reading);
   EXPECT_TRUE(back.by_blur_model);
   EXPECT_NEAR(back.pixel_sigma_px, 0.25, 1e-7);
+  EXPECT_NEAR(back.smear_factor, 1.7, 1e-6);
   EXPECT_NEAR(back.prior_tilt_sigma_rad, 0.006, 1e-7);
   EXPECT_LT(node.node_in_camera.angleTo(back.prior_node_in_camera), 1e-6);
   reading.grid_prior_node_in_camera.position.z = std::numeric_limits<double>::infinity();
   back = gridFromMsg(reading);
   EXPECT_EQ(back.prior_tilt_sigma_rad, 0.0) << "a pose that is not finite is no pose";
+  reading.grid_smear_factor = std::numeric_limits<float>::quiet_NaN();
+  EXPECT_EQ(gridFromMsg(reading).smear_factor, 0.0) << "a smear that is not finite measures no exposure";
   reading.grid_labelled = false;
   EXPECT_FALSE(gridFromMsg(reading).by_blur_model) << "only a verified (labelled) grid is a smeared fit";
 }
@@ -543,6 +547,7 @@ TEST(TrackingStateMsg, CameraAnchorRoundTripsAndBrokenOnesAreRefused) {
   state.camera_anchor_base_in_odom = Pose::fromRvecTvec({0.01, -0.02, 1.4}, {-3.0, 4.0, 1.05});
   state.mount_position_sigma_m = 0.004;
   state.mount_rotation_sigma_rad = 0.006;
+  state.measured_exposure_s = 0.0093;
   TrackingState msg;
   fillTrackingStateMsg(state, &msg);
   TrackState back;
@@ -560,6 +565,7 @@ TEST(TrackingStateMsg, CameraAnchorRoundTripsAndBrokenOnesAreRefused) {
     EXPECT_DOUBLE_EQ(back.camera_anchor_covariance(i / 6, i % 6), state.camera_anchor_covariance(i / 6, i % 6));
   EXPECT_DOUBLE_EQ(back.mount_position_sigma_m, 0.004);
   EXPECT_DOUBLE_EQ(back.mount_rotation_sigma_rad, 0.006);
+  EXPECT_DOUBLE_EQ(back.measured_exposure_s, 0.0093);
 
   TrackingState broken = msg;
   broken.camera_anchor_in_map.position.y = std::numeric_limits<double>::quiet_NaN();
@@ -575,6 +581,13 @@ TEST(TrackingStateMsg, CameraAnchorRoundTripsAndBrokenOnesAreRefused) {
   broken = msg;
   broken.mount_rotation_sigma = -0.1;
   EXPECT_FALSE(trackStateFromMsg(broken, &back, &error));
+  broken = msg;
+  broken.measured_exposure_s = std::numeric_limits<double>::infinity();
+  EXPECT_FALSE(trackStateFromMsg(broken, &back, &error));
+  broken = msg;
+  broken.measured_exposure_s = -1.0;  // none measured: exposure_s stays in use
+  ASSERT_TRUE(trackStateFromMsg(broken, &back, &error)) << error;
+  EXPECT_EQ(back.measured_exposure_s, 0.0);
   // Without the flag the anchor's fields are not read (an older publisher leaves them zero).
   broken = msg;
   broken.camera_anchor = false;

@@ -25,6 +25,7 @@ constexpr double kSmearFactors[] = {0.5, 0.75, 1.0, 1.5, 2.0, kBlurFitMaxSmearFa
 constexpr double kMaxSmearFactor = kBlurFitMaxSmearFactor;
 constexpr int kSmearFactorCount = sizeof(kSmearFactors) / sizeof(kSmearFactors[0]);
 constexpr int kMaxWorkPixels = 250 * 250;    // the fit's region at work scale, at most
+constexpr double kConvergedRawPx = 0.1;      // Gauss-Newton stops when a step moves the sticker less (raw pixels)
 
 // The sticker's albedo at node-plane point (x, y) metres: 1 white paper, 0 the solid cell 0, 0.5 a
 // code (a DataMatrix is about half dark modules), and whether the point is on the sticker at all.
@@ -294,6 +295,7 @@ NodeGrid GridFinder::fitBlurredUnchecked(const cv::Mat& image, const GridPredict
   int used = 0;
   // How far the smear and the slope (Sobel) reach beyond the pixels the fit reads, work pixels.
   const int reach = 2 + (kernel.empty() ? 0 : std::max(kernel.cols, kernel.rows) / 2 + 1);
+  const double footprint_half_diagonal_work = 0.5 * std::hypot(footprint_work.width, footprint_work.height);
   for (int iteration = 0; iteration < params_.blur_fit_iterations; ++iteration) {
     // The pixels the picture covers now (its footprint moved with the correction).
     const cv::Rect box = (footprint_work + cv::Point(static_cast<int>(std::lround(correction(0, 2))),
@@ -356,7 +358,10 @@ NodeGrid GridFinder::fitBlurredUnchecked(const cv::Mat& image, const GridPredict
     const cv::Matx33d delta(1 + step[2], -step[3], step[0], step[3], 1 + step[2], step[1], 0, 0, 1);
     correction = from_c * delta * to_c * correction;
     levels[0] += step[4], levels[1] += step[5], levels[2] += step[6];
-    if (std::hypot(step[0], step[1]) < 0.01 && std::abs(step[2]) + std::abs(step[3]) < 1e-4)
+    // Converged when the step moves no point of the footprint by more than kConvergedRawPx: past that
+    // the steps only wobble with the picture's sampling (2 x 2 per pixel), at r^2 unchanged.
+    if (std::hypot(step[0], step[1]) + (std::abs(step[2]) + std::abs(step[3])) * footprint_half_diagonal_work <
+        kConvergedRawPx * scale)
       break;
   }
   const cv::Point2d moved(correction(0, 2) - shift.x, correction(1, 2) - shift.y);

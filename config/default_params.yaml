@@ -35,6 +35,7 @@ node_detector:
   window_margin_px: 4.0  # added on every side of the window, raw pixels [0.0, 200.0]
   max_window_fraction: 0.35  # a window larger than this fraction of the frame: search instead [0.001, 1.0]
   exposure_s: 0.004  # exposure time, seconds, for the expected motion-blur vector [0.0, 0.1]
+  learn_exposure: true  # once a smeared sticker was fitted, use the exposure its smear measured (ground_node/tracking_state measured_exposure_s) instead of exposure_s
   code_px_tolerance: 0.25  # code sides tried around the predicted one, fraction [0.05, 1.0]
   min_cells: 5  # cells a verified grid needs (fewer than 9: a node cut by the border or partly occluded) [4, 9]
   max_footprint_m: 6.0  # nodes farther than this from the camera are not predicted, metres [0.5, 50.0]
@@ -74,7 +75,9 @@ code_reader:
   oblique_stretch: 1.0  # when no grid is found upright, search the region once more stretched vertically by this factor: nodes seen at a slant of about 1 / it (2.5: slants of 0.25 - 0.55, as when crouching); 1: upright only (opt-in until a planted-sticker acceptance seen with 2.5 is understood) [1.0, 4.0]
   edge_weight: 0.0  # verification: weight of the sticker's edge in the lattice score (its white margin past the outer cells, and the floor one pitch beyond them, where no cell answers); a lattice one pitch off puts the margin on the floor or those places on real cells (0: not scored; 1 is opt-in: with it the live fusion_bag_partial rostest lost a far, oblique node half under a pallet edge in 5 of 12 runs, README Known limits) [0.0, 2.0]
   margin_paper_ratio: 0.8  # verification, when lattices a pitch apart fit about equally on a node cut by the border: the one whose white margin past its outer cells is paper (each point's grey at least this fraction of the paper's between the cells) and with no cell a pitch beyond is taken if it alone is; one pitch off, one or the other fails (0: never, such a frame gives no fix) [0.0, 1.0]
-  blur_fit_min_pitches: 0.6  # verification: when the predicted smear is at least this many cell pitches, the whole smeared sticker is fitted first (the cells run into bands), the lattice only when that fails; 0: never (exposure_s must be the camera's: the predicted smear is the odometry's motion times it) [0.0, 10.0]
+  blur_fit_min_pitches: 0.6  # verification: when the predicted smear is at least this many cell pitches, the whole smeared sticker is fitted first (the cells run into bands), the lattice only when that fails; 0: never (the predicted smear is the odometry's motion times exposure_s, or the exposure the smear measured: learn_exposure) [0.0, 10.0]
+  verify_smear_share: 0.4  # verification: the cell kernel is smeared along this share of the predicted smear (the whole smear widens each cell's response along the travel until a lattice a pitch off answers as well; 0: unsmeared) [0.0, 1.0]
+  blur_fit_after_lattice: true  # when the lattice fails on a smear predicted too short for that, fit the smeared sticker anyway if a smear up to 2.5 times the predicted would call for it (an exposure longer than assumed; the fit measures it and counts only when its own smear calls for it)
   blur_fit_iterations: 12  # Gauss-Newton iterations of the smeared-sticker fit [1, 50]
   blur_fit_min_r2: 0.6  # the fitted smeared sticker must explain this share of the grey levels' variance around it [0.0, 1.0]
   blur_fit_sigma_px: 0.25  # image error of a cell placed by the smeared-sticker fit, raw pixels (the covariance's floor) [0.1, 20.0]

@@ -56,6 +56,13 @@ struct GridFinderParams {
   double blur_fit_min_pitches = 0.6; ///< [0, 10] verification: when the predicted smear is at least this many
                                      ///< cell pitches, the cells run into bands: the whole smeared sticker is
                                      ///< fitted first (fitBlurred), the lattice only when that fails; 0: never
+  bool blur_fit_after_lattice = true;  ///< [bool] when the lattice fails on a smear too short to call for the
+                                       ///< fit first, fit it anyway if a smear up to kBlurFitMaxSmearFactor
+                                       ///< times the predicted would call for it (an exposure longer than
+                                       ///< assumed: the fit measures it, node_tracker.h verifyPredictedNode)
+  double verify_smear_share = 0.4;   ///< [0, 1] verification's cell kernel is smeared along this share of the
+                                     ///< predicted smear: the whole smear widens each cell's response along
+                                     ///< the travel until a lattice a pitch off answers as well
   int blur_fit_iterations = 12;      ///< [1, 50] Gauss-Newton iterations of that fit
   double blur_fit_min_r2 = 0.6;      ///< [0, 1] the fitted picture must explain this share of the grey levels'
                                      ///< variance around the sticker (the floor's texture is the rest)

@@ -153,6 +153,7 @@ std::string GridFinderParams::validate() const {
   check(margin_paper_ratio >= 0.0 && margin_paper_ratio <= 1.0, "margin_paper_ratio", margin_paper_ratio, "in [0, 1]");
   check(blur_fit_min_pitches >= 0.0 && blur_fit_min_pitches <= 10.0, "blur_fit_min_pitches", blur_fit_min_pitches,
         "in [0, 10]");
+  check(verify_smear_share >= 0.0 && verify_smear_share <= 1.0, "verify_smear_share", verify_smear_share, "in [0, 1]");
   check(blur_fit_iterations >= 1 && blur_fit_iterations <= 50, "blur_fit_iterations", blur_fit_iterations, "in [1, 50]");
   check(blur_fit_min_r2 >= 0.0 && blur_fit_min_r2 <= 1.0, "blur_fit_min_r2", blur_fit_min_r2, "in [0, 1]");
   check(blur_fit_sigma_px >= 0.1 && blur_fit_sigma_px <= 20.0, "blur_fit_sigma_px", blur_fit_sigma_px, "in [0.1, 20]");
@@ -629,7 +630,7 @@ NodeGrid GridFinder::verify(const cv::Mat& image, const GridPrediction& predicti
 
   cv::Mat response;
   double scale = 1.0;
-  if (!cellResponse(image(rect), prediction.code_px, prediction.blur_px, &response, &scale))
+  if (!cellResponse(image(rect), prediction.code_px, prediction.blur_px * params_.verify_smear_share, &response, &scale))
     return fail(FailureReason::kNoGrid, "the predicted window is flat (no contrast)");
   std::array<cv::Point2d, 9> q;
   for (int k = 0; k < 9; ++k)

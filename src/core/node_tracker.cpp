@@ -479,7 +479,7 @@ NodeGrid verifyPredictedNode(const GridFinder& finder, const cv::Mat& image, con
   }
   NodeGrid lattice = finder.verify(image, prediction, camera);
   if (accepted(&lattice, nullptr)) return done(lattice);
-  if (!model_first && finder.blurCallsForModel(prediction, kBlurFitMaxSmearFactor)) {
+  if (!model_first && finder.params().blur_fit_after_lattice && finder.blurCallsForModel(prediction, kBlurFitMaxSmearFactor)) {
     // The smear may be longer than predicted (the exposure assumed too short): the fit measures its length.
     NodeGrid fitted = finder.fitBlurred(image, prediction);
     if (fitted.found && !finder.fittedSmearCallsForModel(prediction, fitted)) {

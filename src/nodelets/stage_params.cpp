@@ -134,6 +134,8 @@ GridFinderParams gridParams(const CodeReaderConfig& c) {
   p.edge_weight = c.edge_weight;
   p.margin_paper_ratio = c.margin_paper_ratio;
   p.blur_fit_min_pitches = c.blur_fit_min_pitches;
+  p.blur_fit_after_lattice = c.blur_fit_after_lattice;
+  p.verify_smear_share = c.verify_smear_share;
   p.blur_fit_iterations = c.blur_fit_iterations;
   p.blur_fit_min_r2 = c.blur_fit_min_r2;
   p.blur_fit_sigma_px = c.blur_fit_sigma_px;

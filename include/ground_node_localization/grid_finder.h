@@ -60,9 +60,9 @@ struct GridFinderParams {
                                        ///< fit first, fit it anyway if a smear up to kBlurFitMaxSmearFactor
                                        ///< times the predicted would call for it (an exposure longer than
                                        ///< assumed: the fit measures it, node_tracker.h verifyPredictedNode)
-  double verify_smear_share = 0.4;   ///< [0, 1] verification's cell kernel is smeared along this share of the
-                                     ///< predicted smear: the whole smear widens each cell's response along
-                                     ///< the travel until a lattice a pitch off answers as well
+  double verify_smear_share = 1.0;   ///< [0, 1] verification's cell kernel is smeared along this share of the
+                                     ///< predicted smear (README "Known limits": 0.4 traded one occluded
+                                     ///< walk's lost frames for another's 5 cm fix)
   int blur_fit_iterations = 12;      ///< [1, 50] Gauss-Newton iterations of that fit
   double blur_fit_min_r2 = 0.6;      ///< [0, 1] the fitted picture must explain this share of the grey levels'
                                      ///< variance around the sticker (the floor's texture is the rest)

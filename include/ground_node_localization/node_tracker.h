@@ -171,9 +171,8 @@ bool gridMatchesPrediction(const NodeGrid& grid, const PredictedNode& node, cons
 ///   predicted would call for it (an exposure longer than assumed); counted only when its own fitted
 ///   smear calls for the model.
 /// A grid counts only where the prediction puts the node (gridMatchesPrediction); otherwise found is
-/// false with reason and detail. `distance_sigmas` (optional): the last grid's distance from the prediction.
+/// false with reason and detail (the distance from the prediction, when a grid was off it).
 NodeGrid verifyPredictedNode(const GridFinder& finder, const cv::Mat& image, const GridPrediction& prediction,
-                             const PredictedNode& gate, const TrackerParams& params, const CameraModel& camera,
-                             double* distance_sigmas = nullptr);
+                             const PredictedNode& gate, const TrackerParams& params, const CameraModel& camera);
 
 }  // namespace ground_node_localization

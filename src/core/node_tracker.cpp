@@ -451,8 +451,7 @@ bool gridMatchesPrediction(const NodeGrid& grid, const PredictedNode& node, cons
 }
 
 NodeGrid verifyPredictedNode(const GridFinder& finder, const cv::Mat& image, const GridPrediction& prediction,
-                             const PredictedNode& gate, const TrackerParams& params, const CameraModel& camera,
-                             double* distance_sigmas) {
+                             const PredictedNode& gate, const TrackerParams& params, const CameraModel& camera) {
   double sigmas = 0.0;
   std::string notes;  // why the smeared-sticker fits failed
   StageTimes times;
@@ -467,7 +466,6 @@ NodeGrid verifyPredictedNode(const GridFinder& finder, const cv::Mat& image, con
   };
   auto done = [&](NodeGrid grid) {
     grid.times = times;
-    if (distance_sigmas) *distance_sigmas = sigmas;
     return grid;
   };
   const bool model_first = finder.blurCallsForModel(prediction);

@@ -60,6 +60,7 @@ endmacro()
 # --- Core: every algorithm, ROS-free (std, OpenCV, libdmtx, yaml-cpp) ---------------------------
 add_library(${PROJECT_NAME}_core
   src/core/camera_model.cpp
+  src/core/code_matcher.cpp
   src/core/code_reader.cpp
   src/core/datamatrix_encoder.cpp
   src/core/exposure_estimator.cpp
@@ -239,6 +240,8 @@ if(CATKIN_ENABLE_TESTING)
   target_link_libraries(${PROJECT_NAME}_test_camera_model ${PROJECT_NAME}_core gtest_main)
   gnl_add_gtest(test_pipeline test/core/test_pipeline.cpp TIMEOUT 240)
   target_link_libraries(${PROJECT_NAME}_test_pipeline ${PROJECT_NAME}_sim ${PROJECT_NAME}_core gtest_main)
+  gnl_add_gtest(test_code_matcher test/core/test_code_matcher.cpp TIMEOUT 240)
+  target_link_libraries(${PROJECT_NAME}_test_code_matcher ${PROJECT_NAME}_sim ${PROJECT_NAME}_core gtest_main)
   gnl_add_gtest(test_code_reader_backends test/core/test_code_reader_backends.cpp TIMEOUT 240)
   target_link_libraries(${PROJECT_NAME}_test_code_reader_backends ${PROJECT_NAME}_sim ${PROJECT_NAME}_core gtest_main)
 

@@ -59,6 +59,13 @@ code_reader:
   edge_threshold: 10  # libdmtx edge threshold [1, 100]
   decoder_backend: 1  # DataMatrix decoder (the same payload checks for both; a build without zxing-cpp starts with libdmtx and warns, and refuses zxing at run time; scan_gap_px, square_deviation_deg, edge_threshold, grid_module_px are libdmtx's; zxing: 1.7-1.9x the identified fixes of libdmtx, no misreads, README): 0 = libdmtx (libdmtx, under the time budget); 1 = zxing (zxing-cpp, only in a build with libzxing-dev) [0, 1]
   zxing_module_px: 8.0  # pixels per module of the cell patches decoded with decoder_backend zxing [2.0, 16.0]
+  # --- match
+  match_codes: true  # when no code decodes on a searched grid and nothing else can name the node (no trusted odometry state), match the codes against every map node's and take the node that explains the pixels best
+  match_min_log_likelihood_ratio: 40.0  # the best node must beat the runner-up (another node, or the same one turned) by this log-likelihood ratio, the noise taken from the best fit itself [1.0, 10000.0]
+  match_max_misfit_share: 0.5  # ... and no symbol outside the map may fit better by more than this share of that ratio (a sticker missing from the map matches the node whose payload is nearest) [0.0, 1.0]
+  match_max_candidates: 3000  # maps with more nodes are not matched (the cost grows with the map, about 0.1 ms per node) [1, 1000000]
+  match_min_cell_explained: 0.25  # a cell counts as a matched code when the best node's symbol explains this share of its pixel variance (a code under a shoe does not) [0.0, 1.0]
+  match_max_module_px: 6.0  # only codes smaller than this many pixels per module are matched [0.5, 50.0]
   # --- grid
   work_code_px: 12.0  # the ROI is resized so that a code spans this many pixels [5.0, 40.0]
   opening_iterations: 3  # morphological opening iterations (3 x 3 kernel; the paper: 3) [0, 10]

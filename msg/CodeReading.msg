@@ -26,6 +26,9 @@ string skipped_because                 # blurred, no_roi, disabled
 bool timed_out                         # the time budget ended the search
 int64 node_id                          # the id the accepted codes agree on, -1 when none
 Code[] codes                           # every payload read, accepted or refused
+string match_detail                    # when the codes were matched against the map (none decoded, the node not
+                                       # named otherwise): the best node, its log-likelihood ratio over the
+                                       # runner-up and why it was or was not taken; empty when not run
 string[] stage_names
 float32[] stage_ms
 uint64 image_address                   # address of the pixel buffer processed (zero-copy check)

@@ -25,6 +25,7 @@
 #include <opencv2/core.hpp>
 
 #include "ground_node_localization/camera_model.h"
+#include "ground_node_localization/code_matcher.h"
 #include "ground_node_localization/node_detector.h"
 #include "ground_node_localization/node_map.h"
 #include "ground_node_localization/node_model.h"
@@ -81,6 +82,12 @@ const char* decoderBackendName(DecoderBackend backend);
 /// downstream package needs no compile definition of ours).
 DecoderBackend defaultDecoderBackend();
 
+/// Whether a frame searched for this reason (NodeRegion.tracking_reason, Pipeline's) has no other way
+/// to its node's id than its codes: false when it was tracked ("") or its tracking state was trusted
+/// (a failed verification, no node or several in the window: the odometry's projection names the
+/// node), true otherwise (no state, untrusted, too old or uncertain, the track lost, tracking off).
+bool identityNeedsCodes(const std::string& tracking_reason);
+
 struct CodeReaderParams {
   /// [libdmtx, zxing] decoder of the symbols. zxing: every payload check (format, cell, id in
   /// the map, agreement, cell position and finder-L orientation in PoseEstimator) applies as for
@@ -101,6 +108,9 @@ struct CodeReaderParams {
   int edge_threshold = 10;          ///< [1, 100] libdmtx edge threshold
   double grid_module_px = 4.0;      ///< [2, 12] pixels per module of the cell patches decoded with a grid (libdmtx)
   double zxing_module_px = 8.0;     ///< [2, 16] the same for the zxing backend (benchmark_peers: 8 decodes most)
+  /// Naming a node whose codes do not decode by matching them against the map's (code_matcher.h),
+  /// on searched grids of frames whose node the odometry cannot name (identityNeedsCodes).
+  CodeMatcherParams match;
 
   std::string validate() const;
 };
@@ -114,6 +124,7 @@ struct DecodedCode {
   int cell = -1;                   ///< parsed cell index (-1 when the format is wrong)
   std::array<cv::Point2f, 4> corners;  ///< raw pixels, see RawCode
   cv::Point2f centre;              ///< raw pixels
+  bool matched = false;            ///< not decoded: the cell of the map node CodeMatcher matched
 };
 
 struct CodeReadResult {
@@ -122,7 +133,8 @@ struct CodeReadResult {
   bool timed_out = false;          ///< the budget ended the search
   std::vector<DecodedCode> codes;  ///< every payload read, accepted or refused
   long long node_id = -1;          ///< the id the accepted codes agree on, -1 when none
-  StageTimes times;                ///< "decode"
+  CodeMatch match;                 ///< the matcher's decision (match.attempted false: not run)
+  StageTimes times;                ///< "decode", "match" when the matcher ran
 
   std::vector<std::string> acceptedPayloads() const;
   std::vector<std::string> refusedPayloads() const;
@@ -142,7 +154,12 @@ class CodeReader {
   /// (`zxing_module_px` with the zxing backend) and
   /// decoded on its own (faster and far more reliable on small codes); without, the decoder searches
   /// the whole ROI.
-  CodeReadResult read(const cv::Mat& image, const NodeRoi& roi, const NodeGrid* grid = nullptr);
+  /// `identity_unknown`: nothing but the codes can name this frame's node (identityNeedsCodes); when
+  /// no code decodes on a searched grid, the codes are then matched against the map (params.match),
+  /// also on a frame the blur gate kept from decoding. Matched cells come back as codes with
+  /// `matched` set, checked like decoded ones.
+  CodeReadResult read(const cv::Mat& image, const NodeRoi& roi, const NodeGrid* grid = nullptr,
+                      bool identity_unknown = false);
 
   /// Refusal reason of one payload on its own ("" = well-formed, in range and in the map); fills id and cell.
   static std::string checkPayload(const std::string& payload, const NodeModel& model, const NodeMap* node_map,
@@ -159,6 +176,9 @@ class CodeReader {
   const NodeMap* node_map_;
   CodeReaderParams params_;
   std::unique_ptr<CodeDecoder> decoder_;
+  CodeMatcher matcher_;
+  CodeReadResult decode(const cv::Mat& image, const NodeRoi& roi, const NodeGrid* grid);
+  void matchCodes(const cv::Mat& image, const NodeGrid& grid, CodeReadResult* result);
   CodeReadResult readWithGrid(const cv::Mat& image, const NodeGrid& grid, CodeReadResult result, Stopwatch stopwatch);
 
   cv::Mat upscaled_;  // reused buffer

@@ -66,7 +66,12 @@ class Pipeline {
   /// `image`: mono8 (bgr8 is converted); the camera's size. With a valid `prediction` (predictNodes on
   /// this frame) the predicted node is verified in its window instead of searching the frame (ORB); a
   /// failed verification searches when tracker.search_on_miss. Not with the literal variant.
-  PipelineResult process(const cv::Mat& image, const TrackPrediction* prediction = nullptr);
+  /// `odometry_names_nodes`: the caller's Localizer is trusted, so it names a searched node by
+  /// projection, and codes that do not decode are not matched against the map (CodeReader::read).
+  /// Without it, a frame that was not tracked matches them when its tracking reason says the
+  /// odometry cannot name the node (identityNeedsCodes), or when there is no prediction at all.
+  PipelineResult process(const cv::Mat& image, const TrackPrediction* prediction = nullptr,
+                         bool odometry_names_nodes = false);
 
   const NodeMap& nodeMap() const { return node_map_; }
   const CameraModel& camera() const { return camera_; }

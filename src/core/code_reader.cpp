@@ -105,6 +105,10 @@ std::string CodeReaderParams::validate() const {
   check(edge_threshold >= 1 && edge_threshold <= 100, "edge_threshold", edge_threshold, "in [1, 100]");
   check(grid_module_px >= 2 && grid_module_px <= 12, "grid_module_px", grid_module_px, "in [2, 12]");
   check(zxing_module_px >= 2 && zxing_module_px <= 16, "zxing_module_px", zxing_module_px, "in [2, 16]");
+  if (why.tellp() == 0) {
+    const std::string match_error = match.validate();
+    if (!match_error.empty()) why << "match_" << match_error;
+  }
   const int backend = static_cast<int>(decoder_backend);
   check(backend == 0 || backend == 1, "decoder_backend", backend, "0 (libdmtx) or 1 (zxing)");
   if (why.tellp() == 0 && decoder_backend == DecoderBackend::kZxing && !zxingAvailable())
@@ -129,7 +133,8 @@ std::vector<std::string> CodeReadResult::refusedPayloads() const {
 
 CodeReader::CodeReader(const NodeModel& model, const NodeMap* node_map, const CodeReaderParams& params,
                        std::unique_ptr<CodeDecoder> decoder)
-    : model_(model), node_map_(node_map), params_(params), decoder_(std::move(decoder)) {
+    : model_(model), node_map_(node_map), params_(params), decoder_(std::move(decoder)),
+      matcher_(model, node_map, params.match) {
   const std::string error = params.validate();
   if (!error.empty()) throw std::invalid_argument("CodeReader: " + error);
   if (!decoder_) {
@@ -267,7 +272,42 @@ CodeReadResult CodeReader::readWithGrid(const cv::Mat& image, const NodeGrid& gr
   return result;
 }
 
-CodeReadResult CodeReader::read(const cv::Mat& image, const NodeRoi& roi, const NodeGrid* grid) {
+bool identityNeedsCodes(const std::string& tracking_reason) {
+  if (tracking_reason.empty()) return false;
+  if (tracking_reason.rfind("verification_failed", 0) == 0) return false;
+  return tracking_reason != "no_node_in_view" && tracking_reason != "ambiguous_window" &&
+         tracking_reason != "window_too_large";
+}
+
+void CodeReader::matchCodes(const cv::Mat& image, const NodeGrid& grid, CodeReadResult* result) {
+  Stopwatch stopwatch;
+  result->match = matcher_.match(image, grid);
+  if (result->match.attempted) result->times.push_back({"match", stopwatch.elapsedMs()});
+  if (!result->match.matched) return;
+  for (const MatchedCode& m : result->match.codes) {
+    DecodedCode code;
+    code.payload = model_.payload(result->match.node_id, m.cell);
+    code.corners = m.corners;
+    code.centre = m.centre;
+    code.matched = true;
+    code.refusal = checkPayload(code.payload, model_, node_map_, &code.node_id, &code.cell);
+    code.accepted = code.refusal.empty();
+    result->codes.push_back(code);
+  }
+  result->node_id = resolveAgreement(&result->codes);
+}
+
+CodeReadResult CodeReader::read(const cv::Mat& image, const NodeRoi& roi, const NodeGrid* grid,
+                                bool identity_unknown) {
+  CodeReadResult result = decode(image, roi, grid);
+  // Only where nothing else can name the node, and on a searched grid (a tracked one is named by
+  // its prediction, and its cells may be partly predicted).
+  if (identity_unknown && result.node_id < 0 && grid && grid->found && !grid->labelled && !image.empty())
+    matchCodes(image, *grid, &result);
+  return result;
+}
+
+CodeReadResult CodeReader::decode(const cv::Mat& image, const NodeRoi& roi, const NodeGrid* grid) {
   CodeReadResult result;
   Stopwatch stopwatch;
   const cv::Rect rect = clipToImage(roi.rect, image.size());

@@ -80,6 +80,7 @@ PipelineParams PipelineParams::paperLiteral() {
   params.grid.refine_edges = false;
   params.detector.orb_max_features = 2000;
   params.detector.orb_levels = 4;
+  params.reader.match.enabled = false;  // the paper names a node by its decoded codes or the odometry only
   return params;
 }
 
@@ -112,7 +113,7 @@ Pipeline::Pipeline(const NodeMap& node_map, const CameraModel& camera, const Pip
   working_camera_ = params.undistort_full_frame ? camera_.undistortedModel() : camera_;
 }
 
-PipelineResult Pipeline::process(const cv::Mat& input, const TrackPrediction* prediction) {
+PipelineResult Pipeline::process(const cv::Mat& input, const TrackPrediction* prediction, bool odometry_names_nodes) {
   PipelineResult result;
   Stopwatch total;
   Stopwatch lap;
@@ -180,7 +181,9 @@ PipelineResult Pipeline::process(const cv::Mat& input, const TrackPrediction* pr
     // a payload could not be checked against its position, so the ROI-wide search (the nodelets'
     // CodeReader without a grid) is skipped unless decode_without_grid asks for it.
     if (grid.found || params_.decode_without_grid) {
-      result.codes = reader_.read(*frame, result.detection.roi, grid.found ? &grid : nullptr);
+      result.codes = reader_.read(*frame, result.detection.roi, grid.found ? &grid : nullptr,
+                                  !tracked && !odometry_names_nodes &&
+                                      (!prediction || identityNeedsCodes(result.tracking_reason)));
     } else {
       result.codes.skipped_because = "no_grid";
     }

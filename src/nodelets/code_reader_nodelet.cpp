@@ -235,7 +235,8 @@ void CodeReaderNodelet::frame(const sensor_msgs::ImageConstPtr& image, const Nod
     } else if (!grid.found && !decode_without_grid_) {
       out->skipped_because = "no_grid";  // a payload could not be checked against its cell anyway
     } else {
-      const CodeReadResult result = reader_->read(mono8, roi, grid.found ? &grid : nullptr);
+      const CodeReadResult result =
+          reader_->read(mono8, roi, grid.found ? &grid : nullptr, identityNeedsCodes(region->tracking_reason));
       fillCodeReadingMsg(result, out.get());
       if (result.attempted) {
         ++attempts_;

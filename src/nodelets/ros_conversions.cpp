@@ -663,6 +663,7 @@ void fillCodeReadingMsg(const CodeReadResult& result, CodeReading* msg) {
   msg->skipped_because = result.skipped_because;
   msg->timed_out = result.timed_out;
   msg->node_id = result.node_id;
+  msg->match_detail = result.match.attempted ? result.match.detail : std::string();
   for (const DecodedCode& code : result.codes) {
     Code c;
     c.payload = code.payload;
@@ -670,6 +671,7 @@ void fillCodeReadingMsg(const CodeReadResult& result, CodeReading* msg) {
     c.refusal = code.refusal;
     c.node_id = code.node_id;
     c.cell = code.cell;
+    c.matched = code.matched;
     for (int k = 0; k < 4; ++k) {
       c.corners[2 * k] = code.corners[k].x;
       c.corners[2 * k + 1] = code.corners[k].y;
@@ -748,6 +750,7 @@ CodeReadResult codesFromMsg(const CodeReading& msg) {
     code.refusal = c.refusal;
     code.node_id = c.node_id;
     code.cell = c.cell;
+    code.matched = c.matched;
     cv::Point2f sum(0, 0);
     for (int k = 0; k < 4; ++k) {
       code.corners[k] = {c.corners[2 * k], c.corners[2 * k + 1]};

@@ -58,6 +58,12 @@ CodeReaderParams toParams(const CodeReaderConfig& c) {
   p.grid_module_px = c.grid_module_px;
   p.decoder_backend = static_cast<DecoderBackend>(c.decoder_backend);
   p.zxing_module_px = c.zxing_module_px;
+  p.match.enabled = c.match_codes;
+  p.match.min_log_likelihood_ratio = c.match_min_log_likelihood_ratio;
+  p.match.max_misfit_share = c.match_max_misfit_share;
+  p.match.max_candidates = c.match_max_candidates;
+  p.match.min_cell_explained = c.match_min_cell_explained;
+  p.match.max_module_px = c.match_max_module_px;
   return p;
 }
 

@@ -116,7 +116,8 @@ sim::Pose rotationZ(double a) { return sim::Pose::fromXyzRpy(0, 0, 0, 0, 0, a); 
 int main(int argc, char** argv) {
   namespace po = tool_options::po;
   long long frames_option = 400, seed_option = 7;
-  bool no_literal = false, calibrate_blur = false, tracking = false, verbose = false, occluders = false;
+  bool no_literal = false, calibrate_blur = false, tracking = false, verbose = false, occluders = false,
+       no_start = false;
   std::string dump_dir;
   double edge_weight = -1.0, oblique_stretch = -1.0, node_spacing = 0.0, cell_outlier_ratio = -1.0;
   double margin_paper_ratio = -1.0;
@@ -177,6 +178,8 @@ int main(int argc, char** argv) {
        "defaults (the benchmark's mount is off by 5 mm and 0.3 degrees in total)")
       ("dump-misses", po::value(&dump_dir)->value_name("DIR"),
        "with --tracking: write each frame with a node that got no fix (combined variant) as DIR/SCENARIO_T.png")
+      ("no-start", po::bool_switch(&no_start),
+       "with --tracking: no initial pose; the first node must be named by its codes (decoded or matched)")
       ("occluders", po::bool_switch(&occluders),
        "with --tracking: shoes and pallets over the floor (simulate --occluders); partial nodes count visible cells")
       ("duration", po::value(&duration_option)->value_name("S")->default_value(20.0), "with --tracking: seconds per scenario")
@@ -190,7 +193,7 @@ int main(int argc, char** argv) {
        "640x512@1200), mounted as the reference device");
   tool_options::parseOrExit("benchmark_pipeline", argc, argv, arguments,
                             "usage: benchmark_pipeline [--frames N] [--seed S] [--no-literal] [--calibrate-blur]\n"
-                            "       benchmark_pipeline --tracking [--scenarios A,B] [--duration S] [--seed S] [--no-literal] [--verbose] [--occluders]\n"
+                            "       benchmark_pipeline --tracking [--scenarios A,B] [--duration S] [--seed S] [--no-literal] [--verbose] [--occluders] [--no-start]\n"
                             "                             [--camera WxH@F] [--other-imaging] [--lux L] [--edge-weight W]\n"
                             "                             [--oblique-stretch S] [--node-spacing M] [--max-joint-nodes N]\n"
                             "                             [--anchor-on-last-fix 0|1] [--tilt-prior 0|1] [--cell-outlier-ratio R]\n"
@@ -252,6 +255,7 @@ int main(int argc, char** argv) {
       t.mount_sigma_rad = deg * M_PI / 180.0;
     }
     t.occluders = occluders;
+    t.no_start = no_start;
     t.other_imaging = other_imaging;
     if (lux_option != 0.0 && !(lux_option >= 1.0 && lux_option <= 100000.0)) {
       std::fprintf(stderr, "benchmark_pipeline: --lux must be in [1, 100000]\n");

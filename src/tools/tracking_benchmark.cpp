@@ -247,7 +247,7 @@ int runTrackingBenchmark(const TrackingBenchmarkOptions& options) {
       const Pose odom_before = odometryAt(vo, mid - 1.0 / 30.0);
       for (; next_vo < vo.size() && vo[next_vo].t_s <= mid; ++next_vo)
         for (auto& l : localizers) l->observeOdometry(vo[next_vo].t_s, sim::toCorePose(vo[next_vo].odom_to_vest));
-      if (!initialised) {
+      if (!initialised && !options.no_start) {
         // An operator's initial pose at the first frame, for every variant alike.
         const sim::Pose vest = walk.vestInMap(mid);
         const Pose2D truth{vest.t[0], vest.t[1], vest.yaw()};
@@ -280,8 +280,8 @@ int runTrackingBenchmark(const TrackingBenchmarkOptions& options) {
         Stopwatch watch;
         TrackPrediction prediction;
         const bool use_tracking = variants[v] != Variant::kSearch;
+        TrackState state = localizer.trackState(previous_stamp);
         if (use_tracking) {
-          TrackState state = localizer.trackState(previous_stamp);
           state.measured_exposure_s = exposures[v].exposureS();
           prediction = predictNodes(state, mid, odom, &odom_before, 1.0 / 30.0, camera_in_base, camera, surveyed,
                                     params[v].tracker);
@@ -291,7 +291,9 @@ int runTrackingBenchmark(const TrackingBenchmarkOptions& options) {
         // verifies the predicted node or gives nothing.
         const bool acquiring = prediction.reason.rfind("untrusted", 0) == 0;
         const bool run = variants[v] != Variant::kTracking || prediction.valid || acquiring;
-        if (run) r = pipelines[v]->process(frame.image, use_tracking && !acquiring ? &prediction : nullptr);
+        // Search alone: a trusted Localizer names the searched node by projection, so the codes are
+        // matched against the map only while it is not (as the nodelets do).
+        if (run) r = pipelines[v]->process(frame.image, use_tracking && !acquiring ? &prediction : nullptr, state.trusted);
         const double ms = watch.elapsedMs();
         s.ms_all.push_back(ms);
         if (!frame.nodes.empty()) s.ms_with_node.push_back(ms);

@@ -20,6 +20,8 @@ struct TrackingBenchmarkOptions {
   double lux = 0.0;           ///< > 0: this illuminance instead of the scenario's (exposure kept, auto gain)
   bool other_imaging = false; ///< --other-imaging: optics, sensor and floor unlike the simulator's defaults
                               ///< (a domain-shift check of the detector, not a model of any one device)
+  bool no_start = false;     ///< no operator's initial pose: every variant must name its first node itself
+                             ///< (decoded or matched codes)
   bool occluders = false;    ///< shoes and pallets over the floor (simulate --occluders); partial nodes then
                              ///< count the cells the occluders leave visible
   double edge_weight = -1.0;      ///< >= 0: GridFinderParams::edge_weight instead of its default (an A/B run)

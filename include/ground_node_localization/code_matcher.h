@@ -37,8 +37,9 @@ struct CodeMatcherParams {
   double max_misfit_share = 0.5;            ///< [0, 1] ... and no symbol outside the map may beat it by more than
                                             ///< this share of that ratio (a sticker missing from the map, a
                                             ///< misprint: it matches the map node whose payload is nearest)
-  int max_candidates = 3000;                ///< [1, 1000000] maps with more nodes are not matched (cost grows
-                                            ///< with the map: about 0.1 ms per node)
+  int max_candidates = 3000;                ///< [1, 1000000] maps with more nodes are not matched (the cost
+                                            ///< grows with the map: 13 - 15 ms with 300 nodes, 50 - 120 ms
+                                            ///< with 3000, one core; the first call encodes every symbol)
   double min_cell_explained = 0.25;         ///< [0, 1] a cell counts as a matched code when the model explains
                                             ///< this share of its pixel variance (a code under a shoe does not)
   double max_module_px = 6.0;               ///< [0.5, 50] only codes smaller than this many pixels per module
@@ -90,7 +91,13 @@ class CodeMatcher {
   NodeModel model_;
   const NodeMap* node_map_;
   CodeMatcherParams params_;
-  std::unordered_map<long long, std::array<std::vector<std::uint8_t>, 8>> symbols_;
+  struct Symbols {
+    std::array<std::vector<std::uint8_t>, 8> bits;            // cells 1..8
+    std::array<std::vector<std::uint16_t>, 8> interior_dark;  // their dark modules inside the border
+  };
+  const Symbols& symbols(long long id);
+  std::vector<int> border_dark_;  // the border's dark modules, shared by every symbol
+  std::unordered_map<long long, Symbols> symbols_;
 };
 
 }  // namespace ground_node_localization

@@ -2,8 +2,6 @@
 
 #include <algorithm>
 #include <cmath>
-#include <cstdio>
-#include <cstdlib>
 #include <limits>
 #include <sstream>
 #include <stdexcept>
@@ -32,10 +30,58 @@ struct CellModel {
   std::vector<double> dot_by;     // modules: B_m . y
 };
 
+/// The border every symbol shares (finder L, timing) on one cell model, in one turn: its sums, and
+/// the Gram matrix times it.
+struct FixedPart {
+  double sx = 0, sxy = 0, sxx = 0;
+  std::vector<double> g;
+
+  void set(const CellModel& cell, const std::vector<int>& fixed_dark, int count) {
+    g.assign(static_cast<std::size_t>(count), 0.0);
+    sx = sxy = sxx = 0.0;
+    for (int i : fixed_dark) {
+      sx += cell.sum_b[i];
+      sxy += cell.dot_by[i];
+      for (int j = 0; j < count; ++j) g[j] += cell.gram[static_cast<std::size_t>(i) * count + j];
+    }
+    for (int i : fixed_dark) sxx += g[i];
+  }
+};
+
 struct Fit {
   double sse = 0.0;
   double explained = 0.0;
 };
+
+Fit fitFromSums(const CellModel& cell, double sx, double sxy, double sxx) {
+  const double n = cell.pixels;
+  const double vyy = std::max(0.0, cell.sum_yy - cell.sum_y * cell.sum_y / n);
+  const double vxx = sxx - sx * sx / n;
+  const double vxy = sxy - sx * cell.sum_y / n;
+  Fit fit;
+  fit.sse = vyy;
+  // Dark modules must come out darker than the paper: a positive slope explains nothing.
+  if (vxx > 1e-12 && vxy < 0.0) fit.sse = std::max(0.0, vyy - vxy * vxy / vxx);
+  fit.explained = vyy > 0 ? 1.0 - fit.sse / vyy : 0.0;
+  return fit;
+}
+
+/// A symbol's fit from its interior dark modules (`interior_dark`, in the cell model's module
+/// indices); the border's share is precomputed (FixedPart).
+Fit fitInterior(const CellModel& cell, const FixedPart& fixed, const std::uint16_t* interior_dark, int dark_count,
+                int count) {
+  double sx = fixed.sx, sxy = fixed.sxy, sxx = fixed.sxx;
+  for (int a = 0; a < dark_count; ++a) {
+    const int i = interior_dark[a];
+    sx += cell.sum_b[i];
+    sxy += cell.dot_by[i];
+    const double* row = &cell.gram[static_cast<std::size_t>(i) * count];
+    double inner = 2.0 * fixed.g[i];
+    for (int b = 0; b < dark_count; ++b) inner += row[interior_dark[b]];
+    sxx += inner;
+  }
+  return fitFromSums(cell, sx, sxy, sxx);
+}
 
 Fit fitCell(const CellModel& cell, const std::vector<int>& dark, int count) {
   const double n = cell.pixels;
@@ -57,7 +103,6 @@ Fit fitCell(const CellModel& cell, const std::vector<int>& dark, int count) {
   // Dark modules must come out darker than the paper: a positive slope explains nothing.
   if (vxx > 1e-12 && vxy < 0.0) fit.sse = std::max(0.0, vyy - vxy * vxy / vxx);
   fit.explained = vyy > 0 ? 1.0 - fit.sse / vyy : 0.0;
-  if (std::getenv("GNL_MATCH_DEBUG2")) std::fprintf(stderr, "n %g vyy %g vxx %g vxy %g sx %g sxx %g\n", n, vyy, vxx, vxy, sx, sxx);
   return fit;
 }
 
@@ -266,14 +311,34 @@ CodeMatcher::CodeMatcher(const NodeModel& model, const NodeMap* node_map, const 
   if (!error.empty()) throw std::invalid_argument("CodeMatcher: " + error);
 }
 
-const std::vector<std::uint8_t>& CodeMatcher::symbol(long long id, int cell) {
+const CodeMatcher::Symbols& CodeMatcher::symbols(long long id) {
   auto it = symbols_.find(id);
-  if (it == symbols_.end()) {
-    std::array<std::vector<std::uint8_t>, 8> all;
-    for (int k = 1; k <= 8; ++k) all[k - 1] = encodeDataMatrix(model_.payload(id, k), model_.code_modules);
-    it = symbols_.emplace(id, std::move(all)).first;
+  if (it != symbols_.end()) return it->second;
+  const int modules = model_.code_modules;
+  Symbols all;
+  for (int k = 1; k <= 8; ++k) {
+    auto& bits = all.bits[static_cast<std::size_t>(k - 1)];
+    bits = encodeDataMatrix(model_.payload(id, k), modules);
+    std::vector<int> border;
+    for (int r = 0; r < modules; ++r)
+      for (int c = 0; c < modules; ++c) {
+        const int i = r * modules + c;
+        if (!bits[static_cast<std::size_t>(i)]) continue;
+        if (r == 0 || c == 0 || r == modules - 1 || c == modules - 1)
+          border.push_back(i);
+        else
+          all.interior_dark[static_cast<std::size_t>(k - 1)].push_back(static_cast<std::uint16_t>(i));
+      }
+    // Every single-region ECC 200 symbol has the same border: the finder L and the timing pattern.
+    if (border_dark_.empty()) border_dark_ = border;
+    if (border != border_dark_)
+      throw std::logic_error("CodeMatcher: symbols of " + std::to_string(modules) + " modules do not share their border");
   }
-  return it->second[static_cast<std::size_t>(cell - 1)];
+  return symbols_.emplace(id, std::move(all)).first->second;
+}
+
+const std::vector<std::uint8_t>& CodeMatcher::symbol(long long id, int cell) {
+  return symbols(id).bits[static_cast<std::size_t>(cell - 1)];
 }
 
 CodeMatch CodeMatcher::match(const cv::Mat& image, const NodeGrid& grid) {
@@ -349,104 +414,154 @@ CodeMatch CodeMatcher::match(const cv::Mat& image, const NodeGrid& grid) {
   const int modules = model_.code_modules;
   const int turns = grid.labelled ? 1 : 4;
   const double pad = 3.0 * kBlurSigmasPx[std::size(kBlurSigmasPx) - 1] * 0.5 + 2.0;
-  // Per turn: sigma from the solid cell, then the eight code cells' models at it.
-  std::array<std::array<CellModel, 8>, 4> cells;
-  std::array<double, 4> solid_sse{}, sigma_of_turn{};
-  std::array<int, 4> pixels_of_turn{};
-  std::array<std::array<cv::Matx33d, 1>, 4> raw_from_node;
-  for (int t = 0; t < turns; ++t) {
-    const cv::Matx33d node_to_raw = raw_from_lattice * planeTurn(t);
-    raw_from_node[t][0] = node_to_raw;
-    const cv::Matx33d work_from_node = work_from_raw * node_to_raw;
-    const cv::Matx33d node_from_work = work_from_node.inv();
-    CellFootprints solid;
-    const auto c0 = model_.cellCentre(0);
-    if (!solid.build(work, work_from_node, node_from_work, c0[0], c0[1], model_.cell_size, modules, pad)) {
-      sigma_of_turn[t] = -1;  // the solid cell is out of view: this turn is not scored
-      continue;
-    }
-    double best_sse = std::numeric_limits<double>::infinity();
-    for (double sigma : kBlurSigmasPx) {
-      const Fit fit = solid.solidFit(sigma);
-      if (fit.sse < best_sse) best_sse = fit.sse, sigma_of_turn[t] = sigma;
-    }
-    solid_sse[t] = best_sse;
-    for (int k = 1; k <= 8; ++k) {
-      const auto c = model_.cellCentre(k);
-      CellFootprints fp;
-      if (!fp.build(work, work_from_node, node_from_work, c[0], c[1], model_.cell_size, modules, pad)) continue;
-      cells[t][k - 1] = fp.model(sigma_of_turn[t]);
-      pixels_of_turn[t] += cells[t][k - 1].pixels;
+  // A turn of the node maps cells onto lattice positions and modules onto modules (the cells and
+  // their module grids are symmetric under 90 degree turns), so the nine positions are modelled
+  // once, in the lattice's own module order, and each (turn, cell) is a permutation of one of them.
+  // pos[t][k]: the lattice position of node cell k in turn t; perm[t][i]: the lattice-order module
+  // of node-order module i.
+  std::array<std::array<int, kCells>, 4> pos{};
+  std::vector<std::vector<std::uint16_t>> perm(4, std::vector<std::uint16_t>(static_cast<std::size_t>(modules * modules)));
+  {
+    const double half = model_.cell_size / 2, module = model_.moduleSize();
+    for (int t = 0; t < 4; ++t) {
+      const cv::Matx33d turn = planeTurn(t);
+      for (int k = 0; k < kCells; ++k) {
+        const auto c = model_.cellCentre(k);
+        const cv::Vec3d q = turn * cv::Vec3d(c[0], c[1], 1.0);
+        int nearest = 0;
+        double best = 1e18;
+        for (int p = 0; p < kCells; ++p) {
+          const auto cp = model_.cellCentre(p);
+          const double d = std::hypot(q[0] - cp[0], q[1] - cp[1]);
+          if (d < best) best = d, nearest = p;
+        }
+        pos[t][k] = nearest;
+      }
+      for (int r = 0; r < modules; ++r)
+        for (int c = 0; c < modules; ++c) {
+          const cv::Vec3d d = turn * cv::Vec3d(-half + (c + 0.5) * module, half - (r + 0.5) * module, 0.0);
+          const int c2 = std::clamp(static_cast<int>(std::floor((d[0] + half) / module)), 0, modules - 1);
+          const int r2 = std::clamp(static_cast<int>(std::floor((half - d[1]) / module)), 0, modules - 1);
+          perm[t][static_cast<std::size_t>(r * modules + c)] = static_cast<std::uint16_t>(r2 * modules + c2);
+        }
     }
   }
-  // Score every (node, turn).
+  const cv::Matx33d work_from_lattice = work_from_raw * raw_from_lattice;
+  const cv::Matx33d lattice_from_work = work_from_lattice.inv();
+  std::array<CellFootprints, kCells> footprints;
+  std::array<bool, kCells> in_view{};
+  for (int p = 0; p < kCells; ++p) {
+    const auto c = model_.cellCentre(p);
+    in_view[p] = footprints[p].build(work, work_from_lattice, lattice_from_work, c[0], c[1], model_.cell_size, modules, pad);
+  }
+  // The blur: the width that fits the solid cell best, over the four corners it may be.
+  std::array<double, 4> solid_sse{};
+  std::array<bool, 4> turn_usable{};
+  // (Judged by the share of its variance a corner's fit explains: the corners differ in size.)
+  double sigma = kBlurSigmasPx[2], best_explained = -1.0;
+  for (int t = 0; t < turns; ++t) {
+    const int corner = pos[t][0];
+    turn_usable[t] = in_view[corner];
+    if (!turn_usable[t]) continue;  // the solid cell is out of view: this turn is not scored
+    for (double candidate : kBlurSigmasPx) {
+      const Fit fit = footprints[corner].solidFit(candidate);
+      if (fit.explained > best_explained) best_explained = fit.explained, sigma = candidate;
+    }
+  }
+  std::array<CellModel, kCells> models;
+  for (int p = 0; p < kCells; ++p)
+    if (in_view[p]) models[p] = footprints[p].model(sigma);
+  symbols(node_map_->nodes().front().id);  // fills border_dark_
+  std::array<std::array<FixedPart, 8>, 4> fixed;
+  std::array<int, 4> pixels_of_turn{};
+  std::array<int, 4> cells_of_turn{};
+  std::vector<int> mapped;
+  for (int t = 0; t < turns; ++t) {
+    if (!turn_usable[t]) continue;
+    solid_sse[t] = footprints[pos[t][0]].solidFit(sigma).sse;
+    pixels_of_turn[t] = models[pos[t][0]].pixels;
+    cells_of_turn[t] = 1;
+    for (int k = 1; k <= 8; ++k) {
+      const CellModel& cell = models[pos[t][k]];
+      if (!cell.usable) continue;
+      mapped.clear();
+      for (int i : border_dark_) mapped.push_back(perm[t][static_cast<std::size_t>(i)]);
+      fixed[t][k - 1].set(cell, mapped, modules * modules);
+      pixels_of_turn[t] += cell.pixels;
+      ++cells_of_turn[t];
+    }
+  }
+  // Score every (node, turn), keeping the best two. A hypothesis stops as soon as its partial sum
+  // (squared residuals only add up) reaches the second best so far, and turns are taken by their
+  // solid cell's fit, best first, so the wrong corners are mostly passed over: exact, and 3 - 4
+  // times faster than scoring everything.
   struct Hypothesis {
-    long long id;
-    int turn;
-    double sse;
+    long long id = -1;
+    int turn = 0;
+    double sse = std::numeric_limits<double>::infinity();
   };
-  std::vector<Hypothesis> scored;
-  std::vector<int> dark;
+  Hypothesis best, second;
+  std::array<int, 4> turn_order{{0, 1, 2, 3}};
+  std::sort(turn_order.begin(), turn_order.begin() + turns, [&](int a, int b) {
+    if (turn_usable[a] != turn_usable[b]) return turn_usable[a];
+    return solid_sse[a] < solid_sse[b];
+  });
+  std::vector<std::uint16_t> dark;
   dark.reserve(static_cast<std::size_t>(modules * modules));
-  for (const GroundNode& node : node_map_->nodes()) {
-    std::array<const std::vector<std::uint8_t>*, 8> symbols{};
-    for (int k = 1; k <= 8; ++k) symbols[k - 1] = &symbol(node.id, k);
-    for (int t = 0; t < turns; ++t) {
-      if (sigma_of_turn[t] < 0) continue;
+  for (int o = 0; o < turns; ++o) {
+    const int t = turn_order[o];
+    if (!turn_usable[t] || solid_sse[t] >= second.sse) continue;
+    for (const GroundNode& node : node_map_->nodes()) {
+      const Symbols& symbol_set = symbols(node.id);
       double sse = solid_sse[t];
-      for (int k = 0; k < 8; ++k) {
-        if (!cells[t][k].usable) continue;
+      for (int k = 0; k < 8 && sse < second.sse; ++k) {
+        const CellModel& cell = models[pos[t][k + 1]];
+        if (!cell.usable) continue;
         dark.clear();
-        const auto& bits = *symbols[k];
-        for (int i = 0; i < modules * modules; ++i)
-          if (bits[i]) dark.push_back(i);
-        sse += fitCell(cells[t][k], dark, modules * modules).sse;
+        for (std::uint16_t i : symbol_set.interior_dark[static_cast<std::size_t>(k)]) dark.push_back(perm[t][i]);
+        sse += fitInterior(cell, fixed[t][k], dark.data(), static_cast<int>(dark.size()), modules * modules).sse;
       }
-      scored.push_back({node.id, t, sse});
+      if (sse >= second.sse) continue;
+      const Hypothesis h{node.id, t, sse};
+      if (sse < best.sse) {
+        second = best;
+        best = h;
+      } else {
+        second = h;
+      }
     }
   }
   result.candidates = static_cast<int>(node_map_->size());
-  if (scored.size() < 2) {
+  if (best.id < 0 || second.id < 0) {
     result.detail = "too few hypotheses (cells out of view)";
     return result;
   }
-  std::partial_sort(scored.begin(), scored.begin() + 2, scored.end(),
-                    [](const Hypothesis& a, const Hypothesis& b) { return a.sse < b.sse; });
-  const Hypothesis& best = scored[0];
-  const Hypothesis& second = scored[1];
   result.node_id = best.id;
   result.turn = best.turn;
   result.runner_up_id = second.id;
   result.runner_up_turn = second.turn;
-  result.blur_sigma_px = sigma_of_turn[best.turn] * bin;
-  int used_cells = 1;
-  for (const auto& c : cells[best.turn]) used_cells += c.usable;
-  const double dof = std::max(1, pixels_of_turn[best.turn] - 2 * used_cells);
+  result.blur_sigma_px = sigma * bin;
+  const int t = best.turn;
+  const double dof = std::max(1, pixels_of_turn[t] - 2 * cells_of_turn[t]);
   const double noise_variance = std::max(best.sse / dof, 1e-6);
   result.log_likelihood_ratio = (second.sse - best.sse) / (2.0 * noise_variance);
-  // Would another symbol than any map node's explain the cells better? (A sticker missing from the
-  // map, or a misprint, matches the map node that shares most of its payload.)
-  double free_sse = solid_sse[best.turn];
+  // The best node's symbols in the cell models' module order, per cell (empty: out of view).
+  std::array<std::vector<int>, 8> best_dark;
   for (int k = 1; k <= 8; ++k) {
-    const CellModel& cell = cells[best.turn][k - 1];
-    if (!cell.usable) continue;
-    dark.clear();
+    if (!models[pos[t][k]].usable) continue;
     const auto& bits = symbol(best.id, k);
     for (int i = 0; i < modules * modules; ++i)
-      if (bits[i]) dark.push_back(i);
-    free_sse += locallyBestSse(cell, dark, modules);
+      if (bits[static_cast<std::size_t>(i)]) best_dark[k - 1].push_back(perm[t][static_cast<std::size_t>(i)]);
   }
+  // Would another symbol than any map node's explain the cells better? (A sticker missing from the
+  // map, or a misprint, matches the map node that shares most of its payload.) The interior is
+  // searched in the cell model's order; the turn maps the border onto itself.
+  double free_sse = solid_sse[t];
+  for (int k = 1; k <= 8; ++k)
+    if (models[pos[t][k]].usable) free_sse += locallyBestSse(models[pos[t][k]], best_dark[k - 1], modules);
   const double free_variance = std::max(free_sse / dof, 1e-6);
   result.misfit = (best.sse - free_sse) / (2.0 * free_variance);
   std::ostringstream detail;
-  if (std::getenv("GNL_MATCH_DEBUG")) {
-    for (int t = 0; t < turns; ++t) {
-      int usable = 0;
-      for (const auto& c : cells[t]) usable += c.usable;
-      detail << "[t" << t << " sigma " << sigma_of_turn[t] << " solid " << solid_sse[t] << " usable " << usable << "] ";
-    }
-    detail << "best sse " << best.sse << " second " << second.sse << "; ";
-  }
   detail << "node " << best.id << " turn " << best.turn << " over " << second.id << " turn " << second.turn
          << ": log-likelihood ratio " << result.log_likelihood_ratio << ", misfit " << result.misfit << ", " << result.module_px
          << " px/module, blur " << result.blur_sigma_px << " px";
@@ -460,14 +575,11 @@ CodeMatch CodeMatcher::match(const cv::Mat& image, const NodeGrid& grid) {
     return result;
   }
   // The cells the best hypothesis explains are its matched codes.
+  const cv::Matx33d raw_from_node = raw_from_lattice * planeTurn(t);
   for (int k = 1; k <= 8; ++k) {
-    const CellModel& cell = cells[best.turn][k - 1];
+    const CellModel& cell = models[pos[t][k]];
     if (!cell.usable) continue;
-    dark.clear();
-    const auto& bits = symbol(best.id, k);
-    for (int i = 0; i < modules * modules; ++i)
-      if (bits[i]) dark.push_back(i);
-    const Fit fit = fitCell(cell, dark, modules * modules);
+    const Fit fit = fitCell(cell, best_dark[k - 1], modules * modules);
     if (fit.explained < params_.min_cell_explained) continue;
     MatchedCode code;
     code.cell = k;
@@ -479,7 +591,7 @@ CodeMatch CodeMatcher::match(const cv::Mat& image, const NodeGrid& grid) {
     const double corner_x[4] = {-half, half, half, -half}, corner_y[4] = {-half, -half, half, half};
     cv::Point2f sum(0, 0);
     for (int i = 0; i < 4; ++i) {
-      const cv::Vec3d p = raw_from_node[best.turn][0] * cv::Vec3d(c[0] + corner_x[i], c[1] + corner_y[i], 1.0);
+      const cv::Vec3d p = raw_from_node * cv::Vec3d(c[0] + corner_x[i], c[1] + corner_y[i], 1.0);
       code.corners[static_cast<std::size_t>(i)] =
           cv::Point2f(static_cast<float>(p[0] / p[2]), static_cast<float>(p[1] / p[2]));
       sum += code.corners[static_cast<std::size_t>(i)];

@@ -40,6 +40,8 @@ float32 search_radius_px               # how far the grid may lie from the predi
 float32[2] blur_px                     # expected travel of a cell during the exposure, raw pixels
 float32 exposure_s                     # the exposure blur_px assumes, seconds: NodeDetector's exposure_s, or the one
                                        # the smear measured (TrackingState.measured_exposure_s, learn_exposure)
+bool identity_unconfirmed              # the prediction rests on an unconfirmed start (TrackingState.start_unconfirmed):
+                                       # CodeReader matches the codes against the map on this tracked frame too
 float32 gate_sigmas                    # the verified centre must lie within this many sigmas ...
 float32 gate_floor_px                  # ... with this floor on the spread (window_margin_px)
 int32 min_cells                        # cells a verified grid needs

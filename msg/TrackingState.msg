@@ -23,6 +23,9 @@ float64 mount_rotation_sigma      # radians
 float64 vo_scale_error            # the fusion's drift model (PoseEstimator's parameters)
 float64 vo_heading_rw_deg_per_sqrt_s
 float64 max_fix_age               # seconds
+bool start_unconfirmed            # the estimate is a published start no second node confirmed yet: tracked, but
+                                  # CodeReader matches the codes on tracked frames too, since only a read node
+                                  # confirms it
 float64 measured_exposure_s       # the camera's exposure as the smeared-sticker fits measured it, seconds (0: none
                                   # yet); NodeDetector's blur vectors use it when learn_exposure
 float64 projection_max_distance   # metres

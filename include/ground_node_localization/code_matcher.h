@@ -13,8 +13,9 @@
 // error counts as noise: conservative). A match is then reported as codes of the cells the model
 // explains, which PoseEstimator checks like decoded ones (agreement, grid position, finder L).
 //
-// It runs only where it is needed: a searched (not predicted) grid on which no code decoded, and a
-// map small enough to score whole (CodeMatcherParams::max_candidates). ROS-free.
+// It runs only where it is needed (CodeReader::read): a grid on which no code decoded, of a frame
+// whose node nothing else can name, or whose tracked name rests on an unconfirmed start; and a map
+// small enough to score whole (CodeMatcherParams::max_candidates). ROS-free.
 #pragma once
 
 #include <array>
@@ -78,7 +79,8 @@ class CodeMatcher {
   CodeMatcher(const NodeModel& model, const NodeMap* node_map, const CodeMatcherParams& params);
 
   /// Scores every map node against the codes of `grid` (found; lattice in raw pixels) on `image`
-  /// (mono8, any step). A labelled grid (in the node's cell order) is scored in that turn only.
+  /// (mono8, any step). A labelled grid (a tracked one, in the predicted node's cell order) is scored
+  /// in all four turns like any other, its homography from its measured cells.
   CodeMatch match(const cv::Mat& image, const NodeGrid& grid);
 
   const CodeMatcherParams& params() const { return params_; }

@@ -134,7 +134,7 @@ struct CodeReadResult {
   std::vector<DecodedCode> codes;  ///< every payload read, accepted or refused
   long long node_id = -1;          ///< the id the accepted codes agree on, -1 when none
   CodeMatch match;                 ///< the matcher's decision (match.attempted false: not run)
-  StageTimes times;                ///< "decode", "match" when the matcher ran
+  StageTimes times;                ///< "decode", "code_match" when the matcher ran
 
   std::vector<std::string> acceptedPayloads() const;
   std::vector<std::string> refusedPayloads() const;
@@ -154,8 +154,9 @@ class CodeReader {
   /// (`zxing_module_px` with the zxing backend) and
   /// decoded on its own (faster and far more reliable on small codes); without, the decoder searches
   /// the whole ROI.
-  /// `identity_unknown`: nothing but the codes can name this frame's node (identityNeedsCodes); when
-  /// no code decodes on a searched grid, the codes are then matched against the map (params.match),
+  /// `identity_unknown`: nothing but the codes can name this frame's node (identityNeedsCodes), or
+  /// its tracked name rests on an unconfirmed start; when no code decodes on the grid, the codes are
+  /// then matched against the map (params.match),
   /// also on a frame the blur gate kept from decoding. Matched cells come back as codes with
   /// `matched` set, checked like decoded ones.
   CodeReadResult read(const cv::Mat& image, const NodeRoi& roi, const NodeGrid* grid = nullptr,

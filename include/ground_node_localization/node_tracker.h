@@ -77,6 +77,10 @@ struct TrackState {
   OdometryFusionParams fusion;       ///< the drift model the prediction grows with
   double measured_exposure_s = 0.0;  ///< the exposure the smeared-sticker fits measured (ExposureEstimator);
                                      ///< 0: none yet
+  /// The estimate is a published start no second node has confirmed (Localizer, publish_unconfirmed_start):
+  /// it is tracked, but a node its track names cannot confirm it, so the codes are matched even on
+  /// tracked frames (CodeReader::read) until one does.
+  bool start_unconfirmed = false;
 
   // The last fix's camera. The node that fix measured is predicted from it and the odometry's full 3-D
   // motion since, not from the fused planar pose: what the fix and the prediction share (that node's
@@ -131,6 +135,7 @@ struct TrackPrediction {
                                       ///< with at least min_cells cells in view
   double window_fraction = 0.0;       ///< the target window's area over the frame's
   double exposure_s = 0.0;            ///< the exposure the blur vectors assume (blurExposureS)
+  bool identity_unconfirmed = false;  ///< TrackState::start_unconfirmed
   const PredictedNode* targetNode() const { return target >= 0 ? &nodes[static_cast<std::size_t>(target)] : nullptr; }
 };
 

@@ -412,7 +412,9 @@ CodeMatch CodeMatcher::match(const cv::Mat& image, const NodeGrid& grid) {
     work_from_raw = cv::Matx33d(s, 0, (0.5 - region.x) * s - 0.5, 0, s, (0.5 - region.y) * s - 0.5, 0, 0, 1);
   }
   const int modules = model_.code_modules;
-  const int turns = grid.labelled ? 1 : 4;
+  // A labelled grid (verified against a prediction) is in the predicted node's cell order, which is
+  // one of the four turns like any lattice: all four are scored, so that a match can contradict it.
+  const int turns = 4;
   const double pad = 3.0 * kBlurSigmasPx[std::size(kBlurSigmasPx) - 1] * 0.5 + 2.0;
   // A turn of the node maps cells onto lattice positions and modules onto modules (the cells and
   // their module grids are symmetric under 90 degree turns), so the nine positions are modelled

@@ -282,7 +282,7 @@ bool identityNeedsCodes(const std::string& tracking_reason) {
 void CodeReader::matchCodes(const cv::Mat& image, const NodeGrid& grid, CodeReadResult* result) {
   Stopwatch stopwatch;
   result->match = matcher_.match(image, grid);
-  if (result->match.attempted) result->times.push_back({"match", stopwatch.elapsedMs()});
+  if (result->match.attempted) result->times.push_back({"code_match", stopwatch.elapsedMs()});
   if (!result->match.matched) return;
   for (const MatchedCode& m : result->match.codes) {
     DecodedCode code;
@@ -300,9 +300,8 @@ void CodeReader::matchCodes(const cv::Mat& image, const NodeGrid& grid, CodeRead
 CodeReadResult CodeReader::read(const cv::Mat& image, const NodeRoi& roi, const NodeGrid* grid,
                                 bool identity_unknown) {
   CodeReadResult result = decode(image, roi, grid);
-  // Only where nothing else can name the node, and on a searched grid (a tracked one is named by
-  // its prediction, and its cells may be partly predicted).
-  if (identity_unknown && result.node_id < 0 && grid && grid->found && !grid->labelled && !image.empty())
+  // Only where nothing else can name the node (or the track's name rests on an unconfirmed start).
+  if (identity_unknown && result.node_id < 0 && grid && grid->found && !image.empty())
     matchCodes(image, *grid, &result);
   return result;
 }

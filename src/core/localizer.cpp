@@ -291,7 +291,8 @@ TrackState Localizer::trackState(double stamp_s) const {
   // An unconfirmed start is tracked like a trusted estimate (issue 13's validity rules: no reset, no
   // unconfirmed relocation, odometry fresh): its poses are published untrusted anyway, and a decoded
   // code still overrides the predicted node, so tracking names nothing the search would not.
-  if (unconfirmedStartPublished()) state.reason.clear();
+  state.start_unconfirmed = unconfirmedStartPublished();
+  if (state.start_unconfirmed) state.reason.clear();
   if (state.reason.empty() && !have_height_offset_) state.reason = "no_height";
   state.trusted = state.reason.empty();
   state.anchor_stamp_s = fusion_.lastFixStamp();

@@ -127,6 +127,7 @@ TrackPrediction predictNodes(const TrackState& state, double stamp_s, const Pose
                              const Pose* base_in_odom_before, double before_dt_s, const Pose& camera_in_base,
                              const CameraModel& camera, const NodeMap& map, const TrackerParams& params) {
   TrackPrediction out;
+  out.identity_unconfirmed = state.start_unconfirmed;
   if (!params.enabled) {
     out.reason = "disabled";
     return out;

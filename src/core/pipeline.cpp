@@ -182,8 +182,9 @@ PipelineResult Pipeline::process(const cv::Mat& input, const TrackPrediction* pr
     // CodeReader without a grid) is skipped unless decode_without_grid asks for it.
     if (grid.found || params_.decode_without_grid) {
       result.codes = reader_.read(*frame, result.detection.roi, grid.found ? &grid : nullptr,
-                                  !tracked && !odometry_names_nodes &&
-                                      (!prediction || identityNeedsCodes(result.tracking_reason)));
+                                  (!tracked && !odometry_names_nodes &&
+                                   (!prediction || identityNeedsCodes(result.tracking_reason))) ||
+                                      (prediction && prediction->identity_unconfirmed));
     } else {
       result.codes.skipped_because = "no_grid";
     }

@@ -235,8 +235,10 @@ void CodeReaderNodelet::frame(const sensor_msgs::ImageConstPtr& image, const Nod
     } else if (!grid.found && !decode_without_grid_) {
       out->skipped_because = "no_grid";  // a payload could not be checked against its cell anyway
     } else {
-      const CodeReadResult result =
-          reader_->read(mono8, roi, grid.found ? &grid : nullptr, identityNeedsCodes(region->tracking_reason));
+      // The codes are matched against the map where nothing else names the node, or where the track's
+      // name rests on an unconfirmed start (only a read node confirms it).
+      const bool identity_unknown = identityNeedsCodes(region->tracking_reason) || region->identity_unconfirmed;
+      const CodeReadResult result = reader_->read(mono8, roi, grid.found ? &grid : nullptr, identity_unknown);
       fillCodeReadingMsg(result, out.get());
       if (result.attempted) {
         ++attempts_;

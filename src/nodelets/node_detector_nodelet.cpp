@@ -462,6 +462,7 @@ void NodeDetectorNodelet::image(const sensor_msgs::ImageConstPtr& image, const S
   region->camera_info = *info;
   fillRegionMsg(result, region.get());
   region->predicted_node_id = -1;
+  region->identity_unconfirmed = prediction.identity_unconfirmed;
   if (tracked) {
     fillPredictionMsg(*prediction.targetNode(), tracker_params_, region.get());
     region->exposure_s = static_cast<float>(prediction.exposure_s);

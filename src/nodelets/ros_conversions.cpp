@@ -578,6 +578,7 @@ void fillTrackingStateMsg(const TrackState& state, TrackingState* msg) {
   msg->vo_heading_rw_deg_per_sqrt_s = state.fusion.vo_heading_rw_deg_per_sqrt_s;
   msg->max_fix_age = state.fusion.max_fix_age_s;
   msg->measured_exposure_s = state.measured_exposure_s;
+  msg->start_unconfirmed = state.start_unconfirmed;
   msg->projection_max_distance = state.fusion.projection_max_distance_m;
   msg->camera_anchor = state.camera_anchor;
   msg->camera_anchor_node_id = state.camera_anchor_node_id;
@@ -614,6 +615,7 @@ bool trackStateFromMsg(const TrackingState& msg, TrackState* state, std::string*
   state->fusion.vo_heading_rw_deg_per_sqrt_s = msg.vo_heading_rw_deg_per_sqrt_s;
   state->fusion.max_fix_age_s = msg.max_fix_age;
   state->measured_exposure_s = std::max(0.0, msg.measured_exposure_s);  // negative: none
+  state->start_unconfirmed = msg.start_unconfirmed;
   state->fusion.projection_max_distance_m = msg.projection_max_distance;
   state->mount_position_sigma_m = msg.mount_position_sigma;
   state->mount_rotation_sigma_rad = msg.mount_rotation_sigma;

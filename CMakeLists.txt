@@ -302,6 +302,9 @@ if(CATKIN_ENABLE_TESTING)
   add_test_bag(partial fast 2 20 --occluders)
   # Several nodes in view (issue 13): a denser node grid (0.5 m) puts two or three in the reference view.
   add_test_bag(dense slow 3 14 --node-spacing 0.5)
+  # Another camera (issue 13): 640 x 512 binned at f 1200 px, codes of 7 - 16 px that no decoder reads; no
+  # start given, so the first node and the start's confirmation come from codes matched against the map.
+  add_test_bag(binned fast 3 20 --width 640 --height 512 --focal 1200)
   add_custom_target(test_bags DEPENDS ${TEST_BAGS})
   add_dependencies(tests test_bags)
 
@@ -335,7 +338,7 @@ if(CATKIN_ENABLE_TESTING)
   # slow_planted: each planted sticker's decoded id contradicts the estimate, which then publishes no pose
   # (keep-out contract rule 4, decoded_disagreement) until another decoded node agrees: about 2.5 s each at
   # walking pace; measured 79.4 %.
-  foreach(run fast:0.75 lowlight:0.75 mixed:0.5 slow_planted:0.75 crouch:0.85 partial:0.8 dense:0.85)
+  foreach(run fast:0.75 lowlight:0.75 mixed:0.5 slow_planted:0.75 crouch:0.85 partial:0.8 dense:0.85 binned:0.9)
     string(REPLACE ":" ";" parts ${run})
     list(GET parts 0 scenario)
     list(GET parts 1 fix_fraction)

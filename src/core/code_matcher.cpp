@@ -168,6 +168,8 @@ class CellFootprints {
     for (int k = 0; k < 4; ++k) {
       const cv::Vec3d p = work_from_plane * cv::Vec3d(cx + (k & 1 ? grow : -grow), cy + (k & 2 ? grow : -grow), 1.0);
       if (!(p[2] > 0)) return false;
+      // A degenerate homography: nothing to model (and no int overflow below).
+      if (!(std::abs(p[0] / p[2]) < 1e5 && std::abs(p[1] / p[2]) < 1e5)) return false;
       u0 = std::min(u0, p[0] / p[2]);
       u1 = std::max(u1, p[0] / p[2]);
       v0 = std::min(v0, p[1] / p[2]);
@@ -355,6 +357,11 @@ CodeMatch CodeMatcher::match(const cv::Mat& image, const NodeGrid& grid) {
   // Node-plane (lattice order) -> raw pixels through the measured cell centres.
   std::vector<cv::Point2f> plane, pixels;
   for (int i = 0; i < kCells; ++i) {
+    const cv::Point2f& p = grid.lattice_px[static_cast<std::size_t>(i)];
+    if (!(std::abs(p.x) < 1e5 && std::abs(p.y) < 1e5)) {  // also NaN
+      result.detail = "a cell centre is not finite or far outside the frame";
+      return result;
+    }
     if (!grid.cell_found[static_cast<std::size_t>(i)]) continue;
     const auto c = model_.cellCentre(i);
     plane.emplace_back(static_cast<float>(c[0]), static_cast<float>(c[1]));

@@ -217,4 +217,13 @@ TEST(CodeMatcher, RefusesBadParametersAndMapsTooLarge) {
   NodeGrid nan_grid = view.grid;
   nan_grid.lattice_px[4] = cv::Point2f(std::nanf(""), 3);
   EXPECT_FALSE(full.match(view.still.image, nan_grid).matched);
+  NodeGrid far_grid = view.grid;
+  for (auto& p : far_grid.lattice_px) p *= 1e7f;
+  EXPECT_FALSE(full.match(view.still.image, far_grid).matched);
+  NodeGrid tiny_grid = view.grid;  // all nine cells within a pixel: a degenerate homography
+  for (int i = 0; i < 9; ++i) tiny_grid.lattice_px[i] = cv::Point2f(100 + 0.01f * (i % 3), 100 + 0.01f * (i / 3));
+  EXPECT_FALSE(full.match(view.still.image, tiny_grid).matched);
+  NodeGrid huge_grid = view.grid;  // a sticker larger than the frame
+  for (int i = 0; i < 9; ++i) huge_grid.lattice_px[i] = cv::Point2f(-3000 + 3000.0f * (i % 3), -3000 + 3000.0f * (i / 3));
+  EXPECT_FALSE(full.match(view.still.image, huge_grid).matched);
 }

@@ -240,6 +240,18 @@ void CodeReaderNodelet::frame(const sensor_msgs::ImageConstPtr& image, const Nod
       const bool identity_unknown = identityNeedsCodes(region->tracking_reason) || region->identity_unconfirmed;
       const CodeReadResult result = reader_->read(mono8, roi, grid.found ? &grid : nullptr, identity_unknown);
       fillCodeReadingMsg(result, out.get());
+      if (result.match.attempted) {
+        diagnostics_.total("codes matched against the map (frames)");
+        if (result.match.matched) diagnostics_.total("nodes named by matched codes");
+        diagnostics_.set("last code match", result.match.detail);
+      } else if (identity_unknown && result.match.detail.find("max_candidates") != std::string::npos) {
+        // Not an input fault: the site's map is larger than the matcher is allowed to score.
+        const std::string message = "code matching is off for this map: " + result.match.detail +
+                                    " (code_reader/match_max_candidates; nodes whose codes do not decode are "
+                                    "named only by the odometry or a start pose)";
+        NODELET_WARN_THROTTLE(60.0, "%s: %s", getName().c_str(), message.c_str());
+        diagnostics_.setWarning(message);
+      }
       if (result.attempted) {
         ++attempts_;
         if (result.node_id >= 0 || std::any_of(result.codes.begin(), result.codes.end(),

@@ -59,6 +59,10 @@ struct Score {
   int partial_frames = 0, partial_fixes = 0;  // no whole node, one with >= 5 cells in view
   int published = 0, wrong = 0, tracked = 0, tracked_with_orb = 0;
   int joint = 0;  // published poses solved from several nodes
+  // Codes matched against the map (CodeMatcher): frames it ran on, matches, matches naming a node that
+  // is not in view (wrong), and its time per run.
+  int match_runs = 0, matches = 0, matches_wrong = 0;
+  std::vector<double> match_ms;
   std::vector<double> errors_m, nees2, ms_with_node, ms_all, sigmas_m;
   // Re-acquisition: from the first frame with a node (whole or partial) that gave no pose after one that
   // did, to the next pose, seconds.
@@ -69,6 +73,8 @@ struct Score {
     whole_frames += o.whole_frames, whole_fixes += o.whole_fixes, partial_frames += o.partial_frames;
     partial_fixes += o.partial_fixes, published += o.published, wrong += o.wrong, tracked += o.tracked;
     tracked_with_orb += o.tracked_with_orb, joint += o.joint;
+    match_runs += o.match_runs, matches += o.matches, matches_wrong += o.matches_wrong;
+    match_ms.insert(match_ms.end(), o.match_ms.begin(), o.match_ms.end());
     auto append = [](std::vector<double>* to, const std::vector<double>& from) { to->insert(to->end(), from.begin(), from.end()); };
     append(&errors_m, o.errors_m);
     append(&nees2, o.nees2);
@@ -105,6 +111,10 @@ void printScore(const char* label, const Score& s, double literal_median_ms, dou
   std::printf("  tracked %d (ORB on %d)", s.tracked, s.tracked_with_orb);
   std::printf("  sigma median %.2f cm", 100 * percentile(s.sigmas_m, 0.5));
   if (s.joint > 0) std::printf("  from several nodes %d", s.joint);
+  if (s.match_runs > 0)
+    std::printf("  codes matched against the map on %d frames: %d matches, %d wrong, %.1f ms median, %.1f ms max",
+                s.match_runs, s.matches, s.matches_wrong, percentile(s.match_ms, 0.5),
+                *std::max_element(s.match_ms.begin(), s.match_ms.end()));
   if (!s.reacquire_s.empty())
     std::printf("  re-acquired after %zu misses in median %.2f s, p90 %.2f s, max %.2f s", s.reacquire_s.size(),
                 percentile(s.reacquire_s, 0.5), percentile(s.reacquire_s, 0.9),
@@ -304,6 +314,18 @@ int runTrackingBenchmark(const TrackingBenchmarkOptions& options) {
         }
         if (whole) ++s.whole_frames;
         if (partial) ++s.partial_frames;
+        if (r.codes.match.attempted) {
+          ++s.match_runs;
+          for (const StageTime& t : r.codes.times)
+            if (t.name == "code_match") s.match_ms.push_back(t.ms);
+          if (r.codes.match.matched) {
+            ++s.matches;
+            const bool in_view = std::any_of(frame.nodes.begin(), frame.nodes.end(), [&](const sim::NodeInView& n) {
+              return n.id == r.codes.match.node_id;
+            });
+            s.matches_wrong += !in_view;
+          }
+        }
         LocalizerResult out;
         if (r.fix) out = localizer.process({mid, &r.pose, camera_in_base, true, odom});
         // The published pose's error (NaN when none was published), for the verbose line.

@@ -348,6 +348,7 @@ TEST(Localizer, PlantedStickerAtStartNeverGivesATrustedPose) {
     std::mt19937 rng(13);
     double confirmed_at = -1;
     int wrong = 0, poses = 0, planted_frames = 0, unconfirmed_poses = 0, unconfirmed_wrong = 0;
+    int unconfirmed_states = 0;
     long long first_node = -1;
     for (const Frame& f : walk(map, 3, 40.0)) {
       localizer.observeOdometry(f.t, f.base_in_odom);
@@ -359,6 +360,12 @@ TEST(Localizer, PlantedStickerAtStartNeverGivesATrustedPose) {
       const PoseResult v = vision(f, rng, shown >= 0, shown);
       const LocalizerResult r = localizer.process({f.t, &v, mount(), true, f.base_in_odom});
       if (r.confirmed && confirmed_at < 0) confirmed_at = f.t;
+      // The tracking state says when the estimate is a published start nothing confirmed (CodeReader
+      // then matches codes on tracked frames too).
+      const bool start_unconfirmed = localizer.trackState(f.t).start_unconfirmed;
+      if (confirmed_at >= 0) EXPECT_FALSE(start_unconfirmed) << "at " << f.t;
+      if (!publish_unconfirmed) EXPECT_FALSE(start_unconfirmed) << "at " << f.t;
+      unconfirmed_states += start_unconfirmed;
       Score s;
       score(f, r, &s);
       if (confirmed_at < 0) {
@@ -384,6 +391,7 @@ TEST(Localizer, PlantedStickerAtStartNeverGivesATrustedPose) {
     EXPECT_EQ(wrong, 0);
     EXPECT_GT(poses, 100);
     if (publish_unconfirmed) {
+      EXPECT_GT(unconfirmed_states, 3);
       EXPECT_GT(unconfirmed_wrong, 0);  // the planted start's: the reason none of them is trusted
       EXPECT_GT(unconfirmed_poses, unconfirmed_wrong);  // the real node's restart, published before it is confirmed
     } else {

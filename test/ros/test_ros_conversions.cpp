@@ -394,6 +394,44 @@ TEST(GridMsg, LabelledPartialGridRoundTrips) {
   EXPECT_EQ(searched.min_cells, 9);
 }
 
+// Codes matched against the map (CodeMatcher) travel CodeReader -> PoseEstimator marked as such, with
+// the matcher's decision beside them.
+TEST(RosConversions, MatchedCodesKeepTheirMark) {
+  CodeReadResult result;
+  result.attempted = true;
+  DecodedCode decoded;
+  decoded.payload = "123451";
+  decoded.accepted = true;
+  decoded.node_id = 12345;
+  decoded.cell = 1;
+  DecodedCode matched = decoded;
+  matched.payload = "123452";
+  matched.cell = 2;
+  matched.matched = true;
+  result.codes = {decoded, matched};
+  result.node_id = 12345;
+  result.match.attempted = true;
+  result.match.matched = true;
+  result.match.detail = "node 12345 turn 0 over 777 turn 0: log-likelihood ratio 500";
+  CodeReading msg;
+  fillCodeReadingMsg(result, &msg);
+  EXPECT_EQ(msg.match_detail, result.match.detail);
+  ASSERT_EQ(msg.codes.size(), 2u);
+  EXPECT_FALSE(msg.codes[0].matched);
+  EXPECT_TRUE(msg.codes[1].matched);
+  const CodeReadResult back = codesFromMsg(msg);
+  ASSERT_EQ(back.codes.size(), 2u);
+  EXPECT_FALSE(back.codes[0].matched);
+  EXPECT_TRUE(back.codes[1].matched);
+  EXPECT_EQ(back.codes[1].payload, "123452");
+  EXPECT_EQ(back.node_id, 12345);
+  // Not run: no detail in the message.
+  CodeReadResult plain;
+  CodeReading plain_msg;
+  fillCodeReadingMsg(plain, &plain_msg);
+  EXPECT_TRUE(plain_msg.match_detail.empty());
+}
+
 // The smeared-sticker fit: the predicted corners and pose travel NodeDetector -> CodeReader in the region,
 // the fit's grid (its pixel sigma and the tilt it keeps) CodeReader -> PoseEstimator; a pose that is not
 // finite or not a unit quaternion leaves none (the fix then has no tilt to hold), and corners that are
@@ -548,6 +586,7 @@ TEST(TrackingStateMsg, CameraAnchorRoundTripsAndBrokenOnesAreRefused) {
   state.mount_position_sigma_m = 0.004;
   state.mount_rotation_sigma_rad = 0.006;
   state.measured_exposure_s = 0.0093;
+  state.start_unconfirmed = true;
   TrackingState msg;
   fillTrackingStateMsg(state, &msg);
   TrackState back;
@@ -566,6 +605,7 @@ TEST(TrackingStateMsg, CameraAnchorRoundTripsAndBrokenOnesAreRefused) {
   EXPECT_DOUBLE_EQ(back.mount_position_sigma_m, 0.004);
   EXPECT_DOUBLE_EQ(back.mount_rotation_sigma_rad, 0.006);
   EXPECT_DOUBLE_EQ(back.measured_exposure_s, 0.0093);
+  EXPECT_TRUE(back.start_unconfirmed);
 
   TrackingState broken = msg;
   broken.camera_anchor_in_map.position.y = std::numeric_limits<double>::quiet_NaN();

@@ -63,7 +63,8 @@ code_reader:
   match_codes: true  # when no code decodes on a searched grid and nothing else can name the node (no trusted odometry state), match the codes against every map node's and take the node that explains the pixels best
   match_min_log_likelihood_ratio: 40.0  # the best node must beat the runner-up (another node, or the same one turned) by this log-likelihood ratio, the noise taken from the best fit itself [1.0, 10000.0]
   match_max_misfit_share: 0.5  # ... and no symbol outside the map may fit better by more than this share of that ratio (a sticker missing from the map matches the node whose payload is nearest) [0.0, 1.0]
-  match_max_candidates: 3000  # maps with more nodes are not matched (the cost grows with the map: 13 - 15 ms a frame with 300 nodes, 50 - 120 ms with 3000, one core) [1, 1000000]
+  match_max_candidates: 3000  # maps with more nodes are not matched whole (the cost grows with the map: 13 - 15 ms a frame with 300 nodes, 50 - 120 ms with 3000, one core) [1, 1000000]
+  match_near_radius_m: 10.0  # on a map larger than match_max_candidates, a tracked frame's codes are matched against the nodes this near its tracked node (an unconfirmed start's; an untracked frame's are not matched) [0.1, 1000.0]
   match_min_cell_explained: 0.25  # a cell counts as a matched code when the best node's symbol explains this share of its pixel variance (a code under a shoe does not) [0.0, 1.0]
   match_max_module_px: 6.0  # only codes smaller than this many pixels per module are matched [0.5, 50.0]
   # --- grid

@@ -38,9 +38,11 @@ struct CodeMatcherParams {
   double max_misfit_share = 0.5;            ///< [0, 1] ... and no symbol outside the map may beat it by more than
                                             ///< this share of that ratio (a sticker missing from the map, a
                                             ///< misprint: it matches the map node whose payload is nearest)
-  int max_candidates = 3000;                ///< [1, 1000000] maps with more nodes are not matched (the cost
-                                            ///< grows with the map: 13 - 15 ms with 300 nodes, 50 - 120 ms
-                                            ///< with 3000, one core; the first call encodes every symbol)
+  int max_candidates = 3000;                ///< [1, 1000000] maps with more nodes are not matched whole (the
+                                            ///< cost grows with the map: 13 - 15 ms with 300 nodes, 50 - 120 ms
+                                            ///< with 3000, one core; the first call encodes every symbol) ...
+  double near_radius_m = 10.0;              ///< (0, 1000] ... only the nodes this near a tracked node (an
+                                            ///< unconfirmed start's), on a map larger than that
   double min_cell_explained = 0.25;         ///< [0, 1] a cell counts as a matched code when the model explains
                                             ///< this share of its pixel variance (a code under a shoe does not)
   double max_module_px = 6.0;               ///< [0.5, 50] only codes smaller than this many pixels per module
@@ -69,7 +71,7 @@ struct CodeMatch {
   double misfit = 0.0;                      ///< log-likelihood ratio of a symbol outside the map over the best
   double blur_sigma_px = 0.0;               ///< the Gaussian width the best hypothesis fitted
   double module_px = 0.0;                   ///< pixels per module on this grid
-  int candidates = 0;                       ///< nodes scored
+  int candidates = 0;                       ///< candidate nodes
   std::vector<MatchedCode> codes;           ///< the cells that count as codes (matched only)
 };
 
@@ -81,7 +83,9 @@ class CodeMatcher {
   /// Scores every map node against the codes of `grid` (found; lattice in raw pixels) on `image`
   /// (mono8, any step). A labelled grid (a tracked one, in the predicted node's cell order) is scored
   /// in all four turns like any other, its homography from its measured cells.
-  CodeMatch match(const cv::Mat& image, const NodeGrid& grid);
+  /// `near_node_id` >= 0: the frame's tracked node; on a map larger than max_candidates only the nodes
+  /// within near_radius_m of it are scored (without it such a map is not matched).
+  CodeMatch match(const cv::Mat& image, const NodeGrid& grid, long long near_node_id = -1);
 
   const CodeMatcherParams& params() const { return params_; }
   void setParams(const CodeMatcherParams& params) { params_ = params; }

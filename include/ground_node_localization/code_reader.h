@@ -159,8 +159,10 @@ class CodeReader {
   /// then matched against the map (params.match),
   /// also on a frame the blur gate kept from decoding. Matched cells come back as codes with
   /// `matched` set, checked like decoded ones.
+  /// `tracked_node_id`: the node a tracked frame's prediction names (-1: none); on a map too large to
+  /// match whole, the nodes near it are matched (CodeMatcher::match).
   CodeReadResult read(const cv::Mat& image, const NodeRoi& roi, const NodeGrid* grid = nullptr,
-                      bool identity_unknown = false);
+                      bool identity_unknown = false, long long tracked_node_id = -1);
 
   /// Refusal reason of one payload on its own ("" = well-formed, in range and in the map); fills id and cell.
   static std::string checkPayload(const std::string& payload, const NodeModel& model, const NodeMap* node_map,
@@ -179,7 +181,7 @@ class CodeReader {
   std::unique_ptr<CodeDecoder> decoder_;
   CodeMatcher matcher_;
   CodeReadResult decode(const cv::Mat& image, const NodeRoi& roi, const NodeGrid* grid);
-  void matchCodes(const cv::Mat& image, const NodeGrid& grid, CodeReadResult* result);
+  void matchCodes(const cv::Mat& image, const NodeGrid& grid, long long tracked_node_id, CodeReadResult* result);
   CodeReadResult readWithGrid(const cv::Mat& image, const NodeGrid& grid, CodeReadResult result, Stopwatch stopwatch);
 
   cv::Mat upscaled_;  // reused buffer

@@ -301,6 +301,7 @@ std::string CodeMatcherParams::validate() const {
   check(min_log_likelihood_ratio >= 1 && min_log_likelihood_ratio <= 10000, "min_log_likelihood_ratio",
         min_log_likelihood_ratio, "in [1, 10000]");
   check(max_misfit_share >= 0 && max_misfit_share <= 1, "max_misfit_share", max_misfit_share, "in [0, 1]");
+  check(near_radius_m > 0 && near_radius_m <= 1000, "near_radius_m", near_radius_m, "in (0, 1000]");
   check(max_candidates >= 1 && max_candidates <= 1000000, "max_candidates", max_candidates, "in [1, 1000000]");
   check(min_cell_explained >= 0 && min_cell_explained <= 1, "min_cell_explained", min_cell_explained, "in [0, 1]");
   check(max_module_px >= 0.5 && max_module_px <= 50, "max_module_px", max_module_px, "in [0.5, 50]");
@@ -343,15 +344,27 @@ const std::vector<std::uint8_t>& CodeMatcher::symbol(long long id, int cell) {
   return symbols(id).bits[static_cast<std::size_t>(cell - 1)];
 }
 
-CodeMatch CodeMatcher::match(const cv::Mat& image, const NodeGrid& grid) {
+CodeMatch CodeMatcher::match(const cv::Mat& image, const NodeGrid& grid, long long near_node_id) {
   CodeMatch result;
   if (!params_.enabled || !node_map_ || node_map_->size() == 0 || !grid.found || image.empty() ||
       image.type() != CV_8UC1) {
     result.detail = "not run";
     return result;
   }
-  if (static_cast<int>(node_map_->size()) > params_.max_candidates) {
+  // The candidates: the whole map, or the nodes near a tracked node when the map is too large to score.
+  std::vector<const GroundNode*> candidates;
+  if (static_cast<int>(node_map_->size()) <= params_.max_candidates) {
+    candidates.reserve(node_map_->size());
+    for (const GroundNode& node : node_map_->nodes()) candidates.push_back(&node);
+  } else if (const GroundNode* near = near_node_id >= 0 ? node_map_->find(near_node_id) : nullptr) {
+    candidates = node_map_->withinRadius(near->x, near->y, params_.near_radius_m);
+    if (static_cast<int>(candidates.size()) > params_.max_candidates) candidates.resize(params_.max_candidates);
+  } else {
     result.detail = "map of " + std::to_string(node_map_->size()) + " nodes exceeds max_candidates";
+    return result;
+  }
+  if (candidates.size() < 2) {
+    result.detail = "fewer than 2 candidate nodes";
     return result;
   }
   // Node-plane (lattice order) -> raw pixels through the measured cell centres.
@@ -480,7 +493,7 @@ CodeMatch CodeMatcher::match(const cv::Mat& image, const NodeGrid& grid) {
   std::array<CellModel, kCells> models;
   for (int p = 0; p < kCells; ++p)
     if (in_view[p]) models[p] = footprints[p].model(sigma);
-  symbols(node_map_->nodes().front().id);  // fills border_dark_
+  symbols(candidates.front()->id);  // fills border_dark_
   std::array<std::array<FixedPart, 8>, 4> fixed;
   std::array<int, 4> pixels_of_turn{};
   std::array<int, 4> cells_of_turn{};
@@ -520,7 +533,8 @@ CodeMatch CodeMatcher::match(const cv::Mat& image, const NodeGrid& grid) {
   for (int o = 0; o < turns; ++o) {
     const int t = turn_order[o];
     if (!turn_usable[t] || solid_sse[t] >= second.sse) continue;
-    for (const GroundNode& node : node_map_->nodes()) {
+    for (const GroundNode* candidate : candidates) {
+      const GroundNode& node = *candidate;
       const Symbols& symbol_set = symbols(node.id);
       double sse = solid_sse[t];
       for (int k = 0; k < 8 && sse < second.sse; ++k) {
@@ -540,7 +554,7 @@ CodeMatch CodeMatcher::match(const cv::Mat& image, const NodeGrid& grid) {
       }
     }
   }
-  result.candidates = static_cast<int>(node_map_->size());
+  result.candidates = static_cast<int>(candidates.size());
   if (best.id < 0 || second.id < 0) {
     result.detail = "too few hypotheses (cells out of view)";
     return result;

@@ -279,9 +279,10 @@ bool identityNeedsCodes(const std::string& tracking_reason) {
          tracking_reason != "window_too_large";
 }
 
-void CodeReader::matchCodes(const cv::Mat& image, const NodeGrid& grid, CodeReadResult* result) {
+void CodeReader::matchCodes(const cv::Mat& image, const NodeGrid& grid, long long tracked_node_id,
+                            CodeReadResult* result) {
   Stopwatch stopwatch;
-  result->match = matcher_.match(image, grid);
+  result->match = matcher_.match(image, grid, tracked_node_id);
   if (result->match.attempted) result->times.push_back({"code_match", stopwatch.elapsedMs()});
   if (!result->match.matched) return;
   for (const MatchedCode& m : result->match.codes) {
@@ -298,11 +299,11 @@ void CodeReader::matchCodes(const cv::Mat& image, const NodeGrid& grid, CodeRead
 }
 
 CodeReadResult CodeReader::read(const cv::Mat& image, const NodeRoi& roi, const NodeGrid* grid,
-                                bool identity_unknown) {
+                                bool identity_unknown, long long tracked_node_id) {
   CodeReadResult result = decode(image, roi, grid);
   // Only where nothing else can name the node (or the track's name rests on an unconfirmed start).
   if (identity_unknown && result.node_id < 0 && grid && grid->found && !image.empty())
-    matchCodes(image, *grid, &result);
+    matchCodes(image, *grid, tracked_node_id, &result);
   return result;
 }
 

@@ -181,10 +181,13 @@ PipelineResult Pipeline::process(const cv::Mat& input, const TrackPrediction* pr
     // a payload could not be checked against its position, so the ROI-wide search (the nodelets'
     // CodeReader without a grid) is skipped unless decode_without_grid asks for it.
     if (grid.found || params_.decode_without_grid) {
-      result.codes = reader_.read(*frame, result.detection.roi, grid.found ? &grid : nullptr,
-                                  (!tracked && !odometry_names_nodes &&
-                                   (!prediction || identityNeedsCodes(result.tracking_reason))) ||
-                                      (prediction && prediction->identity_unconfirmed));
+      // Codes that do not decode are matched against the map where nothing else names the node, or
+      // where the track's name rests on an unconfirmed start (CodeReader::read).
+      const bool identity_unknown = (!tracked && !odometry_names_nodes &&
+                                     (!prediction || identityNeedsCodes(result.tracking_reason))) ||
+                                    (prediction && prediction->identity_unconfirmed);
+      result.codes = reader_.read(*frame, result.detection.roi, grid.found ? &grid : nullptr, identity_unknown,
+                                  tracked ? result.predicted_node_id : -1);
     } else {
       result.codes.skipped_because = "no_grid";
     }

@@ -238,7 +238,10 @@ void CodeReaderNodelet::frame(const sensor_msgs::ImageConstPtr& image, const Nod
       // The codes are matched against the map where nothing else names the node, or where the track's
       // name rests on an unconfirmed start (only a read node confirms it).
       const bool identity_unknown = identityNeedsCodes(region->tracking_reason) || region->identity_unconfirmed;
-      const CodeReadResult result = reader_->read(mono8, roi, grid.found ? &grid : nullptr, identity_unknown);
+      const long long tracked_node_id =
+          region->found_by == NodeRegion::FOUND_BY_TRACKING ? region->predicted_node_id : -1;
+      const CodeReadResult result =
+          reader_->read(mono8, roi, grid.found ? &grid : nullptr, identity_unknown, tracked_node_id);
       fillCodeReadingMsg(result, out.get());
       if (result.match.attempted) {
         diagnostics_.total("codes matched against the map (frames)");

@@ -62,6 +62,7 @@ CodeReaderParams toParams(const CodeReaderConfig& c) {
   p.match.min_log_likelihood_ratio = c.match_min_log_likelihood_ratio;
   p.match.max_misfit_share = c.match_max_misfit_share;
   p.match.max_candidates = c.match_max_candidates;
+  p.match.near_radius_m = c.match_near_radius_m;
   p.match.min_cell_explained = c.match_min_cell_explained;
   p.match.max_module_px = c.match_max_module_px;
   return p;

@@ -185,6 +185,23 @@ TEST(CodeMatcher, MatchedCodesIdentifyAndOrientThroughThePoseEstimator) {
   EXPECT_GE(views, 3);
 }
 
+TEST(CodeMatcher, MatchesALargeMapNearTheTrackedNodeOnly) {
+  // 4000 nodes, over max_candidates: not matched whole; near a tracked node (an unconfirmed start's),
+  // the nodes within near_radius_m are.
+  const NodeMap map = mapOf({kNodeId}, 4000, 9);
+  CodeMatcher matcher(map.model(), &map, CodeMatcherParams());
+  View view;
+  ASSERT_TRUE(viewOf(binnedCameraRequest(1.0, 0), &view));
+  const CodeMatch whole = matcher.match(view.still.image, view.grid);
+  EXPECT_FALSE(whole.attempted);
+  EXPECT_NE(whole.detail.find("max_candidates"), std::string::npos) << whole.detail;
+  const CodeMatch near = matcher.match(view.still.image, view.grid, kNodeId);
+  EXPECT_TRUE(near.matched) << near.detail;
+  EXPECT_EQ(near.node_id, kNodeId);
+  EXPECT_GT(near.candidates, 20);
+  EXPECT_LT(near.candidates, 400);
+}
+
 TEST(CodeMatcher, RunsOnlyWhereNothingElseNamesTheNode) {
   EXPECT_FALSE(identityNeedsCodes(""));  // tracked
   EXPECT_FALSE(identityNeedsCodes("verification_failed: no_grid (window)"));

@@ -19,6 +19,12 @@ constexpr int kSubsamples = 4;  // per pixel side: the pixel's area as 4 x 4 poi
 // Gaussian widths (working pixels) the solid cell chooses from, per turn.
 constexpr double kBlurSigmasPx[] = {0.35, 0.5, 0.7, 0.95, 1.3, 1.8, 2.5};
 constexpr int kCells = 9;
+// More candidates than kRankedFrom (a map over the default max_candidates, raised) are ranked first by
+// soft decisions, and only the best kExactHypotheses (node, turn) are scored exactly. The ranking holds
+// the right node at codes of 1.5 px per module and more; at about 1 px per module it does not (the
+// modules' blur couples them), and the misfit test then refuses the frame.
+constexpr std::size_t kRankedFrom = 3000;
+constexpr std::size_t kExactHypotheses = 1024;
 
 /// One cell's linear model under one hypothesis geometry: the blurred footprint of every module.
 struct CellModel {
@@ -51,6 +57,7 @@ struct FixedPart {
 struct Fit {
   double sse = 0.0;
   double explained = 0.0;
+  double intercept = 0.0, slope = 0.0;  // grey = intercept + slope * dark share (slope < 0 when it fits)
 };
 
 Fit fitFromSums(const CellModel& cell, double sx, double sxy, double sxx) {
@@ -61,7 +68,11 @@ Fit fitFromSums(const CellModel& cell, double sx, double sxy, double sxx) {
   Fit fit;
   fit.sse = vyy;
   // Dark modules must come out darker than the paper: a positive slope explains nothing.
-  if (vxx > 1e-12 && vxy < 0.0) fit.sse = std::max(0.0, vyy - vxy * vxy / vxx);
+  if (vxx > 1e-12 && vxy < 0.0) {
+    fit.sse = std::max(0.0, vyy - vxy * vxy / vxx);
+    fit.slope = vxy / vxx;
+    fit.intercept = (cell.sum_y - fit.slope * sx) / n;
+  }
   fit.explained = vyy > 0 ? 1.0 - fit.sse / vyy : 0.0;
   return fit;
 }
@@ -84,7 +95,6 @@ Fit fitInterior(const CellModel& cell, const FixedPart& fixed, const std::uint16
 }
 
 Fit fitCell(const CellModel& cell, const std::vector<int>& dark, int count) {
-  const double n = cell.pixels;
   double sx = 0, sxy = 0, sxx = 0;
   for (std::size_t a = 0; a < dark.size(); ++a) {
     const int i = dark[a];
@@ -95,15 +105,7 @@ Fit fitCell(const CellModel& cell, const std::vector<int>& dark, int count) {
     for (std::size_t b = 0; b < dark.size(); ++b) inner += row[dark[b]];
     sxx += inner;
   }
-  const double vyy = std::max(0.0, cell.sum_yy - cell.sum_y * cell.sum_y / n);
-  const double vxx = sxx - sx * sx / n;
-  const double vxy = sxy - sx * cell.sum_y / n;
-  Fit fit;
-  fit.sse = vyy;
-  // Dark modules must come out darker than the paper: a positive slope explains nothing.
-  if (vxx > 1e-12 && vxy < 0.0) fit.sse = std::max(0.0, vyy - vxy * vxy / vxx);
-  fit.explained = vyy > 0 ? 1.0 - fit.sse / vyy : 0.0;
-  return fit;
+  return fitFromSums(cell, sx, sxy, sxx);
 }
 
 /// The sum of squared residuals left when `dark` is improved module by module (greedy flips of
@@ -528,12 +530,87 @@ CodeMatch CodeMatcher::match(const cv::Mat& image, const NodeGrid& grid, long lo
     if (turn_usable[a] != turn_usable[b]) return turn_usable[a];
     return solid_sse[a] < solid_sse[b];
   });
-  std::vector<std::uint16_t> dark;
-  dark.reserve(static_cast<std::size_t>(modules * modules));
-  for (int o = 0; o < turns; ++o) {
-    const int t = turn_order[o];
-    if (!turn_usable[t] || solid_sse[t] >= second.sse) continue;
+  const int count = modules * modules;
+  std::vector<std::pair<const GroundNode*, int>> to_score;  // (node, turn), in the order scored
+  if (candidates.size() <= kRankedFrom) {
+    for (int o = 0; o < turns; ++o)
+      if (turn_usable[turn_order[o]])
+        for (const GroundNode* candidate : candidates) to_score.emplace_back(candidate, turn_order[o]);
+  } else {
+    // Soft decisions: each cell's interior modules deconvolved (regularised least squares, the border
+    // known, the white level and contrast the solid cell's), then each candidate ranked by the
+    // distance of its modules from them, each module weighted by its own information (the Gram
+    // matrix's diagonal). Linear in the candidate's modules: a few dozen additions a cell.
+    std::array<std::array<std::vector<double>, 8>, 4> weight;  // node module order; empty: no cell
+    for (int t = 0; t < turns; ++t) {
+      if (!turn_usable[t]) continue;
+      const Fit solid = footprints[pos[t][0]].solidFit(sigma);
+      if (!(solid.slope < 0)) continue;  // the solid cell is not dark: nothing to rank this turn by
+      const double white = solid.intercept, contrast = solid.slope;
+      for (int k = 0; k < 8; ++k) {
+        const CellModel& cell = models[pos[t][k + 1]];
+        if (!cell.usable) continue;
+        std::vector<int> interior;
+        for (int r = 1; r < modules - 1; ++r)
+          for (int c = 1; c < modules - 1; ++c) interior.push_back(r * modules + c);
+        const int n = static_cast<int>(interior.size());
+        cv::Mat normal(n, n, CV_64F), rhs(n, 1, CV_64F);
+        double mean_diagonal = 0.0;
+        for (int a = 0; a < n; ++a) mean_diagonal += cell.gram[static_cast<std::size_t>(interior[a]) * count + interior[a]];
+        mean_diagonal /= n;
+        const double lambda = 0.1 * contrast * contrast * std::max(mean_diagonal, 1e-9);
+        for (int a = 0; a < n; ++a) {
+          const int i = interior[a];
+          for (int b = 0; b < n; ++b)
+            normal.at<double>(a, b) = contrast * contrast * cell.gram[static_cast<std::size_t>(i) * count + interior[b]];
+          normal.at<double>(a, a) += lambda;
+          // A_I^T (y - white - contrast * A_B b_B), the border's share being FixedPart::g.
+          const double residual = cell.dot_by[i] - white * cell.sum_b[i] - contrast * fixed[t][k].g[i];
+          rhs.at<double>(a) = contrast * residual + 0.5 * lambda;
+        }
+        cv::Mat soft;
+        if (!cv::solve(normal, rhs, soft, cv::DECOMP_CHOLESKY)) continue;
+        std::vector<double> lattice_weight(static_cast<std::size_t>(count), 0.0);
+        for (int a = 0; a < n; ++a) {
+          const double information = normal.at<double>(a, a);
+          lattice_weight[static_cast<std::size_t>(interior[a])] = information * (1.0 - 2.0 * soft.at<double>(a));
+        }
+        auto& w = weight[t][k];
+        w.assign(static_cast<std::size_t>(count), 0.0);
+        for (int i = 0; i < count; ++i) w[static_cast<std::size_t>(i)] = lattice_weight[perm[t][static_cast<std::size_t>(i)]];
+      }
+    }
+    std::array<double, 4> border_score{};  // the border is every candidate's: no share in the ranking
+    struct Ranked {
+      double score;
+      const GroundNode* node;
+      int turn;
+    };
+    std::vector<Ranked> ranked;
+    ranked.reserve(candidates.size() * 4);
     for (const GroundNode* candidate : candidates) {
+      const Symbols& symbol_set = symbols(candidate->id);
+      for (int t = 0; t < turns; ++t) {
+        if (!turn_usable[t]) continue;
+        double score = border_score[t];
+        for (int k = 0; k < 8; ++k) {
+          if (weight[t][k].empty()) continue;
+          const double* w = weight[t][k].data();
+          for (std::uint16_t i : symbol_set.interior_dark[static_cast<std::size_t>(k)]) score += w[i];
+        }
+        ranked.push_back({score, candidate, t});
+      }
+    }
+    const std::size_t keep = std::min(kExactHypotheses, ranked.size());
+    std::partial_sort(ranked.begin(), ranked.begin() + keep, ranked.end(),
+                      [](const Ranked& a, const Ranked& b) { return a.score < b.score; });
+    for (std::size_t i = 0; i < keep; ++i) to_score.emplace_back(ranked[i].node, ranked[i].turn);
+  }
+  std::vector<std::uint16_t> dark;
+  dark.reserve(static_cast<std::size_t>(count));
+  {
+    for (const auto& [candidate, t] : to_score) {
+      if (solid_sse[t] >= second.sse) continue;
       const GroundNode& node = *candidate;
       const Symbols& symbol_set = symbols(node.id);
       double sse = solid_sse[t];

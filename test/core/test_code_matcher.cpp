@@ -202,6 +202,40 @@ TEST(CodeMatcher, MatchesALargeMapNearTheTrackedNodeOnly) {
   EXPECT_LT(near.candidates, 400);
 }
 
+TEST(CodeMatcher, RanksALargeMapAndStillNamesOnlyTheRightNode) {
+  // 20000 nodes (a fifth of the 5-digit ids), max_candidates raised: ranked by soft decisions, 1024
+  // (node, turn) scored exactly. The reference device's codes (1.6 - 3.2 px per module) are all matched;
+  // the binned camera's at 1.3 m and more (1.0 - 1.2 px per module) rank the right node too low and
+  // are refused by the misfit test, never matched wrong.
+  CodeMatcherParams params;
+  params.max_candidates = 20000;
+  const NodeMap map = mapOf({kNodeId}, 20000, 11);
+  std::vector<long long> namesakes = namesakesOfTheRenderedNode();
+  const NodeMap foreign = mapOf(namesakes, 20000, 11);
+  CodeMatcher matcher(map.model(), &map, params), foreign_matcher(foreign.model(), &foreign, params);
+  int views = 0, matched = 0;
+  for (int camera = 0; camera < 2; ++camera)
+    for (double distance : {1.0, 1.3, 1.6}) {
+      for (int i = 0; i < 3; ++i) {
+        const sim::StillRequest request = camera == 0 ? viewRequest(distance, (i * 120 + 31) * kDeg, 950 + i)
+                                                      : binnedCameraRequest(distance, 3 * i);
+        View view;
+        if (!viewOf(request, &view)) continue;
+        ++views;
+        const CodeMatch m = matcher.match(view.still.image, view.grid);
+        if (m.matched) {
+          ++matched;
+          EXPECT_EQ(m.node_id, kNodeId) << m.detail;
+        }
+        if (camera == 0) EXPECT_TRUE(m.matched) << distance << " m: " << m.detail;
+        const CodeMatch f = foreign_matcher.match(view.still.image, view.grid);
+        EXPECT_FALSE(f.matched) << "camera " << camera << ", " << distance << " m: " << f.detail;
+      }
+    }
+  EXPECT_GE(views, 12);
+  EXPECT_GE(matched, 9);  // measured: the 9 of the reference device and the binned camera's 2 at 1.0 m
+}
+
 TEST(CodeMatcher, RunsOnlyWhereNothingElseNamesTheNode) {
   EXPECT_FALSE(identityNeedsCodes(""));  // tracked
   EXPECT_FALSE(identityNeedsCodes("verification_failed: no_grid (window)"));

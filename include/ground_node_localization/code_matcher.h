@@ -6,7 +6,7 @@
 // dark modules its footprint covers, the footprint being the pixel's area blurred by a Gaussian
 // (the optics, the focus, a slight smear). The geometry comes from the found grid (a homography
 // from the node plane to raw pixels through the nine cell centres), so the modules fall where the
-// grid says; the blur's width is the one the best hypothesis fits best. Every (node, turn)
+// grid says; the blur's width is the one the solid cell fits best. Every (node, turn)
 // hypothesis is scored by the residual sum of squares over the eight code cells. The best one is
 // accepted only when its log-likelihood ratio over the runner-up (another node, or the same node
 // turned) reaches a threshold, with the noise variance taken from the best fit itself (so model

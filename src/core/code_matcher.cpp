@@ -16,7 +16,7 @@ namespace ground_node_localization {
 namespace {
 
 constexpr int kSubsamples = 4;  // per pixel side: the pixel's area as 4 x 4 points
-// Gaussian widths (working pixels) the solid cell chooses from, per turn.
+// Gaussian widths (working pixels) the solid cell's fit chooses from.
 constexpr double kBlurSigmasPx[] = {0.35, 0.5, 0.7, 0.95, 1.3, 1.8, 2.5};
 constexpr int kCells = 9;
 // More candidates than kRankedFrom (a map over the default max_candidates, raised) are ranked first by

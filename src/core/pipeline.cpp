@@ -299,8 +299,12 @@ cv::Mat annotate(const cv::Mat& image, const PipelineResult& result) {
   if (det.roi.rect.area() > 0)
     cv::rectangle(out, det.roi.rect, det.roi.sharp ? cv::Scalar(0, 200, 0) : cv::Scalar(0, 140, 255), 2);
   for (const auto& p : result.pose.grid.peaks_px) cv::drawMarker(out, p, {128, 128, 128}, cv::MARKER_CROSS, 6, 1);
+  bool named_by_matched_codes = false;
   for (const auto& c : result.pose.accepted_codes) {
-    for (int i = 0; i < 4; ++i) cv::line(out, c.corners[i], c.corners[(i + 1) % 4], {0, 255, 0}, 1, cv::LINE_AA);
+    // A decoded code's outline is green, a matched one's (CodeMatcher) cyan.
+    const cv::Scalar outline = c.matched ? cv::Scalar(255, 255, 0) : cv::Scalar(0, 255, 0);
+    named_by_matched_codes = named_by_matched_codes || c.matched;
+    for (int i = 0; i < 4; ++i) cv::line(out, c.corners[i], c.corners[(i + 1) % 4], outline, 1, cv::LINE_AA);
     cv::line(out, c.corners[0], c.corners[1], {0, 0, 255}, 2, cv::LINE_AA);  // finder L: +x red
     cv::line(out, c.corners[0], c.corners[3], {0, 255, 0}, 2, cv::LINE_AA);  // +y green
   }
@@ -316,7 +320,7 @@ cv::Mat annotate(const cv::Mat& image, const PipelineResult& result) {
     cv::arrowedLine(out, pts[4], pts[4] + (pts[5] - pts[3]), {0, 0, 255}, 2, cv::LINE_AA, 0, 0.2);  // node +x
     cv::arrowedLine(out, pts[4], pts[4] + (pts[1] - pts[7]), {0, 255, 0}, 2, cv::LINE_AA, 0, 0.2);  // node +y
     label = std::string("fix, id ") + (result.pose.node_id >= 0 ? std::to_string(result.pose.node_id) : "?") +
-            ", oriented by " + orientationName(result.pose.oriented_by) + ", rms " +
+            (named_by_matched_codes && result.pose.node_id >= 0 ? " (codes matched)" : "") + ", oriented by " + orientationName(result.pose.oriented_by) + ", rms " +
             jsonNumber(result.pose.reprojection_error_px, 3) + " px";
   } else {
     label = std::string("no fix: ") + reasonName(result.reason);

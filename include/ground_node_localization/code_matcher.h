@@ -88,7 +88,6 @@ class CodeMatcher {
   CodeMatch match(const cv::Mat& image, const NodeGrid& grid, long long near_node_id = -1);
 
   const CodeMatcherParams& params() const { return params_; }
-  void setParams(const CodeMatcherParams& params) { params_ = params; }
 
   /// Dark modules of cell `cell`'s symbol for node `id`, row-major from the top row (cached).
   const std::vector<std::uint8_t>& symbol(long long id, int cell);

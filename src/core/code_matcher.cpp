@@ -123,12 +123,7 @@ double locallyBestSse(const CellModel& cell, const std::vector<int>& dark, int m
     for (int j = 0; j < count; ++j) gb[j] += cell.gram[static_cast<std::size_t>(i) * count + j];
   }
   for (int i : dark) sxx += gb[i];
-  const double n = cell.pixels;
-  const double vyy = std::max(0.0, cell.sum_yy - cell.sum_y * cell.sum_y / n);
-  auto sse = [&](double x, double xy, double xx) {
-    const double vxx = xx - x * x / n, vxy = xy - x * cell.sum_y / n;
-    return vxx > 1e-12 && vxy < 0.0 ? std::max(0.0, vyy - vxy * vxy / vxx) : vyy;
-  };
+  auto sse = [&](double x, double xy, double xx) { return fitFromSums(cell, x, xy, xx).sse; };
   double current = sse(sx, sxy, sxx);
   for (int iteration = 0; iteration < count; ++iteration) {
     int best_module = -1;
@@ -542,6 +537,9 @@ CodeMatch CodeMatcher::match(const cv::Mat& image, const NodeGrid& grid, long lo
     // distance of its modules from them, each module weighted by its own information (the Gram
     // matrix's diagonal). Linear in the candidate's modules: a few dozen additions a cell.
     std::array<std::array<std::vector<double>, 8>, 4> weight;  // node module order; empty: no cell
+    std::vector<int> interior;  // the modules inside the border (lattice order = node order as a set)
+    for (int r = 1; r < modules - 1; ++r)
+      for (int c = 1; c < modules - 1; ++c) interior.push_back(r * modules + c);
     for (int t = 0; t < turns; ++t) {
       if (!turn_usable[t]) continue;
       const Fit solid = footprints[pos[t][0]].solidFit(sigma);
@@ -550,9 +548,6 @@ CodeMatch CodeMatcher::match(const cv::Mat& image, const NodeGrid& grid, long lo
       for (int k = 0; k < 8; ++k) {
         const CellModel& cell = models[pos[t][k + 1]];
         if (!cell.usable) continue;
-        std::vector<int> interior;
-        for (int r = 1; r < modules - 1; ++r)
-          for (int c = 1; c < modules - 1; ++c) interior.push_back(r * modules + c);
         const int n = static_cast<int>(interior.size());
         cv::Mat normal(n, n, CV_64F), rhs(n, 1, CV_64F);
         double mean_diagonal = 0.0;
@@ -580,7 +575,6 @@ CodeMatch CodeMatcher::match(const cv::Mat& image, const NodeGrid& grid, long lo
         for (int i = 0; i < count; ++i) w[static_cast<std::size_t>(i)] = lattice_weight[perm[t][static_cast<std::size_t>(i)]];
       }
     }
-    std::array<double, 4> border_score{};  // the border is every candidate's: no share in the ranking
     struct Ranked {
       double score;
       const GroundNode* node;
@@ -592,7 +586,7 @@ CodeMatch CodeMatcher::match(const cv::Mat& image, const NodeGrid& grid, long lo
       const Symbols& symbol_set = symbols(candidate->id);
       for (int t = 0; t < turns; ++t) {
         if (!turn_usable[t]) continue;
-        double score = border_score[t];
+        double score = 0.0;  // the border is every candidate's: no share in the ranking
         for (int k = 0; k < 8; ++k) {
           if (weight[t][k].empty()) continue;
           const double* w = weight[t][k].data();

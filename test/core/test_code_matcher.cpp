@@ -240,6 +240,9 @@ TEST(CodeMatcher, RunsOnlyWhereNothingElseNamesTheNode) {
   EXPECT_FALSE(identityNeedsCodes(""));  // tracked
   EXPECT_FALSE(identityNeedsCodes("verification_failed: no_grid (window)"));
   EXPECT_FALSE(identityNeedsCodes("no_node_in_view"));
+  // The odometry missing or silent: a fix would pair with odometry interpolated across the silence.
+  EXPECT_FALSE(identityNeedsCodes("odometry_missing"));
+  EXPECT_FALSE(identityNeedsCodes("untrusted: odometry_silent"));
   EXPECT_TRUE(identityNeedsCodes("no_tracking_state"));
   EXPECT_TRUE(identityNeedsCodes("untrusted: reset"));
   EXPECT_TRUE(identityNeedsCodes("fix_too_old"));

@@ -19,6 +19,7 @@
 #include <deque>
 #include <memory>
 #include <string>
+#include <utility>
 #include <vector>
 
 #include <opencv2/core.hpp>
@@ -182,6 +183,8 @@ class Localizer {
   void setInitialPose(double stamp_s, const Pose2D& base_in_map, const cv::Matx33d& covariance,
                       const Pose& base_in_odom);
 
+  /// A frame stamped inside a silence of the odometry stream (observeOdometry's samples more than
+  /// odometry_timeout apart) counts as one without odometry: tf could only interpolate across it.
   LocalizerResult process(const LocalizerFrame& frame);
 
   bool initialised() const { return fusion_.initialised(); }
@@ -245,6 +248,10 @@ class Localizer {
   bool start_node_pending_ = false;    // params_.start_node_id names the next unread node (until a fix)
   Odometer odometer_;
   bool have_last_odometry_ = false;    // the odometry stream's latest sample
+  // The latest silences of the odometry stream (last sample before, first after), stamps in seconds.
+  static constexpr std::size_t kSilencesKept = 8;
+  std::deque<std::pair<double, double>> silences_;
+  bool insideOdometrySilence(double stamp_s) const;
   double last_odometry_stamp_s_ = 0.0;
   Pose2D last_odometry_;
   bool have_height_offset_ = false;

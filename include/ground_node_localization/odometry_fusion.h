@@ -110,6 +110,10 @@ class OdometryFusion {
   /// The wearer's predicted pose at `stamp_s`, the odometry then reading `base_in_odom` and having
   /// travelled `path_length_m` in total (a monotonic odometer: the scale error grows with it).
   Prediction predict(double stamp_s, const Pose2D& base_in_odom, double path_length_m) const;
+  /// The same prediction with the covariance of its actual error (anchorErrorCovariance, propagated):
+  /// what a bound on the wearer (keep_out) must use. predict()'s is the filter's own, which claims too
+  /// much after a run of fixes of one node (2 mm sigma against 13 mm of error on the binned camera).
+  Prediction predictError(double stamp_s, const Pose2D& base_in_odom, double path_length_m) const;
 
   /// Names the node whose centre is seen along `ray_direction` (map frame) from `camera_origin`
   /// (map frame; from the predicted pose and the mount), on the floor z = floor_height.

@@ -275,10 +275,10 @@ CodeReadResult CodeReader::readWithGrid(const cv::Mat& image, const NodeGrid& gr
 bool identityNeedsCodes(const std::string& tracking_reason) {
   if (tracking_reason.empty()) return false;
   if (tracking_reason.rfind("verification_failed", 0) == 0) return false;
-  // The odometry missing at the frame, or silent since the estimate broke: a fix then pairs with
-  // odometry interpolated across the silence (24 cm off in the odom_freeze fault case), so only a
-  // decoded node restarts the estimate, as before matching existed.
-  if (tracking_reason == "odometry_missing" || tracking_reason == "untrusted: odometry_silent") return false;
+  // The odometry missing at the frame (it waited odometry_timeout in vain: a silence): the fix could not
+  // restart the estimate. After the silence matching runs again; a frame stamped inside it is one without
+  // odometry to the Localizer, so no fix pairs with odometry that tf interpolated across it.
+  if (tracking_reason == "odometry_missing") return false;
   return tracking_reason != "no_node_in_view" && tracking_reason != "ambiguous_window" &&
          tracking_reason != "window_too_large";
 }

@@ -211,6 +211,7 @@ void Localizer::setParams(const LocalizerParams& params) {
 void Localizer::reset() {
   invalidate("no_absolute_pose");
   have_last_odometry_ = false;
+  silences_.clear();
   trusted_bound_ = Bound();
   fix_without_odometry_ = Bound();
   pending_without_odometry_ = Bound();
@@ -257,6 +258,8 @@ void Localizer::observeOdometry(double stamp_s, const Pose& base_in_odom) {
     const double step_m = std::hypot(odom.x - last_odometry_.x, odom.y - last_odometry_.y);
     const double turn_rad = std::fabs(wrapAngle(odom.yaw - last_odometry_.yaw));
     if (dt > params_.odometry_timeout_s) {
+      silences_.emplace_back(last_odometry_stamp_s_, stamp_s);
+      while (silences_.size() > kSilencesKept) silences_.pop_front();
       if (fusion_.initialised()) invalidate("odometry_silent");
     } else if (step_m / step_dt > params_.max_odometry_speed_m_s ||
                turn_rad / step_dt > params_.max_odometry_yaw_rate_rad_s) {
@@ -361,7 +364,9 @@ KeepOutCircle Localizer::keepOut(double now_s, bool have_odometry, double odomet
     if (!have_odometry || odometry_age_s > params_.odometry_timeout_s) {
       reason = "odometry_silent";
     } else {
-      const Prediction p = predict(odometry_stamp_s, base_in_odom);
+      // The bound's sigma is that of the estimate's actual error, not the Kalman filter's own.
+      const Pose2D odom = planar(base_in_odom);
+      const Prediction p = fusion_.predictError(odometry_stamp_s, odom, odometer_.at(odometry_stamp_s, odom));
       if (!p.valid) {
         reason = "fix_too_old";
       } else {
@@ -428,8 +433,19 @@ void Localizer::afterAcceptedFix(double stamp_s, const LocalizerResult& out, boo
   if (untrusted_reason_.empty()) trusted_bound_ = {true, stamp_s, fused.x, fused.y, sigma, out.node_id};
 }
 
-LocalizerResult Localizer::process(const LocalizerFrame& frame) {
+bool Localizer::insideOdometrySilence(double stamp_s) const {
+  for (const auto& silence : silences_)
+    if (stamp_s > silence.first && stamp_s < silence.second) return true;
+  return false;
+}
+
+LocalizerResult Localizer::process(const LocalizerFrame& given) {
   LocalizerResult out;
+  // A frame stamped inside a silence of the odometry stream can only have odometry that tf interpolated
+  // across it (24 cm off after a 10 s freeze): the frame has no odometry.
+  LocalizerFrame frame = given;
+  const bool odometry_interpolated = frame.have_odometry && insideOdometrySilence(frame.stamp_s);
+  if (odometry_interpolated) frame.have_odometry = false;
   const PoseResult& vision = *frame.vision;
   if (!vision.fix || vision.camera_in_node.size() != 4) {
     out.reason = "no_fix";
@@ -475,7 +491,7 @@ LocalizerResult Localizer::process(const LocalizerFrame& frame) {
     out.identification_detail = projected.reason;
   } else {
     out.identification_detail = fusion_.initialised() ? "fix_too_old" : "no_prediction";
-    if (!frame.have_odometry) out.identification_detail = "no_odometry";
+    if (!frame.have_odometry) out.identification_detail = odometry_interpolated ? "odometry_silent" : "no_odometry";
   }
 
   const GroundNode* node = nullptr;

@@ -128,6 +128,12 @@ Prediction OdometryFusion::predict(double stamp_s, const Pose2D& base_in_odom, d
                    stamp_s, base_in_odom, path_length_m, params_);
 }
 
+Prediction OdometryFusion::predictError(double stamp_s, const Pose2D& base_in_odom, double path_length_m) const {
+  if (!have_anchor_) return Prediction();
+  return propagate(anchor_stamp_, anchor_base_in_map_, anchorErrorCovariance(), anchor_base_in_odom_, anchor_path_m_,
+                   stamp_s, base_in_odom, path_length_m, params_);
+}
+
 Identification OdometryFusion::identify(const cv::Vec3d& camera_origin, const cv::Vec3d& ray_direction,
                                         const NodeMap& map, const Prediction& prediction) const {
   Identification out;

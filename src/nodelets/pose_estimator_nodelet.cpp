@@ -653,6 +653,12 @@ void PoseEstimatorNodelet::serveJobs() {
         ros::Time stamp;
         stamp.fromSec(stamp_s);
         if (lookup(odom_frame_, base_frame_, stamp, &out.base_in_odom, &odometry_error_)) {
+          // The sample that made this lookup possible may have ended a silence the Localizer has not seen
+          // yet (tf's thread inserts before it calls onTfChanged): seen now, the frame's interpolated
+          // odometry counts as none (Localizer::process).
+          Pose latest;
+          ros::Time latest_stamp;
+          observeLatestOdometry(&latest, &latest_stamp);
           out.state = OdometryLookup::kAvailable;
           return out;
         }

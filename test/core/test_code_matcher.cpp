@@ -240,9 +240,10 @@ TEST(CodeMatcher, RunsOnlyWhereNothingElseNamesTheNode) {
   EXPECT_FALSE(identityNeedsCodes(""));  // tracked
   EXPECT_FALSE(identityNeedsCodes("verification_failed: no_grid (window)"));
   EXPECT_FALSE(identityNeedsCodes("no_node_in_view"));
-  // The odometry missing or silent: a fix would pair with odometry interpolated across the silence.
+  // No odometry at the frame: its fix could not restart the estimate. After a silence the estimate is
+  // restarted by a node the codes name (Localizer: a frame inside the silence has no odometry).
   EXPECT_FALSE(identityNeedsCodes("odometry_missing"));
-  EXPECT_FALSE(identityNeedsCodes("untrusted: odometry_silent"));
+  EXPECT_TRUE(identityNeedsCodes("untrusted: odometry_silent"));
   EXPECT_TRUE(identityNeedsCodes("no_tracking_state"));
   EXPECT_TRUE(identityNeedsCodes("untrusted: reset"));
   EXPECT_TRUE(identityNeedsCodes("fix_too_old"));

@@ -729,6 +729,100 @@ TEST(Localizer, OdometrySilenceEmptiesKeepOutUntilTrustedFixes) {
   EXPECT_LT(bounded_by_a_fix, 30);  // a fix bounds the wearer for 0.25 s at most (0.5 m at 2 m/s)
 }
 
+// A fix stamped inside a silence of the odometry stream, processed once the stream has resumed (its wait
+// ended by the sample after the silence), can only have odometry that tf interpolated across the silence:
+// it counts as a frame without odometry and restarts nothing. A fix after the silence restarts the
+// estimate, at the right place.
+TEST(Localizer, AFixInsideAnOdometrySilenceIsNotPairedWithInterpolatedOdometry) {
+  const NodeMap map = gridMap(16);
+  const std::vector<Frame> frames = walk(map, 12, 30.0);
+  Localizer localizer(map, LocalizerParams());
+  std::mt19937 rng(24);
+  const Frame* before = nullptr;  // the last odometry sample before the silence (10 - 20 s)
+  for (const Frame& f : frames) {
+    if (f.t >= 10.0) break;
+    localizer.observeOdometry(f.t, f.base_in_odom);
+    before = &f;
+    if (!f.node) continue;
+    const PoseResult v = vision(f, rng, true, f.node->id);
+    localizer.process({f.t, &v, mount(), true, f.base_in_odom});
+  }
+  ASSERT_TRUE(localizer.trusted());
+  std::size_t resume = 0;
+  while (frames[resume].t < 20.0) ++resume;
+  const Frame* inside = nullptr;  // a node in view in the silence's last 0.5 s
+  for (std::size_t i = resume; i-- > 0 && frames[i].t > 19.5;)
+    if (frames[i].node) inside = &frames[i];
+  ASSERT_NE(inside, nullptr);
+  localizer.observeOdometry(frames[resume].t, frames[resume].base_in_odom);  // the stream resumes
+  EXPECT_FALSE(localizer.initialised());                                     // odometry_silent
+  // What tf would give at the frame's stamp: the two samples around the silence, interpolated.
+  const double w = (inside->t - before->t) / (frames[resume].t - before->t);
+  Pose interpolated = frames[resume].base_in_odom;
+  interpolated.translation = (1 - w) * before->base_in_odom.translation + w * frames[resume].base_in_odom.translation;
+  const double interpolation_error_m = cv::norm(interpolated.translation - inside->base_in_odom.translation);
+  ASSERT_GT(interpolation_error_m, 0.03);  // the walk did not go straight at a constant speed
+  const PoseResult v = vision(*inside, rng, true, inside->node->id);
+  const LocalizerResult r = localizer.process({inside->t, &v, mount(), true, interpolated});
+  EXPECT_FALSE(r.fused);
+  EXPECT_EQ(r.identification_detail, "odometry_silent");
+  EXPECT_FALSE(localizer.initialised()) << "anchored on odometry interpolated across the silence";
+  // After the silence, decoded fixes restart the estimate where the wearer is.
+  double worst_m = 0.0;
+  int fused = 0;
+  for (std::size_t i = resume; i < frames.size(); ++i) {
+    const Frame& f = frames[i];
+    localizer.observeOdometry(f.t, f.base_in_odom);
+    if (!f.node) continue;
+    const PoseResult fix = vision(f, rng, true, f.node->id);
+    const LocalizerResult after = localizer.process({f.t, &fix, mount(), true, f.base_in_odom});
+    if (!after.fused || !after.reason.empty()) continue;
+    ++fused;
+    worst_m = std::max(worst_m, std::hypot(after.base_in_map.translation[0] - f.base_in_map.translation[0],
+                                           after.base_in_map.translation[1] - f.base_in_map.translation[1]));
+  }
+  EXPECT_GT(fused, 20);
+  EXPECT_LT(worst_m, 0.05);
+  std::printf("interpolated odometry %.0f cm off; after the silence %d fixes, worst %.1f cm\n",
+              100 * interpolation_error_m, fused, 100 * worst_m);
+}
+
+// The zone's sigma is the estimate's actual error covariance (what the pose carries), not the Kalman
+// filter's own: standing on one node, the filter's sigma shrinks with every fix although the node's
+// survey and the mount's calibration recur on each. The zone at a fix's stamp claims no more than
+// the pose published at it, and never less than the recurring part (the mount alone: 4 mm per axis).
+TEST(Localizer, KeepOutSigmaIsThePublishedPosesNotTheFiltersOwn) {
+  const NodeMap map = gridMap(17);
+  const std::vector<Frame> frames = walk(map, 13, 4.0);
+  std::size_t i = 0;
+  while (!frames[i].node) ++i;
+  const Frame& f = frames[i];
+  LocalizerParams params;
+  Localizer localizer(map, params);
+  std::mt19937 rng(25);
+  const cv::Matx33d start_covariance(0.05 * 0.05, 0, 0, 0, 0.05 * 0.05, 0, 0, 0, std::pow(3 * kDeg, 2));
+  localizer.setInitialPose(f.t, Pose2D::fromPose(f.base_in_map), start_covariance, f.base_in_odom);
+  double filter_sigma_m = 0.0, zone_sigma_m = 0.0;
+  for (int k = 1; k <= 60; ++k) {  // 4 s standing on the node at 15 Hz
+    const double t = f.t + k / 15.0;
+    localizer.observeOdometry(t, f.base_in_odom);
+    const PoseResult v = vision(f, rng, true, f.node->id);
+    const LocalizerResult r = localizer.process({t, &v, mount(), true, f.base_in_odom});
+    ASSERT_EQ(r.reason, "") << k;
+    const KeepOutCircle zone = localizer.keepOut(t, true, t, f.base_in_odom);
+    ASSERT_TRUE(zone.valid);
+    const double pose_sigma_m = largestPositionSigma(r.covariance(0, 0), r.covariance(0, 1), r.covariance(1, 1));
+    EXPECT_NEAR(zone.sigma_m, pose_sigma_m, 1e-9) << k;
+    EXPECT_GE(zone.sigma_m, params.mount.position_sigma_m) << k;
+    filter_sigma_m = localizer.predict(t, f.base_in_odom).position_sigma_m();
+    zone_sigma_m = zone.sigma_m;
+  }
+  // The filter's own, for the record: what the zone used to carry.
+  EXPECT_LT(filter_sigma_m, 0.5 * zone_sigma_m);
+  std::printf("after 60 fixes of one node: zone sigma %.1f mm, the filter's own %.1f mm\n", 1e3 * zone_sigma_m,
+              1e3 * filter_sigma_m);
+}
+
 // Sigma grows at speed_bound from the odometry's stamp to the zone's: stale odometry widens the zone.
 TEST(Localizer, KeepOutSigmaCountsTheOdometryAge) {
   const NodeMap map = gridMap(14);

@@ -2,7 +2,7 @@
 # A walk is rendered by the simulator at build time (like add_test_bag), inject_fault.py writes a
 # faulted copy of it with a sidecar CASE_fault.yaml for each case, and fault.test plays it through
 # localization.launch while test_keep_out_contract.py judges the keep-out contract against the
-# bag's ground truth. CI (GNL_FULL_TESTS OFF) runs three cases, each well under two minutes;
+# bag's ground truth. CI (GNL_FULL_TESTS OFF) runs four cases, each well under two minutes;
 # scripts/test --full (GNL_FULL_TESTS ON) runs them all. Results: $ROS_HOME/fault_results/CASE.json,
 # table: test/faults/summarize.py.
 set(FAULT_BAG_DIR ${CMAKE_CURRENT_BINARY_DIR}/fault_bags)
@@ -38,6 +38,11 @@ add_fault_walk(walk slow 5 40)
 add_fault_case(odom_freeze walk)
 add_fault_case(malformed_frames walk)
 add_fault_case(odom_jump walk)
+# The binned camera (the fusion_bag_binned walk): its codes never decode, so after the odometry's
+# silence only the code matcher restarts the estimate; no frame inside it may pair with odometry tf
+# interpolated across it (Localizer::process).
+add_fault_walk(walk_binned fast 3 20 --width 640 --height 512 --focal 1200)
+add_fault_case(odom_freeze_binned walk_binned)
 if(GNL_FULL_TESTS)
   add_fault_case(baseline walk)
   add_fault_case(odom_reset walk)

@@ -40,6 +40,10 @@ CASES = {
     "baseline": dict(kind="none", description="the unfaulted walk"),
     "odom_freeze": dict(kind="odometry_freeze", start_s=12.0, end_s=22.0, empty_rule="odometry_silent",
                         description="odom -> vest on /tf and /vo/odom stop for 10 s"),
+    # The binned 640 x 512 camera, whose codes never decode (walk_binned): after the silence only the
+    # code matcher can name a node and restart the estimate.
+    "odom_freeze_binned": dict(kind="odometry_freeze", start_s=7.0, end_s=11.0, empty_rule="odometry_silent",
+                               description="odom -> vest stop for 4 s, binned camera whose codes never decode"),
     "odom_jump": dict(kind="odometry_jump", start_s=21.2, jump_m=5.0, empty_rule="until_decoded_fix",
                       description="odom -> vest offset by 5 m (x of odom) from 21.2 s on, one step"),
     "odom_reset": dict(kind="odometry_reset", start_s=29.8, empty_rule="until_decoded_fix",

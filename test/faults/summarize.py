@@ -11,7 +11,7 @@ import json
 import os
 import sys
 
-ORDER = ["baseline", "odom_freeze", "odom_jump", "odom_reset", "odom_lag", "camera_stop", "camera_clock",
+ORDER = ["baseline", "odom_freeze", "odom_freeze_binned", "odom_jump", "odom_reset", "odom_lag", "camera_stop", "camera_clock",
          "tf_static_late", "bag_loop", "manager_respawn", "malformed_frames", "bad_camera_info", "bad_initialpose",
          "refused_reconfigure", "planted_offset", "planted_start"]
 

@@ -48,6 +48,9 @@ struct GridFinderParams {
                                      ///< them, where no cell answers): a lattice one pitch off puts the margin on
                                      ///< the floor or the floor places on real cells. 0 (default): not scored;
                                      ///< opt-in (1) until the fusion_bag_partial rostest's drop is understood
+  double solid_tiebreak_ratio = 0.75;  ///< [0, 1] verification, when lattices a pitch apart fit about equally and the
+                                       ///< sticker's edge does not tell: the one whose cell 0 is the darkest of its
+                                       ///< cells in view, every other under this share of its darkness (0: off)
   double margin_paper_ratio = 0.8;   ///< [0, 1] verification, when lattices a pitch apart fit about equally on a
                                      ///< node cut by the border: the one whose white margin past its outer cells
                                      ///< is paper (each point's grey at least this fraction of the paper's between

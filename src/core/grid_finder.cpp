@@ -156,6 +156,8 @@ std::string GridFinderParams::validate() const {
   check(verify_smear_share >= 0.0 && verify_smear_share <= 1.0, "verify_smear_share", verify_smear_share, "in [0, 1]");
   check(blur_fit_iterations >= 1 && blur_fit_iterations <= 50, "blur_fit_iterations", blur_fit_iterations, "in [1, 50]");
   check(blur_fit_min_r2 >= 0.0 && blur_fit_min_r2 <= 1.0, "blur_fit_min_r2", blur_fit_min_r2, "in [0, 1]");
+  check(solid_tiebreak_ratio >= 0.0 && solid_tiebreak_ratio <= 1.0, "solid_tiebreak_ratio", solid_tiebreak_ratio,
+        "in [0, 1]");
   check(blur_fit_sigma_px >= 0.1 && blur_fit_sigma_px <= 20.0, "blur_fit_sigma_px", blur_fit_sigma_px, "in [0.1, 20]");
   check(blur_fit_sigma_per_blur >= 0.0 && blur_fit_sigma_per_blur <= 1.0, "blur_fit_sigma_per_blur",
         blur_fit_sigma_per_blur, "in [0, 1]");
@@ -821,6 +823,77 @@ NodeGrid GridFinder::verify(const cv::Mat& image, const GridPrediction& predicti
       }
       if (passing >= 0 && unique) best = candidates[static_cast<std::size_t>(passing)];
     }
+    // The solid cell 0, where the edge does not tell (a node under an occluder, a smeared one): the
+    // lattice whose own cell 0 is clearly the darkest of its places that answer as cells is taken, if it
+    // alone is (solid_tiebreak_ratio). A lattice a pitch off has the solid square on its cell 1, 3 or 4,
+    // or outside it. The same darkness test refuses a verified lattice afterwards (PoseEstimator's
+    // solid_cell_ratio); this one only picks among lattices that fit about equally.
+    if ((passing < 0 || !unique) && params_.solid_tiebreak_ratio > 0) {
+      std::vector<Shift> candidates{best};
+      candidates.insert(candidates.end(), rivals.begin(), rivals.end());
+      const int half = std::max(1, static_cast<int>(std::lround(0.3 * prediction.code_px)));
+      auto meanGrey = [&](const cv::Point2d& raw, int box) {  // -1 off the image
+        const int x = static_cast<int>(std::lround(raw.x)), y = static_cast<int>(std::lround(raw.y));
+        const cv::Rect r = cv::Rect(x - box, y - box, 2 * box + 1, 2 * box + 1) & cv::Rect(0, 0, image.cols, image.rows);
+        return r.area() == (2 * box + 1) * (2 * box + 1) ? cv::mean(image(r))[0] : -1.0;
+      };
+      // Each candidate's cell 0: in view, the darkness of its place (the paper's grey, the median at the
+      // gaps, minus the place's mean grey), and whether it is clearly the darkest of the candidate's
+      // places that answer as cells.
+      struct CellZero {
+        bool in_view = false, clearly_darkest = false;
+        double darkness = 0.0;  // of its place, whether it answers as a cell or not
+      };
+      auto cellZero = [&](const Shift& at) {
+        CellZero out;
+        std::vector<double> paper;
+        for (const cv::Point2d& g : gaps)
+          if (const double v = meanGrey(toRaw(g.x + at.dx, g.y + at.dy), 1); v >= 0) paper.push_back(v);
+        if (paper.size() < 2) return out;
+        std::nth_element(paper.begin(), paper.begin() + paper.size() / 2, paper.end());
+        const double white = paper[paper.size() / 2];
+        int darkest = -1;
+        double most = -1e9, next = -1e9;
+        for (int k = 0; k < 9; ++k) {
+          const cv::Point2d raw = toRaw(q[k].x + at.dx, q[k].y + at.dy);
+          const double v = inView(raw, margin) ? meanGrey(raw, half) : -1.0;
+          if (v < 0) continue;
+          const double darkness = white - v;
+          if (k == 0) out.in_view = true, out.darkness = darkness;
+          // Only the places that answer like a cell compete: an occluder's flat face (a pallet over a row)
+          // is as dark as ink but no cell.
+          if (sample(q[k].x + at.dx, q[k].y + at.dy) < dark) continue;
+          if (darkness > most) next = most, most = darkness, darkest = k;
+          else if (darkness > next) next = darkness;
+        }
+        out.clearly_darkest = darkest == 0 && most > 0 && next < params_.solid_tiebreak_ratio * most;
+        return out;
+      };
+      std::vector<CellZero> zeros;
+      for (const Shift& c : candidates) zeros.push_back(cellZero(c));
+      // Taken: the candidate whose cell 0 is clearly its darkest, when every candidate a pitch or more
+      // from it has its own cell 0's place in view and clearly lighter (a code, paper or floor). Under an
+      // occluder the true solid cell's place is dark without answering as a cell, and a lattice a pitch
+      // off could take the occluder's edge for the solid cell (measured: fixes from 5 - 6 "cells" 4.6 -
+      // 5.7 cm off on the occluded fast walk when the others' cell 0 had to answer as a cell to count).
+      int solid_passing = -1;
+      bool solid_unique = false;
+      for (std::size_t i = 0; i < candidates.size() && solid_passing < 0; ++i) {
+        if (!zeros[i].clearly_darkest) continue;
+        solid_unique = true;
+        for (std::size_t j = 0; j < candidates.size() && solid_unique; ++j) {
+          if (std::hypot(candidates[j].dx - candidates[i].dx, candidates[j].dy - candidates[i].dy) < 0.5 * pitch_work)
+            continue;
+          solid_unique = zeros[j].in_view && zeros[j].darkness < params_.solid_tiebreak_ratio * zeros[i].darkness;
+        }
+        solid_passing = static_cast<int>(i);
+      }
+      if (solid_passing >= 0 && solid_unique) {
+        best = candidates[static_cast<std::size_t>(solid_passing)];
+        passing = solid_passing;
+        unique = true;
+      }
+    }
     if (passing < 0 || !unique) {
       const Shift& sh = rivals.front();
       return fail(FailureReason::kNoGrid, "the lattice is ambiguous within the prediction's uncertainty (" +
@@ -828,7 +901,7 @@ NodeGrid GridFinder::verify(const cv::Mat& image, const GridPrediction& predicti
                                               std::to_string(static_cast<int>(std::lround(std::hypot(sh.dx - best.dx, sh.dy - best.dy) / scale))) +
                                               " px away; prediction sigma " +
                                               std::to_string(static_cast<int>(std::lround(prediction.centre_sigma_px))) +
-                                              " px; the sticker's edge does not tell them apart)");
+                                              " px; neither the sticker's edge nor the solid cell tells them apart)");
     }
   }
 

@@ -124,7 +124,7 @@ int main(int argc, char** argv) {
   std::string mount_sigma_option;
   long long max_joint_nodes = 0, anchor_on_last_fix = -1, tilt_prior = -1, learn_exposure = -1,
             blur_fit_after_lattice = -1;
-  double assumed_exposure_ms = 0.0, verify_smear_share = -1.0;
+  double assumed_exposure_ms = 0.0, verify_smear_share = -1.0, solid_tiebreak_ratio = -1.0;
   bool other_imaging = false;
   std::string scenarios_option, camera_option = "1280x1024@2400";
   double duration_option = 20.0, lux_option = 0.0;
@@ -164,6 +164,9 @@ int main(int argc, char** argv) {
        "exposure_s once measured)")
       ("verify-smear-share", po::value(&verify_smear_share)->value_name("S"),
        "with --tracking: code_reader verify_smear_share instead of its default")
+      ("solid-tiebreak-ratio", po::value(&solid_tiebreak_ratio)->value_name("R"),
+       "with --tracking: code_reader solid_tiebreak_ratio instead of its default (0: lattices a pitch apart that "
+       "the sticker's edge does not tell apart stay ambiguous)")
       ("blur-fit-after-lattice",
        tool_options::rangedInteger(&blur_fit_after_lattice, 0, 1, "blur-fit-after-lattice")->value_name("0|1"),
        "with --tracking: code_reader blur_fit_after_lattice instead of its default")
@@ -198,7 +201,8 @@ int main(int argc, char** argv) {
                             "                             [--oblique-stretch S] [--node-spacing M] [--max-joint-nodes N]\n"
                             "                             [--anchor-on-last-fix 0|1] [--tilt-prior 0|1] [--cell-outlier-ratio R]\n"
                             "                             [--exposure-ms MS] [--learn-exposure 0|1] [--blur-fit-after-lattice 0|1]\n"
-                            "                             [--mount-sigma M,DEG] [--margin-paper-ratio R] [--dump-misses DIR]\n\n"
+                            "                             [--mount-sigma M,DEG] [--margin-paper-ratio R] [--dump-misses DIR]\n"
+                            "                             [--solid-tiebreak-ratio R]\n\n"
                             "Times the core pipeline on one core over a simulated 1280 x 1024 walk, ours against the "
                             "paper's literal variant\non the same frames, and scores accuracy on sharp frames.\n");
   const int frames = static_cast<int>(frames_option);
@@ -236,6 +240,7 @@ int main(int argc, char** argv) {
     t.learn_exposure = static_cast<int>(learn_exposure);
     t.blur_fit_after_lattice = static_cast<int>(blur_fit_after_lattice);
     t.verify_smear_share = verify_smear_share;
+    t.solid_tiebreak_ratio = solid_tiebreak_ratio;
     if (cell_outlier_ratio != -1.0 && cell_outlier_ratio != 0.0 &&
         !(cell_outlier_ratio >= 1.5 && cell_outlier_ratio <= 100.0)) {
       std::fprintf(stderr, "benchmark_pipeline: --cell-outlier-ratio must be 0 (off) or in [1.5, 100]\n");

@@ -220,6 +220,7 @@ int runTrackingBenchmark(const TrackingBenchmarkOptions& options) {
       params[v].tracker.exposure_s = options.assumed_exposure_s > 0 ? options.assumed_exposure_s : exposure_s;
       if (options.learn_exposure >= 0) params[v].tracker.learn_exposure = options.learn_exposure == 1;
       if (options.verify_smear_share >= 0) params[v].grid.verify_smear_share = options.verify_smear_share;
+      if (options.solid_tiebreak_ratio >= 0) params[v].grid.solid_tiebreak_ratio = options.solid_tiebreak_ratio;
       if (options.blur_fit_after_lattice >= 0) params[v].grid.blur_fit_after_lattice = options.blur_fit_after_lattice == 1;
       params[v].tracker.search_on_miss = variants[v] == Variant::kCombined;
       if (options.edge_weight >= 0) params[v].grid.edge_weight = options.edge_weight;

@@ -9,6 +9,7 @@
 #include <cmath>
 #include <cstdio>
 #include <string>
+#include <random>
 #include <vector>
 
 #include <gtest/gtest.h>
@@ -252,6 +253,80 @@ TEST(GridFinder, VerificationNeverTakesTheLatticeOnePitchOff) {
   EXPECT_GE(whole.found_with, whole.cases * 3 / 4) << "the edge score must not cost whole nodes";
 }
 
+// A pallet's edge over a node's outer row (the occluded mixed walk's misses, 19.0 - 19.2 s): the lattice
+// a pitch towards the pallet takes its edge for a row of cells and fits about as well as the true one,
+// the sticker's edge cannot tell (the pallet covers it), and the frame used to give no fix. The solid
+// cell 0 tells (solid_tiebreak_ratio): the true lattice's cell 0 is clearly the darkest of its places that
+// answer as cells; the pallet's flat face answers as none. The pallet over the row of cell 0 instead
+// hides it: then nothing may be taken a pitch off. The prediction 0.3 - 0.5 pitch off along the columns,
+// its sigma a pitch. A lattice found a pitch off (a found cell over 0.3 pitch from its rendered centre)
+// must give no fix (PoseEstimator refuses it by the solid cell, as in the pipeline).
+TEST(GridFinder, VerificationTellsALatticeUnderAPalletEdgeByTheSolidCell) {
+  const NodeModel model;
+  GridFinderParams with_params, without_params;
+  without_params.solid_tiebreak_ratio = 0.0;
+  const GridFinder with(model, with_params), without(model, without_params);
+  struct Count {
+    int cases = 0, found_with = 0, wrong_with = 0, found_without = 0, wrong_without = 0;
+  } far_row, solid_row;
+  std::mt19937 rng(41);
+  std::normal_distribution<double> grain(0.0, 6.0);
+  for (int i = 0; i < 8; ++i) {
+    const sim::StillRequest request = viewRequest(1.25, (i * 45 + 10) * kDeg, 3700 + i);
+    const sim::Still still = sim::renderStill(request);
+    ASSERT_TRUE(still.truth.whole);
+    const CameraModel camera = cameraOf(still.calibrated);
+    const NodeMap map = mapWith(request);
+    PoseEstimator estimator(map.model(), &map, PoseEstimatorParams());
+    const auto& t = still.truth.cell_centres;
+    const cv::Point2d across = 0.5 * (cv::Point2d(t[2] - t[0]));  // one pitch along the rows
+    const cv::Point2d down = 0.5 * (cv::Point2d(t[6] - t[0]));    // one pitch down the columns
+    const double pitch = cv::norm(down);
+    for (Count* count : {&far_row, &solid_row}) {
+      // The pallet: from 0.55 pitch past the middle row's centre over the far row (cells 6 - 8), or over
+      // the row of cell 0, to 3 pitches beyond and 2 pitches to either side; a flat dark face with grain.
+      const double sign = count == &far_row ? 1.0 : -1.0;
+      const cv::Point2d edge = cv::Point2d(t[4]) + sign * 0.55 * down, beyond = cv::Point2d(t[4]) + sign * 4.0 * down;
+      std::vector<cv::Point> pallet;
+      for (const cv::Point2d& p : {edge - 2.0 * across, edge + 2.0 * across, beyond + 2.0 * across, beyond - 2.0 * across})
+        pallet.emplace_back(cvRound(p.x), cvRound(p.y));
+      cv::Mat face(still.image.size(), CV_8UC1, cv::Scalar(0));
+      cv::fillConvexPoly(face, pallet, cv::Scalar(255));
+      cv::Mat image = still.image.clone();
+      for (int y = 0; y < image.rows; ++y)
+        for (int x = 0; x < image.cols; ++x)
+          if (face.at<unsigned char>(y, x)) image.at<unsigned char>(y, x) = cv::saturate_cast<unsigned char>(55 + grain(rng));
+      for (double offset : {0.3, -0.3, 0.5, -0.5}) {
+        std::array<cv::Point2d, 9> predicted;
+        for (int k = 0; k < 9; ++k) predicted[k] = cv::Point2d(t[k]) + offset * down;
+        const GridPrediction prediction = predictionAt(predicted, still.truth.code_px, pitch, 1.0, 1.6, 2.5);
+        auto judge = [&](const NodeGrid& grid, int* found, int* wrong) {
+          if (!grid.found) return;
+          ++*found;
+          double worst = 0;
+          for (int k = 0; k < 9; ++k)
+            if (grid.cell_found[k]) worst = std::max(worst, cv::norm(cv::Point2d(grid.lattice_px[k]) - cv::Point2d(t[k])));
+          // A lattice a pitch off that PoseEstimator's own solid-cell check refuses gives no fix.
+          if (worst > 0.3 * pitch && estimator.estimate(image, camera, grid, nullptr).fix) ++*wrong;
+        };
+        ++count->cases;
+        judge(with.verify(image, prediction, camera), &count->found_with, &count->wrong_with);
+        judge(without.verify(image, prediction, camera), &count->found_without, &count->wrong_without);
+      }
+    }
+  }
+  for (const Count* count : {&far_row, &solid_row})
+    std::printf("pallet over the %s row, prediction 0.3 - 0.5 pitch off: %d cases; found with the solid-cell "
+                "tiebreak %d (one pitch off with a fix %d), without %d (one pitch off with a fix %d)\n",
+                count == &far_row ? "far" : "solid cell's", count->cases, count->found_with, count->wrong_with,
+                count->found_without, count->wrong_without);
+  EXPECT_EQ(far_row.wrong_with, 0);
+  EXPECT_EQ(solid_row.wrong_with, 0);
+  EXPECT_EQ(far_row.wrong_without, 0);
+  EXPECT_GE(far_row.found_with, far_row.found_without + 16)
+      << "if the lattice alone finds these, the test no longer tests the tiebreak";
+}
+
 // A node cut by the image border (a row or column outside the image, its remains at the edge or not),
 // the prediction 0.3 or 0.5 pitch off across the cut with a sigma of half a pitch. A lattice one pitch
 // off then fits about as well as the true one (six dark cells each), and verification used to give up
@@ -261,6 +336,8 @@ TEST(GridFinder, VerificationReadsANodeCutByTheBorderFromTheStickersEdge) {
   const NodeModel model;
   GridFinderParams with_params, without_params;
   without_params.margin_paper_ratio = 0.0;
+  // The edge's tiebreak alone: the solid cell's (solid_tiebreak_ratio) finds some of these too.
+  with_params.solid_tiebreak_ratio = without_params.solid_tiebreak_ratio = 0.0;
   const GridFinder with(model, with_params), without(model, without_params);
   int cases = 0, found_with = 0, wrong_with = 0, found_without = 0, wrong_without = 0;
   for (int i = 0; i < 24; ++i) {

@@ -164,6 +164,7 @@ TEST(StageParams, GridDefaultsAgree) {  // CodeReader's config holds PoseEstimat
   EXPECT_SAME_DEFAULT(blur_fit_min_pitches);
   EXPECT_SAME_DEFAULT(blur_fit_iterations);
   EXPECT_SAME_DEFAULT(blur_fit_min_r2);
+  EXPECT_SAME_DEFAULT(solid_tiebreak_ratio);
   EXPECT_SAME_DEFAULT(blur_fit_sigma_px);
   EXPECT_SAME_DEFAULT(blur_fit_sigma_per_blur);
   EXPECT_EQ(from_cfg.validate(), "");

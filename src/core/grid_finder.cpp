@@ -782,15 +782,19 @@ NodeGrid GridFinder::verify(const cv::Mat& image, const GridPrediction& predicti
     // occluder (a shoe, a pallet's edge) the true lattice's margin can be covered while a lattice a pitch
     // off shows paper (measured: 6-cell fixes 3 - 4 cm off on the fast walk with --occluders when this
     // ran on whole nodes too).
+    // The raw image's mean grey in a box of half-size `box` around a raw point; -1 when less than about
+    // half of it lies in the image.
+    auto meanGrey = [&](const cv::Point2d& raw, int box) {
+      const int x = static_cast<int>(std::lround(raw.x)), y = static_cast<int>(std::lround(raw.y));
+      const cv::Rect r = cv::Rect(x - box, y - box, 2 * box + 1, 2 * box + 1) & cv::Rect(0, 0, image.cols, image.rows);
+      return r.width > box && r.height > box ? cv::mean(image(r))[0] : -1.0;
+    };
     int passing = -1;
     bool unique = edge_tiebreak;
     if (unique) {
       const int box = std::max(1, static_cast<int>(std::lround(0.1 * prediction.code_px)));
-      auto grey = [&](const cv::Point2d& work, const Shift& at) {  // raw grey around a work point; -1 off the image
-        const cv::Point2d raw = toRaw(work.x + at.dx, work.y + at.dy);
-        const int x = static_cast<int>(std::lround(raw.x)), y = static_cast<int>(std::lround(raw.y));
-        const cv::Rect r = cv::Rect(x - box, y - box, 2 * box + 1, 2 * box + 1) & cv::Rect(0, 0, image.cols, image.rows);
-        return r.width > box && r.height > box ? cv::mean(image(r))[0] : -1.0;
+      auto grey = [&](const cv::Point2d& work, const Shift& at) {  // raw grey around a work point
+        return meanGrey(toRaw(work.x + at.dx, work.y + at.dy), box);
       };
       std::vector<Shift> candidates{best};
       candidates.insert(candidates.end(), rivals.begin(), rivals.end());
@@ -832,11 +836,6 @@ NodeGrid GridFinder::verify(const cv::Mat& image, const GridPrediction& predicti
       std::vector<Shift> candidates{best};
       candidates.insert(candidates.end(), rivals.begin(), rivals.end());
       const int half = std::max(1, static_cast<int>(std::lround(0.3 * prediction.code_px)));
-      auto meanGrey = [&](const cv::Point2d& raw, int box) {  // -1 off the image
-        const int x = static_cast<int>(std::lround(raw.x)), y = static_cast<int>(std::lround(raw.y));
-        const cv::Rect r = cv::Rect(x - box, y - box, 2 * box + 1, 2 * box + 1) & cv::Rect(0, 0, image.cols, image.rows);
-        return r.area() == (2 * box + 1) * (2 * box + 1) ? cv::mean(image(r))[0] : -1.0;
-      };
       // Each candidate's cell 0: in view, the darkness of its place (the paper's grey, the median at the
       // gaps, minus the place's mean grey), and whether it is clearly the darkest of the candidate's
       // places that answer as cells.

@@ -63,6 +63,14 @@ GridPrediction predictionAt(const std::array<cv::Point2d, 9>& cells_px, double c
   return prediction;
 }
 
+// The largest distance of a labelled grid's found cells from their true centres (raw pixels).
+double worstFoundCellPx(const NodeGrid& grid, const std::array<cv::Point2d, 9>& truth) {
+  double worst = 0;
+  for (int k = 0; k < 9; ++k)
+    if (grid.cell_found[k]) worst = std::max(worst, cv::norm(cv::Point2d(grid.lattice_px[k]) - truth[k]));
+  return worst;
+}
+
 // The node's travel in the image over the still's exposure (raw pixels): the blur vector as the
 // tracker predicts it from the odometry's motion.
 cv::Vec2d travelOverExposure(const sim::StillRequest& request, const sim::Still& still, const CameraModel& camera) {
@@ -214,6 +222,8 @@ TEST(GridFinder, VerificationNeverTakesTheLatticeOnePitchOff) {
     ASSERT_TRUE(still.truth.whole);
     const CameraModel camera = cameraOf(still.calibrated);
     const auto& t = still.truth.cell_centres;
+    std::array<cv::Point2d, 9> truth_cells;
+    for (int k = 0; k < 9; ++k) truth_cells[k] = cv::Point2d(t[k]);
     const cv::Point2d x_step = 0.5 * (cv::Point2d(t[2] - t[0]));  // one pitch along the rows
     const cv::Point2d down = 0.5 * (cv::Point2d(t[6] - t[0]));    // one pitch down the columns
     const double pitch = cv::norm(x_step);
@@ -231,10 +241,7 @@ TEST(GridFinder, VerificationNeverTakesTheLatticeOnePitchOff) {
       auto judge = [&](const NodeGrid& grid, int* found, int* wrong) {
         if (!grid.found) return;
         ++*found;
-        double worst = 0;
-        for (int k = 0; k < 9; ++k)
-          if (grid.cell_found[k]) worst = std::max(worst, cv::norm(cv::Point2d(grid.lattice_px[k]) - cv::Point2d(t[k])));
-        if (worst > 0.3 * pitch) ++*wrong;
+        if (worstFoundCellPx(grid, truth_cells) > 0.3 * pitch) ++*wrong;
       };
       for (Count* count : {&whole, &occluded}) {
         const cv::Mat& image = count == &whole ? still.image : shod;
@@ -279,6 +286,8 @@ TEST(GridFinder, VerificationTellsALatticeUnderAPalletEdgeByTheSolidCell) {
     const NodeMap map = mapWith(request);
     PoseEstimator estimator(map.model(), &map, PoseEstimatorParams());
     const auto& t = still.truth.cell_centres;
+    std::array<cv::Point2d, 9> truth_cells;
+    for (int k = 0; k < 9; ++k) truth_cells[k] = cv::Point2d(t[k]);
     const cv::Point2d across = 0.5 * (cv::Point2d(t[2] - t[0]));  // one pitch along the rows
     const cv::Point2d down = 0.5 * (cv::Point2d(t[6] - t[0]));    // one pitch down the columns
     const double pitch = cv::norm(down);
@@ -303,11 +312,9 @@ TEST(GridFinder, VerificationTellsALatticeUnderAPalletEdgeByTheSolidCell) {
         auto judge = [&](const NodeGrid& grid, int* found, int* wrong) {
           if (!grid.found) return;
           ++*found;
-          double worst = 0;
-          for (int k = 0; k < 9; ++k)
-            if (grid.cell_found[k]) worst = std::max(worst, cv::norm(cv::Point2d(grid.lattice_px[k]) - cv::Point2d(t[k])));
           // A lattice a pitch off that PoseEstimator's own solid-cell check refuses gives no fix.
-          if (worst > 0.3 * pitch && estimator.estimate(image, camera, grid, nullptr).fix) ++*wrong;
+          if (worstFoundCellPx(grid, truth_cells) > 0.3 * pitch && estimator.estimate(image, camera, grid, nullptr).fix)
+            ++*wrong;
         };
         ++count->cases;
         judge(with.verify(image, prediction, camera), &count->found_with, &count->wrong_with);
@@ -365,10 +372,7 @@ TEST(GridFinder, VerificationReadsANodeCutByTheBorderFromTheStickersEdge) {
       auto judge = [&](const NodeGrid& grid, int* found, int* wrong) {
         if (!grid.found) return;
         ++*found;
-        double worst = 0;
-        for (int k = 0; k < 9; ++k)
-          if (grid.cell_found[k]) worst = std::max(worst, cv::norm(cv::Point2d(grid.lattice_px[k]) - t[k]));
-        if (worst > 0.3 * pitch) ++*wrong;
+        if (worstFoundCellPx(grid, t) > 0.3 * pitch) ++*wrong;
       };
       ++cases;
       judge(with.verify(image, prediction, camera), &found_with, &wrong_with);

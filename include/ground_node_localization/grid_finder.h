@@ -50,7 +50,13 @@ struct GridFinderParams {
                                      ///< opt-in (1) until the fusion_bag_partial rostest's drop is understood
   double solid_tiebreak_ratio = 0.75;  ///< [0, 1] verification, when lattices a pitch apart fit about equally and the
                                        ///< sticker's edge does not tell: the one whose cell 0 is the darkest of its
-                                       ///< cells in view, every other under this share of its darkness (0: off)
+                                       ///< cells in view, every other under this share of its darkness (0: off).
+                                       ///< Also moves a chosen lattice whose clean solid square lies on another
+                                       ///< of its cells (verify)
+  double occluded_cell_asymmetry = 0.5;  ///< [0, 1] verification: a found cell whose paper just past its code, either
+                                         ///< side, along a lattice axis, differs by more than this share of the
+                                         ///< cell's own darkness is dropped as partly under an occluder (its centre
+                                         ///< pulled towards the part in view); 0: off
   double margin_paper_ratio = 0.8;   ///< [0, 1] verification, when lattices a pitch apart fit about equally on a
                                      ///< node cut by the border: the one whose white margin past its outer cells
                                      ///< is paper (each point's grey at least this fraction of the paper's between
@@ -69,6 +75,12 @@ struct GridFinderParams {
   int blur_fit_iterations = 12;      ///< [1, 50] Gauss-Newton iterations of that fit
   double blur_fit_min_r2 = 0.6;      ///< [0, 1] the fitted picture must explain this share of the grey levels'
                                      ///< variance around the sticker (the floor's texture is the rest)
+  double blur_fit_outlier_sigmas = 0.0;  ///< [0, 20] > 0: that fit is robust (Tukey's weight, residuals past
+                                         ///< this many robust sigmas count for nothing), an occluder over part
+                                         ///< of the smeared sticker left out, not fitted; 0: least squares
+                                         ///< (README "Known limits": why it is off)
+  double blur_fit_min_inlier_share = 0.6;  ///< [0, 1] ... then at least this share of the sticker's pixels must
+                                           ///< be inliers, and a cell counts only if half of its pixels are
   double blur_fit_sigma_px = 0.25;   ///< [0.1, 20] image error of a cell placed by that fit, raw pixels, ...
   double blur_fit_sigma_per_blur = 0.0;  ///< [0, 1] ... plus this share of the smear's length (0: none)
 

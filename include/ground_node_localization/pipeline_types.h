@@ -101,6 +101,11 @@ struct NodeGrid {
   /// Labelled grids: the fewest cells a pose may come from. PoseEstimator drops the cell that fits
   /// worst (a code half under a shoe, its centre pulled off) while the fit is bad and more remain.
   int min_cells = 9;
+  /// Labelled grids: verified within a search disc under half a pitch of the prediction, so a lattice a
+  /// pitch off the true one would need the prediction more than its search radius (window_sigmas) off.
+  /// PoseEstimator's solid-cell check then disregards a dark cell whose darkness runs on past it (an
+  /// occluder's, not the solid square's).
+  bool pitch_off_outside_search = false;
   /// Placed by the smeared-sticker fit (GridFinder::fitBlurred), not measured cell by cell.
   bool by_blur_model = false;
   /// fitBlurred: the fitted smear's length over the predicted one (the prediction assumed an exposure;

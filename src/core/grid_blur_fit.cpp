@@ -292,11 +292,15 @@ NodeGrid GridFinder::fitBlurredUnchecked(const cv::Mat& image, const GridPredict
   double r2 = 0.0;
   cv::Matx<double, 7, 7> normal;
   double sse = 0.0;
-  int used = 0;
+  const bool robust = params_.blur_fit_outlier_sigmas > 0;
+  cv::Mat weight;  // robust: Tukey's weight of each pixel of last_box at the last iteration
+  cv::Rect last_box;
   // How far the smear and the slope (Sobel) reach beyond the pixels the fit reads, work pixels.
   const int reach = 2 + (kernel.empty() ? 0 : std::max(kernel.cols, kernel.rows) / 2 + 1);
   const double footprint_half_diagonal_work = 0.5 * std::hypot(footprint_work.width, footprint_work.height);
+  int iterations = 0;
   for (int iteration = 0; iteration < params_.blur_fit_iterations; ++iteration) {
+    ++iterations;
     // The pixels the picture covers now (its footprint moved with the correction).
     const cv::Rect box = (footprint_work + cv::Point(static_cast<int>(std::lround(correction(0, 2))),
                                                      static_cast<int>(std::lround(correction(1, 2))))) &
@@ -323,15 +327,38 @@ NodeGrid GridFinder::fitBlurredUnchecked(const cv::Mat& image, const GridPredict
     cv::Mat gx, gy;
     cv::Sobel(model, gx, CV_32F, 1, 0, 3, 1.0 / 8);
     cv::Sobel(model, gy, CV_32F, 0, 1, 3, 1.0 / 8);
+    // Tukey's weights from the residuals at this placement: an occluder over part of the sticker (a
+    // pallet's edge, a shoe) is no part of the picture, and least squares would bend the placement, the
+    // smear and the grey levels to explain it.
+    cv::Mat residual;
+    cv::subtract(work(box), model(box), residual, cv::noArray(), CV_32F);
+    last_box = box;
+    if (robust) {
+      weight.create(box.size(), CV_32F);
+      std::vector<float> magnitudes;
+      magnitudes.reserve(residual.total());
+      for (int y = 0; y < residual.rows; ++y)
+        for (int x = 0; x < residual.cols; ++x) magnitudes.push_back(std::abs(residual.at<float>(y, x)));
+      std::nth_element(magnitudes.begin(), magnitudes.begin() + magnitudes.size() / 2, magnitudes.end());
+      // The robust sigma has a floor of one grey level: a noiseless render would weigh out every pixel.
+      const double robust_sigma = std::max(1.0, 1.4826 * magnitudes[magnitudes.size() / 2]);
+      const double inlier_limit = params_.blur_fit_outlier_sigmas * robust_sigma;
+      for (int y = 0; y < residual.rows; ++y)
+        for (int x = 0; x < residual.cols; ++x) {
+          const double u = residual.at<float>(y, x) / inlier_limit;
+          weight.at<float>(y, x) = std::abs(u) < 1.0 ? static_cast<float>((1 - u * u) * (1 - u * u)) : 0.0f;
+        }
+    }
     normal = cv::Matx<double, 7, 7>::zeros();
     cv::Vec<double, 7> gradient = cv::Vec<double, 7>::all(0.0);
     sse = 0.0;
-    double sum = 0.0, sum2 = 0.0;
-    used = 0;
+    double sum = 0.0, sum2 = 0.0, weight_sum = 0.0;
     for (int y = box.y; y < box.br().y; ++y)
       for (int x = box.x; x < box.br().x; ++x) {
+        const double w = robust ? weight.at<float>(y - box.y, x - box.x) : 1.0;
+        if (w <= 0) continue;
         const double i = work.at<float>(y, x);
-        const double r = i - model.at<float>(y, x);
+        const double r = residual.at<float>(y - box.y, x - box.x);
         const double ddx = gx.at<float>(y, x), ddy = gy.at<float>(y, x);
         const double u = x - centre_work.x - correction(0, 2), v = y - centre_work.y - correction(1, 2);
         // d model / d parameter: the warp moves the picture, so its slope enters with a minus sign.
@@ -339,13 +366,14 @@ NodeGrid GridFinder::fitBlurredUnchecked(const cv::Mat& image, const GridPredict
         // since the smear leaves the picture's shape along the travel too soft to measure a tilt.
         const cv::Vec<double, 7> j(-ddx, -ddy, -(ddx * u + ddy * v), ddx * v - ddy * u, 1.0, albedo.at<float>(y, x),
                                    floor.at<float>(y, x));
-        normal += j * j.t();
-        gradient += j * r;
-        sse += r * r;
-        sum += i, sum2 += i * i;
-        ++used;
+        const cv::Vec<double, 7> weighted_j = w * j;
+        normal += weighted_j * j.t();
+        gradient += r * weighted_j;
+        sse += w * r * r;
+        sum += w * i, sum2 += w * i * i, weight_sum += w;
       }
-    const double sst = sum2 - sum * sum / std::max(1, used);
+    // R^2 of the inliers (of every pixel in least squares), weighted as the fit weighs them.
+    const double sst = sum2 - sum * sum / std::max(1e-9, weight_sum);
     r2 = sst > 0 ? 1.0 - sse / sst : 0.0;
     cv::Matx<double, 7, 7> damped = normal;
     for (int k = 0; k < 7; ++k) damped(k, k) *= 1.0 + 1e-3;
@@ -370,10 +398,30 @@ NodeGrid GridFinder::fitBlurredUnchecked(const cv::Mat& image, const GridPredict
   std::ostringstream stats;
   stats << "R^2 " << r2 << ", correlation " << best << ", paper " << levels[1] << " over ink, floor " << levels[2]
         << ", shift " << std::hypot(correction(0, 2), correction(1, 2)) / scale << " px, smear " << best_factor * blur_raw
-        << " px (" << best_factor << " x the predicted " << blur_raw << " px)";
+        << " px (" << best_factor << " x the predicted " << blur_raw << " px), "
+        << iterations << " iterations, scale "
+        << std::sqrt(std::abs(cv::determinant(correction.get_minor<2, 2>(0, 0)))) << ", moved "
+        << std::hypot(moved.x, moved.y) / scale << " px";
   result.detail = stats.str();
   if (!(r2 >= params_.blur_fit_min_r2))
     return fail(FailureReason::kNoGrid, "the smeared sticker does not fit (" + stats.str() + ")");
+  // Robust: the inliers' share of the smeared sticker's pixels (those mostly sticker, not floor); an
+  // occluder may hide part of it, not most. The weights are those of the last iteration's placement (its
+  // final step moved the sticker less than kConvergedRawPx, or the iterations ran out).
+  auto inlierAt = [&](int x, int y) {
+    return last_box.contains(cv::Point(x, y)) && weight.at<float>(y - last_box.y, x - last_box.x) > 0.0f;
+  };
+  if (robust) {
+    int sticker_pixels = 0, sticker_inliers = 0;
+    for (int y = last_box.y; y < last_box.br().y; ++y)
+      for (int x = last_box.x; x < last_box.br().x; ++x)
+        if (floor.at<float>(y, x) < 0.5f) ++sticker_pixels, sticker_inliers += inlierAt(x, y);
+    const double inlier_share = sticker_pixels > 0 ? double(sticker_inliers) / sticker_pixels : 0.0;
+    stats << ", inliers " << inlier_share << " of the sticker";
+    result.detail = stats.str();
+    if (!(inlier_share >= params_.blur_fit_min_inlier_share))
+      return fail(FailureReason::kNoGrid, "too much of the smeared sticker is hidden (" + stats.str() + ")");
+  }
   // White paper over the floor: the sticker, not a bright patch of floor or an occluder.
   if (!(levels[1] > 0 && levels[1] > levels[2] + 8.0))
     return fail(FailureReason::kNoGrid, "no white sticker at the prediction (" + stats.str() + ")");
@@ -390,9 +438,28 @@ NodeGrid GridFinder::fitBlurredUnchecked(const cv::Mat& image, const GridPredict
     result.lattice_px[k] = cv::Point2f(raw);
     result.cell_found[k] = raw.x >= margin && raw.y >= margin && raw.x <= image.cols - 1 - margin &&
                            raw.y <= image.rows - 1 - margin;
+    if (result.cell_found[k] && robust) {
+      // A cell under an occluder is not found: half of the pixels of its square (a code side across,
+      // at the fitted placement) must be inliers.
+      const double half_side = 0.5 * prediction.code_px * scale;
+      int pixels = 0, inliers = 0;
+      for (int y = static_cast<int>(std::floor(moved_cell[1] - half_side));
+           y <= static_cast<int>(std::ceil(moved_cell[1] + half_side)); ++y)
+        for (int x = static_cast<int>(std::floor(moved_cell[0] - half_side));
+             x <= static_cast<int>(std::ceil(moved_cell[0] + half_side)); ++x)
+          if (x >= 0 && y >= 0 && x < work.cols && y < work.rows) ++pixels, inliers += inlierAt(x, y);
+      result.cell_found[k] = pixels > 0 && 2 * inliers >= pixels;
+    }
     found += result.cell_found[k];
     if (result.cell_found[k]) result.peaks_px.push_back(result.lattice_px[k]);
   }
+  // The prediction puts the node within search_radius_px: a fit whose centre lies further away has been
+  // led off by something else (an occluder's smeared edge taken for the sticker's end), not corrected.
+  const double centre_moved_px = cv::norm(cv::Point2d(result.lattice_px[4]) - cv::Point2d(prediction.cells_px[4]));
+  if (!(centre_moved_px <= radius_raw))
+    return fail(FailureReason::kNoGrid, "the fit left the prediction's search radius (centre " +
+                                            std::to_string(centre_moved_px) + " px away, radius " +
+                                            std::to_string(radius_raw) + " px; " + stats.str() + ")");
   const int min_cells = std::max(4, std::min(9, prediction.min_cells));
   if (found < min_cells)
     return fail(FailureReason::kNodeAtBorder, std::to_string(found) + " cells in view, " + std::to_string(min_cells) + " needed");

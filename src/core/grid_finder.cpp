@@ -156,8 +156,14 @@ std::string GridFinderParams::validate() const {
   check(verify_smear_share >= 0.0 && verify_smear_share <= 1.0, "verify_smear_share", verify_smear_share, "in [0, 1]");
   check(blur_fit_iterations >= 1 && blur_fit_iterations <= 50, "blur_fit_iterations", blur_fit_iterations, "in [1, 50]");
   check(blur_fit_min_r2 >= 0.0 && blur_fit_min_r2 <= 1.0, "blur_fit_min_r2", blur_fit_min_r2, "in [0, 1]");
+  check(blur_fit_outlier_sigmas >= 0.0 && blur_fit_outlier_sigmas <= 20.0, "blur_fit_outlier_sigmas",
+        blur_fit_outlier_sigmas, "in [0, 20]");
+  check(blur_fit_min_inlier_share >= 0.0 && blur_fit_min_inlier_share <= 1.0, "blur_fit_min_inlier_share",
+        blur_fit_min_inlier_share, "in [0, 1]");
   check(solid_tiebreak_ratio >= 0.0 && solid_tiebreak_ratio <= 1.0, "solid_tiebreak_ratio", solid_tiebreak_ratio,
         "in [0, 1]");
+  check(occluded_cell_asymmetry >= 0.0 && occluded_cell_asymmetry <= 1.0, "occluded_cell_asymmetry",
+        occluded_cell_asymmetry, "in [0, 1]");
   check(blur_fit_sigma_px >= 0.1 && blur_fit_sigma_px <= 20.0, "blur_fit_sigma_px", blur_fit_sigma_px, "in [0.1, 20]");
   check(blur_fit_sigma_per_blur >= 0.0 && blur_fit_sigma_per_blur <= 1.0, "blur_fit_sigma_per_blur",
         blur_fit_sigma_per_blur, "in [0, 1]");
@@ -758,21 +764,50 @@ NodeGrid GridFinder::verify(const cv::Mat& image, const GridPrediction& predicti
   auto darkCells = [&](const std::vector<double>& r) {
     return static_cast<int>(std::count_if(r.begin(), r.end(), [&](double v) { return v >= dark; }));
   };
-  const int best_dark = darkCells(best_cells);
+  int best_dark = darkCells(best_cells);
   std::sort(shifts.begin(), shifts.end(), [](const Shift& a, const Shift& b) { return a.score > b.score; });
-  int far_checked = 0;
   // The prediction's own preference, in sigmas (work pixels).
   const double sigma_work = std::max(1.0, prediction.centre_sigma_px * scale);
-  const double best_sigmas = std::hypot(best.dx, best.dy) / sigma_work;
-  std::vector<Shift> rivals;  // shifts a pitch or more from the best that fit about as well
-  for (const Shift& sh : shifts) {
-    if (std::hypot(sh.dx - best.dx, sh.dy - best.dy) < 0.5 * pitch_work) continue;
-    if (sh.score < 0.6 * best.score || ++far_checked > 8) break;
-    if (std::hypot(sh.dx, sh.dy) / sigma_work > best_sigmas + 2.0) continue;  // the prediction rules it out
-    if ((darkCells(cellResponses(sh.dx, sh.dy)) >= best_dark && sh.score > 0.8 * best.score) ||
-        sh.score > 0.9 * best.score)
-      rivals.push_back(sh);
+  auto sigmasOf = [&](const Shift& sh) { return std::hypot(sh.dx, sh.dy) / sigma_work; };
+  double best_sigmas = sigmasOf(best);
+  // Shifts half a pitch or more from `of` that fit about as well (of the best 8 such by score; with
+  // `skip_ruled_out`, those the prediction rules out do not count among the 8).
+  auto rivalsOf = [&](const Shift& of, double of_sigmas, int of_dark, bool skip_ruled_out) {
+    std::vector<Shift> out;
+    int far_checked = 0;
+    for (const Shift& sh : shifts) {
+      if (std::hypot(sh.dx - of.dx, sh.dy - of.dy) < 0.5 * pitch_work) continue;
+      if (sh.score < 0.6 * of.score) break;
+      const bool ruled_out = sigmasOf(sh) > of_sigmas + 2.0;  // the prediction rules it out
+      if (ruled_out && skip_ruled_out) continue;
+      if (++far_checked > 8) break;
+      if (ruled_out) continue;
+      if ((darkCells(cellResponses(sh.dx, sh.dy)) >= of_dark && sh.score > 0.8 * of.score) || sh.score > 0.9 * of.score)
+        out.push_back(sh);
+    }
+    return out;
+  };
+  std::vector<Shift> rivals = rivalsOf(best, best_sigmas, best_dark, false);
+  // The prediction rules out the best itself when a rival lies more than 2 sigma nearer to it (as it rules
+  // out a rival more than 2 sigma further): a lattice at the search disc's edge, on a smeared node under
+  // an occluder, answered more than the true one near the prediction (the occluded mixed walk, 3.7 s).
+  // The nearer rival is then the best, with its own rivals.
+  const Shift* nearer = nullptr;
+  for (const Shift& r : rivals)
+    if (sigmasOf(r) < best_sigmas - 2.0 && (!nearer || r.score > nearer->score)) nearer = &r;
+  if (nearer) {
+    best = *nearer;
+    best_sigmas = sigmasOf(best);
+    best_dark = darkCells(cellResponses(best.dx, best.dy));
+    rivals = rivalsOf(best, best_sigmas, best_dark, true);
   }
+  // The raw image's mean grey in a box of half-size `box` around a raw point; -1 when less than about
+  // half of it lies in the image.
+  auto meanGrey = [&](const cv::Point2d& raw, int box) {
+    const int x = static_cast<int>(std::lround(raw.x)), y = static_cast<int>(std::lround(raw.y));
+    const cv::Rect r = cv::Rect(x - box, y - box, 2 * box + 1, 2 * box + 1) & cv::Rect(0, 0, image.cols, image.rows);
+    return r.width > box && r.height > box ? cv::mean(image(r))[0] : -1.0;
+  };
   if (!rivals.empty()) {
     // A node cut by the border shows a row or column fewer, and a lattice one pitch off fits about as
     // well: towards the border it takes the cut row's remains for cells, inwards the floor past the
@@ -782,13 +817,6 @@ NodeGrid GridFinder::verify(const cv::Mat& image, const GridPrediction& predicti
     // occluder (a shoe, a pallet's edge) the true lattice's margin can be covered while a lattice a pitch
     // off shows paper (measured: 6-cell fixes 3 - 4 cm off on the fast walk with --occluders when this
     // ran on whole nodes too).
-    // The raw image's mean grey in a box of half-size `box` around a raw point; -1 when less than about
-    // half of it lies in the image.
-    auto meanGrey = [&](const cv::Point2d& raw, int box) {
-      const int x = static_cast<int>(std::lround(raw.x)), y = static_cast<int>(std::lround(raw.y));
-      const cv::Rect r = cv::Rect(x - box, y - box, 2 * box + 1, 2 * box + 1) & cv::Rect(0, 0, image.cols, image.rows);
-      return r.width > box && r.height > box ? cv::mean(image(r))[0] : -1.0;
-    };
     int passing = -1;
     bool unique = edge_tiebreak;
     if (unique) {
@@ -904,6 +932,56 @@ NodeGrid GridFinder::verify(const cv::Mat& image, const GridPrediction& predicti
     }
   }
 
+  // The solid square on another cell of the chosen lattice: a lattice a pitch off whose rival, the true
+  // one, did not fit about as well (a pallet's board over the row past the solid cell: the lattice a pitch
+  // towards it takes the board's edge for cells, and the true one answers in six cells only). The place
+  // of the chosen lattice that answers as a cell, is clearly the darkest of those (solid_tiebreak_ratio)
+  // and is a clean square, with paper half a pitch from it in all four directions, is the solid cell; the
+  // lattice moved to put cell 0 there is taken when the search reached it, the prediction does not rule it
+  // out, it fits at least 0.6 as well and its own cell 0 passes the same test. An occluder over a code
+  // runs on past it, so it moves nothing; PoseEstimator would refuse the lattice left a pitch off.
+  if (params_.solid_tiebreak_ratio > 0) {
+    const int half = std::max(1, static_cast<int>(std::lround(0.3 * prediction.code_px)));
+    const int box = std::max(1, static_cast<int>(std::lround(0.1 * prediction.code_px)));
+    const cv::Point2d half_x = 0.25 * (q[2] - q[0]), half_y = 0.25 * (q[6] - q[0]);  // half a pitch
+    // The clean square among the places of the lattice at `at` that answer as cells, clearly the darkest;
+    // -1 if none.
+    auto solidPlace = [&](const Shift& at) {
+      auto rawAt = [&](const cv::Point2d& work) { return toRaw(work.x + at.dx, work.y + at.dy); };
+      std::vector<double> paper;
+      for (const cv::Point2d& g : gaps)
+        if (const double v = meanGrey(rawAt(g), 1); v >= 0) paper.push_back(v);
+      if (paper.size() < 2) return -1;
+      std::nth_element(paper.begin(), paper.begin() + paper.size() / 2, paper.end());
+      const double white = paper[paper.size() / 2];
+      int darkest = -1;
+      double most = -1e9, next = -1e9;
+      for (int k = 0; k < 9; ++k) {
+        const cv::Point2d raw = rawAt(q[k]);
+        const double v = inView(raw, margin) ? meanGrey(raw, half) : -1.0;
+        if (v < 0 || sample(q[k].x + at.dx, q[k].y + at.dy) < dark) continue;
+        const double darkness = white - v;
+        if (darkness > most) next = most, most = darkness, darkest = k;
+        else if (darkness > next) next = darkness;
+      }
+      if (darkest < 0 || !(most > 0) || next >= params_.solid_tiebreak_ratio * most) return -1;
+      for (const cv::Point2d& step : {half_x, -half_x, half_y, -half_y}) {
+        const double v = meanGrey(rawAt(q[darkest] + step), box);
+        if (v < 0 || white - v > 0.5 * most) return -1;
+      }
+      return darkest;
+    };
+    const int solid = solidPlace(best);
+    if (solid > 0) {
+      Shift moved{best.dx + static_cast<int>(std::lround(q[solid].x - q[0].x)),
+                  best.dy + static_cast<int>(std::lround(q[solid].y - q[0].y)), 0.0};
+      if (moved.dx * moved.dx + moved.dy * moved.dy <= radius * radius && sigmasOf(moved) <= best_sigmas + 2.0) {
+        moved.score = cellScore(moved.dx, moved.dy) + gapScore(moved.dx, moved.dy);
+        if (moved.score >= 0.6 * best.score && solidPlace(moved) == 0) best = moved;
+      }
+    }
+  }
+
   // Each cell: the strongest response near its shifted place (the best shift may have changed since).
   const int candidate_count = countCandidates(best);
   const int local = std::max(1, static_cast<int>(std::lround(0.2 * pitch_work)));
@@ -956,6 +1034,59 @@ NodeGrid GridFinder::verify(const cv::Mat& image, const GridPrediction& predicti
     if (!result.cell_found[k]) lattice[k] = before_refinement[k];  // predicted (shifted): not a measurement
     found += result.cell_found[k];
   }
+  // A code partly under an occluder (a pallet's board, a shoe) answers from the part in view, and its
+  // refined centre is pulled that way: a row of them shifted alike fits a tilted pose, fixes 4 - 7 cm off
+  // with a 1.4 - 2 cm sigma (measured: the occluded fast walk of seed 2, as the partial bag). The occluder
+  // runs on past the code on its side, so the paper to either side of the cell along a lattice axis differs;
+  // blur, smear and vignetting darken both sides alike.
+  if (params_.occluded_cell_asymmetry > 0) {
+    // The paper at the edge of the cell's refinement window (refine_window), past the code: an occluder's
+    // edge further out, in the gap, leaves the code and its refined centre alone. Nearer the code, blur
+    // darkens the paper where the view foreshortens the pitch (measured: cells dropped on the standing
+    // walk's border-cut nodes at a third of a pitch).
+    const int box = std::max(1, static_cast<int>(std::lround(0.04 * std::min(cv::norm(x_axis), cv::norm(y_axis)))));
+    const int half = std::max(1, static_cast<int>(std::lround(0.3 * prediction.code_px)));
+    const double reach = std::max(0.33, 0.5 * params_.refine_window);  // pitches from the centre, past the code
+    struct Sides {
+      bool measured = false;   // both sides of an axis in the image
+      double contrast = 0.0;   // the brightest side's grey minus the cell's
+      double asymmetry = 0.0;  // the largest difference of two opposite sides
+    };
+    std::array<Sides, 9> sides{};
+    std::vector<double> contrasts;
+    for (int k = 0; k < 9; ++k) {
+      if (!result.cell_found[k]) continue;
+      const double cell = meanGrey(lattice[k], half);
+      double brightest = -1.0;
+      for (int along = 0; along < 2; ++along) {
+        // Not along an axis where a neighbouring code is cut by the border: its remains lie on that side only.
+        const int step = along == 0 ? 1 : 3;
+        const bool has_before = along == 0 ? k % 3 > 0 : k >= 3, has_after = along == 0 ? k % 3 < 2 : k < 6;
+        if ((has_before && !codeInImage(lattice[k - step])) || (has_after && !codeInImage(lattice[k + step]))) continue;
+        const cv::Point2d& axis = along == 0 ? x_axis : y_axis;
+        const double a = meanGrey(lattice[k] + reach * axis, box), b = meanGrey(lattice[k] - reach * axis, box);
+        if (cell < 0 || a < 0 || b < 0) continue;  // a side out of the image: no comparison along this axis
+        brightest = std::max({brightest, a, b});
+        sides[k].asymmetry = std::max(sides[k].asymmetry, std::abs(a - b));
+      }
+      if (brightest >= 0) {
+        sides[k] = {true, brightest - cell, sides[k].asymmetry};
+        contrasts.push_back(brightest - cell);
+      }
+    }
+    if (!contrasts.empty()) {
+      std::nth_element(contrasts.begin(), contrasts.begin() + contrasts.size() / 2, contrasts.end());
+      const double typical = contrasts[contrasts.size() / 2];
+      for (int k = 0; k < 9 && typical > 0; ++k) {
+        if (!result.cell_found[k] || !sides[k].measured) continue;
+        // Touched: one side darker than the other by a share of the cell's own contrast, or no darker than
+        // its sides (an occluder's face or edge answering where the code is covered).
+        const bool touched = sides[k].asymmetry > params_.occluded_cell_asymmetry * sides[k].contrast ||
+                             sides[k].contrast < params_.occluded_cell_asymmetry * typical;
+        if (touched) result.cell_found[k] = false, lattice[k] = before_refinement[k], --found;
+      }
+    }
+  }
   if (found < min_cells)
     return fail(candidate_count < 9 || visible_count < 9 ? FailureReason::kNodeAtBorder : FailureReason::kNoGrid,
                 std::to_string(found) + " cells verified, " + std::to_string(min_cells) + " needed");
@@ -965,6 +1096,7 @@ NodeGrid GridFinder::verify(const cv::Mat& image, const GridPrediction& predicti
   }
   result.code_px = prediction.code_px;
   result.min_cells = min_cells;
+  result.pitch_off_outside_search = prediction.search_radius_px < 0.5 * pitch_raw;
   result.by_find_circles_grid = false;
   result.found = true;
   result.times.push_back({"verify", lap.lapMs()});

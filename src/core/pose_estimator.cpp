@@ -209,10 +209,16 @@ TiltHeldFit fitWithTiltHeld(const std::vector<cv::Point3d>& object_points, const
 // (0: never). Measured on the 60 s walks and the test bags (3305 tracked fixes with the solid cell
 // measured): the darkest code has 0.63 of the solid's darkness (median; 0.71 at the 99th percentile); of
 // two codes the lighter has at least 0.79 of the darker's wherever cell 0 was not measured; the lattices
-// a pitch off in fusion_bag_partial gave 0.57 - 0.59.
+// a pitch off in fusion_bag_partial gave 0.57 - 0.59. `skip_spilling`: see below.
 constexpr double kSolidCellWindow = 0.9;
+// The paper midway between a cell and its lattice neighbours, sampled over a box of +-kSolidGapWindow
+// pitches (the gap is half a pitch wide); a cell whose darkness reaches more than kSolidGapShare of its
+// own there is not a clean square.
+constexpr double kSolidGapWindow = 0.1;
+constexpr double kSolidGapShare = 0.5;
 int misplacedSolidCell(const cv::Mat& image, const Lattice& lattice, const std::array<bool, 9>& found,
-                       const cv::Point2d& x_axis, const cv::Point2d& y_axis, const NodeModel& model, double ratio) {
+                       const cv::Point2d& x_axis, const cv::Point2d& y_axis, const NodeModel& model, double ratio,
+                       bool skip_spilling) {
   if (!(ratio > 0)) return -1;
   std::vector<double> gaps;
   auto greyAt = [&](const cv::Point2d& p) {
@@ -228,15 +234,31 @@ int misplacedSolidCell(const cv::Mat& image, const Lattice& lattice, const std::
   std::nth_element(gaps.begin(), gaps.begin() + gaps.size() / 2, gaps.end());
   const double paper = gaps[gaps.size() / 2];
   const double half = 0.5 * kSolidCellWindow * model.cell_size / model.cell_pitch;
+  auto darknessAt = [&](const cv::Point2d& centre, double half_pitches) {  // NaN outside the image
+    double sum = 0;
+    int n = 0;
+    visitCell(image, centre, x_axis, y_axis, half_pitches, [&](int, int, unsigned char v) { sum += v, ++n; });
+    return n == 0 ? std::numeric_limits<double>::quiet_NaN() : paper - sum / n;
+  };
   int darkest = -1;
   double most = -1e9, next = -1e9;
   for (int cell = 0; cell < 9; ++cell) {
     if (!found[cell]) continue;
-    double sum = 0;
-    int n = 0;
-    visitCell(image, lattice[cell], x_axis, y_axis, half, [&](int, int, unsigned char v) { sum += v, ++n; });
-    if (n == 0) continue;
-    const double darkness = paper - sum / n;
+    const double darkness = darknessAt(lattice[cell], half);
+    if (!std::isfinite(darkness)) continue;
+    // A solid square is dark within its cell only: the paper between it and each lattice neighbour stays
+    // light (a smear of up to two codes darkens that midpoint by at most a quarter). Darkness that runs on
+    // into a gap is an occluder's (a pallet board's dark gap over half a code), so with `skip_spilling`
+    // that cell does not compete. Only then: without a prediction that rules a pitch off out, an occluder
+    // beside a true solid square (a board over the next row) would hide the only evidence against a
+    // lattice a pitch off (measured: fixes 2.6 - 3.1 cm off on the occluded fast walk at 15.7 s).
+    bool spills = false;
+    for (const int neighbour : {cell % 3 > 0 ? cell - 1 : -1, cell % 3 < 2 ? cell + 1 : -1, cell - 3, cell + 3}) {
+      if (!skip_spilling || neighbour < 0 || neighbour > 8) continue;
+      const double gap = darknessAt(0.5 * (lattice[cell] + lattice[neighbour]), kSolidGapWindow);
+      spills = spills || (std::isfinite(gap) && gap > kSolidGapShare * darkness);
+    }
+    if (spills) continue;
     if (darkness > most) next = most, most = darkness, darkest = cell;
     else if (darkness > next) next = darkness;
   }
@@ -434,7 +456,8 @@ PoseResult PoseEstimator::estimate(const cv::Mat& image, const CameraModel& came
     // sticker for a row of cells), and the prediction's window holds both. The solid cell 0 tells: the
     // darkest cell by its mean grey (a code is about half dark, in blur too), so when a measured cell
     // other than 0 is clearly the darkest, the lattice is off by that cell's offset.
-    const int solid = misplacedSolidCell(image, lattice, grid.cell_found, x_axis, y_axis, model_, params_.solid_cell_ratio);
+    const int solid = misplacedSolidCell(image, lattice, grid.cell_found, x_axis, y_axis, model_,
+                                         params_.solid_cell_ratio, grid.pitch_off_outside_search);
     if (solid > 0)
       return fail(FailureReason::kNoGrid,
                   "the verified lattice is a pitch off: its cell " + std::to_string(solid) +

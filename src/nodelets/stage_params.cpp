@@ -145,7 +145,10 @@ GridFinderParams gridParams(const CodeReaderConfig& c) {
   p.verify_smear_share = c.verify_smear_share;
   p.blur_fit_iterations = c.blur_fit_iterations;
   p.blur_fit_min_r2 = c.blur_fit_min_r2;
+  p.blur_fit_outlier_sigmas = c.blur_fit_outlier_sigmas;
+  p.blur_fit_min_inlier_share = c.blur_fit_min_inlier_share;
   p.solid_tiebreak_ratio = c.solid_tiebreak_ratio;
+  p.occluded_cell_asymmetry = c.occluded_cell_asymmetry;
   p.blur_fit_sigma_px = c.blur_fit_sigma_px;
   p.blur_fit_sigma_per_blur = c.blur_fit_sigma_per_blur;
   return p;

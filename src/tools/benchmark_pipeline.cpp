@@ -124,7 +124,8 @@ int main(int argc, char** argv) {
   std::string mount_sigma_option;
   long long max_joint_nodes = 0, anchor_on_last_fix = -1, tilt_prior = -1, learn_exposure = -1,
             blur_fit_after_lattice = -1;
-  double assumed_exposure_ms = 0.0, verify_smear_share = -1.0, solid_tiebreak_ratio = -1.0;
+  double assumed_exposure_ms = 0.0, verify_smear_share = -1.0, solid_tiebreak_ratio = -1.0,
+         occluded_cell_asymmetry = -1.0, blur_fit_outlier_sigmas = -1.0;
   bool other_imaging = false;
   std::string scenarios_option, camera_option = "1280x1024@2400";
   double duration_option = 20.0, lux_option = 0.0;
@@ -166,7 +167,14 @@ int main(int argc, char** argv) {
        "with --tracking: code_reader verify_smear_share instead of its default")
       ("solid-tiebreak-ratio", po::value(&solid_tiebreak_ratio)->value_name("R"),
        "with --tracking: code_reader solid_tiebreak_ratio instead of its default (0: lattices a pitch apart that "
-       "the sticker's edge does not tell apart stay ambiguous)")
+       "the sticker's edge does not tell apart stay ambiguous, and a lattice with the solid square on another "
+       "cell is not moved)")
+      ("occluded-cell-asymmetry", po::value(&occluded_cell_asymmetry)->value_name("A"),
+       "with --tracking: code_reader occluded_cell_asymmetry instead of its default (0: cells partly under an "
+       "occluder are kept)")
+      ("blur-fit-outlier-sigmas", po::value(&blur_fit_outlier_sigmas)->value_name("K"),
+       "with --tracking: code_reader blur_fit_outlier_sigmas instead of its default (0: the smeared-sticker fit "
+       "is least squares, an occluder over the sticker is fitted too)")
       ("blur-fit-after-lattice",
        tool_options::rangedInteger(&blur_fit_after_lattice, 0, 1, "blur-fit-after-lattice")->value_name("0|1"),
        "with --tracking: code_reader blur_fit_after_lattice instead of its default")
@@ -202,7 +210,7 @@ int main(int argc, char** argv) {
                             "                             [--anchor-on-last-fix 0|1] [--tilt-prior 0|1] [--cell-outlier-ratio R]\n"
                             "                             [--exposure-ms MS] [--learn-exposure 0|1] [--blur-fit-after-lattice 0|1]\n"
                             "                             [--mount-sigma M,DEG] [--margin-paper-ratio R] [--dump-misses DIR]\n"
-                            "                             [--solid-tiebreak-ratio R]\n\n"
+                            "                             [--solid-tiebreak-ratio R] [--occluded-cell-asymmetry A]\n\n"
                             "Times the core pipeline on one core over a simulated 1280 x 1024 walk, ours against the "
                             "paper's literal variant\non the same frames, and scores accuracy on sharp frames.\n");
   const int frames = static_cast<int>(frames_option);
@@ -241,6 +249,8 @@ int main(int argc, char** argv) {
     t.blur_fit_after_lattice = static_cast<int>(blur_fit_after_lattice);
     t.verify_smear_share = verify_smear_share;
     t.solid_tiebreak_ratio = solid_tiebreak_ratio;
+    t.occluded_cell_asymmetry = occluded_cell_asymmetry;
+    t.blur_fit_outlier_sigmas = blur_fit_outlier_sigmas;
     if (cell_outlier_ratio != -1.0 && cell_outlier_ratio != 0.0 &&
         !(cell_outlier_ratio >= 1.5 && cell_outlier_ratio <= 100.0)) {
       std::fprintf(stderr, "benchmark_pipeline: --cell-outlier-ratio must be 0 (off) or in [1.5, 100]\n");

@@ -152,6 +152,16 @@ double stickerAspect(const sim::NodeInView& n) {
   return w.at<double>(1) / std::max(1e-9, w.at<double>(0));
 }
 
+// How far the predicted target node's origin lies from its true image position, raw pixels (NaN without
+// a target or when the node is not rendered in the frame).
+double predictionOffsetPx(const TrackPrediction& prediction, const sim::RenderedFrame& frame) {
+  const PredictedNode* target = prediction.targetNode();
+  if (!target) return NAN;
+  for (const auto& n : frame.nodes)
+    if (n.id == target->node_id) return cv::norm(cv::Vec2d(target->centre_px.x, target->centre_px.y) - n.centre);
+  return NAN;
+}
+
 bool hasStage(const PipelineResult& r, const std::string& prefix) {
   for (const auto& t : r.times)
     if (t.name.rfind(prefix, 0) == 0) return true;
@@ -221,6 +231,10 @@ int runTrackingBenchmark(const TrackingBenchmarkOptions& options) {
       if (options.learn_exposure >= 0) params[v].tracker.learn_exposure = options.learn_exposure == 1;
       if (options.verify_smear_share >= 0) params[v].grid.verify_smear_share = options.verify_smear_share;
       if (options.solid_tiebreak_ratio >= 0) params[v].grid.solid_tiebreak_ratio = options.solid_tiebreak_ratio;
+      if (options.occluded_cell_asymmetry >= 0)
+        params[v].grid.occluded_cell_asymmetry = options.occluded_cell_asymmetry;
+      if (options.blur_fit_outlier_sigmas >= 0)
+        params[v].grid.blur_fit_outlier_sigmas = options.blur_fit_outlier_sigmas;
       if (options.blur_fit_after_lattice >= 0) params[v].grid.blur_fit_after_lattice = options.blur_fit_after_lattice == 1;
       params[v].tracker.search_on_miss = variants[v] == Variant::kCombined;
       if (options.edge_weight >= 0) params[v].grid.edge_weight = options.edge_weight;
@@ -337,7 +351,8 @@ int runTrackingBenchmark(const TrackingBenchmarkOptions& options) {
         if (options.verbose && (whole || partial || r.fix))
           std::printf("  frame %s t %.2f %s pred %s (%zu nodes predicted, most cells in view %d) tracked %d fix %d "
                       "error %.2f cm cells %d (worst %.2f pitch)%s%s fix alone %.2f cm sigma %.2f cm reason %s/%s loc %s [%s] "
-                      "true code %.1f px blur %.1f px (predicted %.1f) aspect %.2f\n",
+                      "true code %.1f px blur %.1f px (predicted %.1f) aspect %.2f "
+                      "prediction off %.1f px (sigma %.1f)\n",
                       variantName(variants[v]), mid, whole ? "whole" : partial ? "partial" : "few-cells",
                       prediction.valid ? "valid" : prediction.reason.c_str(), prediction.nodes.size(),
                       prediction.nodes.empty() ? 0 : std::max_element(prediction.nodes.begin(), prediction.nodes.end(),
@@ -354,7 +369,10 @@ int runTrackingBenchmark(const TrackingBenchmarkOptions& options) {
                       reasonName(r.reason), r.tracking_reason.c_str(),
                       out.reason.c_str(), r.detail.c_str(), whole ? whole->code_px : 0.0, whole ? whole->blur_px : 0.0,
                       prediction.targetNode() ? cv::norm(prediction.targetNode()->blur_px) : 0.0,
-                      whole ? stickerAspect(*whole) : 0.0);
+                      whole ? stickerAspect(*whole) : 0.0, predictionOffsetPx(prediction, frame),
+                      prediction.targetNode() ? std::sqrt(std::max(prediction.targetNode()->centre_covariance(0, 0),
+                                                                   prediction.targetNode()->centre_covariance(1, 1)))
+                                              : NAN);
         if (whole || partial) s.frameWithNode(mid, r.fix && out.reason.empty());
         if (!options.dump_dir.empty() && variants[v] == Variant::kCombined && (whole || partial) &&
             !(r.fix && out.reason.empty())) {

@@ -116,6 +116,40 @@ CutView cutAt(const sim::Still& still, int side, double fraction) {
   return view;
 }
 
+// `image` with a pallet's board over it: the band from `edge` to `far` cell pitches past `centre` along
+// `v`, `half_width` pitches either side along `u` (`u`, `v`: one pitch each), grey `grey` plus `grain`,
+// smeared along `travel` (raw pixels; a zero travel leaves the board sharp) as the sticker under it is.
+cv::Mat withBoard(const cv::Mat& image, const cv::Point2d& centre, const cv::Point2d& u, const cv::Point2d& v,
+                  double edge, double far, double half_width, double grey, std::normal_distribution<double>& grain,
+                  std::mt19937& rng, const cv::Vec2d& travel = cv::Vec2d(0, 0)) {
+  std::vector<cv::Point> board;
+  for (const auto& [a, b] : {std::pair{-half_width, edge}, {half_width, edge}, {half_width, far}, {-half_width, far}}) {
+    const cv::Point2d p = centre + a * u + b * v;
+    board.emplace_back(cvRound(p.x), cvRound(p.y));
+  }
+  cv::Mat cover(image.size(), CV_32F, cv::Scalar(0));
+  cv::fillConvexPoly(cover, board, cv::Scalar(1.0));
+  if (cv::norm(travel) > 0) {
+    const int half = static_cast<int>(std::ceil(0.5 * cv::norm(travel))) + 1;
+    cv::Mat kernel(2 * half + 1, 2 * half + 1, CV_32F, cv::Scalar(0));
+    for (int s = 0; s <= 4 * half; ++s) {
+      const double f = -0.5 + double(s) / (4 * half);
+      kernel.at<float>(cvRound(half + f * travel[1]), cvRound(half + f * travel[0])) += 1.0f;
+    }
+    kernel /= cv::sum(kernel)[0];
+    cv::filter2D(cover, cover, CV_32F, kernel);
+  }
+  cv::Mat out = image.clone();
+  for (int y = 0; y < out.rows; ++y)
+    for (int x = 0; x < out.cols; ++x) {
+      const float a = cover.at<float>(y, x);
+      if (a > 0)
+        out.at<unsigned char>(y, x) =
+            cv::saturate_cast<unsigned char>((1 - a) * out.at<unsigned char>(y, x) + a * (grey + grain(rng)));
+    }
+  return out;
+}
+
 }  // namespace
 
 TEST(Pipeline, PoseErrorOnSharpViewsAt1To1_5m) {
@@ -334,6 +368,73 @@ TEST(GridFinder, VerificationTellsALatticeUnderAPalletEdgeByTheSolidCell) {
       << "if the lattice alone finds these, the test no longer tests the tiebreak";
 }
 
+// A pallet's board over an outer row of a node, its edge across that row's codes (a third to two thirds
+// of each code covered): each half-covered code answers from its part in view, and its refined centre is
+// pulled that way (the occluded fast walk of seed 2, 12.3 - 12.5 s: a row of them gave fixes 4 - 7 cm off).
+// Verification drops such cells (occluded_cell_asymmetry): every found cell within 0.1 pitch of its
+// rendered centre, the half-covered ones not found. The same nodes unoccluded, near, far, oblique and
+// smeared, keep all nine cells. The prediction 0.1 pitch off, its sigma 0.1 pitch.
+TEST(GridFinder, VerificationDropsCodesHalfUnderAnOccluder) {
+  const NodeModel model;
+  GridFinderParams with_params, without_params;
+  without_params.occluded_cell_asymmetry = 0.0;
+  const GridFinder with(model, with_params), without(model, without_params);
+  std::mt19937 rng(47);
+  std::normal_distribution<double> grain(0.0, 6.0);
+  int views = 0, clean_whole = 0, occluded_found = 0, occluded_half_found = 0, pulled_with = 0, pulled_without = 0;
+  double worst_with = 0.0, worst_without = 0.0;
+  for (int i = 0; i < 16; ++i) {
+    const double tilt_deg = i % 3 == 0 ? 35.0 : 50.0;
+    sim::StillRequest request = viewRequest(0.9 + 0.05 * (i % 8), (i * 29 + 13) * kDeg, 4700 + i, tilt_deg);
+    if (i % 4 == 1) request.linear_velocity = {0.6, 0.3, 0.0};  // smeared over a few pixels
+    const sim::Still still = sim::renderStill(request);
+    if (!still.truth.whole) continue;
+    ++views;
+    const CameraModel camera = cameraOf(still.calibrated);
+    const auto& t = still.truth.cell_centres;
+    std::array<cv::Point2d, 9> truth_cells, predicted;
+    for (int k = 0; k < 9; ++k) truth_cells[k] = cv::Point2d(t[k]);
+    const cv::Point2d centre(t[4]), across = 0.5 * cv::Point2d(t[2] - t[0]), down = 0.5 * cv::Point2d(t[6] - t[0]);
+    const double pitch = 0.5 * (cv::norm(across) + cv::norm(down));
+    for (int k = 0; k < 9; ++k) predicted[k] = truth_cells[k] + 0.1 * across;
+    const GridPrediction prediction = predictionAt(predicted, still.truth.code_px, pitch, 0.1, 0.6, 1.5);
+    const NodeGrid clean = with.verify(still.image, prediction, camera);
+    clean_whole += clean.found && clean.cellsFound() == 9;
+    EXPECT_TRUE(clean.found && clean.cellsFound() == 9) << "view " << i << ": " << clean.cellsFound() << " cells";
+    // The board: over the row of cells 6 - 8 (or the column of 2, 5, 8), its edge at 1 + f pitches past the
+    // centre, f in 0.08 - 0.17 (the code's half-side is 0.25 pitch): a third to two thirds of each covered.
+    const bool rows = i % 2 == 0;
+    const cv::Point2d u = rows ? across : down, v = rows ? down : across;
+    const double edge = 0.92 + 0.09 * ((i / 2) % 2);
+    const cv::Mat image = withBoard(still.image, centre, u, v, edge, 4.0, 3.0, 95.0, grain, rng);
+    const int covered[3] = {rows ? 6 : 2, rows ? 7 : 5, 8};
+    for (const GridFinder* finder : {&with, &without}) {
+      const NodeGrid grid = finder->verify(image, prediction, camera);
+      if (!grid.found) continue;
+      const double worst = worstFoundCellPx(grid, truth_cells) / pitch;
+      const bool pulled = worst > 0.1;
+      if (finder == &with) {
+        ++occluded_found;
+        worst_with = std::max(worst_with, worst);
+        pulled_with += pulled;
+        for (int k : covered) occluded_half_found += grid.cell_found[k];
+        EXPECT_FALSE(pulled) << "view " << i << ": a found cell " << worst << " pitch off its centre";
+      } else {
+        worst_without = std::max(worst_without, worst);
+        pulled_without += pulled;
+      }
+    }
+  }
+  std::printf("[ measured ] %d views: unoccluded, all nine cells in %d; a board over half a row: found in %d, the "
+              "half-covered codes found %d times, worst found cell %.2f pitch off (views over 0.1 pitch: %d); with "
+              "occluded_cell_asymmetry 0: worst %.2f pitch (views over 0.1 pitch: %d)\n",
+              views, clean_whole, occluded_found, occluded_half_found, worst_with, pulled_with, worst_without,
+              pulled_without);
+  EXPECT_GE(views, 12);
+  EXPECT_GE(occluded_found, views - 2) << "six cells remain: the node must still be verified";
+  EXPECT_GT(pulled_without, views / 4) << "if the half-covered codes do not pull, the test no longer tests";
+}
+
 // A node cut by the image border (a row or column outside the image, its remains at the edge or not),
 // the prediction 0.3 or 0.5 pitch off across the cut with a sigma of half a pitch. A lattice one pitch
 // off then fits about as well as the true one (six dark cells each), and verification used to give up
@@ -517,6 +618,73 @@ TEST(GridFinder, SmearedStickerIsFittedWhereTheCellsRunTogether) {
   EXPECT_NEAR(ratio_median, 1.0, 0.15);
   EXPECT_GT(smear_ratios.front(), 0.6);
   EXPECT_LT(smear_ratios.back(), 1.5);
+}
+
+// A smeared sticker (0.8 - 2 pitches of travel) with a pallet's board over its outer row, the board's edge
+// 0.9 - 1.2 pitches past the centre (over half the row's codes and the sticker's margin past them) and
+// smeared along the same travel: the occluded mixed walk's misses at 3.3 - 3.5 s and 7.3 s, where least
+// squares bent the smear and the grey levels to explain the board and fell under blur_fit_min_r2. The
+// robust fit (blur_fit_outlier_sigmas) fits more of these views, none worse than least squares, and the
+// same views unoccluded as well as before. Measured, not asserted: a board over a smeared sticker's end
+// can still mislead the smear length's search, and both fits then place the sticker 0.3 - 0.75 pitch off
+// (README "Known limits").
+TEST(GridFinder, SmearedFitLeavesAnOccluderOut) {
+  const NodeModel model;
+  GridFinderParams robust_params, least_squares_params;
+  robust_params.blur_fit_outlier_sigmas = 4.685;
+  const GridFinder robust(model, robust_params), least_squares(model, least_squares_params);
+  std::mt19937 rng(53);
+  std::normal_distribution<double> grain(0.0, 5.0);
+  int cases = 0, fitted = 0, fitted_least_squares = 0, off_robust = 0, off_least_squares = 0;
+  double worst_clean = 0.0;
+  for (int i = 0; i < 8; ++i) {
+    sim::StillRequest request = viewRequest(1.25, (i * 45 + 20) * kDeg, 5300 + i);
+    request.conditions.exposure_ms = 10.0;
+    request.conditions.max_sub_exposures = 96, request.conditions.sub_exposure_step_px = 0.5;
+    const double speed_m_s = 2.6 + 0.3 * i, heading = 0.9 * i;
+    request.linear_velocity = {speed_m_s * std::cos(heading), speed_m_s * std::sin(heading), 0.0};
+    const sim::Still still = sim::renderStill(request);
+    if (!still.truth.whole) continue;
+    const CameraModel camera = cameraOf(still.calibrated);
+    const auto& t = still.truth.cell_centres;
+    std::array<cv::Point2d, 9> truth_cells;
+    for (int k = 0; k < 9; ++k) truth_cells[k] = cv::Point2d(t[k]);
+    const cv::Point2d centre(t[4]), across = 0.5 * cv::Point2d(t[2] - t[0]), down = 0.5 * cv::Point2d(t[6] - t[0]);
+    const double pitch = 0.5 * (cv::norm(across) + cv::norm(down));
+    const cv::Vec2d travel = travelOverExposure(request, still, camera);
+    if (cv::norm(travel) < 0.8 * pitch) continue;
+    ++cases;
+    // The board over the row of cells 6 - 8 or the column of 2, 5, 8, smeared like the sticker.
+    const bool rows = i % 2 == 0;
+    const cv::Point2d u = rows ? across : down, v = rows ? down : across;
+    const double edge = 0.9 + 0.1 * (i % 4);
+    const cv::Mat image = withBoard(still.image, centre, u, v, edge, 5.0, 4.0, 90.0, grain, rng, travel);
+    const cv::Point2d offset = 0.2 * pitch * cv::Point2d(std::cos(1.3 * i), std::sin(1.3 * i));
+    std::array<cv::Point2d, 9> predicted;
+    for (int k = 0; k < 9; ++k) predicted[k] = truth_cells[k] + offset;
+    GridPrediction prediction = predictionAt(predicted, still.truth.code_px, pitch, 0.15, 0.6, 1.5);
+    for (int k = 0; k < 4; ++k)
+      prediction.corners_px[k] = cv::Point2f(cv::Point2d(still.truth.sticker_corners[k]) + offset);
+    prediction.blur_px = travel;
+    ASSERT_TRUE(robust.blurCallsForModel(prediction));
+    const NodeGrid clean = robust.fitBlurred(still.image, prediction);
+    EXPECT_TRUE(clean.found) << "view " << i << " unoccluded: " << clean.detail;
+    if (clean.found) worst_clean = std::max(worst_clean, worstFoundCellPx(clean, truth_cells) / pitch);
+    const NodeGrid grid = robust.fitBlurred(image, prediction), plain = least_squares.fitBlurred(image, prediction);
+    const double error = grid.found ? worstFoundCellPx(grid, truth_cells) / pitch : 0.0;
+    const double error_least_squares = plain.found ? worstFoundCellPx(plain, truth_cells) / pitch : 0.0;
+    fitted += grid.found, fitted_least_squares += plain.found;
+    off_robust += grid.found && error > 0.25, off_least_squares += plain.found && error_least_squares > 0.25;
+    if (grid.found && plain.found) {
+      EXPECT_LE(error, error_least_squares + 0.03) << "view " << i;
+    }
+  }
+  std::printf("[ measured ] %d smeared views with a board over half a row: the robust fit %d (%d with a cell over a "
+              "quarter pitch off), least squares %d (%d); the same views unoccluded: worst cell %.3f pitch\n",
+              cases, fitted, off_robust, fitted_least_squares, off_least_squares, worst_clean);
+  EXPECT_GE(cases, 6);
+  EXPECT_GT(fitted - off_robust, fitted_least_squares - off_least_squares) << "the robust fit must gain views";
+  EXPECT_LT(worst_clean, 0.1);
 }
 
 // A camera whose exposure is 2.5 times the one assumed (10 ms against exposure_s's 4 ms default): the
@@ -878,6 +1046,13 @@ TEST(Pipeline, LabelledGridAPitchOffIsRefusedByTheSolidCell) {
         grid.lattice_px[k] = truthAt(r, c);
         grid.cell_found[k] = r >= 0 && c >= 0;  // the cells on true cells; the rest lie off the codes
       }
+      // Also where the prediction would rule a pitch off out (the track itself a pitch off): a clean
+      // solid square still refuses it.
+      grid.pitch_off_outside_search = true;
+      EXPECT_FALSE(estimator.estimate(still.image, camera, grid, nullptr).fix)
+          << "view " << i << ", a pitch off by " << shift[0] << " row(s), " << shift[1] << " column(s), "
+          << "the prediction ruling a pitch off out";
+      grid.pitch_off_outside_search = false;
       const PoseResult off = estimator.estimate(still.image, camera, grid, nullptr);
       refused += !off.fix;
       EXPECT_FALSE(off.fix) << "view " << i << ", a pitch off by " << shift[0] << " row(s), " << shift[1]
@@ -894,6 +1069,69 @@ TEST(Pipeline, LabelledGridAPitchOffIsRefusedByTheSolidCell) {
               views, right_accepted, covered_accepted, refused, 3 * views, accepted_without_check);
   EXPECT_GE(views, 16);
   EXPECT_GT(accepted_without_check, 0) << "the check must be what refuses them";
+}
+
+// A pallet over cell 0 with one of its deck boards' dark gaps running across the paper between cells 0
+// and 1 (or 3) and over half of that code (the occluded mixed walk at 14.2 s). That half-covered code is
+// the darkest measured cell, yet no solid square: its darkness runs on into the gap. Where the prediction
+// rules a lattice a pitch off out (pitch_off_outside_search), the true labelling, cell 0 unmeasured, must
+// be accepted; the solid-cell check used to refuse it as a pitch off, and still does without that.
+TEST(Pipeline, ABoardGapOverACodeIsNotTakenForTheSolidCell) {
+  std::mt19937 rng(43);
+  std::normal_distribution<double> grain(0.0, 6.0);
+  int views = 0, accepted = 0, accepted_unconfined = 0;
+  for (int i = 0; i < 16; ++i) {
+    sim::StillRequest request = viewRequest(0.9 + 0.05 * (i % 8), (i * 41 + 7) * kDeg, 4300 + i, 50.0);
+    if (i % 4 == 1) request.linear_velocity = {0.6, 0.3, 0.0};  // smeared over a few pixels
+    const sim::Still still = sim::renderStill(request);
+    if (!still.truth.whole) continue;
+    ++views;
+    const NodeMap map = mapWith(request);
+    const CameraModel camera = cameraOf(still.calibrated);
+    PoseEstimator estimator(map.model(), &map, PoseEstimatorParams());
+    const auto& t = still.truth.cell_centres;
+    // Lattice coordinates: cell k at (k % 3 - 1, k / 3 - 1) pitches; the gap runs along the rows (past
+    // cell 1) or along the columns (past cell 3).
+    const bool along_rows = i % 2 == 0;
+    const cv::Point2d centre(t[4]), across = 0.5 * cv::Point2d(t[2] - t[0]), down = 0.5 * cv::Point2d(t[6] - t[0]);
+    const cv::Point2d u = along_rows ? across : down, v = along_rows ? down : across;
+    auto quad = [&](double u0, double u1, double v0, double v1) {
+      std::vector<cv::Point> q;
+      for (const auto& [a, b] : {std::pair{u0, v0}, {u1, v0}, {u1, v1}, {u0, v1}}) {
+        const cv::Point2d p = centre + a * u + b * v;
+        q.emplace_back(cvRound(p.x), cvRound(p.y));
+      }
+      return q;
+    };
+    cv::Mat image = still.image.clone();
+    auto paint = [&](const std::vector<cv::Point>& q, double grey) {
+      cv::Mat mask(image.size(), CV_8UC1, cv::Scalar(0));
+      cv::fillConvexPoly(mask, q, cv::Scalar(255));
+      for (int y = 0; y < image.rows; ++y)
+        for (int x = 0; x < image.cols; ++x)
+          if (mask.at<unsigned char>(y, x))
+            image.at<unsigned char>(y, x) = cv::saturate_cast<unsigned char>(grey + grain(rng));
+    };
+    paint(quad(-4.0, -0.55, -4.0, -0.5), 95.0);  // the pallet's board over cell 0 and the corner past it
+    paint(quad(-0.55, 0.1, -4.0, -0.75), 30.0);  // the gap between two boards, over half of the next code
+    NodeGrid grid;
+    grid.found = grid.labelled = true;
+    grid.min_cells = 5;
+    grid.code_px = still.truth.code_px;
+    for (int k = 0; k < 9; ++k)
+      grid.lattice_px[k] = cv::Point2f(static_cast<float>(t[k][0]), static_cast<float>(t[k][1]));
+    grid.cell_found.fill(true);
+    grid.cell_found[0] = false;  // under the board
+    accepted_unconfined += estimator.estimate(image, camera, grid, nullptr).fix;
+    grid.pitch_off_outside_search = true;
+    const PoseResult pose = estimator.estimate(image, camera, grid, nullptr);
+    accepted += pose.fix;
+    EXPECT_TRUE(pose.fix) << "view " << i << ": " << pose.detail;
+  }
+  std::printf("[ measured ] %d views with a board gap over cell 1 or 3: the true labelling accepted in %d (in %d "
+              "where the prediction does not rule a pitch off out)\n", views, accepted, accepted_unconfined);
+  EXPECT_GE(views, 12);
+  EXPECT_LT(accepted_unconfined, views / 2) << "if the check lets these through anyway, the test no longer tests";
 }
 
 TEST(Pipeline, CraftedMisreadsAreRefused) {

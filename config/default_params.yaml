@@ -90,8 +90,9 @@ code_reader:
   blur_fit_after_lattice: true  # when the lattice fails on a smear predicted too short for that, fit the smeared sticker anyway if a smear up to 2.5 times the predicted would call for it (an exposure longer than assumed; the fit measures it and counts only when its own smear calls for it)
   blur_fit_iterations: 12  # Gauss-Newton iterations of the smeared-sticker fit [1, 50]
   blur_fit_min_r2: 0.6  # the fitted smeared sticker must explain this share of the grey levels' variance around it (of its inliers' variance when blur_fit_outlier_sigmas > 0) [0.0, 1.0]
-  blur_fit_outlier_sigmas: 0.0  # > 0: the smeared-sticker fit is robust, residuals past this many robust sigmas (1.4826 x their median) weigh nothing (Tukey; 4.685 is the usual), so an occluder over part of the sticker is left out instead of fitted; 0: least squares, every pixel counts (README Known limits: more partial nodes, but no cure for a fit an occluder's edge misleads) [0.0, 20.0]
+  blur_fit_outlier_sigmas: 4.685  # > 0: the smeared-sticker fit is robust, residuals past this many robust sigmas (1.4826 x their median) weigh nothing (Tukey; 4.685 is the usual), so an occluder over part of the sticker is left out instead of fitted; 0: least squares, every pixel counts [0.0, 20.0]
   blur_fit_min_inlier_share: 0.6  # with blur_fit_outlier_sigmas > 0: at least this share of the smeared sticker's pixels must be inliers, and a cell is found only if half of its pixels are [0.0, 1.0]
+  blur_fit_max_side_shift: 0.1  # > 0: the smeared-sticker fit is refused when leaving out one side of the sticker (its band past the outer codes: margin, edge, the floor beyond) would move a cell by more than this many cell pitches: that side holds the placement against the rest, as an occluder's edge taken for the sticker's end does (0: off) [0.0, 2.0]
   blur_fit_sigma_px: 0.25  # image error of a cell placed by the smeared-sticker fit, raw pixels (the covariance's floor) [0.1, 20.0]
   blur_fit_sigma_per_blur: 0.0  # added to blur_fit_sigma_px per pixel of smear (0: none) [0.0, 1.0]
 

@@ -75,12 +75,14 @@ struct GridFinderParams {
   int blur_fit_iterations = 12;      ///< [1, 50] Gauss-Newton iterations of that fit
   double blur_fit_min_r2 = 0.6;      ///< [0, 1] the fitted picture must explain this share of the grey levels'
                                      ///< variance around the sticker (the floor's texture is the rest)
-  double blur_fit_outlier_sigmas = 0.0;  ///< [0, 20] > 0: that fit is robust (Tukey's weight, residuals past
-                                         ///< this many robust sigmas count for nothing), an occluder over part
-                                         ///< of the smeared sticker left out, not fitted; 0: least squares
-                                         ///< (README "Known limits": why it is off)
+  double blur_fit_outlier_sigmas = 4.685;  ///< [0, 20] > 0: that fit is robust (Tukey's weight, residuals past
+                                           ///< this many robust sigmas count for nothing), an occluder over part
+                                           ///< of the smeared sticker left out, not fitted; 0: least squares
   double blur_fit_min_inlier_share = 0.6;  ///< [0, 1] ... then at least this share of the sticker's pixels must
                                            ///< be inliers, and a cell counts only if half of its pixels are
+  double blur_fit_max_side_shift = 0.1;  ///< [0, 2] > 0: that fit is refused when leaving out one side of the
+                                         ///< sticker (past its outer codes) would move a cell by more than this
+                                         ///< many pitches (an occluder's edge taken for the sticker's end); 0: off
   double blur_fit_sigma_px = 0.25;   ///< [0.1, 20] image error of a cell placed by that fit, raw pixels, ...
   double blur_fit_sigma_per_blur = 0.0;  ///< [0, 1] ... plus this share of the smear's length (0: none)
 

@@ -299,6 +299,15 @@ NodeGrid GridFinder::fitBlurredUnchecked(const cv::Mat& image, const GridPredict
   const int reach = 2 + (kernel.empty() ? 0 : std::max(kernel.cols, kernel.rows) / 2 + 1);
   const double footprint_half_diagonal_work = 0.5 * std::hypot(footprint_work.width, footprint_work.height);
   int iterations = 0;
+  // The side check (blur_fit_max_side_shift): the normal equations' share of each side's band of the
+  // sticker (past its outer codes: its margin, its edge, the floor beyond), at the last iteration.
+  const bool side_check = params_.blur_fit_max_side_shift > 0;
+  const double band_start_m = model_.cell_pitch + 0.5 * model_.cell_size;
+  cv::Matx<double, 7, 7> side_normal[4];
+  cv::Vec<double, 7> side_gradient[4];
+  cv::Vec<double, 7> gradient = cv::Vec<double, 7>::all(0.0);
+  cv::Vec<double, 7> last_step = cv::Vec<double, 7>::all(0.0);
+  cv::Point2d last_centre = centre_work;
   for (int iteration = 0; iteration < params_.blur_fit_iterations; ++iteration) {
     ++iterations;
     // The pixels the picture covers now (its footprint moved with the correction).
@@ -350,7 +359,10 @@ NodeGrid GridFinder::fitBlurredUnchecked(const cv::Mat& image, const GridPredict
         }
     }
     normal = cv::Matx<double, 7, 7>::zeros();
-    cv::Vec<double, 7> gradient = cv::Vec<double, 7>::all(0.0);
+    gradient = cv::Vec<double, 7>::all(0.0);
+    for (int side = 0; side < 4; ++side)
+      side_normal[side] = cv::Matx<double, 7, 7>::zeros(), side_gradient[side] = cv::Vec<double, 7>::all(0.0);
+    const cv::Matx33d work_to_plane_now = (correction * plane_to_work).inv();
     sse = 0.0;
     double sum = 0.0, sum2 = 0.0, weight_sum = 0.0;
     for (int y = box.y; y < box.br().y; ++y)
@@ -367,8 +379,17 @@ NodeGrid GridFinder::fitBlurredUnchecked(const cv::Mat& image, const GridPredict
         const cv::Vec<double, 7> j(-ddx, -ddy, -(ddx * u + ddy * v), ddx * v - ddy * u, 1.0, albedo.at<float>(y, x),
                                    floor.at<float>(y, x));
         const cv::Vec<double, 7> weighted_j = w * j;
-        normal += weighted_j * j.t();
+        const cv::Matx<double, 7, 7> pixel_normal = weighted_j * j.t();
+        normal += pixel_normal;
         gradient += r * weighted_j;
+        if (side_check) {
+          // Sides 0 - 3: +x, -x, +y, -y of the node plane; a corner's pixel lies in two bands.
+          const cv::Vec3d q = work_to_plane_now * cv::Vec3d(x, y, 1.0);
+          const double px = q[0] / q[2], py = q[1] / q[2];
+          const bool in_band[4] = {px > band_start_m, px < -band_start_m, py > band_start_m, py < -band_start_m};
+          for (int side = 0; side < 4; ++side)
+            if (in_band[side]) side_normal[side] += pixel_normal, side_gradient[side] += r * weighted_j;
+        }
         sse += w * r * r;
         sum += w * i, sum2 += w * i * i, weight_sum += w;
       }
@@ -382,6 +403,7 @@ NodeGrid GridFinder::fitBlurredUnchecked(const cv::Mat& image, const GridPredict
       if (!std::isfinite(step[k])) return fail(FailureReason::kNoGrid, "the fit diverged");
     // The step composed onto the correction, about the current centre.
     const cv::Point2d c(centre_work.x + correction(0, 2), centre_work.y + correction(1, 2));
+    last_step = step, last_centre = c;
     const cv::Matx33d to_c(1, 0, -c.x, 0, 1, -c.y, 0, 0, 1), from_c(1, 0, c.x, 0, 1, c.y, 0, 0, 1);
     const cv::Matx33d delta(1 + step[2], -step[3], step[0], step[3], 1 + step[2], step[1], 0, 0, 1);
     correction = from_c * delta * to_c * correction;
@@ -421,6 +443,36 @@ NodeGrid GridFinder::fitBlurredUnchecked(const cv::Mat& image, const GridPredict
     result.detail = stats.str();
     if (!(inlier_share >= params_.blur_fit_min_inlier_share))
       return fail(FailureReason::kNoGrid, "too much of the smeared sticker is hidden (" + stats.str() + ")");
+  }
+  // Leave one side's band out: one Gauss-Newton step from the last placement with those pixels gone,
+  // against the step taken with them. A fit whose placement that one side holds against the rest (an
+  // occluder's edge over the sticker's end, taken for that end) moves its cells by a good part of a
+  // pitch; a sticker the picture explains moves by its noise. Cells outside the image are not judged.
+  if (side_check) {
+    const char* side_names[4] = {"+x", "-x", "+y", "-y"};
+    double worst_shift_pitches = 0.0;
+    int worst_side = 0;
+    for (int side = 0; side < 4; ++side) {
+      cv::Matx<double, 7, 7> rest = normal - side_normal[side];
+      for (int k = 0; k < 7; ++k) rest(k, k) *= 1.0 + 1e-3;
+      const cv::Vec<double, 7> rest_step = rest.solve(gradient - side_gradient[side], cv::DECOMP_SVD);
+      const cv::Vec<double, 7> d = rest_step - last_step;
+      double shift_px = 0.0;
+      for (int k = 0; k < 9; ++k) {
+        const cv::Point2d w = toWork(cv::Point2d(prediction.cells_px[k]));
+        const cv::Vec3d at = correction * cv::Vec3d(w.x, w.y, 1.0);
+        const double u = at[0] - last_centre.x, v = at[1] - last_centre.y;
+        const double mx = d[0] + d[2] * u - d[3] * v, my = d[1] + d[2] * v + d[3] * u;
+        shift_px = std::max(shift_px, std::hypot(mx, my) / scale);
+      }
+      const double shift_pitches = std::isfinite(shift_px) ? shift_px / pitch_raw : 1e9;
+      if (shift_pitches > worst_shift_pitches) worst_shift_pitches = shift_pitches, worst_side = side;
+    }
+    stats << ", side " << side_names[worst_side] << " holds the cells " << worst_shift_pitches << " pitch";
+    result.detail = stats.str();
+    if (!(worst_shift_pitches <= params_.blur_fit_max_side_shift))
+      return fail(FailureReason::kNoGrid,
+                  "one side of the smeared sticker disagrees with the rest (an occluder's edge?) (" + stats.str() + ")");
   }
   // White paper over the floor: the sticker, not a bright patch of floor or an occluder.
   if (!(levels[1] > 0 && levels[1] > levels[2] + 8.0))

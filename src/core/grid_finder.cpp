@@ -160,6 +160,8 @@ std::string GridFinderParams::validate() const {
         blur_fit_outlier_sigmas, "in [0, 20]");
   check(blur_fit_min_inlier_share >= 0.0 && blur_fit_min_inlier_share <= 1.0, "blur_fit_min_inlier_share",
         blur_fit_min_inlier_share, "in [0, 1]");
+  check(blur_fit_max_side_shift >= 0.0 && blur_fit_max_side_shift <= 2.0, "blur_fit_max_side_shift",
+        blur_fit_max_side_shift, "in [0, 2]");
   check(solid_tiebreak_ratio >= 0.0 && solid_tiebreak_ratio <= 1.0, "solid_tiebreak_ratio", solid_tiebreak_ratio,
         "in [0, 1]");
   check(occluded_cell_asymmetry >= 0.0 && occluded_cell_asymmetry <= 1.0, "occluded_cell_asymmetry",

@@ -147,6 +147,7 @@ GridFinderParams gridParams(const CodeReaderConfig& c) {
   p.blur_fit_min_r2 = c.blur_fit_min_r2;
   p.blur_fit_outlier_sigmas = c.blur_fit_outlier_sigmas;
   p.blur_fit_min_inlier_share = c.blur_fit_min_inlier_share;
+  p.blur_fit_max_side_shift = c.blur_fit_max_side_shift;
   p.solid_tiebreak_ratio = c.solid_tiebreak_ratio;
   p.occluded_cell_asymmetry = c.occluded_cell_asymmetry;
   p.blur_fit_sigma_px = c.blur_fit_sigma_px;

@@ -125,7 +125,7 @@ int main(int argc, char** argv) {
   long long max_joint_nodes = 0, anchor_on_last_fix = -1, tilt_prior = -1, learn_exposure = -1,
             blur_fit_after_lattice = -1;
   double assumed_exposure_ms = 0.0, verify_smear_share = -1.0, solid_tiebreak_ratio = -1.0,
-         occluded_cell_asymmetry = -1.0, blur_fit_outlier_sigmas = -1.0;
+         occluded_cell_asymmetry = -1.0, blur_fit_outlier_sigmas = -1.0, blur_fit_max_side_shift = -1.0;
   bool other_imaging = false;
   std::string scenarios_option, camera_option = "1280x1024@2400";
   double duration_option = 20.0, lux_option = 0.0;
@@ -175,6 +175,9 @@ int main(int argc, char** argv) {
       ("blur-fit-outlier-sigmas", po::value(&blur_fit_outlier_sigmas)->value_name("K"),
        "with --tracking: code_reader blur_fit_outlier_sigmas instead of its default (0: the smeared-sticker fit "
        "is least squares, an occluder over the sticker is fitted too)")
+      ("blur-fit-max-side-shift", po::value(&blur_fit_max_side_shift)->value_name("P"),
+       "with --tracking: code_reader blur_fit_max_side_shift instead of its default (0: a smeared-sticker fit "
+       "one side holds against the rest is kept)")
       ("blur-fit-after-lattice",
        tool_options::rangedInteger(&blur_fit_after_lattice, 0, 1, "blur-fit-after-lattice")->value_name("0|1"),
        "with --tracking: code_reader blur_fit_after_lattice instead of its default")
@@ -251,6 +254,7 @@ int main(int argc, char** argv) {
     t.solid_tiebreak_ratio = solid_tiebreak_ratio;
     t.occluded_cell_asymmetry = occluded_cell_asymmetry;
     t.blur_fit_outlier_sigmas = blur_fit_outlier_sigmas;
+    t.blur_fit_max_side_shift = blur_fit_max_side_shift;
     if (cell_outlier_ratio != -1.0 && cell_outlier_ratio != 0.0 &&
         !(cell_outlier_ratio >= 1.5 && cell_outlier_ratio <= 100.0)) {
       std::fprintf(stderr, "benchmark_pipeline: --cell-outlier-ratio must be 0 (off) or in [1.5, 100]\n");

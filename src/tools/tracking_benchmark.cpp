@@ -235,6 +235,8 @@ int runTrackingBenchmark(const TrackingBenchmarkOptions& options) {
         params[v].grid.occluded_cell_asymmetry = options.occluded_cell_asymmetry;
       if (options.blur_fit_outlier_sigmas >= 0)
         params[v].grid.blur_fit_outlier_sigmas = options.blur_fit_outlier_sigmas;
+      if (options.blur_fit_max_side_shift >= 0)
+        params[v].grid.blur_fit_max_side_shift = options.blur_fit_max_side_shift;
       if (options.blur_fit_after_lattice >= 0) params[v].grid.blur_fit_after_lattice = options.blur_fit_after_lattice == 1;
       params[v].tracker.search_on_miss = variants[v] == Variant::kCombined;
       if (options.edge_weight >= 0) params[v].grid.edge_weight = options.edge_weight;

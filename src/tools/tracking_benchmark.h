@@ -37,6 +37,7 @@ struct TrackingBenchmarkOptions {
   int learn_exposure = -1;        ///< 0 or 1: TrackerParams::learn_exposure instead of its default
   double solid_tiebreak_ratio = -1.0;  ///< >= 0: GridFinderParams::solid_tiebreak_ratio instead of its default
   double blur_fit_outlier_sigmas = -1.0;  ///< >= 0: GridFinderParams::blur_fit_outlier_sigmas instead of its default
+  double blur_fit_max_side_shift = -1.0;  ///< >= 0: GridFinderParams::blur_fit_max_side_shift instead of its default
   double occluded_cell_asymmetry = -1.0;  ///< >= 0: GridFinderParams::occluded_cell_asymmetry instead of its default
   double verify_smear_share = -1.0;  ///< >= 0: GridFinderParams::verify_smear_share instead of its default
   int blur_fit_after_lattice = -1;  ///< 0 or 1: GridFinderParams::blur_fit_after_lattice instead of its default

@@ -624,19 +624,24 @@ TEST(GridFinder, SmearedStickerIsFittedWhereTheCellsRunTogether) {
 // 0.9 - 1.2 pitches past the centre (over half the row's codes and the sticker's margin past them) and
 // smeared along the same travel: the occluded mixed walk's misses at 3.3 - 3.5 s and 7.3 s, where least
 // squares bent the smear and the grey levels to explain the board and fell under blur_fit_min_r2. The
-// robust fit (blur_fit_outlier_sigmas) fits more of these views, none worse than least squares, and the
-// same views unoccluded as well as before. Measured, not asserted: a board over a smeared sticker's end
-// can still mislead the smear length's search, and both fits then place the sticker 0.3 - 0.75 pitch off
-// (README "Known limits").
+// robust fit (blur_fit_outlier_sigmas) fits more of these views, none worse than least squares. A board
+// over the sticker's end can still mislead both fits (the sticker fitted as one that ends at the board,
+// 0.3 - 0.75 pitch off); the side check (blur_fit_max_side_shift) refuses those, and every unoccluded view
+// is still fitted by the defaults (robust, with the check) within a tenth of a pitch.
 TEST(GridFinder, SmearedFitLeavesAnOccluderOut) {
   const NodeModel model;
-  GridFinderParams robust_params, least_squares_params;
-  robust_params.blur_fit_outlier_sigmas = 4.685;
-  const GridFinder robust(model, robust_params), least_squares(model, least_squares_params);
+  const GridFinderParams defaults;
+  ASSERT_GT(defaults.blur_fit_outlier_sigmas, 0.0);
+  ASSERT_GT(defaults.blur_fit_max_side_shift, 0.0);
+  GridFinderParams robust_params = defaults, least_squares_params = defaults;
+  robust_params.blur_fit_max_side_shift = 0.0;
+  least_squares_params.blur_fit_outlier_sigmas = 0.0, least_squares_params.blur_fit_max_side_shift = 0.0;
+  const GridFinder checked(model, defaults), robust(model, robust_params), least_squares(model, least_squares_params);
   std::mt19937 rng(53);
   std::normal_distribution<double> grain(0.0, 5.0);
   int cases = 0, fitted = 0, fitted_least_squares = 0, off_robust = 0, off_least_squares = 0;
-  double worst_clean = 0.0;
+  int fitted_checked = 0, off_checked = 0;
+  double worst_clean = 0.0, worst_checked = 0.0;
   for (int i = 0; i < 8; ++i) {
     sim::StillRequest request = viewRequest(1.25, (i * 45 + 20) * kDeg, 5300 + i);
     request.conditions.exposure_ms = 10.0;
@@ -666,24 +671,33 @@ TEST(GridFinder, SmearedFitLeavesAnOccluderOut) {
     for (int k = 0; k < 4; ++k)
       prediction.corners_px[k] = cv::Point2f(cv::Point2d(still.truth.sticker_corners[k]) + offset);
     prediction.blur_px = travel;
-    ASSERT_TRUE(robust.blurCallsForModel(prediction));
-    const NodeGrid clean = robust.fitBlurred(still.image, prediction);
+    ASSERT_TRUE(checked.blurCallsForModel(prediction));
+    const NodeGrid clean = checked.fitBlurred(still.image, prediction);
     EXPECT_TRUE(clean.found) << "view " << i << " unoccluded: " << clean.detail;
     if (clean.found) worst_clean = std::max(worst_clean, worstFoundCellPx(clean, truth_cells) / pitch);
     const NodeGrid grid = robust.fitBlurred(image, prediction), plain = least_squares.fitBlurred(image, prediction);
+    const NodeGrid with_check = checked.fitBlurred(image, prediction);
     const double error = grid.found ? worstFoundCellPx(grid, truth_cells) / pitch : 0.0;
     const double error_least_squares = plain.found ? worstFoundCellPx(plain, truth_cells) / pitch : 0.0;
-    fitted += grid.found, fitted_least_squares += plain.found;
+    const double error_checked = with_check.found ? worstFoundCellPx(with_check, truth_cells) / pitch : 0.0;
+    fitted += grid.found, fitted_least_squares += plain.found, fitted_checked += with_check.found;
     off_robust += grid.found && error > 0.25, off_least_squares += plain.found && error_least_squares > 0.25;
+    off_checked += with_check.found && error_checked > 0.25;
+    worst_checked = std::max(worst_checked, error_checked);
     if (grid.found && plain.found) {
       EXPECT_LE(error, error_least_squares + 0.03) << "view " << i;
     }
+    EXPECT_FALSE(with_check.found && error_checked > 0.25) << "view " << i << ": " << with_check.detail;
   }
-  std::printf("[ measured ] %d smeared views with a board over half a row: the robust fit %d (%d with a cell over a "
-              "quarter pitch off), least squares %d (%d); the same views unoccluded: worst cell %.3f pitch\n",
-              cases, fitted, off_robust, fitted_least_squares, off_least_squares, worst_clean);
+  std::printf("[ measured ] %d smeared views with a board over half a row: least squares fits %d (%d with a cell "
+              "over a quarter pitch off), robust %d (%d), robust with the side check (the defaults) %d (%d, worst "
+              "cell %.3f pitch); the same views unoccluded with the defaults: worst cell %.3f pitch\n",
+              cases, fitted_least_squares, off_least_squares, fitted, off_robust, fitted_checked, off_checked,
+              worst_checked, worst_clean);
   EXPECT_GE(cases, 6);
   EXPECT_GT(fitted - off_robust, fitted_least_squares - off_least_squares) << "the robust fit must gain views";
+  EXPECT_GT(off_robust, 0) << "the views no longer show the misled fit the side check is for";
+  EXPECT_GE(fitted_checked, fitted - off_robust) << "the side check must keep the robust fit's good views";
   EXPECT_LT(worst_clean, 0.1);
 }
 

@@ -166,6 +166,7 @@ TEST(StageParams, GridDefaultsAgree) {  // CodeReader's config holds PoseEstimat
   EXPECT_SAME_DEFAULT(blur_fit_min_r2);
   EXPECT_SAME_DEFAULT(blur_fit_outlier_sigmas);
   EXPECT_SAME_DEFAULT(blur_fit_min_inlier_share);
+  EXPECT_SAME_DEFAULT(blur_fit_max_side_shift);
   EXPECT_SAME_DEFAULT(solid_tiebreak_ratio);
   EXPECT_SAME_DEFAULT(occluded_cell_asymmetry);
   EXPECT_SAME_DEFAULT(blur_fit_sigma_px);

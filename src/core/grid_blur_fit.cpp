@@ -170,11 +170,14 @@ NodeGrid GridFinder::fitBlurredUnchecked(const cv::Mat& image, const GridPredict
     return fail(FailureReason::kNoGrid, "the predicted smear is too long to fit");
   if (static_cast<double>(roi.width) * roi.height * scale * scale > kMaxWorkPixels)
     return fail(FailureReason::kNoGrid, "the predicted window is too large for the fit");
-  // The whole sticker in view: the picture's edges are what place it along the smear, and a sticker cut
-  // by the border would be fitted as one that ends there.
-  for (const auto& c : prediction.corners_px)
-    if (!(c.x >= 0 && c.y >= 0 && c.x <= image.cols - 1 && c.y <= image.rows - 1))
-      return fail(FailureReason::kNodeAtBorder, "the predicted sticker is not wholly in view");
+  // The whole sticker in view: the picture's edges are what place it along the smear. The fit reads
+  // only the image, so a sticker the border cuts is not fitted as one that ends there, but its placement
+  // then rests on the sides in view: only with the side check (blur_fit_max_side_shift) on, which
+  // refuses a placement one side holds against the rest.
+  if (!(params_.blur_fit_max_side_shift > 0))
+    for (const auto& c : prediction.corners_px)
+      if (!(c.x >= 0 && c.y >= 0 && c.x <= image.cols - 1 && c.y <= image.rows - 1))
+        return fail(FailureReason::kNodeAtBorder, "the predicted sticker is not wholly in view");
   if (std::abs(cv::contourArea(std::vector<cv::Point2f>(prediction.corners_px.begin(), prediction.corners_px.end()))) <
       4.0 * pitch_raw * pitch_raw)
     return fail(FailureReason::kNoGrid, "the predicted sticker is degenerate");

@@ -620,6 +620,78 @@ TEST(GridFinder, SmearedStickerIsFittedWhereTheCellsRunTogether) {
   EXPECT_LT(smear_ratios.back(), 1.5);
 }
 
+// A smeared sticker (1 - 2 pitches of travel) that the image border cuts, 0.9 pitch from its centre
+// (its outer row or column of codes out of view or cut): the fit reads only the image, so it places the
+// sticker from its part in view, and the side check (blur_fit_max_side_shift) refuses a placement one
+// side holds against the rest. Without the check a cut sticker is not fitted at all.
+TEST(GridFinder, SmearedStickerCutByTheBorderIsFittedFromItsPartInView) {
+  const NodeModel model;
+  const GridFinderParams defaults;
+  GridFinderParams unchecked_params = defaults;
+  unchecked_params.blur_fit_max_side_shift = 0.0;
+  const GridFinder finder(model, defaults), unchecked(model, unchecked_params);
+  int cases = 0, fitted = 0, fitted_unchecked = 0, cells_out_of_view_found = 0;
+  std::vector<double> errors_pitch;
+  for (int i = 0; i < 12; ++i) {
+    sim::StillRequest request = viewRequest(1.25, (i * 47 + 10) * kDeg, 3700 + i);
+    request.conditions.exposure_ms = 10.0;
+    const double speed_m_s = 2.6 + 0.2 * i, heading = 0.7 * i;
+    request.linear_velocity = {speed_m_s * std::cos(heading), speed_m_s * std::sin(heading), 0.0};
+    const sim::Still still = sim::renderStill(request);
+    if (!still.truth.whole) continue;
+    const CameraModel camera = cameraOf(still.calibrated);
+    const auto& t = still.truth.cell_centres;
+    const double pitch = 0.5 * cv::norm(cv::Point2d(t[2] - t[0]));
+    const cv::Vec2d travel = travelOverExposure(request, still, camera);
+    if (cv::norm(travel) < 0.8 * pitch) continue;
+    // The border 0.9 pitch from the centre: on the left, right, top or bottom.
+    const cv::Point2d centre(t[4]);
+    const int side = i % 4;
+    cv::Rect kept(0, 0, still.image.cols, still.image.rows);
+    if (side == 0) kept.x = cvRound(centre.x - 0.9 * pitch), kept.width -= kept.x;
+    if (side == 1) kept.width = cvRound(centre.x + 0.9 * pitch);
+    if (side == 2) kept.y = cvRound(centre.y - 0.9 * pitch), kept.height -= kept.y;
+    if (side == 3) kept.height = cvRound(centre.y + 0.9 * pitch);
+    kept &= cv::Rect(0, 0, still.image.cols, still.image.rows);
+    const cv::Mat image = still.image(kept).clone();
+    const cv::Point2d shift(-kept.x, -kept.y);
+    std::array<cv::Point2d, 9> truth_cells;
+    for (int k = 0; k < 9; ++k) truth_cells[k] = cv::Point2d(t[k]) + shift;
+    ++cases;
+    const cv::Point2d offset = 0.2 * pitch * cv::Point2d(std::cos(1.3 * i), std::sin(1.3 * i));
+    std::array<cv::Point2d, 9> predicted;
+    for (int k = 0; k < 9; ++k) predicted[k] = truth_cells[k] + offset;
+    GridPrediction prediction = predictionAt(predicted, still.truth.code_px, pitch, 0.15, 0.6, 1.5);
+    for (int k = 0; k < 4; ++k)
+      prediction.corners_px[k] = cv::Point2f(cv::Point2d(still.truth.sticker_corners[k]) + shift + offset);
+    prediction.blur_px = travel;
+    const NodeGrid grid = finder.fitBlurred(image, prediction);
+    fitted_unchecked += unchecked.fitBlurred(image, prediction).found;
+    if (!grid.found) continue;
+    ++fitted;
+    const double half_code = 0.5 * still.truth.code_px;
+    for (int k = 0; k < 9; ++k) {
+      if (!grid.cell_found[k]) continue;
+      const cv::Point2d& c = truth_cells[k];
+      cells_out_of_view_found += !(c.x - half_code >= 0 && c.y - half_code >= 0 && c.x + half_code <= image.cols - 1 &&
+                                   c.y + half_code <= image.rows - 1);
+    }
+    errors_pitch.push_back(worstFoundCellPx(grid, truth_cells) / pitch);
+    EXPECT_LT(errors_pitch.back(), 0.25) << "view " << i << ": " << grid.detail;
+  }
+  std::sort(errors_pitch.begin(), errors_pitch.end());
+  const double median = errors_pitch.empty() ? 1.0 : errors_pitch[errors_pitch.size() / 2];
+  std::printf("[ measured ] %d smeared stickers cut by the border: fitted %d (without the side check %d), worst "
+              "cell median %.3f, max %.3f pitch; cells counted out of view %d\n",
+              cases, fitted, fitted_unchecked, median, errors_pitch.empty() ? 1.0 : errors_pitch.back(),
+              cells_out_of_view_found);
+  EXPECT_GE(cases, 8);
+  EXPECT_GE(fitted, cases - 2);
+  EXPECT_EQ(fitted_unchecked, 0);
+  EXPECT_LT(median, 0.1);
+  EXPECT_EQ(cells_out_of_view_found, 0);
+}
+
 // A smeared sticker (0.8 - 2 pitches of travel) with a pallet's board over its outer row, the board's edge
 // 0.9 - 1.2 pitches past the centre (over half the row's codes and the sticker's margin past them) and
 // smeared along the same travel: the occluded mixed walk's misses at 3.3 - 3.5 s and 7.3 s, where least

@@ -302,15 +302,22 @@ NodeGrid GridFinder::fitBlurredUnchecked(const cv::Mat& image, const GridPredict
   const int reach = 2 + (kernel.empty() ? 0 : std::max(kernel.cols, kernel.rows) / 2 + 1);
   const double footprint_half_diagonal_work = 0.5 * std::hypot(footprint_work.width, footprint_work.height);
   int iterations = 0;
-  // The side check (blur_fit_max_side_shift): the normal equations' share of each side's band of the
-  // sticker (past its outer codes: its margin, its edge, the floor beyond), at the last iteration.
-  const bool side_check = params_.blur_fit_max_side_shift > 0;
-  const double band_start_m = model_.cell_pitch + 0.5 * model_.cell_size;
-  cv::Matx<double, 7, 7> side_normal[4];
-  cv::Vec<double, 7> side_gradient[4];
+  // The last iteration's state, which the side check (blur_fit_max_side_shift) reads after the loop.
+  cv::Mat gx, gy, residual;
   cv::Vec<double, 7> gradient = cv::Vec<double, 7>::all(0.0);
   cv::Vec<double, 7> last_step = cv::Vec<double, 7>::all(0.0);
   cv::Point2d last_centre = centre_work;
+  cv::Matx33d last_correction = correction;
+  // d model / d parameter at work pixel (x, y), the picture centred at `c`: the warp moves the picture,
+  // so its slope enters with a minus sign. Similarity only (scale a, turn b): the prediction's
+  // perspective (the odometry's tilt) is kept, since the smear leaves the picture's shape along the
+  // travel too soft to measure a tilt.
+  auto jacobianAt = [&](int x, int y, const cv::Point2d& c) {
+    const double ddx = gx.at<float>(y, x), ddy = gy.at<float>(y, x);
+    const double u = x - c.x, v = y - c.y;
+    return cv::Vec<double, 7>(-ddx, -ddy, -(ddx * u + ddy * v), ddx * v - ddy * u, 1.0, albedo.at<float>(y, x),
+                              floor.at<float>(y, x));
+  };
   for (int iteration = 0; iteration < params_.blur_fit_iterations; ++iteration) {
     ++iterations;
     // The pixels the picture covers now (its footprint moved with the correction).
@@ -336,13 +343,11 @@ NodeGrid GridFinder::fitBlurredUnchecked(const cv::Mat& image, const GridPredict
       levels_known = true;
     }
     cv::Mat model = levels[0] + levels[1] * albedo + levels[2] * floor;
-    cv::Mat gx, gy;
     cv::Sobel(model, gx, CV_32F, 1, 0, 3, 1.0 / 8);
     cv::Sobel(model, gy, CV_32F, 0, 1, 3, 1.0 / 8);
     // Tukey's weights from the residuals at this placement: an occluder over part of the sticker (a
     // pallet's edge, a shoe) is no part of the picture, and least squares would bend the placement, the
     // smear and the grey levels to explain it.
-    cv::Mat residual;
     cv::subtract(work(box), model(box), residual, cv::noArray(), CV_32F);
     last_box = box;
     if (robust) {
@@ -363,9 +368,8 @@ NodeGrid GridFinder::fitBlurredUnchecked(const cv::Mat& image, const GridPredict
     }
     normal = cv::Matx<double, 7, 7>::zeros();
     gradient = cv::Vec<double, 7>::all(0.0);
-    for (int side = 0; side < 4; ++side)
-      side_normal[side] = cv::Matx<double, 7, 7>::zeros(), side_gradient[side] = cv::Vec<double, 7>::all(0.0);
-    const cv::Matx33d work_to_plane_now = (correction * plane_to_work).inv();
+    // The step is composed onto the correction about the current centre.
+    const cv::Point2d c(centre_work.x + correction(0, 2), centre_work.y + correction(1, 2));
     sse = 0.0;
     double sum = 0.0, sum2 = 0.0, weight_sum = 0.0;
     for (int y = box.y; y < box.br().y; ++y)
@@ -374,25 +378,10 @@ NodeGrid GridFinder::fitBlurredUnchecked(const cv::Mat& image, const GridPredict
         if (w <= 0) continue;
         const double i = work.at<float>(y, x);
         const double r = residual.at<float>(y - box.y, x - box.x);
-        const double ddx = gx.at<float>(y, x), ddy = gy.at<float>(y, x);
-        const double u = x - centre_work.x - correction(0, 2), v = y - centre_work.y - correction(1, 2);
-        // d model / d parameter: the warp moves the picture, so its slope enters with a minus sign.
-        // Similarity only (scale a, turn b): the prediction's perspective (the odometry's tilt) is kept,
-        // since the smear leaves the picture's shape along the travel too soft to measure a tilt.
-        const cv::Vec<double, 7> j(-ddx, -ddy, -(ddx * u + ddy * v), ddx * v - ddy * u, 1.0, albedo.at<float>(y, x),
-                                   floor.at<float>(y, x));
+        const cv::Vec<double, 7> j = jacobianAt(x, y, c);
         const cv::Vec<double, 7> weighted_j = w * j;
-        const cv::Matx<double, 7, 7> pixel_normal = weighted_j * j.t();
-        normal += pixel_normal;
+        normal += weighted_j * j.t();
         gradient += r * weighted_j;
-        if (side_check) {
-          // Sides 0 - 3: +x, -x, +y, -y of the node plane; a corner's pixel lies in two bands.
-          const cv::Vec3d q = work_to_plane_now * cv::Vec3d(x, y, 1.0);
-          const double px = q[0] / q[2], py = q[1] / q[2];
-          const bool in_band[4] = {px > band_start_m, px < -band_start_m, py > band_start_m, py < -band_start_m};
-          for (int side = 0; side < 4; ++side)
-            if (in_band[side]) side_normal[side] += pixel_normal, side_gradient[side] += r * weighted_j;
-        }
         sse += w * r * r;
         sum += w * i, sum2 += w * i * i, weight_sum += w;
       }
@@ -404,9 +393,7 @@ NodeGrid GridFinder::fitBlurredUnchecked(const cv::Mat& image, const GridPredict
     const cv::Vec<double, 7> step = damped.solve(gradient, cv::DECOMP_SVD);
     for (int k = 0; k < 7; ++k)
       if (!std::isfinite(step[k])) return fail(FailureReason::kNoGrid, "the fit diverged");
-    // The step composed onto the correction, about the current centre.
-    const cv::Point2d c(centre_work.x + correction(0, 2), centre_work.y + correction(1, 2));
-    last_step = step, last_centre = c;
+    last_step = step, last_centre = c, last_correction = correction;
     const cv::Matx33d to_c(1, 0, -c.x, 0, 1, -c.y, 0, 0, 1), from_c(1, 0, c.x, 0, 1, c.y, 0, 0, 1);
     const cv::Matx33d delta(1 + step[2], -step[3], step[0], step[3], 1 + step[2], step[1], 0, 0, 1);
     correction = from_c * delta * to_c * correction;
@@ -451,7 +438,30 @@ NodeGrid GridFinder::fitBlurredUnchecked(const cv::Mat& image, const GridPredict
   // against the step taken with them. A fit whose placement that one side holds against the rest (an
   // occluder's edge over the sticker's end, taken for that end) moves its cells by a good part of a
   // pitch; a sticker the picture explains moves by its noise. Cells outside the image are not judged.
-  if (side_check) {
+  if (params_.blur_fit_max_side_shift > 0) {
+    // Each side's share of the last iteration's normal equations: its band of the sticker past the outer
+    // codes (its margin, its edge, the floor beyond). Sides 0 - 3: +x, -x, +y, -y of the node plane; a
+    // corner's pixel lies in two bands.
+    const double band_start_m = model_.cell_pitch + 0.5 * model_.cell_size;
+    const cv::Matx33d work_to_plane = (last_correction * plane_to_work).inv();
+    cv::Matx<double, 7, 7> side_normal[4];
+    cv::Vec<double, 7> side_gradient[4];
+    for (int side = 0; side < 4; ++side)
+      side_normal[side] = cv::Matx<double, 7, 7>::zeros(), side_gradient[side] = cv::Vec<double, 7>::all(0.0);
+    for (int y = last_box.y; y < last_box.br().y; ++y)
+      for (int x = last_box.x; x < last_box.br().x; ++x) {
+        const double w = robust ? weight.at<float>(y - last_box.y, x - last_box.x) : 1.0;
+        if (w <= 0) continue;
+        const cv::Vec3d q = work_to_plane * cv::Vec3d(x, y, 1.0);
+        const double px = q[0] / q[2], py = q[1] / q[2];
+        const bool in_band[4] = {px > band_start_m, px < -band_start_m, py > band_start_m, py < -band_start_m};
+        if (!(in_band[0] || in_band[1] || in_band[2] || in_band[3])) continue;
+        const cv::Vec<double, 7> j = jacobianAt(x, y, last_centre), weighted_j = w * j;
+        const cv::Matx<double, 7, 7> pixel_normal = weighted_j * j.t();
+        const cv::Vec<double, 7> pixel_gradient = residual.at<float>(y - last_box.y, x - last_box.x) * weighted_j;
+        for (int side = 0; side < 4; ++side)
+          if (in_band[side]) side_normal[side] += pixel_normal, side_gradient[side] += pixel_gradient;
+      }
     const char* side_names[4] = {"+x", "-x", "+y", "-y"};
     double worst_shift_pitches = 0.0;
     int worst_side = 0;

@@ -356,14 +356,15 @@ if(CATKIN_ENABLE_TESTING)
       set(extra_args min_nees:=0.2)
     endif()
     if(scenario STREQUAL "partial")
-      # Fixes on frames with 5 to 8 cells of a node visible: goal 0.8 (issue 13), measured 13 / 17 (0.76) live in
-      # two runs, max error 1.7 cm, since verification drops codes half under a pallet's board
-      # (occluded_cell_asymmetry) and moves a lattice whose solid square lies on another cell; 9 / 17 before.
+      # Fixes on frames with 5 to 8 cells of a node visible: goal 0.8 (issue 13), measured 15 / 17 (0.88) live in
+      # three runs, max error 1.7 cm, since verification drops codes half under a pallet's board
+      # (occluded_cell_asymmetry) and moves a lattice whose solid square lies on another cell, an occluder's
+      # edge beside it not competing (solidPlace); 13 / 17 before that, 9 / 17 before both.
       # A partial node's fix turns the heading more than a whole one's (fewer cells): after the 2.1 s gap at
       # 7.5 - 9.7 s map -> odom corrects by 14.1 - 14.2 cm at the next fix (evaluate and live, with the code
       # matcher on and off alike), 15.1 cm once in a live run on a loaded machine; tf map -> vest stays within
       # its drift bound throughout (worst 5.8 cm).
-      set(extra_args min_partial_fix_fraction:=0.6 max_correction_step_m:=0.18)
+      set(extra_args min_partial_fix_fraction:=0.8 max_correction_step_m:=0.18)
     endif()
     if(scenario STREQUAL "mixed")
       # After the mixed walk's longest gap without a fix (fast walking at 160 lux) map -> odom corrects by

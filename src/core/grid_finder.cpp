@@ -937,8 +937,8 @@ NodeGrid GridFinder::verify(const cv::Mat& image, const GridPrediction& predicti
   // The solid square on another cell of the chosen lattice: a lattice a pitch off whose rival, the true
   // one, did not fit about as well (a pallet's board over the row past the solid cell: the lattice a pitch
   // towards it takes the board's edge for cells, and the true one answers in six cells only). The place
-  // of the chosen lattice that answers as a cell, is clearly the darkest of those (solid_tiebreak_ratio)
-  // and is a clean square, with paper half a pitch from it in all four directions, is the solid cell; the
+  // of the chosen lattice that answers as a cell, is a clean square, with paper half a pitch from it in all
+  // four directions, and is clearly the darkest of those (solid_tiebreak_ratio), is the solid cell; the
   // lattice moved to put cell 0 there is taken when the search reached it, the prediction does not rule it
   // out, it fits at least 0.6 as well and its own cell 0 passes the same test. An occluder over a code
   // runs on past it, so it moves nothing; PoseEstimator would refuse the lattice left a pitch off.
@@ -946,8 +946,11 @@ NodeGrid GridFinder::verify(const cv::Mat& image, const GridPrediction& predicti
     const int half = std::max(1, static_cast<int>(std::lround(0.3 * prediction.code_px)));
     const int box = std::max(1, static_cast<int>(std::lround(0.1 * prediction.code_px)));
     const cv::Point2d half_x = 0.25 * (q[2] - q[0]), half_y = 0.25 * (q[6] - q[0]);  // half a pitch
-    // The clean square among the places of the lattice at `at` that answer as cells, clearly the darkest;
-    // -1 if none.
+    // The clean square among the places of the lattice at `at` that answer as cells, clearly the darkest
+    // of the clean ones; -1 if none. A place whose darkness runs on past it is no square and does not
+    // compete: an occluder's edge answering as a cell (a pallet's edge across the far row, as dark as the
+    // solid square, kept the true lattice from being taken: the occluded fast walk of seed 2 at 12.14 s),
+    // or the floor past the sticker.
     auto solidPlace = [&](const Shift& at) {
       auto rawAt = [&](const cv::Point2d& work) { return toRaw(work.x + at.dx, work.y + at.dy); };
       std::vector<double> paper;
@@ -963,14 +966,17 @@ NodeGrid GridFinder::verify(const cv::Mat& image, const GridPrediction& predicti
         const double v = inView(raw, margin) ? meanGrey(raw, half) : -1.0;
         if (v < 0 || sample(q[k].x + at.dx, q[k].y + at.dy) < dark) continue;
         const double darkness = white - v;
+        if (!(darkness > 0)) continue;
+        bool clean = true;
+        for (const cv::Point2d& step : {half_x, -half_x, half_y, -half_y}) {
+          const double around = meanGrey(rawAt(q[k] + step), box);
+          clean = clean && around >= 0 && white - around <= 0.5 * darkness;
+        }
+        if (!clean) continue;
         if (darkness > most) next = most, most = darkness, darkest = k;
         else if (darkness > next) next = darkness;
       }
-      if (darkest < 0 || !(most > 0) || next >= params_.solid_tiebreak_ratio * most) return -1;
-      for (const cv::Point2d& step : {half_x, -half_x, half_y, -half_y}) {
-        const double v = meanGrey(rawAt(q[darkest] + step), box);
-        if (v < 0 || white - v > 0.5 * most) return -1;
-      }
+      if (darkest < 0 || next >= params_.solid_tiebreak_ratio * most) return -1;
       return darkest;
     };
     const int solid = solidPlace(best);

@@ -23,7 +23,9 @@
 #include "ground_node_localization/pipeline.h"
 #include "ground_node_localization/sim/renderer.h"
 #include "ground_node_localization/sim/still.h"
+#include "ground_node_localization/sim/walker.h"
 #include "ground_node_localization/sim/warehouse.h"
+#include "ground_node_localization/wearer_pose.h"
 
 #include "still_test_support.h"
 
@@ -366,6 +368,82 @@ TEST(GridFinder, VerificationTellsALatticeUnderAPalletEdgeByTheSolidCell) {
   EXPECT_EQ(far_row.wrong_without, 0);
   EXPECT_GE(far_row.found_with, far_row.found_without + 16)
       << "if the lattice alone finds these, the test no longer tests the tiebreak";
+}
+
+// The occluded fast walk of seed 2 (the partial bag's scene) at 12.14 s, rendered as benchmark_pipeline
+// --tracking --occluders renders it: a pallet's edge across the node's far row (cells 6 - 8 covered, about
+// as dark as the solid square), the sticker smeared 21 px. After the bag's gap the tracker predicted the
+// node 0.8 pitch towards the row of cell 0, sigma half a pitch: the lattice a pitch that way (its row of
+// cell 0 on the floor past the sticker) fits best, with the solid square on its cell 3. Verification must
+// move it onto the true lattice: the pallet's edge answers as a cell as dark as the solid square, but its
+// darkness runs on past its place, so it is no square and does not compete (it did, and the frame gave no
+// fix). The prediction 0.6 - 1.0 pitch ahead and up to 0.3 pitch aside.
+TEST(GridFinder, VerificationMovesALatticeAPitchOffOntoTheTrueOneBesideAPallet) {
+  const NodeModel model;
+  const std::uint64_t seed = 2;
+  const sim::Scenario scenario = sim::scenarioByName("fast");
+  auto warehouse = std::make_shared<sim::Warehouse>(sim::WarehouseOptions(), model, seed);
+  const sim::CameraIntrinsics optics = sim::CameraIntrinsics::referenceDevice();
+  const CameraModel camera(sim::toCalibration(sim::perturbCalibration(optics, sim::CalibrationError(), seed)));
+  const sim::Renderer renderer(warehouse, optics, sim::FloorStyle());
+  sim::WalkOptions walk_options;
+  walk_options.duration_s = 20.0;
+  const sim::Walk walk(*warehouse, scenario, walk_options, seed);
+  const double exposure_s = scenario.conditions.exposure_ms * 1e-3;
+  const int k = 182;  // the benchmark's frame at 12.14 s
+  const double start = k / 15.0, mid = start + 0.5 * exposure_s;
+  const sim::ExposurePath path = [&](double f) { return walk.cameraInMap(start + f * exposure_s); };
+  std::vector<sim::FloorOccluder> occluders = sim::palletOccluders(*warehouse, walk.startNodeId());
+  for (const sim::FloorOccluder& foot : walk.feetAt(mid)) occluders.push_back(foot);
+  const sim::RenderedFrame frame = renderer.render(path, scenario.conditions, sim::mixSeed(seed, 0xbe7c, k), occluders);
+  // The node with the far row covered and the other six cells visible.
+  const sim::NodeInView* node = nullptr;
+  for (const sim::NodeCells& c : renderer.cellsInView(path, occluders))
+    if (c.visible_mask == 0x3f)
+      for (const auto& n : frame.nodes)
+        if (n.id == c.id) node = &n;
+  ASSERT_NE(node, nullptr) << "the walk no longer shows the scene this test is about";
+  const auto& t = node->cell_centres;
+  std::array<cv::Point2d, 9> truth_cells;
+  for (int c = 0; c < 9; ++c) truth_cells[c] = cv::Point2d(t[c]);
+  const cv::Point2d towards_cell0_row = 0.5 * (truth_cells[0] - truth_cells[6]);  // one pitch
+  const cv::Point2d along_row = 0.5 * (truth_cells[2] - truth_cells[0]);
+  const double pitch = cv::norm(towards_cell0_row);
+  // The smear the tracker predicts: the node's travel over the exposure.
+  const GroundNode* mapped = warehouse->trueMap().find(node->id);
+  ASSERT_NE(mapped, nullptr);
+  const Pose node_in_map = nodeInMap(*mapped, warehouse->trueMap().floorHeight());
+  auto nodeInCameraAt = [&](double f) { return sim::toCorePose(path(f)).inverse() * node_in_map; };
+  const cv::Point2d travel = camera.project({cv::Point3d(0, 0, 0)}, nodeInCameraAt(1.0)).front() -
+                             camera.project({cv::Point3d(0, 0, 0)}, nodeInCameraAt(0.0)).front();
+  const NodeMap surveyed = warehouse->surveyedMap();
+  PoseEstimator estimator(surveyed.model(), &surveyed, PoseEstimatorParams());
+  const GridFinder finder(model, GridFinderParams());
+  int cases = 0, right_fixes = 0, pitch_off = 0, wrong_fixes = 0;
+  for (double ahead : {0.6, 0.8, 1.0})
+    for (double aside : {-0.3, 0.0, 0.3}) {
+      std::array<cv::Point2d, 9> predicted;
+      for (int c = 0; c < 9; ++c) predicted[c] = truth_cells[c] + ahead * towards_cell0_row + aside * along_row;
+      GridPrediction prediction = predictionAt(predicted, node->code_px, pitch, 0.5, 2.0, 2.5);
+      prediction.blur_px = cv::Vec2d(travel.x, travel.y);
+      prediction.node_in_camera = nodeInCameraAt(0.5);
+      ++cases;
+      const NodeGrid grid = finder.verify(frame.image, prediction, camera);
+      if (!grid.found) continue;
+      const bool right = worstFoundCellPx(grid, truth_cells) <= 0.3 * pitch;
+      const bool fix = estimator.estimate(frame.image, camera, grid, nullptr).fix;
+      pitch_off += !right;
+      right_fixes += right && fix;
+      wrong_fixes += !right && fix;
+      EXPECT_FALSE(!right && fix) << "prediction " << ahead << " pitch ahead, " << aside << " aside: a fix a pitch off";
+    }
+  // Where the prediction lies on the lattice a pitch off, the true one may be too far from it to be taken;
+  // PoseEstimator's solid-cell check then refuses that lattice (no fix, the safe side).
+  std::printf("[ measured ] the occluded fast walk at 12.14 s (smear %.1f px), prediction 0.6 - 1.0 pitch towards "
+              "cell 0's row: %d cases, the true lattice with a fix %d, a lattice a pitch off %d (with a fix %d)\n",
+              cv::norm(travel), cases, right_fixes, pitch_off, wrong_fixes);
+  EXPECT_EQ(wrong_fixes, 0);
+  EXPECT_GE(right_fixes, cases * 2 / 3);
 }
 
 // A pallet's board over an outer row of a node, its edge across that row's codes (a third to two thirds

@@ -28,6 +28,7 @@
 #include "ground_node_localization/wearer_pose.h"
 
 #include "still_test_support.h"
+#include "walk_test_support.h"
 
 using namespace ground_node_localization;
 using namespace ground_node_localization::still_test;
@@ -63,6 +64,11 @@ GridPrediction predictionAt(const std::array<cv::Point2d, 9>& cells_px, double c
   const int grow = static_cast<int>(grow_pitches * pitch_px);
   prediction.window = cv::Rect(box.x - grow, box.y - grow, box.width + 2 * grow, box.height + 2 * grow);
   return prediction;
+}
+
+// The camera moving at `speed_m_s` along `heading_rad` in the floor plane over the still's exposure (a smear).
+void walkAt(sim::StillRequest* request, double speed_m_s, double heading_rad) {
+  request->linear_velocity = {speed_m_s * std::cos(heading_rad), speed_m_s * std::sin(heading_rad), 0.0};
 }
 
 // The largest distance of a labelled grid's found cells from their true centres (raw pixels).
@@ -379,26 +385,19 @@ TEST(GridFinder, VerificationTellsALatticeUnderAPalletEdgeByTheSolidCell) {
 // darkness runs on past its place, so it is no square and does not compete (it did, and the frame gave no
 // fix). The prediction 0.6 - 1.0 pitch ahead and up to 0.3 pitch aside.
 TEST(GridFinder, VerificationMovesALatticeAPitchOffOntoTheTrueOneBesideAPallet) {
-  const NodeModel model;
   const std::uint64_t seed = 2;
-  const sim::Scenario scenario = sim::scenarioByName("fast");
-  auto warehouse = std::make_shared<sim::Warehouse>(sim::WarehouseOptions(), model, seed);
-  const sim::CameraIntrinsics optics = sim::CameraIntrinsics::referenceDevice();
-  const CameraModel camera(sim::toCalibration(sim::perturbCalibration(optics, sim::CalibrationError(), seed)));
-  const sim::Renderer renderer(warehouse, optics, sim::FloorStyle());
-  sim::WalkOptions walk_options;
-  walk_options.duration_s = 20.0;
-  const sim::Walk walk(*warehouse, scenario, walk_options, seed);
-  const double exposure_s = scenario.conditions.exposure_ms * 1e-3;
+  const test_support::RenderedWalk w("fast", seed, 20.0);  // as benchmark_pipeline --tracking --duration 20
+  const double exposure_s = w.scenario.conditions.exposure_ms * 1e-3;
   const int k = 182;  // the benchmark's frame at 12.14 s
   const double start = k / 15.0, mid = start + 0.5 * exposure_s;
-  const sim::ExposurePath path = [&](double f) { return walk.cameraInMap(start + f * exposure_s); };
-  std::vector<sim::FloorOccluder> occluders = sim::palletOccluders(*warehouse, walk.startNodeId());
-  for (const sim::FloorOccluder& foot : walk.feetAt(mid)) occluders.push_back(foot);
-  const sim::RenderedFrame frame = renderer.render(path, scenario.conditions, sim::mixSeed(seed, 0xbe7c, k), occluders);
+  const sim::ExposurePath path = [&](double f) { return w.walk.cameraInMap(start + f * exposure_s); };
+  std::vector<sim::FloorOccluder> occluders = sim::palletOccluders(*w.warehouse, w.walk.startNodeId());
+  for (const sim::FloorOccluder& foot : w.walk.feetAt(mid)) occluders.push_back(foot);
+  const sim::RenderedFrame frame =
+      w.renderer.render(path, w.scenario.conditions, sim::mixSeed(seed, 0xbe7c, k), occluders);
   // The node with the far row covered and the other six cells visible.
   const sim::NodeInView* node = nullptr;
-  for (const sim::NodeCells& c : renderer.cellsInView(path, occluders))
+  for (const sim::NodeCells& c : w.renderer.cellsInView(path, occluders))
     if (c.visible_mask == 0x3f)
       for (const auto& n : frame.nodes)
         if (n.id == c.id) node = &n;
@@ -410,15 +409,15 @@ TEST(GridFinder, VerificationMovesALatticeAPitchOffOntoTheTrueOneBesideAPallet) 
   const cv::Point2d along_row = 0.5 * (truth_cells[2] - truth_cells[0]);
   const double pitch = cv::norm(towards_cell0_row);
   // The smear the tracker predicts: the node's travel over the exposure.
-  const GroundNode* mapped = warehouse->trueMap().find(node->id);
+  const GroundNode* mapped = w.warehouse->trueMap().find(node->id);
   ASSERT_NE(mapped, nullptr);
-  const Pose node_in_map = nodeInMap(*mapped, warehouse->trueMap().floorHeight());
+  const Pose node_in_map = nodeInMap(*mapped, w.warehouse->trueMap().floorHeight());
   auto nodeInCameraAt = [&](double f) { return sim::toCorePose(path(f)).inverse() * node_in_map; };
+  const CameraModel& camera = w.camera;
   const cv::Point2d travel = camera.project({cv::Point3d(0, 0, 0)}, nodeInCameraAt(1.0)).front() -
                              camera.project({cv::Point3d(0, 0, 0)}, nodeInCameraAt(0.0)).front();
-  const NodeMap surveyed = warehouse->surveyedMap();
-  PoseEstimator estimator(surveyed.model(), &surveyed, PoseEstimatorParams());
-  const GridFinder finder(model, GridFinderParams());
+  PoseEstimator estimator(w.surveyed.model(), &w.surveyed, PoseEstimatorParams());
+  const GridFinder finder(w.model, GridFinderParams());
   int cases = 0, right_fixes = 0, pitch_off = 0, wrong_fixes = 0;
   for (double ahead : {0.6, 0.8, 1.0})
     for (double aside : {-0.3, 0.0, 0.3}) {
@@ -531,7 +530,7 @@ TEST(GridFinder, VerificationReadsANodeCutByTheBorderFromTheStickersEdge) {
     sim::StillRequest request = viewRequest(1.05, (90 * (i % 4) + 8 * (i / 4) - 12) * kDeg, 3500 + i);
     // Walking at 1.5 m/s: a smear of about a third of a pitch, as predicted (the tracker's blur vector).
     const double speed_m_s = 1.5, heading = 0.9 * i;
-    request.linear_velocity = {speed_m_s * std::cos(heading), speed_m_s * std::sin(heading), 0.0};
+    walkAt(&request, speed_m_s, heading);
     const sim::Still still = sim::renderStill(request);
     ASSERT_TRUE(still.truth.whole);
     const CameraModel camera = cameraOf(still.calibrated);
@@ -628,7 +627,7 @@ TEST(GridFinder, SmearedStickerIsFittedWhereTheCellsRunTogether) {
       request.conditions.exposure_ms = 10.0;
       if (continuous) request.conditions.max_sub_exposures = 96, request.conditions.sub_exposure_step_px = 0.5;
       const double speed_m_s = 2.6 + 0.5 * i, heading = 0.7 * i;
-      request.linear_velocity = {speed_m_s * std::cos(heading), speed_m_s * std::sin(heading), 0.0};
+      walkAt(&request, speed_m_s, heading);
       const sim::Still still = sim::renderStill(request);
       ASSERT_TRUE(still.truth.whole);
       const CameraModel camera = cameraOf(still.calibrated);
@@ -714,7 +713,7 @@ TEST(GridFinder, SmearedStickerCutByTheBorderIsFittedFromItsPartInView) {
     sim::StillRequest request = viewRequest(1.25, (i * 47 + 10) * kDeg, 3700 + i);
     request.conditions.exposure_ms = 10.0;
     const double speed_m_s = 2.6 + 0.2 * i, heading = 0.7 * i;
-    request.linear_velocity = {speed_m_s * std::cos(heading), speed_m_s * std::sin(heading), 0.0};
+    walkAt(&request, speed_m_s, heading);
     const sim::Still still = sim::renderStill(request);
     if (!still.truth.whole) continue;
     const CameraModel camera = cameraOf(still.calibrated);
@@ -797,7 +796,7 @@ TEST(GridFinder, SmearedFitLeavesAnOccluderOut) {
     request.conditions.exposure_ms = 10.0;
     request.conditions.max_sub_exposures = 96, request.conditions.sub_exposure_step_px = 0.5;
     const double speed_m_s = 2.6 + 0.3 * i, heading = 0.9 * i;
-    request.linear_velocity = {speed_m_s * std::cos(heading), speed_m_s * std::sin(heading), 0.0};
+    walkAt(&request, speed_m_s, heading);
     const sim::Still still = sim::renderStill(request);
     if (!still.truth.whole) continue;
     const CameraModel camera = cameraOf(still.calibrated);
@@ -878,7 +877,7 @@ TEST(GridFinder, TrackedVerificationMeasuresAnExposureLongerThanAssumed) {
     sim::StillRequest request = viewRequest(1.25, (i * 45 + 20) * kDeg, 3500 + i);
     request.conditions.exposure_ms = real_exposure_ms;
     const double speed_m_s = slow ? 0.4 : 2.8 + 0.3 * i, heading = 0.9 * i;
-    request.linear_velocity = {speed_m_s * std::cos(heading), speed_m_s * std::sin(heading), 0.0};
+    walkAt(&request, speed_m_s, heading);
     View v{sim::renderStill(request), CameraModel(), {}, 0.0, {}, {}, slow};
     ASSERT_TRUE(v.still.truth.whole);
     v.camera = cameraOf(v.still.calibrated);
